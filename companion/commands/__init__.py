@@ -1,0 +1,1 @@
+"""One module per ``guardian`` sub-command; see ``companion.cli``."""

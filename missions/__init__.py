@@ -1,0 +1,1 @@
+"""Mission files shipped with Guardian (installed as ``companion.missions``)."""

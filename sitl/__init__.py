@@ -1,0 +1,1 @@
+"""Everything that stands in for the world: mock PX4 autopilot, world model, simulators."""
