@@ -1,0 +1,35 @@
+"""Authenticated UDP links: peer guardian, Target-1 broadcast, range feed (see ``docs/range-feed.md``).
+
+``codec`` packs/signs datagrams, ``validate`` checks them, ``keys`` loads the pre-shared keys, ``clock``
+estimates the peer's clock offset, ``endpoint`` is the asyncio shell (receive, latest value + age, send).
+"""
+
+from companion.links.clock import ClockOffsetEstimator
+from companion.links.codec import Datagram, Kind, PeerState, Ping, Pong, Range, Target1
+from companion.links.endpoint import Clocks, LinkEndpoint, PeriodicSender, Received, Signer, open_endpoint
+from companion.links.keys import KeyFileError, LinkKeys, load_keys
+from companion.links.validate import DatagramValidator, Rejection, ValidatorConfig, ValueLimits
+
+__all__ = [
+    "ClockOffsetEstimator",
+    "Clocks",
+    "Datagram",
+    "DatagramValidator",
+    "KeyFileError",
+    "Kind",
+    "LinkEndpoint",
+    "LinkKeys",
+    "PeerState",
+    "PeriodicSender",
+    "Ping",
+    "Pong",
+    "Range",
+    "Received",
+    "Rejection",
+    "Signer",
+    "Target1",
+    "ValidatorConfig",
+    "ValueLimits",
+    "load_keys",
+    "open_endpoint",
+]

@@ -1,0 +1,63 @@
+"""The peer's clock offset from PING/PONG exchanges (NTP-style, minimum round-trip filter).
+
+For one exchange: we send at t1 (our clock), the peer receives at t2 and answers at t3 (its clock), we
+receive at t4 (our clock). Then (RFC 5905 §8)::
+
+    offset = ((t2 - t1) + (t3 - t4)) / 2      # peer clock minus our clock
+    delay  = (t4 - t1) - (t3 - t2)            # round trip spent on the wire
+
+The offset's error is at most delay / 2 (all of the round trip in one direction). Queueing only adds
+delay, so among recent samples the one with the smallest delay is the most trustworthy; that is the one
+used.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class OffsetSample:
+    offset_s: float
+    delay_s: float
+    measured_at_s: float  # our clock (t4)
+
+
+class ClockOffsetEstimator:
+    def __init__(self, window: int = 16, max_sample_age_s: float = 60.0) -> None:
+        self._samples: deque[OffsetSample] = deque(maxlen=window)
+        self.max_sample_age_s = max_sample_age_s
+
+    def add(self, t1_s: float, t2_s: float, t3_s: float, t4_s: float) -> OffsetSample | None:
+        """Add one exchange; returns the sample, or None if the times are inconsistent (negative delay)."""
+        delay_s = (t4_s - t1_s) - (t3_s - t2_s)
+        offset_s = ((t2_s - t1_s) + (t3_s - t4_s)) / 2.0
+        if not (math.isfinite(delay_s) and math.isfinite(offset_s)) or delay_s < 0.0:
+            return None
+        sample = OffsetSample(offset_s, delay_s, t4_s)
+        self._samples.append(sample)
+        return sample
+
+    def best(self, now_s: float | None = None) -> OffsetSample | None:
+        """The minimum-delay sample among the recent ones (younger than ``max_sample_age_s`` if ``now_s``)."""
+        samples = [
+            s for s in self._samples if now_s is None or now_s - s.measured_at_s <= self.max_sample_age_s
+        ]
+        return min(samples, key=lambda s: s.delay_s) if samples else None
+
+    def offset_s(self, now_s: float | None = None) -> float | None:
+        """Peer clock minus our clock, or None before the first exchange."""
+        best = self.best(now_s)
+        return None if best is None else best.offset_s
+
+    def uncertainty_s(self, now_s: float | None = None) -> float:
+        """Bound on the offset's error (half the chosen round trip); inf before the first exchange."""
+        best = self.best(now_s)
+        return math.inf if best is None else best.delay_s / 2.0
+
+    def peer_to_local_s(self, peer_time_s: float, now_s: float | None = None) -> float:
+        """A time stamped by the peer, on our clock (unchanged while no offset is known)."""
+        offset = self.offset_s(now_s)
+        return peer_time_s if offset is None else peer_time_s - offset

@@ -1,0 +1,280 @@
+"""asyncio UDP endpoints for the links: receive + validate + keep the latest value per kind, and send.
+
+An endpoint answers PINGs with PONGs and feeds PONGs to a per-sender ``ClockOffsetEstimator``. Consumers
+read ``latest(kind)`` (the payload with its receive time on the monotonic clock) and ``age_s(kind)``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import itertools
+import math
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from companion.links import codec
+from companion.links.clock import ClockOffsetEstimator
+from companion.links.codec import Datagram, Kind, Ping, Pong
+from companion.links.keys import LinkKeys
+from companion.links.validate import DatagramValidator, Rejection, ValidatorConfig
+
+Address = tuple[str, int]
+
+
+@dataclass(frozen=True)
+class Clocks:
+    """Wall clock (signed into datagrams) and monotonic clock (for ages); injectable for tests."""
+
+    wall_s: Callable[[], float] = time.time
+    monotonic_s: Callable[[], float] = time.monotonic
+
+
+@dataclass(frozen=True)
+class Received:
+    datagram: Datagram
+    received_monotonic_s: float
+    received_wall_s: float
+    source: Address
+
+    @property
+    def payload(self) -> codec.Payload:
+        return self.datagram.payload
+
+
+class Signer:
+    """Signs outgoing payloads with our sender id and a strictly increasing sequence number.
+
+    The first sequence number is the wall clock in microseconds, so a restarted sender continues above
+    what its peers have already seen (at up to a million datagrams per second).
+    """
+
+    def __init__(self, sender_id: int, keys: LinkKeys, clocks: Clocks | None = None) -> None:
+        self.sender_id = sender_id
+        self.keys = keys
+        self.clocks = clocks or Clocks()
+        self._sequence = int(self.clocks.wall_s() * 1e6)
+
+    def sign(self, payload: codec.Payload, timestamp_s: float | None = None) -> bytes:
+        self._sequence += 1
+        return codec.encode(
+            payload,
+            sender_id=self.sender_id,
+            sequence=self._sequence,
+            timestamp_s=self.clocks.wall_s() if timestamp_s is None else timestamp_s,
+            key=self.keys.signing_key,
+        )
+
+
+@dataclass
+class SendCounters:
+    sent: Counter[str] = field(default_factory=Counter)
+    errors: int = 0
+    last_error: str = ""
+
+
+class LinkEndpoint(asyncio.DatagramProtocol):
+    def __init__(
+        self,
+        validator: DatagramValidator,
+        signer: Signer | None = None,
+        *,
+        clocks: Clocks | None = None,
+        default_remote: Address | None = None,
+        on_datagram: Callable[[Received], None] | None = None,
+    ) -> None:
+        self.validator = validator
+        self.signer = signer
+        self.clocks = clocks or Clocks()
+        self.default_remote = default_remote
+        self.on_datagram = on_datagram
+        self.transport: asyncio.DatagramTransport | None = None
+        self.send_counters = SendCounters()
+        self.clock_offsets: dict[int, ClockOffsetEstimator] = {}
+        self._latest: dict[Kind, Received] = {}
+        self._ping_nonces = itertools.count(1)
+        self._pings_out: dict[int, float] = {}  # nonce -> t1 (our wall clock)
+
+    # --- asyncio protocol -------------------------------------------------------------------------
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self.transport = transport  # type: ignore[assignment]  # a _SelectorDatagramTransport
+
+    def error_received(self, exc: Exception) -> None:  # ICMP unreachable etc.: count, keep going
+        self.send_counters.errors += 1
+
+    def datagram_received(self, data: bytes, addr: Address) -> None:
+        wall_s, mono_s = self.clocks.wall_s(), self.clocks.monotonic_s()
+        datagram = self.validator.accept(data, wall_s)
+        if datagram is None:
+            return
+        received = Received(datagram, mono_s, wall_s, addr)
+        kind = Kind(datagram.header.kind)
+        self._latest[kind] = received
+        try:
+            if kind is Kind.PING:
+                self._answer_ping(received)
+            elif kind is Kind.PONG:
+                self._take_pong(received)
+            if self.on_datagram is not None:
+                self.on_datagram(received)
+        except Exception as err:  # a consumer's bug must not stop the receive path; count it
+            self.validator.rejected[Rejection.INTERNAL_ERROR] += 1
+            self.validator.last_rejection[Rejection.INTERNAL_ERROR] = f"consumer: {err!r}"
+
+    # --- consumers --------------------------------------------------------------------------------
+    def latest(self, kind: Kind) -> Received | None:
+        return self._latest.get(kind)
+
+    def age_s(self, kind: Kind, now_monotonic_s: float | None = None) -> float:
+        """Seconds since the latest accepted datagram of ``kind`` arrived; inf if none ever did."""
+        got = self._latest.get(kind)
+        if got is None:
+            return math.inf
+        now = self.clocks.monotonic_s() if now_monotonic_s is None else now_monotonic_s
+        return now - got.received_monotonic_s
+
+    def clock_offset(self, sender_id: int) -> ClockOffsetEstimator:
+        return self.clock_offsets.setdefault(sender_id, ClockOffsetEstimator())
+
+    def counters(self) -> dict[str, object]:
+        """JSON-ready: accepted per kind, rejected per reason, sent per kind, send errors."""
+        out: dict[str, object] = dict(self.validator.counters())
+        out["sent"] = dict(self.send_counters.sent)
+        out["send_errors"] = self.send_counters.errors
+        return out
+
+    # --- sending ----------------------------------------------------------------------------------
+    def send(
+        self, payload: codec.Payload, remote: Address | None = None, *, timestamp_s: float | None = None
+    ) -> bool:
+        """Sign and send; False (counted) if there is no transport, signer or destination, or it failed."""
+        remote = remote or self.default_remote
+        if self.transport is None or self.signer is None or remote is None or self.transport.is_closing():
+            self.send_counters.errors += 1
+            return False
+        try:
+            self.transport.sendto(self.signer.sign(payload, timestamp_s), remote)
+        except (OSError, ValueError, TypeError, OverflowError) as err:
+            self.send_counters.errors += 1
+            self.send_counters.last_error = f"{type(err).__name__}: {err}"
+            return False
+        self.send_counters.sent[codec.KIND_OF[type(payload)].name] += 1
+        return True
+
+    def send_ping(self, remote: Address | None = None) -> bool:
+        nonce = next(self._ping_nonces)
+        t1_s = self.clocks.wall_s()
+        self._pings_out[nonce] = t1_s
+        if len(self._pings_out) > 64:  # unanswered pings: forget the oldest
+            self._pings_out.pop(next(iter(self._pings_out)))
+        return self.send(Ping(nonce), remote, timestamp_s=t1_s)
+
+    def _answer_ping(self, received: Received) -> None:
+        ping = received.payload
+        assert isinstance(ping, Ping)
+        self.send(
+            Pong(
+                nonce=ping.nonce,
+                origin_time_s=received.datagram.header.timestamp_s,
+                receive_time_s=received.received_wall_s,
+                transmit_time_s=self.clocks.wall_s(),
+            ),
+            received.source,
+        )
+
+    def _take_pong(self, received: Received) -> None:
+        pong = received.payload
+        assert isinstance(pong, Pong)
+        t1 = self._pings_out.pop(pong.nonce, None)
+        if t1 is None or t1 != pong.origin_time_s:  # not ours, or already answered
+            return
+        self.clock_offset(received.datagram.header.sender_id).add(
+            t1, pong.receive_time_s, pong.transmit_time_s, received.received_wall_s
+        )
+
+    def close(self) -> None:
+        if self.transport is not None:
+            self.transport.close()
+
+
+async def open_endpoint(
+    local: Address,
+    config: ValidatorConfig,
+    signer: Signer | None = None,
+    *,
+    remote: Address | None = None,
+    clocks: Clocks | None = None,
+    on_datagram: Callable[[Received], None] | None = None,
+) -> LinkEndpoint:
+    """Bind a UDP endpoint on ``local`` (port 0 picks a free one: read ``local_address``)."""
+    loop = asyncio.get_running_loop()
+    _transport, endpoint = await loop.create_datagram_endpoint(
+        lambda: LinkEndpoint(
+            DatagramValidator(config), signer, clocks=clocks, default_remote=remote, on_datagram=on_datagram
+        ),
+        local_addr=local,
+    )
+    return endpoint
+
+
+def local_address(endpoint: LinkEndpoint) -> Address:
+    assert endpoint.transport is not None
+    host, port = endpoint.transport.get_extra_info("sockname")[:2]
+    return host, port
+
+
+class PeriodicSender:
+    """Sends ``provider()`` (unless None) at ``rate_hz``, and a PING every ``ping_period_s``."""
+
+    def __init__(
+        self,
+        endpoint: LinkEndpoint,
+        provider: Callable[[], codec.Payload | None],
+        rate_hz: float,
+        *,
+        ping_period_s: float | None = 1.0,
+        remote: Address | None = None,
+    ) -> None:
+        if not (math.isfinite(rate_hz) and rate_hz > 0):
+            raise ValueError(f"rate_hz must be a positive number, got {rate_hz!r}")
+        self.endpoint = endpoint
+        self.provider = provider
+        self.period_s = 1.0 / rate_hz
+        self.ping_period_s = ping_period_s
+        self.remote = remote
+        self.provider_errors = 0
+        self._task: asyncio.Task[None] | None = None
+
+    async def run(self) -> None:
+        loop = asyncio.get_running_loop()
+        next_s = loop.time()
+        next_ping_s = next_s
+        while True:
+            try:
+                payload = self.provider()
+            except Exception:  # the provider is the service's; keep the link alive and count it
+                self.provider_errors += 1
+                payload = None
+            if payload is not None:
+                self.endpoint.send(payload, self.remote)
+            now = loop.time()
+            if self.ping_period_s is not None and now >= next_ping_s:
+                self.endpoint.send_ping(self.remote)
+                next_ping_s = now + self.ping_period_s
+            next_s += self.period_s
+            if next_s < now:  # fell behind (loop was blocked): do not burst to catch up
+                next_s = now
+            await asyncio.sleep(next_s - now)
+
+    def start(self) -> asyncio.Task[None]:
+        self._task = asyncio.get_running_loop().create_task(self.run())
+        return self._task
+
+    async def stop(self) -> None:
+        if self._task is not None:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._task
+            self._task = None

@@ -1,0 +1,69 @@
+"""Clock-offset estimator against a simulated offset with asymmetric, jittery delays."""
+
+from __future__ import annotations
+
+import math
+import random
+
+from companion.links.clock import ClockOffsetEstimator
+
+
+def exchange(true_offset_s: float, t1: float, up_s: float, turn_s: float, down_s: float) -> tuple[float, ...]:
+    """One PING/PONG: our clock t1/t4, the peer's clock = ours + true_offset_s."""
+    t2 = t1 + up_s + true_offset_s
+    t3 = t2 + turn_s
+    t4 = t1 + up_s + turn_s + down_s
+    return t1, t2, t3, t4
+
+
+def test_symmetric_delay_gives_the_exact_offset() -> None:
+    est = ClockOffsetEstimator()
+    est.add(*exchange(0.25, 100.0, 0.003, 0.0005, 0.003))
+    assert math.isclose(est.offset_s(), 0.25, abs_tol=1e-9)
+    assert math.isclose(est.uncertainty_s(), 0.003, abs_tol=1e-9)
+
+
+def test_min_rtt_filter_beats_the_mean_under_asymmetric_jitter() -> None:
+    rng = random.Random(5)
+    true_offset = -1.7
+    est = ClockOffsetEstimator(window=16)
+    naive = []
+    t = 1000.0
+    for _ in range(16):
+        up = 0.001 + rng.expovariate(1 / 0.02)  # queueing on the way out (asymmetric: heavier)
+        down = 0.001 + rng.expovariate(1 / 0.004)
+        sample = est.add(*exchange(true_offset, t, up, 0.0002, down))
+        assert sample is not None
+        naive.append(sample.offset_s)
+        t += 1.0
+    error = abs(est.offset_s() - true_offset)
+    assert error <= est.uncertainty_s() + 1e-12  # the bound the estimator reports holds
+    assert error < abs(sum(naive) / len(naive) - true_offset)
+    assert error < 0.005
+
+
+def test_error_bound_holds_for_every_sample() -> None:
+    rng = random.Random(9)
+    est = ClockOffsetEstimator()
+    for i in range(50):
+        up, down = rng.uniform(0, 0.05), rng.uniform(0, 0.05)
+        s = est.add(*exchange(3.0, float(i), up, rng.uniform(0, 0.01), down))
+        assert s is not None and abs(s.offset_s - 3.0) <= s.delay_s / 2 + 1e-12
+        assert math.isclose(s.offset_s - 3.0, (up - down) / 2, abs_tol=1e-9)
+
+
+def test_inconsistent_exchange_ignored_and_nothing_known_before_first() -> None:
+    est = ClockOffsetEstimator()
+    assert est.offset_s() is None and est.uncertainty_s() == math.inf
+    assert est.peer_to_local_s(12.0) == 12.0
+    assert est.add(10.0, 10.0, 10.0, 9.0) is None  # negative round trip
+    assert est.add(math.nan, 1.0, 1.0, 1.0) is None
+    assert est.offset_s() is None
+
+
+def test_peer_time_converted_to_ours_and_old_samples_expire() -> None:
+    est = ClockOffsetEstimator(max_sample_age_s=10.0)
+    est.add(*exchange(2.0, 0.0, 0.001, 0.0, 0.001))
+    assert math.isclose(est.peer_to_local_s(52.0), 50.0)
+    assert est.offset_s(now_s=5.0) is not None
+    assert est.offset_s(now_s=100.0) is None

@@ -1,0 +1,133 @@
+"""asyncio UDP endpoints on 127.0.0.1: latest value and age, counters, ping/pong offset, periodic sender."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import socket
+import time
+from collections.abc import Callable
+
+from links_helpers import KEY, peer_state, range_
+
+from companion.links.codec import Kind
+from companion.links.endpoint import Clocks, PeriodicSender, Signer, local_address, open_endpoint
+from companion.links.keys import LinkKeys
+from companion.links.validate import Rejection, ValidatorConfig
+
+KEYS = LinkKeys.single(KEY)
+
+
+def config(senders: set[int]) -> ValidatorConfig:
+    return ValidatorConfig(keys=KEYS, allowed_senders=frozenset(senders), allowed_kinds=frozenset(Kind))
+
+
+async def until(condition: Callable[[], bool], limit_s: float = 5.0) -> None:
+    """Wait for ``condition`` (a liveness bound, not a timing assertion)."""
+    deadline = time.monotonic() + limit_s
+    while not condition():
+        assert time.monotonic() < deadline, "condition not reached"
+        await asyncio.sleep(0.005)
+
+
+async def pair(clocks_b: Clocks | None = None):
+    a = await open_endpoint(("127.0.0.1", 0), config({2}), Signer(1, KEYS))
+    b = await open_endpoint(
+        ("127.0.0.1", 0), config({1}), Signer(2, KEYS, clocks_b), remote=local_address(a), clocks=clocks_b
+    )
+    a.default_remote = local_address(b)
+    return a, b
+
+
+async def test_peer_state_arrives_with_its_age_and_is_counted() -> None:
+    a, b = await pair()
+    try:
+        assert b.latest(Kind.PEER_STATE) is None and b.age_s(Kind.PEER_STATE) == math.inf
+        assert a.send(peer_state())
+        await until(lambda: b.latest(Kind.PEER_STATE) is not None)
+        got = b.latest(Kind.PEER_STATE)
+        assert got is not None and got.payload == peer_state(range_time_s=got.payload.range_time_s)
+        assert got.datagram.header.sender_id == 1
+        assert 0.0 <= b.age_s(Kind.PEER_STATE) < math.inf
+        later = got.received_monotonic_s + 2.5
+        assert math.isclose(b.age_s(Kind.PEER_STATE, later), 2.5)
+        assert b.counters()["accepted"] == {"PEER_STATE": 1}
+        assert a.counters()["sent"] == {"PEER_STATE": 1}
+    finally:
+        a.close()
+        b.close()
+
+
+async def test_garbage_forgery_and_replay_are_counted_and_the_endpoint_keeps_working() -> None:
+    a, b = await pair()
+    raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        target = local_address(b)
+        raw.sendto(b"\x00" * 5, target)
+        raw.sendto(b"\xff" * 4000, target)
+        signed = Signer(1, LinkKeys.single(bytes(32))).sign(range_())  # wrong key
+        raw.sendto(signed, target)
+        assert a.signer is not None
+        good = a.signer.sign(range_())  # the same sender's sequence, so a's later datagrams stay newer
+        raw.sendto(good, target)
+        raw.sendto(good, target)  # replay
+        await until(lambda: sum(b.validator.rejected.values()) >= 4 and b.latest(Kind.RANGE) is not None)
+        assert b.validator.rejected == {Rejection.WRONG_SIZE: 2, Rejection.BAD_MAC: 1, Rejection.REPLAYED: 1}
+        assert a.send(peer_state())
+        await until(lambda: b.latest(Kind.PEER_STATE) is not None)
+    finally:
+        raw.close()
+        a.close()
+        b.close()
+
+
+async def test_ping_pong_estimates_the_peer_clock_offset() -> None:
+    offset = 0.3  # within the timestamp window; B's wall clock runs ahead of A's
+    a, b = await pair(Clocks(wall_s=lambda: time.time() + offset))
+    try:
+        for _ in range(5):
+            assert a.send_ping()
+            await asyncio.sleep(0.01)
+        await until(
+            lambda: a.clock_offset(2).offset_s() is not None and a.counters()["accepted"].get("PONG") == 5
+        )
+        est = a.clock_offset(2)
+        assert abs(est.offset_s() - offset) <= est.uncertainty_s() + 1e-6
+        assert b.counters()["sent"] == {"PONG": 5}
+    finally:
+        a.close()
+        b.close()
+
+
+async def test_periodic_sender_streams_and_pings() -> None:
+    a, b = await pair()
+    count = {"n": 0}
+
+    def provide():
+        count["n"] += 1
+        if count["n"] == 3:
+            raise RuntimeError("provider bug")  # counted, the sender keeps going
+        return peer_state(orbit_step=count["n"])
+
+    sender = PeriodicSender(a, provide, rate_hz=100.0, ping_period_s=0.05)
+    sender.start()
+    try:
+        await until(
+            lambda: b.validator.accepted[Kind.PEER_STATE] >= 10 and a.clock_offset(2).best() is not None
+        )
+    finally:
+        await sender.stop()
+        a.close()
+        b.close()
+    assert sender.provider_errors == 1
+    assert sum(b.validator.rejected.values()) == 0
+
+
+async def test_send_without_destination_is_counted_not_raised() -> None:
+    a = await open_endpoint(("127.0.0.1", 0), config({2}), Signer(1, KEYS))
+    try:
+        assert a.send(range_()) is False
+        assert a.counters()["send_errors"] == 1
+    finally:
+        a.close()
+    assert a.send(range_(), ("127.0.0.1", 9)) is False
