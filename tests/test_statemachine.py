@@ -1,0 +1,520 @@
+"""Mission state machine: transitions, failsafes from every state, abort, pilot takeover, agreement."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from companion.statemachine import (
+    FAILSAFE_ACTION,
+    Decision,
+    Facts,
+    FailsafeReason,
+    MissionState,
+    MissionStateMachine,
+    PeerView,
+    StateMachineConfig,
+    VehicleCommand,
+    Zone,
+)
+
+S = MissionState
+DT = 0.02
+
+
+class Harness:
+    """One machine with a world that answers like a healthy vehicle and a peer that mirrors our desire."""
+
+    def __init__(self, config: StateMachineConfig | None = None, mirror_peer: bool = True) -> None:
+        self.m = MissionStateMachine(config or StateMachineConfig(intercepted_hold_s=0.1))
+        self.mirror_peer = mirror_peer
+        self.now = 0.0
+        self.world: dict[str, object] = dict(
+            autopilot_connected=True,
+            autopilot_healthy=True,
+            peer_age_s=0.05,
+            target1_age_s=0.05,
+            range_age_s=0.02,
+            peer=PeerView(S.IDLE, S.IDLE),
+        )
+        self.last: Decision | None = None
+
+    def tick(self, **once: object) -> Decision:
+        self.now += DT
+        facts = Facts(now_s=self.now, **{**self.world, **once})  # type: ignore[arg-type]
+        self.last = self.m.step(facts)
+        if self.mirror_peer:
+            self.world["peer"] = PeerView(self.last.state, self.last.desired_state, self.last.zone)
+        self._physics(self.last)
+        return self.last
+
+    def _physics(self, d: Decision) -> None:
+        w = self.world
+        if d.command is VehicleCommand.TAKEOFF:
+            w.update(armed=True, in_air=True, landed=False, takeoff_altitude_reached=True)
+        if d.command is VehicleCommand.OFFBOARD:
+            w["offboard_active"] = True
+        elif d.command is not VehicleCommand.RELEASE:
+            w["offboard_active"] = False
+
+    def set(self, **changes: object) -> None:
+        self.world.update(changes)
+
+    def until(self, state: MissionState, limit: int = 200, **once: object) -> Decision:
+        for _ in range(limit):
+            d = self.tick(**once)
+            once = {}
+            if d.state is state:
+                return d
+        raise AssertionError(f"never reached {state.name}; at {self.m.state.name}: {self.m._reason}")
+
+
+def reach(state: MissionState) -> Harness:
+    """A harness in ``state`` by the nominal path (or by the event that leads there)."""
+    h = Harness()
+    if state is S.IDLE:
+        h.tick()
+        return h
+    h.tick(start=True)
+    if state is S.PREFLIGHT:
+        h.set(peer_age_s=math.inf)  # keeps it waiting
+        h.tick()
+        return h
+    if state is S.ABORT:
+        h.until(S.PROTECT)
+        h.tick(abort=True)
+        return h
+    if state is S.FAILSAFE:
+        h.until(S.PROTECT)
+        h.tick(range_age_s=5.0)
+        return h
+    if state is S.TAKEOFF:
+        h.set(takeoff_altitude_reached=False)
+        h.world["peer"] = PeerView(S.PREFLIGHT, S.TAKEOFF)
+        h.mirror_peer = False
+        h.until(S.TAKEOFF)
+        h.mirror_peer = True
+        return h
+    h.until(S.PROTECT)
+    if state is S.PROTECT:
+        return h
+    h.set(zone=Zone.MONITOR)
+    h.until(S.MONITOR)
+    if state is S.MONITOR:
+        return h
+    h.set(zone=Zone.TAKEDOWN)
+    h.until(S.TAKEDOWN, engage=True)
+    if state is S.TAKEDOWN:
+        return h
+    h.set(closest_range_m=0.5)
+    h.until(S.INTERCEPTED)
+    if state is S.INTERCEPTED:
+        return h
+    h.until(S.RETURN)
+    if state is S.RETURN:
+        return h
+    h.set(armed=False, in_air=False, landed=True, offboard_active=False)
+    h.until(S.LANDED)
+    return h
+
+
+def test_nominal_sortie_end_to_end() -> None:
+    h = Harness()
+    assert h.tick().state is S.IDLE
+    d = h.tick(start=True)
+    assert d.changed and d.previous_state is S.IDLE
+    d = h.until(S.TAKEOFF)
+    assert d.command is VehicleCommand.TAKEOFF
+    d = h.until(S.PROTECT)
+    assert (d.command, d.zone) == (VehicleCommand.OFFBOARD, Zone.PROTECT)
+    h.set(zone=Zone.MONITOR)
+    assert h.until(S.MONITOR).zone is Zone.MONITOR
+    h.set(zone=Zone.TAKEDOWN)
+    for _ in range(20):
+        d = h.tick()
+        assert d.state is S.MONITOR and d.command is VehicleCommand.OFFBOARD
+    assert "engagement not authorised" in d.reason and not d.engagement_authorised
+    d = h.until(S.TAKEDOWN, engage=True)
+    assert d.zone is Zone.TAKEDOWN and d.engagement_authorised
+    h.set(closest_range_m=1.0)
+    d = h.until(S.INTERCEPTED)
+    assert d.command is VehicleCommand.HOLD and "range <=" in d.reason
+    d = h.until(S.RETURN)
+    assert d.command is VehicleCommand.RTL
+    h.set(armed=False, in_air=False, landed=True)
+    d = h.until(S.LANDED)
+    assert d.command is VehicleCommand.NONE
+    assert h.until(S.PREFLIGHT, start=True).state is S.PREFLIGHT  # a new sortie
+
+
+def test_zone_de_escalation_follows_the_core() -> None:
+    h = reach(S.TAKEDOWN)
+    h.set(zone=Zone.MONITOR)
+    assert h.until(S.MONITOR, limit=3).zone is Zone.MONITOR
+    h.set(zone=Zone.PROTECT)
+    assert h.until(S.PROTECT, limit=3).zone is Zone.PROTECT
+    h.set(zone=Zone.NONE)
+    assert h.tick().state is S.PROTECT
+
+
+def test_preflight_lists_what_it_waits_for_and_times_out() -> None:
+    h = Harness(StateMachineConfig(preflight_timeout_s=1.0))
+    h.set(peer_age_s=math.inf, range_age_s=math.inf, autopilot_healthy=False)
+    d = h.tick(start=True)
+    assert d.state is S.PREFLIGHT and d.command is VehicleCommand.NONE
+    for text in ("peer link down", "range feed not live", "autopilot not healthy"):
+        assert text in d.reason
+    d = h.until(S.IDLE)
+    assert "preflight timed out" in d.reason
+
+
+def test_takeoff_needs_both_ready_and_readiness_is_latched() -> None:
+    h = Harness(mirror_peer=False)
+    h.tick(start=True)
+    d = h.tick()
+    assert d.state is S.PREFLIGHT and d.desired_state is S.TAKEOFF and "waiting for the peer" in d.reason
+    h.set(target1_age_s=math.inf)  # a flicker after readiness does not withdraw it
+    assert h.tick().desired_state is S.TAKEOFF
+    h.set(peer=PeerView(S.PREFLIGHT, S.TAKEOFF), target1_age_s=0.05)
+    assert h.tick().state is S.TAKEOFF
+
+
+def test_protect_needs_both_at_altitude() -> None:
+    h = reach(S.TAKEOFF)
+    h.mirror_peer = False
+    h.set(peer=PeerView(S.TAKEOFF, S.TAKEOFF), takeoff_altitude_reached=True)
+    d = h.tick()
+    assert d.state is S.TAKEOFF and d.command is VehicleCommand.HOLD and d.desired_state is S.PROTECT
+    h.set(peer=PeerView(S.TAKEOFF, S.PROTECT))
+    assert h.tick().state is S.PROTECT
+
+
+def test_takedown_needs_the_peer_to_want_it_too() -> None:
+    h = reach(S.MONITOR)
+    h.mirror_peer = False
+    h.set(zone=Zone.TAKEDOWN, peer=PeerView(S.MONITOR, S.MONITOR, Zone.MONITOR))
+    d = h.tick(engage=True)
+    assert d.state is S.MONITOR and d.desired_state is S.TAKEDOWN and "waiting for the peer" in d.reason
+    h.set(peer=PeerView(S.MONITOR, S.TAKEDOWN, Zone.MONITOR))
+    assert h.tick().state is S.TAKEDOWN
+
+
+def test_auto_engagement_mode_needs_no_operator() -> None:
+    h = Harness(StateMachineConfig(engagement_mode="auto"))
+    h.tick(start=True)
+    h.until(S.PROTECT)
+    h.set(zone=Zone.TAKEDOWN)
+    assert h.until(S.TAKEDOWN).engagement_authorised
+
+
+def test_interception_by_loss_after_takedown() -> None:
+    h = reach(S.TAKEDOWN)
+    h.set(closest_range_m=3.0)  # close, but outside the capture radius
+    for _ in range(10):
+        assert h.tick().state is S.TAKEDOWN
+    h.set(closest_range_m=math.nan)  # the feed is alive but there is no return any more
+    ticks = 0
+    while h.tick().state is S.TAKEDOWN:
+        ticks += 1
+        assert ticks < 100
+    assert h.m.state is S.INTERCEPTED and "target lost" in h.m._reason
+    assert ticks + 1 == StateMachineConfig().loss_ticks
+
+
+def test_no_interception_from_a_brief_dip_or_a_far_loss() -> None:
+    h = reach(S.TAKEDOWN)
+    cfg = StateMachineConfig()
+    for _ in range(5):
+        for _ in range(cfg.capture_ticks - 1):
+            assert h.tick(closest_range_m=1.0).state is S.TAKEDOWN
+        assert h.tick(closest_range_m=10.0).state is S.TAKEDOWN
+    h.set(closest_range_m=math.nan)  # last seen 10 m away: losing it then is not an interception
+    for _ in range(3 * cfg.loss_ticks):
+        assert h.tick().state is S.TAKEDOWN
+
+
+def test_dead_range_feed_in_takedown_is_a_failsafe_not_an_interception() -> None:
+    h = reach(S.TAKEDOWN)
+    h.set(closest_range_m=1.0, range_age_s=2.0)
+    d = h.tick()
+    assert d.state is S.FAILSAFE and d.failsafe is FailsafeReason.RANGE_LOST
+
+
+FAILSAFE_FACTS: dict[FailsafeReason, dict[str, object]] = {
+    FailsafeReason.AUTOPILOT_LINK_LOST: dict(autopilot_connected=False),
+    FailsafeReason.BATTERY_CRITICAL: dict(battery_fraction=0.1),
+    FailsafeReason.GEOFENCE_BREACH: dict(inside_geofence=False),
+    FailsafeReason.LOW_BATTERY: dict(battery_fraction=0.25),
+    FailsafeReason.ESTIMATOR_DIVERGED: dict(estimator_ok=False),
+    FailsafeReason.RANGE_LOST: dict(range_age_s=0.8),
+    FailsafeReason.RANGE_IMPLAUSIBLE: dict(range_plausible=False),
+    FailsafeReason.TARGET1_LOST: dict(target1_age_s=1.5),
+    FailsafeReason.PEER_LOST: dict(peer_age_s=0.7),
+    FailsafeReason.PEER_FAILSAFE: dict(peer=PeerView(S.FAILSAFE, S.FAILSAFE)),
+    FailsafeReason.PILOT_TAKEOVER: dict(pilot_mode=True),
+}
+
+
+def test_every_failsafe_reason_has_a_test_case() -> None:
+    assert set(FAILSAFE_FACTS) == set(FailsafeReason)
+
+
+@pytest.mark.parametrize("reason", list(FailsafeReason), ids=lambda r: r.name)
+@pytest.mark.parametrize("state", [S.TAKEOFF, S.PROTECT, S.MONITOR, S.TAKEDOWN], ids=lambda s: s.name)
+def test_each_failsafe_in_each_mission_state(reason: FailsafeReason, state: MissionState) -> None:
+    h = reach(state)
+    h.mirror_peer = reason is not FailsafeReason.PEER_FAILSAFE
+    h.set(**FAILSAFE_FACTS[reason])
+    d = h.tick()
+    assert (d.state, d.failsafe) == (S.FAILSAFE, reason), d.reason
+    assert d.command is FAILSAFE_ACTION[reason]
+    assert reason.value in d.reason and not d.engagement_authorised
+    for _ in range(5):  # latched, even when the cause clears
+        h.set(**{k: v for k, v in Harness().world.items() if k in FAILSAFE_FACTS[reason]})
+        d = h.tick(pilot_mode=False, battery_fraction=1.0, inside_geofence=True, estimator_ok=True)
+        assert d.state is S.FAILSAFE and d.command is FAILSAFE_ACTION[reason]
+
+
+# For every state, a trigger that reaches FAILSAFE from it (ground states: only with the vehicle armed).
+TRIGGER_FROM: dict[MissionState, dict[str, object]] = {
+    S.IDLE: dict(armed=True, battery_fraction=0.2),
+    S.PREFLIGHT: dict(armed=True, battery_fraction=0.1),
+    S.TAKEOFF: dict(peer_age_s=5.0),
+    S.PROTECT: dict(target1_age_s=5.0),
+    S.MONITOR: dict(estimator_ok=False),
+    S.TAKEDOWN: dict(range_plausible=False),
+    S.INTERCEPTED: dict(inside_geofence=False),
+    S.RETURN: dict(autopilot_connected=False),
+    S.LANDED: dict(armed=True, battery_fraction=0.1),
+    S.ABORT: dict(battery_fraction=0.1),  # LAND is more severe than the abort's RTL
+    S.FAILSAFE: dict(battery_fraction=0.1),  # RANGE_LOST's RTL upgraded to LAND
+}
+
+
+@pytest.mark.parametrize("state", list(MissionState), ids=lambda s: s.name)
+def test_failsafe_reachable_from_every_state(state: MissionState) -> None:
+    h = reach(state)
+    assert h.m.state is state
+    if state is S.ABORT:  # a peer still in ABORT would pull us back into ABORT (keeping the LAND)
+        h.mirror_peer = False
+        h.set(peer=PeerView(S.PROTECT, S.PROTECT))
+    h.set(**TRIGGER_FROM[state])
+    d = h.tick()
+    assert d.state is S.FAILSAFE, d.reason
+    if state in (S.IDLE, S.PREFLIGHT, S.LANDED):
+        assert d.command is VehicleCommand.LAND or d.command is VehicleCommand.RTL  # armed: it may fly
+    if state in (S.ABORT, S.FAILSAFE):
+        assert (d.failsafe, d.command) == (FailsafeReason.BATTERY_CRITICAL, VehicleCommand.LAND)
+
+
+def test_peer_abort_pulls_a_failsafe_into_abort_keeping_the_more_severe_action() -> None:
+    h = reach(S.ABORT)  # the mirrored peer is in ABORT too
+    d = h.tick(battery_fraction=0.1)
+    assert (d.state, d.failsafe, d.command) == (S.ABORT, FailsafeReason.BATTERY_CRITICAL, VehicleCommand.LAND)
+    assert h.tick(battery_fraction=0.1).command is VehicleCommand.LAND
+
+
+def test_failsafe_on_the_ground_commands_nothing() -> None:
+    h = reach(S.TAKEOFF)
+    h.set(armed=False, in_air=False, landed=True, peer_age_s=5.0)
+    d = h.tick()
+    assert (d.state, d.command) == (S.FAILSAFE, VehicleCommand.NONE)
+
+
+@pytest.mark.parametrize("state", list(MissionState), ids=lambda s: s.name)
+def test_abort_from_every_state_is_idempotent(state: MissionState) -> None:
+    h = reach(state)
+    d1 = h.tick(abort=True)
+    assert d1.state is S.ABORT
+    expected = VehicleCommand.RTL if h.m._flying(Facts(now_s=0, **h.world)) else VehicleCommand.NONE  # type: ignore[arg-type]
+    if state is S.FAILSAFE:  # RANGE_LOST's RTL
+        expected = VehicleCommand.RTL
+    assert d1.command is expected
+    for _ in range(3):
+        d = h.tick(abort=True)
+        assert (d.state, d.command, d.changed) == (S.ABORT, d1.command, False)
+
+
+def test_abort_keeps_a_land_failsafe_and_start_needs_the_ground() -> None:
+    h = reach(S.PROTECT)
+    h.set(battery_fraction=0.1)
+    assert h.tick().command is VehicleCommand.LAND
+    d = h.tick(abort=True)
+    assert (d.state, d.command) == (S.ABORT, VehicleCommand.LAND)
+    d = h.tick(start=True)
+    assert d.state is S.ABORT and "refused" in d.reason
+    h.set(armed=False, in_air=False, landed=True, battery_fraction=1.0)
+    assert "landed and disarmed" in h.tick().reason
+    assert h.tick(start=True).state is S.PREFLIGHT
+
+
+def test_pilot_takeover_when_mode_leaves_offboard() -> None:
+    h = reach(S.MONITOR)
+    for _ in range(3):
+        assert h.tick().command is VehicleCommand.OFFBOARD
+    h.set(offboard_active=False)  # mode changed under us: the pilot switched
+    h._physics = lambda d: None  # type: ignore[method-assign]  # the world no longer follows our commands
+    d = h.tick()
+    assert (d.state, d.failsafe, d.command) == (
+        S.FAILSAFE,
+        FailsafeReason.PILOT_TAKEOVER,
+        VehicleCommand.RELEASE,
+    )
+    h.set(offboard_active=True, zone=Zone.PROTECT)
+    for _ in range(10):  # never take it back, whatever happens
+        assert h.tick().command is VehicleCommand.RELEASE
+    d = h.tick(abort=True)
+    assert (d.state, d.command) == (S.ABORT, VehicleCommand.RELEASE)
+    assert h.tick(battery_fraction=0.05).command is VehicleCommand.RELEASE
+
+
+def test_offboard_not_yet_active_is_not_a_takeover() -> None:
+    h = reach(S.TAKEOFF)
+    h._physics = lambda d: None  # type: ignore[method-assign]  # OFFBOARD takes a while to show in telemetry
+    h.set(takeoff_altitude_reached=True, offboard_active=False)
+    for _ in range(10):
+        d = h.tick()
+    assert d.state is S.PROTECT and d.command is VehicleCommand.OFFBOARD
+
+
+def test_peer_abort_and_peer_interception_are_followed() -> None:
+    h = reach(S.MONITOR)
+    h.mirror_peer = False
+    d = h.tick(peer=PeerView(S.ABORT, S.ABORT))
+    assert d.state is S.ABORT and "peer aborted" in d.reason
+    h = reach(S.TAKEDOWN)
+    h.mirror_peer = False
+    h.set(peer=PeerView(S.INTERCEPTED, S.INTERCEPTED))
+    assert h.tick().state is S.INTERCEPTED
+    h.set(peer=PeerView(S.RETURN, S.RETURN))
+    assert h.tick().state is S.RETURN
+
+
+def test_peer_on_the_ground_during_the_mission_is_a_failsafe() -> None:
+    h = reach(S.PROTECT)
+    h.mirror_peer = False
+    d = h.tick(peer=PeerView(S.IDLE, S.IDLE))
+    assert d.failsafe is FailsafeReason.PEER_FAILSAFE
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "match"),
+    [
+        ("engagement_mode", "sometimes", "engagement_mode"),
+        ("peer_timeout_s", 0.0, "peer_timeout_s"),
+        ("capture_ticks", 0, "capture_ticks"),
+        ("critical_battery_fraction", 0.5, "critical_battery_fraction"),
+        ("abort_action", VehicleCommand.OFFBOARD, "abort_action"),
+    ],
+)
+def test_bad_config_names_the_field(field: str, value: object, match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        StateMachineConfig(**{field: value})  # type: ignore[arg-type]
+
+
+# ----------------------------------------------------------------------------------------------------
+# Agreement: two machines exchanging their PeerView every link period never disagree for longer than
+# one link period (plus one control tick), when the inputs change at most once per three link periods.
+
+LINK_S = 0.1
+EVENTS = ["zone1", "zone2", "zone3", "engage", "alt", "abort", "range_lost", "ready"]
+
+
+def simulate(script: list[tuple[int, str]], climb_ticks: tuple[int, int]) -> list[tuple[S, S]]:
+    """Run both guardians at 50 Hz; ``script`` holds (side, event) one per 3 link periods."""
+    machines = [MissionStateMachine(StateMachineConfig(intercepted_hold_s=0.5)) for _ in range(2)]
+    worlds = [
+        dict(peer_age_s=0.0, target1_age_s=0.05, range_age_s=0.02, zone=Zone.PROTECT, autopilot_healthy=False)
+        for _ in range(2)
+    ]
+    shared = [PeerView(S.IDLE, S.IDLE), PeerView(S.IDLE, S.IDLE)]
+    inbox = [PeerView(S.IDLE, S.IDLE), PeerView(S.IDLE, S.IDLE)]
+    phases = (0, 2)  # the two link senders are not in phase
+    takeoff_tick = [None, None]
+    period_ticks = round(LINK_S / DT)
+    trace: list[tuple[S, S]] = []
+    events_at = {round(30 + i * 3 * period_ticks): e for i, e in enumerate(script)}
+    for k in range(len(script) * 3 * period_ticks + 200):
+        once: list[dict[str, object]] = [dict(start=k == 1), dict(start=k == 3)]
+        if k in events_at:
+            side, event = events_at[k]
+            w = worlds[side]
+            if event.startswith("zone"):
+                w["zone"] = Zone(int(event[-1]))
+            elif event == "ready":
+                w["autopilot_healthy"] = True
+            elif event == "range_lost":
+                w["range_age_s"] = 9.0
+            else:
+                once[side][event if event != "alt" else "engage"] = event in ("engage", "abort")
+        for i in (0, 1):
+            w = worlds[i]
+            if takeoff_tick[i] is not None and k - takeoff_tick[i] >= climb_ticks[i]:
+                w["takeoff_altitude_reached"] = True
+            d = machines[i].step(Facts(now_s=k * DT, peer=inbox[i], **w, **once[i]))  # type: ignore[arg-type]
+            if d.command is VehicleCommand.TAKEOFF and takeoff_tick[i] is None:
+                takeoff_tick[i] = k
+                w.update(armed=True, in_air=True, landed=False)
+            if d.command is VehicleCommand.OFFBOARD:
+                w["offboard_active"] = True
+            shared[i] = PeerView(d.state, d.desired_state, d.zone)
+        for i in (0, 1):
+            if (k - phases[i]) % period_ticks == 0:
+                inbox[1 - i] = shared[i]  # a PEER_STATE datagram, delivered within the tick
+        trace.append((machines[0].state, machines[1].state))
+    return trace
+
+
+def longest_disagreement_s(trace: list[tuple[S, S]]) -> float:
+    longest = run = 0
+    both_started = False
+    for a, b in trace:
+        both_started = both_started or (a is not S.IDLE and b is not S.IDLE)
+        if not both_started or S.LANDED in (a, b):
+            continue
+        run = run + 1 if a != b else 0
+        longest = max(longest, run)
+    return longest * DT
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.lists(st.tuples(st.integers(0, 1), st.sampled_from(EVENTS)), min_size=2, max_size=14),
+    st.tuples(st.integers(1, 60), st.integers(1, 60)),
+)
+def test_two_guardians_never_disagree_longer_than_one_link_period(
+    script: list[tuple[int, str]], climb_ticks: tuple[int, int]
+) -> None:
+    script = [(0, "ready"), (1, "ready"), *script]
+    trace = simulate(script, climb_ticks)
+    assert longest_disagreement_s(trace) <= LINK_S + DT + 1e-9
+
+
+def test_agreement_scenario_reaches_takedown_together() -> None:
+    script = [
+        (0, "ready"),
+        (1, "ready"),
+        (0, "zone2"),
+        (1, "zone2"),
+        (0, "zone3"),
+        (1, "zone3"),
+        (0, "engage"),
+        (1, "engage"),
+        (1, "zone2"),
+        (1, "zone3"),
+        (0, "abort"),
+    ]
+    trace = simulate(script, (10, 30))
+    states = {a for a, _ in trace} | {b for _, b in trace}
+    assert {S.TAKEOFF, S.PROTECT, S.MONITOR, S.TAKEDOWN, S.ABORT} <= states
+    assert trace[-1] == (S.ABORT, S.ABORT)
+    assert longest_disagreement_s(trace) <= LINK_S + DT + 1e-9
+
+
+def test_decision_is_a_plain_dataclass() -> None:
+    d = reach(S.PROTECT).last
+    assert d is not None and dataclasses.asdict(d)["state"] is S.PROTECT
