@@ -1,0 +1,15 @@
+"""``guardian engage``: talks to running services through companion.operator (see operator_common)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from companion.commands.operator_common import register_operator_command
+
+
+def register(subparsers: Any) -> None:
+    register_operator_command(
+        subparsers,
+        "engage",
+        "Authorise take-down of Target 2 on running Guardian services (both guardians must be engaged).",
+    )

@@ -1,0 +1,97 @@
+"""Shared by ``guardian start|abort|engage|status``: find the services' sockets and talk to them.
+
+Not a command module itself (not in ``COMMAND_MODULES``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+
+def register_operator_command(subparsers: Any, name: str, help_text: str) -> None:
+    parser = subparsers.add_parser(name, help=help_text, description=help_text)
+    target = parser.add_mutually_exclusive_group(required=name != "status")
+    target.add_argument("--drone", type=_drone_id, metavar="N", help="the service of drone N")
+    target.add_argument("--all", action="store_true", help="every service running on this machine")
+    parser.add_argument("--json", action="store_true", help="print the replies as JSON")
+    parser.add_argument(
+        "--socket-dir",
+        type=Path,
+        metavar="DIR",
+        help="directory of the services' control sockets (default $XDG_RUNTIME_DIR/guardian)",
+    )
+    parser.add_argument("--timeout", type=float, default=3.0, metavar="S", help="reply timeout (default 3 s)")
+    parser.set_defaults(handler=lambda args: run_operator_command(name, args))
+
+
+def _drone_id(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--drone must be a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"--drone must be a positive integer, got {text!r}")
+    return value
+
+
+def describe(drone_id: int, command: str, reply: dict[str, Any]) -> str:
+    """One human line for one service's reply."""
+    if not reply.get("ok"):
+        return f"drone {drone_id}: {command} failed: {reply.get('error', 'no error text')}"
+    result = reply.get("result") or {}
+    parts = [f"drone {drone_id}: {command}"]
+    if "accepted" in result:
+        parts.append("accepted" if result["accepted"] else "REFUSED")
+    if result.get("message"):
+        parts.append(f"({result['message']})")
+    if "state" in result:
+        parts.append(f"state {result['state']}")
+    if result.get("reason"):
+        parts.append(f"- {result['reason']}")
+    return " ".join(parts)
+
+
+def run_operator_command(command: str, args: argparse.Namespace) -> int:
+    from companion.operator import (
+        OperatorError,
+        default_socket_dir,
+        running_services,
+        send_command,
+        socket_path,
+    )
+
+    socket_dir = args.socket_dir if args.socket_dir is not None else default_socket_dir()
+    if args.drone is not None:
+        targets = [(args.drone, socket_path(socket_dir, args.drone))]
+    else:
+        targets = running_services(socket_dir)
+        if not targets:
+            print(
+                f"guardian {command}: no Guardian service running (no control socket in {socket_dir})",
+                file=sys.stderr,
+            )
+            return 1
+    status = 0
+    replies: list[dict[str, Any]] = []
+    for drone_id, path in targets:
+        try:
+            reply = send_command(path, command, drone_id, timeout_s=args.timeout)
+        except OperatorError as err:
+            reply = {"ok": False, "drone": drone_id, "error": str(err)}
+            if not args.json:
+                print(f"guardian {command}: {err}", file=sys.stderr)
+            status = 1
+        else:
+            if not reply.get("ok") or (reply.get("result") or {}).get("accepted") is False:
+                status = 1
+            if not args.json:
+                print(describe(drone_id, command, reply))
+        reply.setdefault("drone", drone_id)
+        replies.append(reply)
+    if args.json:
+        print(json.dumps(replies if args.drone is None else replies[0], indent=None, default=str))
+    return status
