@@ -274,10 +274,14 @@ def send_command(path: Path, command: str, drone_id: int, timeout_s: float = 3.0
             raise ServiceNotRunning(drone_id, path, "nothing listening on the socket") from None
         except PermissionError:
             raise OperatorError(f"no permission to use {path} (another user's service?)") from None
-        sock.sendall(json.dumps({"command": command}).encode() + b"\n")
+        with contextlib.suppress(BrokenPipeError, ConnectionResetError):  # refused: its reply is waiting
+            sock.sendall(json.dumps({"command": command}).encode() + b"\n")
         data = b""
         while not data.endswith(b"\n"):
-            chunk = sock.recv(65536)
+            try:
+                chunk = sock.recv(65536)
+            except ConnectionResetError:
+                break
             if not chunk:
                 break
             data += chunk

@@ -231,6 +231,11 @@ class PeerView:
     desired_state: MissionState
     zone: Zone = Zone.NONE
 
+    @classmethod
+    def from_wire(cls, mission_state: int, desired_state: int, zone: int) -> PeerView:
+        """From a PEER_STATE's codes (the link validator has checked their range)."""
+        return cls(MissionState(mission_state), MissionState(desired_state), Zone(zone))
+
 
 @dataclass(frozen=True)
 class Facts:
@@ -431,6 +436,11 @@ class MissionStateMachine:
             return MissionState.IDLE
         desired = f.peer.desired_state
         return desired if desired in LADDER and f.peer.state in LADDER else MissionState.IDLE
+
+    @property
+    def reason(self) -> str:
+        """Why the machine is in its state (the latest ``Decision.reason``)."""
+        return self._reason
 
     def engage_allowed(self) -> bool:
         """An operator `engage` is taken in PREFLIGHT..TAKEDOWN (latched until abort, failsafe or landing)."""

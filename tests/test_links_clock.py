@@ -67,3 +67,15 @@ def test_peer_time_converted_to_ours_and_old_samples_expire() -> None:
     assert math.isclose(est.peer_to_local_s(52.0), 50.0)
     assert est.offset_s(now_s=5.0) is not None
     assert est.offset_s(now_s=100.0) is None
+
+
+def test_pairing_moves_the_peer_range_time_onto_our_clock() -> None:
+    from companion.links.clock import pair_ranges
+
+    est = ClockOffsetEstimator()
+    est.add(*exchange(0.4, 50.0, 0.002, 0.0, 0.002))  # peer clock 0.4 s ahead of ours
+    pair = pair_ranges(30.0, 100.00, 31.0, 100.37, est)  # peer measured at 100.37 on its clock
+    assert math.isclose(pair.peer_time_s, 99.97) and math.isclose(pair.skew_s, 0.03)
+    assert (pair.own_range_m, pair.peer_range_m) == (30.0, 31.0) and math.isclose(pair.uncertainty_s, 0.002)
+    unknown = pair_ranges(30.0, 100.0, 31.0, 100.37, ClockOffsetEstimator())
+    assert unknown.uncertainty_s == math.inf and math.isclose(unknown.skew_s, -0.37)

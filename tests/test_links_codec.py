@@ -200,3 +200,30 @@ def test_any_signed_range_is_either_accepted_valid_or_rejected(
         r = got.payload
         assert math.isfinite(r.measured_time_s) and r.quality <= 100  # type: ignore[union-attr]
         assert not r.valid or (math.isfinite(r.range_m) and r.range_m >= 0)  # type: ignore[union-attr]
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.sampled_from(list(Kind)), st.data())
+def test_correctly_signed_random_payloads_never_raise(kind: Kind, data: st.DataObject) -> None:
+    """A peer with the key sending arbitrary payload bytes: accepted with sane values, or rejected."""
+    payload = data.draw(
+        st.binary(min_size=codec.PAYLOAD_FORMATS[kind].size, max_size=codec.PAYLOAD_FORMATS[kind].size)
+    )
+    body = codec.HEADER.pack(codec.MAGIC, codec.VERSION, kind, 2, 1, NOW_S) + payload
+    v = validator()
+    got = v.accept(body + codec.compute_mac(KEY, body), NOW_S)
+    assert Rejection.INTERNAL_ERROR not in v.rejected
+    assert (got is None) == (sum(v.rejected.values()) == 1)
+    if got is not None:
+        assert (
+            codec.encode(got.payload, sender_id=2, sequence=1, timestamp_s=NOW_S, key=KEY)[22:-32] == payload
+        )
+
+
+def test_unknown_flag_bits_and_non_boolean_valid_byte_are_rejected() -> None:
+    body = bytearray(sign(range_())[:-32])
+    body[38] = 2  # valid must be 0 or 1
+    rejected_as(bytes(body) + codec.compute_mac(KEY, bytes(body)), Rejection.OUT_OF_RANGE)
+    body = bytearray(sign(peer_state())[:-32])
+    body[-1] |= 0x80  # an unknown PEER_STATE flag bit
+    rejected_as(bytes(body) + codec.compute_mac(KEY, bytes(body)), Rejection.OUT_OF_RANGE)

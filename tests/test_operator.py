@@ -51,7 +51,7 @@ class FakeService:
         self.aborts_seen += 1
 
     def status(self) -> dict[str, Any]:
-        return {"state": self.machine.state.name, "reason": self.machine._reason}
+        return {"state": self.machine.state.name, "reason": self.machine.reason}
 
     def tick(self) -> None:
         self.now += 0.02

@@ -70,7 +70,7 @@ class Harness:
             once = {}
             if d.state is state:
                 return d
-        raise AssertionError(f"never reached {state.name}; at {self.m.state.name}: {self.m._reason}")
+        raise AssertionError(f"never reached {state.name}; at {self.m.state.name}: {self.m.reason}")
 
 
 def reach(state: MissionState) -> Harness:
@@ -221,7 +221,7 @@ def test_interception_by_loss_after_takedown() -> None:
     while h.tick().state is S.TAKEDOWN:
         ticks += 1
         assert ticks < 100
-    assert h.m.state is S.INTERCEPTED and "target lost" in h.m._reason
+    assert h.m.state is S.INTERCEPTED and "target lost" in h.m.reason
     assert ticks + 1 == StateMachineConfig().loss_ticks
 
 
@@ -421,7 +421,7 @@ def test_bad_config_names_the_field(field: str, value: object, match: str) -> No
 # one link period (plus one control tick), when the inputs change at most once per three link periods.
 
 LINK_S = 0.1
-EVENTS = ["zone1", "zone2", "zone3", "engage", "alt", "abort", "range_lost", "ready"]
+EVENTS = ["zone0", "zone1", "zone2", "zone3", "engage", "abort", "range_lost", "ready"]
 
 
 def simulate(script: list[tuple[int, str]], climb_ticks: tuple[int, int]) -> list[tuple[S, S]]:
@@ -450,7 +450,7 @@ def simulate(script: list[tuple[int, str]], climb_ticks: tuple[int, int]) -> lis
             elif event == "range_lost":
                 w["range_age_s"] = 9.0
             else:
-                once[side][event if event != "alt" else "engage"] = event in ("engage", "abort")
+                once[side][event] = True  # engage / abort
         for i in (0, 1):
             w = worlds[i]
             if takeoff_tick[i] is not None and k - takeoff_tick[i] >= climb_ticks[i]:
@@ -481,7 +481,7 @@ def longest_disagreement_s(trace: list[tuple[S, S]]) -> float:
     return longest * DT
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=150, deadline=None)
 @given(
     st.lists(st.tuples(st.integers(0, 1), st.sampled_from(EVENTS)), min_size=2, max_size=14),
     st.tuples(st.integers(1, 60), st.integers(1, 60)),

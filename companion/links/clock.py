@@ -61,3 +61,35 @@ class ClockOffsetEstimator:
         """A time stamped by the peer, on our clock (unchanged while no offset is known)."""
         offset = self.offset_s(now_s)
         return peer_time_s if offset is None else peer_time_s - offset
+
+
+@dataclass(frozen=True)
+class RangePair:
+    """Our range and the peer's, with the peer's measurement time moved onto our clock."""
+
+    own_range_m: float
+    peer_range_m: float
+    own_time_s: float  # our wall clock
+    peer_time_s: float  # the peer's measurement time on our wall clock
+    skew_s: float  # own_time_s - peer_time_s: how far apart the two measurements were taken
+    uncertainty_s: float  # bound on the error of peer_time_s (inf while no offset is known)
+
+
+def pair_ranges(
+    own_range_m: float,
+    own_time_s: float,
+    peer_range_m: float,
+    peer_time_on_peer_clock_s: float,
+    offset: ClockOffsetEstimator,
+    now_s: float | None = None,
+) -> RangePair:
+    """Pair the two guardians' ranges to Target 2 for one estimation step."""
+    peer_time_s = offset.peer_to_local_s(peer_time_on_peer_clock_s, now_s)
+    return RangePair(
+        own_range_m=own_range_m,
+        peer_range_m=peer_range_m,
+        own_time_s=own_time_s,
+        peer_time_s=peer_time_s,
+        skew_s=own_time_s - peer_time_s,
+        uncertainty_s=offset.uncertainty_s(now_s),
+    )

@@ -27,6 +27,17 @@ FLAG_RANGE_VALID = 0x01
 FLAG_ENGAGEMENT_AUTHORISED = 0x02
 
 
+KNOWN_PEER_FLAGS = FLAG_RANGE_VALID | FLAG_ENGAGEMENT_AUTHORISED
+
+
+class FieldError(ValueError):
+    """A payload field whose raw value has no meaning (an unknown flag bit, a boolean byte not 0/1)."""
+
+    def __init__(self, field: str, value: object) -> None:
+        super().__init__(f"{field} = {value!r}")
+        self.field = field
+
+
 class Kind(IntEnum):
     PEER_STATE = 1
     PING = 2
@@ -153,6 +164,8 @@ def _payload_fields(payload: Payload) -> tuple:
 
 def _payload_from_fields(kind: Kind, f: tuple) -> Payload:
     if kind is Kind.PEER_STATE:
+        if f[16] & ~KNOWN_PEER_FLAGS:
+            raise FieldError("flags", f[16])
         return PeerState(
             position_ned_m=f[0:3],
             velocity_ned_m_s=f[3:6],
@@ -173,6 +186,8 @@ def _payload_from_fields(kind: Kind, f: tuple) -> Payload:
         return Pong(nonce=f[0], origin_time_s=f[1], receive_time_s=f[2], transmit_time_s=f[3])
     if kind is Kind.TARGET1:
         return Target1(position_ned_m=f[0:3], velocity_ned_m_s=f[3:6], fix_time_s=f[6])
+    if f[2] not in (0, 1):
+        raise FieldError("valid", f[2])
     return Range(range_m=f[0], measured_time_s=f[1], valid=f[2] == 1, quality=f[3])
 
 
@@ -196,5 +211,5 @@ def decode_header(data: bytes) -> Header:
 
 
 def decode_payload(kind: Kind, data: bytes) -> Payload:
-    """The payload of a datagram whose size has already been checked against ``DATAGRAM_SIZE[kind]``."""
+    """The payload of a datagram whose size matches ``DATAGRAM_SIZE[kind]``; ``FieldError`` on bad flags."""
     return _payload_from_fields(kind, PAYLOAD_FORMATS[kind].unpack_from(data, HEADER.size))

@@ -16,6 +16,7 @@ from enum import Enum
 from companion.links import codec
 from companion.links.codec import Datagram, Kind, PeerState, Ping, Pong, Range, Target1
 from companion.links.keys import LinkKeys
+from companion.statemachine import MissionState, Zone
 
 
 class Rejection(Enum):
@@ -42,8 +43,8 @@ class ValueLimits:
     max_range_m: float = 20_000.0
     max_abs_angle_deg: float = 360.0
     max_abs_phase_rad: float = 1_000.0
-    max_state_code: int = 15
-    max_zone_code: int = 3
+    max_state_code: int = max(MissionState)
+    max_zone_code: int = max(Zone)
 
 
 @dataclass(frozen=True)
@@ -206,7 +207,11 @@ class DatagramValidator:
         if -lag_s > cfg.max_future_s:
             self._reject(Rejection.FUTURE_TIMESTAMP, f"{-lag_s:.3f} s ahead")
             return None
-        payload = codec.decode_payload(kind, data)
+        try:
+            payload = codec.decode_payload(kind, data)
+        except codec.FieldError as err:
+            self._reject(Rejection.OUT_OF_RANGE, f"{kind.name}.{err}")
+            return None
         bad = check_values(payload, cfg.limits)
         if bad is not None:
             self._reject(bad[0], f"{kind.name}.{bad[1]}")
