@@ -421,11 +421,13 @@ def test_bad_config_names_the_field(field: str, value: object, match: str) -> No
 # one link period (plus one control tick), when the inputs change at most once per three link periods.
 
 LINK_S = 0.1
-EVENTS = ["zone0", "zone1", "zone2", "zone3", "engage", "abort", "range_lost", "ready"]
 
 
-def simulate(script: list[tuple[int, str]], climb_ticks: tuple[int, int]) -> list[tuple[S, S]]:
-    """Run both guardians at 50 Hz; ``script`` holds (side, event) one per 3 link periods."""
+def simulate(script: list[tuple[int, str]]) -> list[tuple[S, S]]:
+    """Run both guardians at 50 Hz; ``script`` holds (side, event), one every 3 link periods.
+
+    Every input change is an event, the take-off altitude being reached ("alt") included.
+    """
     machines = [MissionStateMachine(StateMachineConfig(intercepted_hold_s=0.5)) for _ in range(2)]
     worlds = [
         dict(peer_age_s=0.0, target1_age_s=0.05, range_age_s=0.02, zone=Zone.PROTECT, autopilot_healthy=False)
@@ -434,14 +436,13 @@ def simulate(script: list[tuple[int, str]], climb_ticks: tuple[int, int]) -> lis
     shared = [PeerView(S.IDLE, S.IDLE), PeerView(S.IDLE, S.IDLE)]
     inbox = [PeerView(S.IDLE, S.IDLE), PeerView(S.IDLE, S.IDLE)]
     phases = (0, 2)  # the two link senders are not in phase
-    takeoff_tick = [None, None]
     period_ticks = round(LINK_S / DT)
     trace: list[tuple[S, S]] = []
     events_at = {round(30 + i * 3 * period_ticks): e for i, e in enumerate(script)}
     for k in range(len(script) * 3 * period_ticks + 200):
         once: list[dict[str, object]] = [dict(start=k == 1), dict(start=k == 3)]
-        if k in events_at:
-            side, event = events_at[k]
+        for side in _sides(events_at.get(k)):
+            event = events_at[k][1]
             w = worlds[side]
             if event.startswith("zone"):
                 w["zone"] = Zone(int(event[-1]))
@@ -449,15 +450,16 @@ def simulate(script: list[tuple[int, str]], climb_ticks: tuple[int, int]) -> lis
                 w["autopilot_healthy"] = True
             elif event == "range_lost":
                 w["range_age_s"] = 9.0
+            elif event == "alt":
+                w["takeoff_altitude_reached"] = True
+            elif event == "capture":
+                w["closest_range_m"] = 0.5
             else:
                 once[side][event] = True  # engage / abort
         for i in (0, 1):
             w = worlds[i]
-            if takeoff_tick[i] is not None and k - takeoff_tick[i] >= climb_ticks[i]:
-                w["takeoff_altitude_reached"] = True
             d = machines[i].step(Facts(now_s=k * DT, peer=inbox[i], **w, **once[i]))  # type: ignore[arg-type]
-            if d.command is VehicleCommand.TAKEOFF and takeoff_tick[i] is None:
-                takeoff_tick[i] = k
+            if d.command is VehicleCommand.TAKEOFF:
                 w.update(armed=True, in_air=True, landed=False)
             if d.command is VehicleCommand.OFFBOARD:
                 w["offboard_active"] = True
@@ -467,6 +469,12 @@ def simulate(script: list[tuple[int, str]], climb_ticks: tuple[int, int]) -> lis
                 inbox[1 - i] = shared[i]  # a PEER_STATE datagram, delivered within the tick
         trace.append((machines[0].state, machines[1].state))
     return trace
+
+
+def _sides(event: tuple[int, str] | None) -> tuple[int, ...]:
+    if event is None:
+        return ()
+    return (0, 1) if event[0] == 2 else (event[0],)
 
 
 def longest_disagreement_s(trace: list[tuple[S, S]]) -> float:
@@ -481,16 +489,28 @@ def longest_disagreement_s(trace: list[tuple[S, S]]) -> float:
     return longest * DT
 
 
+MISSION_EVENTS = ["zone0", "zone1", "zone2", "zone3", "engage", "capture"]
+SAFETY_EVENTS = ["abort", "range_lost"]
+
+
+@st.composite
+def scripts(draw: st.DrawFn) -> list[tuple[int, str]]:
+    """Both ready and at altitude (in any order), zone changes and engagements, maybe one safety event."""
+    side = st.integers(0, 1)
+    prefix = draw(st.permutations([(0, "ready"), (1, "ready"), (0, "alt"), (1, "alt")]))
+    # side 2: both at once (both cores see the same estimate), so the deeper states are reached often
+    body = draw(
+        st.lists(st.tuples(st.integers(0, 2), st.sampled_from(MISSION_EVENTS)), min_size=2, max_size=16)
+    )
+    if draw(st.booleans()):
+        body.insert(draw(st.integers(0, len(body))), (draw(side), draw(st.sampled_from(SAFETY_EVENTS))))
+    return list(prefix) + body
+
+
 @settings(max_examples=150, deadline=None)
-@given(
-    st.lists(st.tuples(st.integers(0, 1), st.sampled_from(EVENTS)), min_size=2, max_size=14),
-    st.tuples(st.integers(1, 60), st.integers(1, 60)),
-)
-def test_two_guardians_never_disagree_longer_than_one_link_period(
-    script: list[tuple[int, str]], climb_ticks: tuple[int, int]
-) -> None:
-    script = [(0, "ready"), (1, "ready"), *script]
-    trace = simulate(script, climb_ticks)
+@given(scripts())
+def test_two_guardians_never_disagree_longer_than_one_link_period(script: list[tuple[int, str]]) -> None:
+    trace = simulate(script)
     assert longest_disagreement_s(trace) <= LINK_S + DT + 1e-9
 
 
@@ -498,6 +518,8 @@ def test_agreement_scenario_reaches_takedown_together() -> None:
     script = [
         (0, "ready"),
         (1, "ready"),
+        (1, "alt"),
+        (0, "alt"),
         (0, "zone2"),
         (1, "zone2"),
         (0, "zone3"),
@@ -508,7 +530,7 @@ def test_agreement_scenario_reaches_takedown_together() -> None:
         (1, "zone3"),
         (0, "abort"),
     ]
-    trace = simulate(script, (10, 30))
+    trace = simulate(script)
     states = {a for a, _ in trace} | {b for _, b in trace}
     assert {S.TAKEOFF, S.PROTECT, S.MONITOR, S.TAKEDOWN, S.ABORT} <= states
     assert trace[-1] == (S.ABORT, S.ABORT)
