@@ -34,8 +34,8 @@ Interception (decided here, in TAKEDOWN only): either of
 A dead range feed is not interception: it is the ``RANGE_LOST`` failsafe, checked first.
 INTERCEPTED holds position for ``intercepted_hold_s``, then RETURN (RTL) until landed and disarmed.
 
-Failsafes (``FailsafeReason``; listed from the highest priority; a more severe action replaces a milder
-one while already in FAILSAFE or ABORT; severity RELEASE > LAND > RTL > HOLD):
+Failsafes (``FailsafeReason``; listed from the highest priority; severity RELEASE > LAND > RTL > HOLD; in
+FAILSAFE, ABORT and RETURN only an action more severe than the current one takes over):
 
 =====================  ==================================================  ========  =====================
 reason                 trigger                                             action    checked in
@@ -381,6 +381,8 @@ class MissionStateMachine:
         command = self._failsafe_command(reason, f)
         if self.state in SAFETY_STATES and SEVERITY[command] <= SEVERITY[mem.safety_command]:
             return  # already doing something at least as safe
+        if self.state is MissionState.RETURN and SEVERITY[command] <= SEVERITY[VehicleCommand.RTL]:
+            return  # already returning
         if reason is FailsafeReason.PILOT_TAKEOVER:
             mem.released = True
         mem.failsafe = reason

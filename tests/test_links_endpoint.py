@@ -131,3 +131,25 @@ async def test_send_without_destination_is_counted_not_raised() -> None:
     finally:
         a.close()
     assert a.send(range_(), ("127.0.0.1", 9)) is False
+
+
+def test_preset_configs_take_only_their_kinds_and_sender() -> None:
+    from links_helpers import NOW_S, sign, target1
+
+    from companion.links.validate import (
+        DatagramValidator,
+        peer_link_config,
+        range_feed_config,
+        target1_config,
+    )
+
+    rng = DatagramValidator(range_feed_config(KEYS, 101))
+    assert rng.accept(sign(range_(), sender=101), NOW_S) is not None
+    assert rng.accept(sign(target1(), sender=101, seq=2), NOW_S) is None
+    assert rng.accept(sign(range_(), sender=2, seq=3), NOW_S) is None
+    assert rng.rejected == {Rejection.UNEXPECTED_KIND: 1, Rejection.UNEXPECTED_SENDER: 1}
+    t1 = DatagramValidator(target1_config(KEYS, 200))
+    assert t1.accept(sign(target1(), sender=200), NOW_S) is not None
+    peer = DatagramValidator(peer_link_config(KEYS, 2, max_age_s=0.2))
+    assert peer.accept(sign(peer_state(), sender=2), NOW_S) is not None
+    assert peer.accept(sign(peer_state(), sender=2, seq=2, ts=NOW_S - 0.3), NOW_S) is None

@@ -288,7 +288,7 @@ TRIGGER_FROM: dict[MissionState, dict[str, object]] = {
     S.MONITOR: dict(estimator_ok=False),
     S.TAKEDOWN: dict(range_plausible=False),
     S.INTERCEPTED: dict(inside_geofence=False),
-    S.RETURN: dict(autopilot_connected=False),
+    S.RETURN: dict(battery_fraction=0.1),  # LAND is more severe than RTL
     S.LANDED: dict(armed=True, battery_fraction=0.1),
     S.ABORT: dict(battery_fraction=0.1),  # LAND is more severe than the abort's RTL
     S.FAILSAFE: dict(battery_fraction=0.1),  # RANGE_LOST's RTL upgraded to LAND
@@ -316,6 +316,15 @@ def test_peer_abort_pulls_a_failsafe_into_abort_keeping_the_more_severe_action()
     d = h.tick(battery_fraction=0.1)
     assert (d.state, d.failsafe, d.command) == (S.ABORT, FailsafeReason.BATTERY_CRITICAL, VehicleCommand.LAND)
     assert h.tick(battery_fraction=0.1).command is VehicleCommand.LAND
+
+
+def test_returning_vehicle_ignores_failsafes_no_safer_than_rtl() -> None:
+    h = reach(S.RETURN)
+    for facts in (dict(battery_fraction=0.25), dict(autopilot_connected=False), dict(inside_geofence=False)):
+        d = h.tick(**facts)
+        assert (d.state, d.command) == (S.RETURN, VehicleCommand.RTL), facts
+    d = h.tick(pilot_mode=True)
+    assert (d.state, d.command) == (S.FAILSAFE, VehicleCommand.RELEASE)
 
 
 def test_failsafe_on_the_ground_commands_nothing() -> None:

@@ -4,11 +4,19 @@
 estimates the peer's clock offset, ``endpoint`` is the asyncio shell (receive, latest value + age, send).
 """
 
-from companion.links.clock import ClockOffsetEstimator
+from companion.links.clock import ClockOffsetEstimator, RangePair, pair_ranges
 from companion.links.codec import Datagram, Kind, PeerState, Ping, Pong, Range, Target1
 from companion.links.endpoint import Clocks, LinkEndpoint, PeriodicSender, Received, Signer, open_endpoint
 from companion.links.keys import KeyFileError, LinkKeys, load_keys
-from companion.links.validate import DatagramValidator, Rejection, ValidatorConfig, ValueLimits
+from companion.links.validate import (
+    DatagramValidator,
+    Rejection,
+    ValidatorConfig,
+    ValueLimits,
+    peer_link_config,
+    range_feed_config,
+    target1_config,
+)
 
 __all__ = [
     "ClockOffsetEstimator",
@@ -24,6 +32,7 @@ __all__ = [
     "Ping",
     "Pong",
     "Range",
+    "RangePair",
     "Received",
     "Rejection",
     "Signer",
@@ -32,4 +41,8 @@ __all__ = [
     "ValueLimits",
     "load_keys",
     "open_endpoint",
+    "pair_ranges",
+    "peer_link_config",
+    "range_feed_config",
+    "target1_config",
 ]

@@ -231,3 +231,19 @@ class DatagramValidator:
             "accepted": {k.name: n for k, n in self.accepted.items()},
             "rejected": {r.value: n for r, n in self.rejected.items()},
         }
+
+
+def peer_link_config(keys: LinkKeys, peer_id: int, **options: object) -> ValidatorConfig:
+    """The peer link: PEER_STATE and PING/PONG from the other guardian only."""
+    kinds = frozenset({Kind.PEER_STATE, Kind.PING, Kind.PONG})
+    return ValidatorConfig(keys, frozenset({peer_id}), kinds, **options)  # type: ignore[arg-type]
+
+
+def target1_config(keys: LinkKeys, sender_id: int, **options: object) -> ValidatorConfig:
+    """The Target-1 broadcast: TARGET1 from its broadcaster only."""
+    return ValidatorConfig(keys, frozenset({sender_id}), frozenset({Kind.TARGET1}), **options)  # type: ignore[arg-type]
+
+
+def range_feed_config(keys: LinkKeys, sender_id: int, **options: object) -> ValidatorConfig:
+    """The range feed: RANGE from this guardian's sensor driver only."""
+    return ValidatorConfig(keys, frozenset({sender_id}), frozenset({Kind.RANGE}), **options)  # type: ignore[arg-type]
