@@ -70,7 +70,7 @@ the vehicle is landed and disarmed (a new sortie via PREFLIGHT).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import Enum, IntEnum
 
 
@@ -293,7 +293,6 @@ class _Memory:
     failsafe: FailsafeReason | None = None
     safety_command: VehicleCommand = VehicleCommand.NONE
     entered_s: float = 0.0
-    notes: list[str] = field(default_factory=list)
 
 
 class MissionStateMachine:
@@ -301,7 +300,6 @@ class MissionStateMachine:
         self.config = config or StateMachineConfig()
         self.state = MissionState.IDLE
         self.mem = _Memory()
-        self._desired = MissionState.IDLE
         self._reason = "waiting for `start`"
         self._command = VehicleCommand.NONE
 
@@ -509,6 +507,8 @@ class MissionStateMachine:
             if f.landed and not f.armed:
                 self._enter(MissionState.LANDED, f, "landed")
         elif s in SAFETY_STATES and f.landed and not f.armed and not f.in_air:
+            if mem.safety_command is not VehicleCommand.RELEASE:
+                mem.safety_command = VehicleCommand.NONE  # on the ground: nothing left to command
             self._reason = self._reason.split(" (landed")[0] + " (landed and disarmed; `start` to fly again)"
 
     def _own_desire(self, f: Facts) -> tuple[MissionState, str]:
@@ -591,7 +591,6 @@ class MissionStateMachine:
         if command is not self._command:
             mem.offboard_seen = False
         self._command = command
-        self._desired = desired
         return Decision(
             state=s,
             desired_state=desired,

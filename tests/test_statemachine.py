@@ -357,7 +357,8 @@ def test_abort_keeps_a_land_failsafe_and_start_needs_the_ground() -> None:
     d = h.tick(start=True)
     assert d.state is S.ABORT and "refused" in d.reason
     h.set(armed=False, in_air=False, landed=True, battery_fraction=1.0)
-    assert "landed and disarmed" in h.tick().reason
+    d = h.tick()
+    assert "landed and disarmed" in d.reason and d.command is VehicleCommand.NONE
     assert h.tick(start=True).state is S.PREFLIGHT
 
 
