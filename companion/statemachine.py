@@ -22,9 +22,9 @@ Agreement between the two guardians (each shares ``state``, ``desired_state`` an
   latched, so a flickering check cannot leave one guardian in the air and the other on the ground.
 * Bound (tested in tests/test_statemachine.py): when the inputs of the two guardians change at most once
   per three link periods, the two states never differ for longer than one link period plus one control
-  tick. Faster-changing inputs delay agreement by as much as they keep changing (the core's zone
-  hysteresis prevents that); ABORT and FAILSAFE are both "mission ended" and each side keeps its own
-  failsafe action. Touch-down (RETURN -> LANDED) is each vehicle's own physical event.
+  tick, with no datagram lost (each lost PEER_STATE adds one link period). Faster-changing inputs delay
+  agreement by as much as they keep changing (the core's zone hysteresis prevents that). Touch-down
+  (RETURN -> LANDED) is each vehicle's own physical event and is not compared.
 
 Interception (decided here, in TAKEDOWN only): either of
   (a) range collapse: the closest fresh valid range of the two guardians to Target 2 stays at or below
@@ -58,9 +58,9 @@ PEER_FAILSAFE          peer in FAILSAFE, or no longer flying the mission    RTL 
 
 [1] nothing reaches the vehicle while the link is down; PX4's own offboard-loss failsafe acts
     (COM_OF_LOSS_T, COM_OBL_RC_ACT); the service sends HOLD when the link returns.
-[2] in IDLE, PREFLIGHT and LANDED only while the vehicle is armed or in the air (someone else flies it):
-    the state records the failsafe and commands nothing (``VehicleCommand.NONE``). On the ground every
-    failsafe action is NONE. In PREFLIGHT the other conditions are readiness checks, not failsafes.
+[2] in IDLE, PREFLIGHT and LANDED only while the vehicle is armed or in the air; the action is then the
+    one in the table. Whenever the vehicle is landed and disarmed every failsafe action is NONE. In
+    PREFLIGHT the other conditions are readiness checks (they block take-off), not failsafes.
 
 ABORT commands ``abort_action`` (RTL by default), or LAND if a LAND failsafe was active, or RELEASE after
 a pilot takeover; `abort` from ABORT changes nothing. ABORT and FAILSAFE are left only by `start` once
