@@ -12,7 +12,8 @@
 #     and the ground-station link on local UDP 18570+N sending to 14550; MAV_SYS_ID is N+1.
 #   - `bin/px4-<module> --instance N ...` runs a command in the already running instance N.
 
-readonly GUARDIAN_PX4_TARGET=px4_sitl_default
+# The build directory under $PX4_DIR/build; PX4_BUILD_TARGET overrides it (e.g. px4_sitl_sih).
+readonly GUARDIAN_PX4_TARGET="${PX4_BUILD_TARGET:-px4_sitl_default}"
 readonly GUARDIAN_PX4_AIRFRAME=10040
 readonly GUARDIAN_PX4_MODEL=sihsim_quadx
 readonly GUARDIAN_OFFBOARD_PORT_BASE=14540
