@@ -42,7 +42,14 @@ check_count "$count" 2
 check_px4_checkout
 require_cmd guardian "install Guardian (python -m pip install -e .) in a virtual environment and activate it"
 require_cmd "$python" "set PYTHON to the interpreter of Guardian's virtual environment"
-"$python" -c 'import importlib.util, sys; sys.exit(importlib.util.find_spec("sitl.world_feed") is None)' ||
+find_world_feed='
+import importlib.util, sys
+try:
+    found = importlib.util.find_spec("sitl.world_feed") is not None
+except ImportError:
+    found = False
+sys.exit(0 if found else 1)'
+"$python" -c "$find_world_feed" >/dev/null 2>&1 ||
 	die "module sitl.world_feed not importable with $python: it lands with the dry-run issue"
 if [[ -n "$key" ]]; then
 	[[ -r "$key" ]] || die "key file $key not readable"
