@@ -69,9 +69,9 @@ check_px4_checkout() {
 	[[ -x "$build/bin/px4" ]] || die "px4 binary not built: run make $GUARDIAN_PX4_TARGET in $PX4_DIR"
 	[[ -e "$build/bin/px4-param" ]] || die "$build/bin/px4-param missing: rebuild with make $GUARDIAN_PX4_TARGET in $PX4_DIR"
 	[[ -e "$build/etc/init.d-posix/airframes/${GUARDIAN_PX4_AIRFRAME}_${GUARDIAN_PX4_MODEL}" ]] ||
-		die "SIH airframe ${GUARDIAN_PX4_AIRFRAME}_${GUARDIAN_PX4_MODEL} not in $build/etc: PX4 v1.16 or later is needed"
+		die "SIH airframe ${GUARDIAN_PX4_AIRFRAME}_${GUARDIAN_PX4_MODEL} not in $build/etc: use PX4 v1.16 or later"
 	[[ -e "$build/etc/init.d-posix/px4-rc.simulator" ]] ||
-		die "$build/etc/init.d-posix/px4-rc.simulator missing: PX4 v1.16 or later is needed"
+		die "$build/etc/init.d-posix/px4-rc.simulator missing: use PX4 v1.16 or later"
 }
 
 # Fails with one line if a UDP port is taken (only when `ss` from iproute2 is installed).
@@ -165,6 +165,8 @@ start_px4_instance() { # DRONE LAT LON ALT RUN_DIR
 	check_udp_port_free $((GUARDIAN_OFFBOARD_PORT_BASE + instance)) "offboard API of drone $drone"
 	check_udp_port_free $((GUARDIAN_PX4_LOCAL_PORT_BASE + instance)) "PX4 instance $instance"
 	mkdir -p "$work"
+	PX4_RUN_DIR="$run_dir"
+	printf 'PX4_HOME_LAT=%s\nPX4_HOME_LON=%s\nPX4_HOME_ALT=%s\n' "$lat" "$lon" "$alt" >"$work/home.env"
 	(
 		cd "$work" || exit 1
 		exec env PX4_SYS_AUTOSTART="$GUARDIAN_PX4_AIRFRAME" PX4_SIMULATOR=sihsim \
@@ -176,7 +178,32 @@ start_px4_instance() { # DRONE LAT LON ALT RUN_DIR
 		"offboard API udpin://0.0.0.0:$((GUARDIAN_OFFBOARD_PORT_BASE + instance)), log $work/px4.log"
 }
 
-# Waits until PX4 drone D has run its startup script, then applies GUARDIAN_SITL_PARAMS.
+# Fails unless SIH really starts drone D where PX4_HOME_LAT/LON asked: PX4 releases whose SIH_LOC_*
+# parameters are integers in 1e-7 degrees (v1.15 and earlier, by third-party reports), or that ignore
+# PX4_HOME_*, would put every drone somewhere else.
+check_px4_home() { # DRONE LOG
+	local drone=$1 log=$2 instance=$(($1 - 1)) name want got
+	for name in LAT LON; do
+		want="$(env_of_instance "$drone" "PX4_HOME_$name")"
+		got="$("$(px4_build_dir)/bin/px4-param" --instance "$instance" show -q "SIH_LOC_${name}0" 2>>"$log")" ||
+			die "PX4 instance $instance has no SIH_LOC_${name}0 parameter: see $log"
+		# `param show -q` prints floats with 4 decimals (and SIH_LOC_* are float32): 1e-4 deg is ~11 m.
+		awk -v a="$want" -v b="$got" 'BEGIN { d = a - b; exit !(d < 1e-4 && d > -1e-4) }' ||
+			die "PX4 instance $instance put SIH at SIH_LOC_${name}0=$got, not $want: this PX4 does not map PX4_HOME_* to SIH (it needs float SIH_LOC_* in degrees; use a newer PX4)"
+	done
+}
+
+# The value of VAR that drone D's PX4 was started with (recorded by start_px4_instance).
+env_of_instance() { # DRONE VAR
+	local var=$2 line
+	while read -r line; do
+		[[ "$line" == "$var="* ]] && { echo "${line#*=}"; return 0; }
+	done <"$PX4_RUN_DIR/px4-$1/home.env"
+	return 1
+}
+
+# Waits until PX4 drone D has run its startup script, checks where SIH put it, then applies
+# GUARDIAN_SITL_PARAMS.
 configure_px4_instance() { # DRONE RUN_DIR PID
 	local drone=$1 run_dir=$2 pid=$3
 	local instance=$((drone - 1)) log="$2/px4-$1/px4.log" deadline=$((SECONDS + GUARDIAN_PX4_BOOT_TIMEOUT_S))
@@ -187,6 +214,7 @@ configure_px4_instance() { # DRONE RUN_DIR PID
 		((SECONDS < deadline)) || die "PX4 instance $instance not up after ${GUARDIAN_PX4_BOOT_TIMEOUT_S} s: see $log"
 		sleep 0.5
 	done
+	check_px4_home "$drone" "$log"
 	local entry name value
 	for entry in "${GUARDIAN_SITL_PARAMS[@]}"; do
 		read -r name value <<<"$entry"

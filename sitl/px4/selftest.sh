@@ -63,7 +63,15 @@ state=${GUARDIAN_SELFTEST_STATE:?}
 inst=$2
 shift 2
 [[ -e "$state/running-$inst" ]] || { echo "PX4 server not running"; exit 1; }
-[[ $1 == set ]] && echo "$inst $2 $3" >>"$state/params"
+case "$1 ${2:-} ${3:-}" in
+"set "*) echo "$inst $2 $3" >>"$state/params" ;;
+"show -q SIH_LOC_LAT0" | "show -q SIH_LOC_LON0")
+	value="$(sed -n "s/^PX4_HOME_${3:8:3}=//p" "$state/px4-$inst.env")"
+	# GUARDIAN_SELFTEST_INT_SIH mimics a PX4 whose SIH_LOC_* are integers: the degrees truncate.
+	[[ -n "${GUARDIAN_SELFTEST_INT_SIH:-}" ]] && value="${value%%.*}"
+	[[ -n "${GUARDIAN_SELFTEST_INT_SIH:-}" ]] || value="$(printf '%4.4f' "$value")" # PX4's "%4.4f"
+	echo "$value" ;;
+esac
 exit 0
 EOF
 cat >"$work/bin/guardian" <<'EOF'
@@ -172,6 +180,16 @@ expect_prerequisite_message "module sitl.world_feed not importable" \
 	env PATH="$work/bin:$PATH" PX4_DIR="$px4_dir" PYTHONPATH= "$here/dry-run.sh" --mission "$work/mission.toml"
 expect_prerequisite_message "guardian not found" \
 	env PATH="/usr/bin:/bin" PX4_DIR="$px4_dir" "$here/dry-run.sh" --mission "$work/mission.toml"
+
+echo "== a PX4 that does not put SIH where PX4_HOME_* says =="
+reset_state
+status=0
+err="$(cd "$work/cwd" && GUARDIAN_SELFTEST_INT_SIH=1 "${run_env[@]}" "$here/px4-sih.sh" --count 1 --run-dir "$work/run-int" 2>&1 >/dev/null)" ||
+	status=$?
+[[ $status -eq 1 && "$err" == *"put SIH at SIH_LOC_LAT0=47, not 47.3977420: this PX4 does not map PX4_HOME_* to SIH"* ]] ||
+	fail "integer SIH_LOC_* not detected (exit $status): $err"
+expect_events "px4 0 TERM"
+expect_nothing_running
 
 echo "== px4-sih.sh --count 3, then Ctrl-C to its process group =="
 reset_state
