@@ -102,10 +102,15 @@ signal.signal(signal.SIGINT, stop)
 while True:
     time.sleep(0.1)
 EOF
-chmod +x "$build/bin/px4" "$build/bin/px4-param" "$work/bin/guardian"
+# Interpreters that cannot see an installed Guardian (no site-packages), so the real sitl package,
+# once it has a world_feed, never stands in for the fake one: -S keeps PYTHONPATH, -I -S ignores it too.
+python3_path="$(command -v python3)"
+printf '#!/bin/sh\nexec %q -S "$@"\n' "$python3_path" >"$work/bin/python-stub"
+printf '#!/bin/sh\nexec %q -I -S "$@"\n' "$python3_path" >"$work/bin/python-isolated"
+chmod +x "$build/bin/px4" "$build/bin/px4-param" "$work/bin/guardian" "$work/bin/python-stub" "$work/bin/python-isolated"
 
 export GUARDIAN_SELFTEST_STATE="$state"
-run_env=(env PATH="$work/bin:$PATH" PX4_DIR="$px4_dir" PYTHON="$(command -v python3)" PYTHONPATH="$work/py")
+run_env=(env PATH="$work/bin:$PATH" PX4_DIR="$px4_dir" PYTHON="$work/bin/python-stub" PYTHONPATH="$work/py")
 
 reset_state() {
 	rm -rf "$state"
@@ -121,7 +126,7 @@ start_script() {
 
 wait_for_output() { # TEXT
 	local deadline=$((SECONDS + 30))
-	until grep -qF "$1" "$work/out"; do
+	until grep -qF "$1" "$work/out" 2>/dev/null; do
 		kill -0 "$script_pid" 2>/dev/null || fail "script exited before printing '$1'"
 		((SECONDS < deadline)) || fail "no '$1' after 30 s"
 		sleep 0.1
@@ -177,7 +182,8 @@ expect_prerequisite_message "--count must be 1..10" env PX4_DIR="$px4_dir" "$her
 expect_prerequisite_message "--mission FILE is required" "${run_env[@]}" "$here/dry-run.sh"
 expect_prerequisite_message "--count must be 1..2" "${run_env[@]}" "$here/dry-run.sh" --mission "$work/mission.toml" --count 3
 expect_prerequisite_message "module sitl.world_feed not importable" \
-	env PATH="$work/bin:$PATH" PX4_DIR="$px4_dir" PYTHONPATH= "$here/dry-run.sh" --mission "$work/mission.toml"
+	env PATH="$work/bin:$PATH" PX4_DIR="$px4_dir" PYTHON="$work/bin/python-isolated" \
+	"$here/dry-run.sh" --mission "$work/mission.toml"
 expect_prerequisite_message "guardian not found" \
 	env PATH="/usr/bin:/bin" PX4_DIR="$px4_dir" "$here/dry-run.sh" --mission "$work/mission.toml"
 
