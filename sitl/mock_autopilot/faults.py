@@ -1,0 +1,75 @@
+"""Fault injection settings (pure data + the decisions they imply). Set them at start through
+``VehicleConfig.faults`` or at run time by assigning fields of ``vehicle.faults``.
+
+Times (``*_at_s``, blackout spans) are on the vehicle's clock: seconds since the vehicle started.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from dataclasses import dataclass, field
+
+
+@dataclass
+class Faults:
+    """Every fault the mock can inject; the defaults inject nothing."""
+
+    drop_in_fraction: float = 0.0  # share of received datagrams discarded
+    drop_out_fraction: float = 0.0  # share of sent datagrams discarded
+    latency_s: float = 0.0  # added one-way delay, both directions
+    jitter_s: float = 0.0  # uniform extra delay in [0, jitter_s]
+    blackouts_s: list[tuple[float, float]] = field(default_factory=list)  # (start, end): nothing in or out
+    deny_arming: bool = False
+    reject_offboard: bool = False  # DO_SET_MODE to OFFBOARD is DENIED
+    never_ack: set[int] = field(default_factory=set)  # MAV_CMD ids never acknowledged (and not executed)
+    never_ack_all: bool = False
+    ack_second_try: set[int] = field(default_factory=set)  # MAV_CMD ids ignored on the first try
+    ack_second_try_all: bool = False
+    takeover_at_s: float | None = None  # the pilot switches the mode at this time
+    takeover_mode: str = "POSCTL"  # "POSCTL" or "HOLD"
+    battery_fraction: float | None = None  # force the battery level (0..1), e.g. 0.1 for low battery
+    position_lost_at_s: float | None = None  # the position estimate is lost from this time on
+    vehicle_failure_at_s: float | None = None  # motors stop: falls, and goes silent once on the ground
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise ValueError naming the field and value that are out of range."""
+        for name in ("drop_in_fraction", "drop_out_fraction"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and 0.0 <= value <= 1.0):
+                raise ValueError(f"faults.{name}: {value!r} is not in [0, 1]")
+        for name in ("latency_s", "jitter_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and 0.0 <= value <= 60.0):
+                raise ValueError(f"faults.{name}: {value!r} is not in [0, 60] s")
+        for start, end in self.blackouts_s:
+            if not end >= start:
+                raise ValueError(f"faults.blackouts_s: span ({start!r}, {end!r}) ends before it starts")
+        if self.takeover_mode not in ("POSCTL", "HOLD"):
+            raise ValueError(f"faults.takeover_mode: {self.takeover_mode!r} is not POSCTL or HOLD")
+        if self.battery_fraction is not None and not 0.0 <= self.battery_fraction <= 1.0:
+            raise ValueError(f"faults.battery_fraction: {self.battery_fraction!r} is not in [0, 1]")
+
+    def in_blackout(self, now_s: float) -> bool:
+        return any(start <= now_s < end for start, end in self.blackouts_s)
+
+    def drops(self, fraction: float, rng: random.Random) -> bool:
+        return fraction > 0.0 and rng.random() < fraction
+
+    def delay_s(self, rng: random.Random) -> float:
+        return self.latency_s + (rng.uniform(0.0, self.jitter_s) if self.jitter_s > 0.0 else 0.0)
+
+    def position_lost(self, now_s: float) -> bool:
+        return self.position_lost_at_s is not None and now_s >= self.position_lost_at_s
+
+    def vehicle_failed(self, now_s: float) -> bool:
+        return self.vehicle_failure_at_s is not None and now_s >= self.vehicle_failure_at_s
+
+    def withholds_ack(self, command_id: int) -> bool:
+        return self.never_ack_all or command_id in self.never_ack
+
+    def wants_second_try(self, command_id: int) -> bool:
+        return self.ack_second_try_all or command_id in self.ack_second_try
