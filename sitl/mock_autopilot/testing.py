@@ -2,11 +2,18 @@
 
 from __future__ import annotations
 
+import asyncio
+import concurrent.futures
 import socket
-from collections.abc import Iterator
+import threading
+from collections.abc import Callable, Iterator
 from contextlib import ExitStack
+from typing import TypeVar
 
+from sitl.mock_autopilot.fleet import MockFleet
 from sitl.mock_autopilot.vehicle import VehicleConfig
+
+T = TypeVar("T")
 
 
 def free_udp_ports(count: int) -> list[int]:
@@ -26,3 +33,60 @@ def loopback_configs(count: int, **overrides: object) -> Iterator[tuple[VehicleC
     for instance, client_port in enumerate(free_udp_ports(count)):
         fields = {"instance": instance, "bind_port": 0, "remote_port": client_port, **overrides}
         yield VehicleConfig(**fields), client_port
+
+
+class FleetThread:
+    """A :class:`MockFleet` on its own event loop in a background thread, for synchronous callers
+    (plain pymavlink clients block). ``with FleetThread(configs) as fleet: fleet.vehicle(1).truth()``.
+    Reading truth and assigning ``vehicle.faults`` fields from the caller's thread is safe (attribute
+    reads/writes of immutable snapshots)."""
+
+    def __init__(self, configs: list[VehicleConfig], speed: float = 1.0) -> None:
+        self.fleet = MockFleet(configs, speed=speed)
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._thread: threading.Thread | None = None
+
+    def __enter__(self) -> MockFleet:
+        started = threading.Event()
+        failure: list[BaseException] = []
+
+        def main() -> None:
+            loop = asyncio.new_event_loop()
+            self._loop = loop
+            try:
+                loop.run_until_complete(self.fleet.start())
+            except BaseException as error:  # reported to the caller below
+                failure.append(error)
+                started.set()
+                loop.close()
+                return
+            started.set()
+            loop.run_forever()
+            loop.run_until_complete(self.fleet.stop())
+            loop.close()
+
+        self._thread = threading.Thread(target=main, name="mock-fleet", daemon=True)
+        self._thread.start()
+        started.wait(10.0)
+        if failure:
+            raise failure[0]
+        return self.fleet
+
+    def call(self, fn: Callable[[], T]) -> T:
+        """Run ``fn`` on the fleet's loop and return its result (for anything not thread-safe)."""
+        assert self._loop is not None
+        future: concurrent.futures.Future = concurrent.futures.Future()
+
+        def run() -> None:
+            try:
+                future.set_result(fn())
+            except BaseException as error:
+                future.set_exception(error)
+
+        self._loop.call_soon_threadsafe(run)
+        return future.result(10.0)
+
+    def __exit__(self, *exc: object) -> None:
+        if self._loop is not None and self._thread is not None:
+            self._loop.call_soon_threadsafe(self._loop.stop)
+            self._thread.join(10.0)

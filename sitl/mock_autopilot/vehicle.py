@@ -382,7 +382,10 @@ class MockVehicle:
             self._first_tries.add(command)
             return
         self._first_tries.discard(command)
-        result, text = self._execute(msg)
+        try:
+            result, text = self._execute(msg)
+        except (ValueError, OverflowError, ParamError) as error:  # bad parameters: still acknowledged
+            result, text = CommandResult.FAILED, str(error)
         if text:
             LOG.debug("sys %d: command %d -> %s (%s)", self.system_id, command, result.name, text)
         self.endpoint.send(
@@ -404,11 +407,11 @@ class MockVehicle:
         if command == m.MAV_CMD_COMPONENT_ARM_DISARM:
             if p[0] >= 0.5:
                 return c.arm(now, self.airframe, cond)
-            return c.disarm(now, self.airframe, force=int(p[1]) == FORCE_DISARM_MAGIC)
+            return c.disarm(now, self.airframe, force=_as_int(p[1]) == FORCE_DISARM_MAGIC)
         if command == m.MAV_CMD_DO_SET_MODE:
-            if not int(p[0]) & m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            if not _as_int(p[0]) & m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
                 return CommandResult.UNSUPPORTED, "only custom modes"
-            return self._set_mode(int(p[1]), int(p[2]))
+            return self._set_mode(_as_int(p[1]), _as_int(p[2]))
         if command == m.MAV_CMD_NAV_TAKEOFF:
             altitude_amsl = msg.param7 if msg.get_type() == "COMMAND_LONG" else msg.z
             if math.isfinite(altitude_amsl):
@@ -424,13 +427,13 @@ class MockVehicle:
         if command == m.MAV_CMD_NAV_LOITER_UNLIM:
             return c.set_mode(FlightMode.HOLD, now, self.airframe, cond)
         if command == m.MAV_CMD_SET_MESSAGE_INTERVAL:
-            return self._set_message_interval(int(p[0]), p[1], now)
+            return self._set_message_interval(_as_int(p[0]), p[1], now)
         if command == m.MAV_CMD_REQUEST_MESSAGE:
-            return self._request_message(int(p[0]), now, cond)
+            return self._request_message(_as_int(p[0]), now, cond)
         if command == m.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             return self._request_message(m.MAVLINK_MSG_ID_AUTOPILOT_VERSION, now, cond)
         if command == m.MAV_CMD_GET_MESSAGE_INTERVAL:
-            message_id = int(p[0])
+            message_id = _as_int(p[0])
             interval_us = int(self.schedule.current_interval_s(message_id) * 1e6) or -1
             self._follow_up = lambda: self.endpoint.send(
                 self.endpoint.mav.message_interval_encode(message_id, interval_us)
@@ -498,6 +501,11 @@ class MockVehicle:
                 return
         LOG.info("sys %d: param %s = %s", self.system_id, name, self.params[name])
         self._send_param(name, self.params.index_of(name))  # the echo (old value if refused)
+
+
+def _as_int(value: float, default: int = 0) -> int:
+    """A command parameter as an int; NaN / infinite (MAVSDK sends NaN for unused ones) -> default."""
+    return int(value) if math.isfinite(value) else default
 
 
 def _param_name(raw: bytes | str) -> str:
