@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import asyncio
 import concurrent.futures
+import os
 import socket
 import threading
+import time
 from collections.abc import Callable, Iterator
 from contextlib import ExitStack
+from types import ModuleType
 from typing import TypeVar
 
 from sitl.mock_autopilot.fleet import MockFleet
@@ -90,3 +93,90 @@ class FleetThread:
         if self._loop is not None and self._thread is not None:
             self._loop.call_soon_threadsafe(self._loop.stop)
             self._thread.join(10.0)
+
+
+def mavutil_v2() -> ModuleType:
+    """pymavlink's mavutil switched to MAVLink 2 (whatever was imported before)."""
+    os.environ["MAVLINK20"] = "1"
+    from pymavlink import mavutil
+
+    mavutil.set_dialect("common")
+    return mavutil
+
+
+class PlainClient:
+    """A minimal blocking pymavlink GCS/companion: listens on ``udpin:127.0.0.1:port`` like MAVSDK does and
+    answers the address it hears from. Only COMMAND_LONG, SET_POSITION_TARGET_LOCAL_NED and the
+    parameter messages are sent."""
+
+    def __init__(self, port: int, target_system: int = 1, source_system: int = 245) -> None:
+        mavutil = mavutil_v2()
+        self.conn = mavutil.mavlink_connection(
+            f"udpin:127.0.0.1:{port}", source_system=source_system, source_component=191
+        )
+        self.target_system = target_system
+        self.m = mavutil.mavlink
+
+    def close(self) -> None:
+        self.conn.close()
+
+    def __enter__(self) -> PlainClient:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def recv(self, kinds: str | list[str], timeout_s: float = 3.0, condition: Callable | None = None):
+        """Next message of ``kinds`` from our target (None on timeout)."""
+        deadline = time.monotonic() + timeout_s
+        while (left := deadline - time.monotonic()) > 0:
+            msg = self.conn.recv_match(type=kinds, blocking=True, timeout=left)
+            if msg is None:
+                return None
+            if msg.get_srcSystem() == self.target_system and (condition is None or condition(msg)):
+                return msg
+        return None
+
+    def drain(self) -> int:
+        """Discard everything queued on the socket (a client that did not read for a while would
+        otherwise find the kernel buffer full and the answers it waits for dropped)."""
+        count = 0
+        while self.conn.recv_match(blocking=False) is not None:
+            count += 1
+        return count
+
+    def command(self, command: int, *params: float, timeout_s: float = 1.5, confirmation: int = 0):
+        """Send COMMAND_LONG; the COMMAND_ACK result, or None if none came."""
+        self.drain()
+        p = [*params, *([0.0] * (7 - len(params)))]
+        self.conn.mav.command_long_send(self.target_system, 1, command, confirmation, *p)
+        ack = self.recv("COMMAND_ACK", timeout_s, lambda a: a.command == command)
+        return None if ack is None else ack.result
+
+    def set_mode(self, main: int, sub: int = 0, timeout_s: float = 1.5):
+        base = self.m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        return self.command(self.m.MAV_CMD_DO_SET_MODE, base, main, sub, timeout_s=timeout_s)
+
+    def velocity(self, north: float, east: float, down: float, yaw_rad: float = 0.0) -> None:
+        self.conn.mav.set_position_target_local_ned_send(
+            0, self.target_system, 1, self.m.MAV_FRAME_LOCAL_NED, 0b0000_1001_1100_0111,
+            0, 0, 0, north, east, down, 0, 0, 0, yaw_rad, 0,
+        )
+
+    def position(self, north: float, east: float, down: float, yaw_rad: float = 0.0) -> None:
+        self.conn.mav.set_position_target_local_ned_send(
+            0, self.target_system, 1, self.m.MAV_FRAME_LOCAL_NED, 0b0000_1001_1111_1000,
+            north, east, down, 0, 0, 0, 0, 0, 0, yaw_rad, 0,
+        )
+
+    def heartbeat(self, timeout_s: float = 3.0):
+        return self.recv("HEARTBEAT", timeout_s)
+
+    def custom_mode(self, timeout_s: float = 3.0) -> tuple[int, int, bool] | None:
+        """(main, sub, armed) from the next HEARTBEAT."""
+        self.drain()
+        hb = self.heartbeat(timeout_s)
+        if hb is None:
+            return None
+        armed = bool(hb.base_mode & self.m.MAV_MODE_FLAG_SAFETY_ARMED)
+        return (hb.custom_mode >> 16) & 0xFF, (hb.custom_mode >> 24) & 0xFF, armed
