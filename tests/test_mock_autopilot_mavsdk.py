@@ -274,3 +274,33 @@ async def test_offboard_start_is_denied_when_the_vehicle_rejects_it() -> None:
             await client.offboard.start()
         assert denied.value.result.name == "COMMAND_DENIED"
         assert fleet.vehicles[0].truth().mode is FlightMode.HOLD
+
+
+async def test_mavsdk_retries_through_ack_second_try_and_times_out_on_never_ack() -> None:
+    (config, port), = loopback_configs(1)
+    config.faults.ack_second_try = {mavlink2.MAV_CMD_COMPONENT_ARM_DISARM}
+    config.faults.never_ack = {mavlink2.MAV_CMD_NAV_TAKEOFF}
+    async with MockFleet([config]) as fleet, mavsdk_client(port) as client:
+        vehicle = fleet.vehicles[0]
+        await client.wait_healthy()
+        received = vehicle.endpoint.stats.received
+        before = received[mavlink2.MAVLINK_MSG_ID_COMMAND_LONG]
+        await client.action.arm()  # MAVSDK's retry after 0.5 s is the one answered
+        assert vehicle.truth().armed
+        assert received[mavlink2.MAVLINK_MSG_ID_COMMAND_LONG] - before == 2
+        with pytest.raises(ActionError) as timed_out:
+            await client.action.takeoff()
+        assert timed_out.value.result.name == "TIMEOUT"
+        assert vehicle.truth().mode is FlightMode.HOLD and vehicle.truth().landed
+
+
+async def test_pilot_takeover_during_offboard_is_seen_by_mavsdk() -> None:
+    (config, port), = loopback_configs(1)
+    async with MockFleet([config], speed=2.0) as fleet, mavsdk_client(port) as client:
+        vehicle = fleet.vehicles[0]
+        await take_off(client, fleet, vehicle)
+        await client.offboard.set_velocity_ned(VelocityNedYaw(1.0, 0.0, 0.0, 0.0))
+        await client.offboard.start()
+        vehicle.faults.takeover_at_s = fleet.clock.now_s() + 0.5
+        await client.wait_mode(MavsdkFlightMode.POSCTL, timeout_s=5)
+        assert vehicle.truth().mode is FlightMode.POSCTL
