@@ -30,7 +30,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--tlog", metavar="FILE",
                    help="record a .tlog; with several instances FILE gets '.<system id>' before its suffix")
     p.add_argument("--remote-port-base", type=int, default=14540, help="client port = base + instance")
-    p.add_argument("--bind-port-base", type=int, default=14580, help="vehicle port = base + instance")
+    p.add_argument("--bind-port-base", type=int, default=14580, help="vehicle port = base + instance (0: any free port)")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", help="PX4 param override")
     p.add_argument("--deny-arming", action="store_true", help="fault: pre-arm checks fail")
     p.add_argument("--reject-offboard", action="store_true", help="fault: OFFBOARD is denied")
@@ -102,13 +102,17 @@ def build_configs(args: argparse.Namespace) -> tuple[list, float]:
         config = VehicleConfig(
             instance=instance,
             home=home,
-            bind_port=args.bind_port_base + instance,
+            bind_port=0 if args.bind_port_base == 0 else args.bind_port_base + instance,
             remote_port=args.remote_port_base + instance,
             params=params,
             faults=faults,
             tlog_path=tlog,
         )
         configs.append(config)
+    for name in ("remote_port_base", "bind_port_base"):
+        base = getattr(args, name)
+        if not 0 <= base <= 65535 - max(instances) or (name == "remote_port_base" and base == 0):
+            raise ValueError(f"--{name.replace('_', '-')}: {base!r} is not a usable UDP port base")
     if not 0.0 < args.speed <= 1000.0:
         raise ValueError(f"--speed: {args.speed!r} is not in (0, 1000]")
     return configs, args.speed
