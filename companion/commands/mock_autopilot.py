@@ -30,7 +30,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--tlog", metavar="FILE",
                    help="record a .tlog; with several instances FILE gets '.<system id>' before its suffix")
     p.add_argument("--remote-port-base", type=int, default=14540, help="client port = base + instance")
-    p.add_argument("--bind-port-base", type=int, default=14580, help="vehicle port = base + instance (0: any free port)")
+    p.add_argument("--bind-port-base", type=int, default=14580,
+                   help="vehicle port = base + instance (0: any free port)")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", help="PX4 param override")
     p.add_argument("--deny-arming", action="store_true", help="fault: pre-arm checks fail")
     p.add_argument("--reject-offboard", action="store_true", help="fault: OFFBOARD is denied")
