@@ -158,17 +158,15 @@ def test_prearm_checks_deny_arming(cond: VehicleConditions, reason: str) -> None
     assert result is CommandResult.DENIED and reason in text and not sim.c.armed
 
 
-def test_offboard_needs_a_stream_faster_than_2_hz() -> None:
+def test_offboard_needs_a_fresh_setpoint_of_a_stream_faster_than_2_hz() -> None:
     sim = Sim()
     sp = Setpoint(velocity_ned_m_s=(0.0, 0.0, 0.0))
-    assert sim.c.set_mode(FlightMode.OFFBOARD, 0.0, sim.a, OK)[0] is CommandResult.DENIED
+    assert sim.c.set_mode(FlightMode.OFFBOARD, 0.0, sim.a, OK)[0] is CommandResult.DENIED  # none yet
     sim.c.on_setpoint(sp, 0.0)
-    assert not sim.c.setpoint_stream_ok(0.1)  # one setpoint is no stream
-    sim.c.on_setpoint(sp, 0.6)  # 1.7 Hz
-    assert not sim.c.setpoint_stream_ok(0.6)
+    assert sim.c.setpoint_stream_ok(0.49)
+    assert not sim.c.setpoint_stream_ok(0.5)  # a gap of 0.5 s is a stream of 2 Hz or less
+    assert sim.c.set_mode(FlightMode.OFFBOARD, 0.6, sim.a, OK)[0] is CommandResult.DENIED
     sim.c.on_setpoint(sp, 0.9)
-    assert sim.c.setpoint_stream_ok(0.9)
-    assert not sim.c.setpoint_stream_ok(1.5)  # stale
     assert sim.c.set_mode(FlightMode.OFFBOARD, 1.0, sim.a, OK)[0] is CommandResult.ACCEPTED
 
 

@@ -9,7 +9,6 @@ the motors are not running.
 from __future__ import annotations
 
 import enum
-import itertools
 import math
 from dataclasses import dataclass, field
 
@@ -22,7 +21,6 @@ POSITION_GAIN_PER_S = 1.0  # MPC_XY_P / MPC_Z_P ~ 1
 TAKEOFF_ACCEPTANCE_M = 0.3
 RTL_ARRIVAL_RADIUS_M = 1.0
 SETPOINT_STREAM_MAX_GAP_S = 0.5  # "more than 2 Hz"
-SETPOINTS_NEEDED_TO_ENTER = 2
 
 
 class FlightMode(enum.Enum):
@@ -119,7 +117,6 @@ class Commander:
         self._land_xy_m: np.ndarray | None = None
         self._rtl_phase = "climb"
         self._setpoint: Setpoint | None = None
-        self._setpoint_times_s: list[float] = []
         self._armed_at_s = 0.0
         self._landed_since_s: float | None = None
         self._has_flown_since_arming = False
@@ -131,15 +128,12 @@ class Commander:
     def on_setpoint(self, setpoint: Setpoint, now_s: float) -> None:
         self._setpoint = setpoint
         self.last_setpoint_s = now_s
-        self._setpoint_times_s.append(now_s)
-        del self._setpoint_times_s[:-SETPOINTS_NEEDED_TO_ENTER]
 
     def setpoint_stream_ok(self, now_s: float) -> bool:
-        """PX4's condition to enter OFFBOARD: setpoints are streaming at more than 2 Hz."""
-        times = self._setpoint_times_s
-        if len(times) < SETPOINTS_NEEDED_TO_ENTER or now_s - times[-1] > SETPOINT_STREAM_MAX_GAP_S:
-            return False
-        return all(b - a < SETPOINT_STREAM_MAX_GAP_S for a, b in itertools.pairwise(times))
+        """PX4's condition to enter OFFBOARD: setpoints are arriving at more than 2 Hz, i.e. the latest
+        is younger than 0.5 s. As in PX4 (commander's offboard check looks at the age of the last
+        setpoint), one fresh setpoint is enough, which is what MAVSDK's set-then-start() relies on."""
+        return self.last_setpoint_s is not None and now_s - self.last_setpoint_s < SETPOINT_STREAM_MAX_GAP_S
 
     def arm(self, now_s: float, airframe: AirframeState, cond: VehicleConditions) -> Outcome:
         if self.armed:

@@ -11,7 +11,7 @@ from sitl.mock_autopilot.clock import SimClock
 from sitl.mock_autopilot.vehicle import MockVehicle, VehicleConfig, VehicleTruth
 
 DEFAULT_TICK_S = 0.01  # physics + telemetry tick on the vehicle clock (100 Hz)
-MIN_REAL_TICK_S = 0.002  # never tick faster than 500 Hz of real time (the speed factor's ceiling)
+MIN_REAL_TICK_S = 0.001  # never tick faster than 1 kHz of real time (the speed factor's ceiling)
 
 
 class MockFleet:
