@@ -231,3 +231,18 @@ def test_faults_validate_their_fields() -> None:
     with pytest.raises(ValueError, match="blackouts_s"):
         Faults(blackouts_s=[(5.0, 1.0)])
     assert Faults(blackouts_s=[(1.0, 2.0)]).in_blackout(1.5)
+
+
+async def test_a_manual_fleet_only_moves_when_stepped() -> None:
+    from sitl.mock_autopilot import MockFleet, mavlink2
+    from sitl.mock_autopilot.testing import loopback_configs
+
+    configs = [c for c, _ in loopback_configs(2)]
+    async with MockFleet(configs, manual=True) as fleet:
+        assert fleet.vehicle(1).truth().time_s == 0.0
+        fleet.step(1.005)
+        truths = fleet.truth()
+        assert truths[1].time_s == pytest.approx(1.005) and truths[2].time_s == pytest.approx(1.005)
+        sent = fleet.vehicle(2).endpoint.stats.sent
+        assert sent[mavlink2.MAVLINK_MSG_ID_ATTITUDE] == 51  # t = 0, 0.02, ..., 1.00
+        assert sent[mavlink2.MAVLINK_MSG_ID_HEARTBEAT] == 2

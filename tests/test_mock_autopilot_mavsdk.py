@@ -55,10 +55,12 @@ class Client:
 
 
 @contextlib.asynccontextmanager
-async def mavsdk_client(port: int, system_id: int | None = None) -> AsyncIterator[Client]:
+async def mavsdk_client(
+    port: int, system_id: int | None = None, listen_host: str = "127.0.0.1"
+) -> AsyncIterator[Client]:
     config = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
     async with Mavsdk(config) as drone:
-        await drone.add_any_connection(f"udpin://127.0.0.1:{port}")
+        await drone.add_any_connection(f"udpin://{listen_host}:{port}")
         if system_id is None:
             system = await drone.first_autopilot(timeout_s=10)
         else:
@@ -83,7 +85,9 @@ async def take_off(client: Client, fleet: MockFleet, vehicle: MockVehicle) -> No
 async def test_mavsdk_flies_a_velocity_circle_and_reads_back_the_path() -> None:
     speed = 2.0
     (config, port), = loopback_configs(1)
-    async with MockFleet([config], speed=speed) as fleet, mavsdk_client(port) as client:
+    # the client listens as PX4's docs say (udpin://0.0.0.0:port); the mock still only sends to 127.0.0.1
+    fleet = MockFleet([config], speed=speed)
+    async with fleet, mavsdk_client(port, listen_host="0.0.0.0") as client:
         vehicle = fleet.vehicles[0]
         await take_off(client, fleet, vehicle)
         truth = vehicle.truth()
@@ -304,3 +308,27 @@ async def test_pilot_takeover_during_offboard_is_seen_by_mavsdk() -> None:
         vehicle.faults.takeover_at_s = fleet.clock.now_s() + 0.5
         await client.wait_mode(MavsdkFlightMode.POSCTL, timeout_s=5)
         assert vehicle.truth().mode is FlightMode.POSCTL
+
+
+async def test_mavsdk_hold_and_return_to_launch_bring_the_vehicle_home() -> None:
+    from mavsdk.asyncio.plugins.offboard import PositionNedYaw
+
+    (config, port), = loopback_configs(1, params={"RTL_RETURN_ALT": 5.0})
+    async with MockFleet([config], speed=4.0) as fleet, mavsdk_client(port) as client:
+        vehicle = fleet.vehicles[0]
+        await take_off(client, fleet, vehicle)
+        await client.offboard.set_position_ned(PositionNedYaw(8.0, 0.0, -3.0, 0.0))
+        await client.offboard.start()
+        await fleet.wait_until(lambda: vehicle.truth().position_ned_m[0] > 7.5, 20, "reach 8 m north")
+        await client.action.hold()
+        await client.wait_mode(MavsdkFlightMode.HOLD)
+        held = vehicle.truth().position_ned_m
+        await fleet.sleep(1.0)
+        assert np.linalg.norm(np.subtract(vehicle.truth().position_ned_m, held)) < 0.3
+        await client.action.return_to_launch()
+        await client.wait_mode(MavsdkFlightMode.RETURN_TO_LAUNCH)
+        climbed = lambda: vehicle.truth().relative_altitude_m > 4.7  # noqa: E731
+        await fleet.wait_until(climbed, 20, "climb to RTL_RETURN_ALT")
+        await fleet.wait_until(lambda: not vehicle.truth().armed, 60, "land at home and disarm")
+        truth = vehicle.truth()
+        assert truth.landed and math.hypot(*truth.position_ned_m[:2]) < 1.0

@@ -25,3 +25,22 @@ class SimClock:
 
     def monotonic_at(self, sim_time_s: float) -> float:
         return self._t0 + sim_time_s / self.speed
+
+
+@dataclass
+class ManualClock:
+    """A clock that only moves when told to (``MockFleet(..., manual=True)`` and ``fleet.step``)."""
+
+    time_s: float = 0.0
+    speed: float = 1.0
+
+    def now_s(self) -> float:
+        return self.time_s
+
+    def advance(self, dt_s: float) -> None:
+        if not dt_s >= 0.0:
+            raise ValueError(f"dt_s: {dt_s!r} must be >= 0")
+        self.time_s += dt_s
+
+    def to_real_s(self, sim_duration_s: float) -> float:
+        return 0.0

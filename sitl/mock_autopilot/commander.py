@@ -138,7 +138,7 @@ class Commander:
     def arm(self, now_s: float, airframe: AirframeState, cond: VehicleConditions) -> Outcome:
         if self.armed:
             return CommandResult.ACCEPTED, "already armed"
-        reason = self._prearm_failure(now_s, airframe, cond)
+        reason = self.prearm_failure(now_s, airframe, cond)
         if reason:
             return CommandResult.DENIED, f"Arming denied: {reason}"
         self.armed = True
@@ -251,7 +251,7 @@ class Commander:
         return self._landed_state
 
     # ----- internals -----------------------------------------------------------------------------
-    def _prearm_failure(self, now_s: float, airframe: AirframeState, cond: VehicleConditions) -> str:
+    def prearm_failure(self, now_s: float, airframe: AirframeState, cond: VehicleConditions) -> str:
         if cond.arming_denied_by_fault:
             return "pre-arm check failed (injected)"
         if cond.motors_failed:

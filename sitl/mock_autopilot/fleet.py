@@ -7,7 +7,7 @@ import contextlib
 import time
 from collections.abc import Callable, Sequence
 
-from sitl.mock_autopilot.clock import SimClock
+from sitl.mock_autopilot.clock import ManualClock, SimClock
 from sitl.mock_autopilot.vehicle import MockVehicle, VehicleConfig, VehicleTruth
 
 DEFAULT_TICK_S = 0.01  # physics + telemetry tick on the vehicle clock (100 Hz)
@@ -18,10 +18,17 @@ class MockFleet:
     """Run ``configs`` (one vehicle each) until stopped.
 
     ``speed`` > 1 runs the vehicle clock faster than real time (see the package docstring for the
-    factor MAVSDK tolerates). Use as ``async with MockFleet([...]) as fleet:``.
+    factor MAVSDK tolerates). Use as ``async with MockFleet([...]) as fleet:``. With ``manual=True``
+    the clock stands still until ``fleet.step(seconds)`` (deterministic, for Python-only callers).
     """
 
-    def __init__(self, configs: Sequence[VehicleConfig], speed: float = 1.0, tick_s: float = DEFAULT_TICK_S):
+    def __init__(
+        self,
+        configs: Sequence[VehicleConfig],
+        speed: float = 1.0,
+        tick_s: float = DEFAULT_TICK_S,
+        manual: bool = False,
+    ):
         if not configs:
             raise ValueError("configs: at least one vehicle is needed")
         if not 0.001 <= tick_s <= 0.1:
@@ -29,7 +36,8 @@ class MockFleet:
         ids = [c.system_id for c in configs]
         if len(set(ids)) != len(ids):
             raise ValueError(f"instances: system ids {ids} are not unique")
-        self.clock = SimClock(speed)
+        self.manual = manual
+        self.clock: SimClock | ManualClock = ManualClock() if manual else SimClock(speed)
         self.tick_s = tick_s
         self.vehicles = [MockVehicle(c, self.clock) for c in configs]
         self.ticks = 0
@@ -62,8 +70,24 @@ class MockFleet:
         now = self.clock.now_s()
         for v in self.vehicles:
             v.tick(now)
-        self._task = asyncio.create_task(self._run(), name="mock-fleet")
+        if not self.manual:
+            self._task = asyncio.create_task(self._run(), name="mock-fleet")
         return self
+
+    def step(self, sim_s: float) -> None:
+        """Manual fleets only: advance the clock by ``sim_s`` in ticks of ``tick_s``, ticking every
+        vehicle (telemetry due in that span is sent, received datagrams are handled between calls)."""
+        if not isinstance(self.clock, ManualClock):
+            raise RuntimeError("step() needs MockFleet(..., manual=True)")
+        remaining = sim_s
+        while remaining > 1e-12:
+            dt = min(self.tick_s, remaining)
+            self.clock.advance(dt)
+            remaining -= dt
+            now = self.clock.now_s()
+            for v in self.vehicles:
+                v.tick(now)
+            self.ticks += 1
 
     async def stop(self) -> None:
         if self._task is not None:

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sitl.mock_autopilot.clock import SimClock
+from sitl.mock_autopilot.clock import ManualClock, SimClock
 from sitl.mock_autopilot.commander import (
     Commander,
     CommandResult,
@@ -128,7 +128,7 @@ class VehicleTruth:
 class MockVehicle:
     """A PX4 multicopter seen through MAVLink. Create it through :class:`MockFleet`."""
 
-    def __init__(self, config: VehicleConfig, clock: SimClock) -> None:
+    def __init__(self, config: VehicleConfig, clock: SimClock | ManualClock) -> None:
         self.config = config
         self.system_id = config.system_id
         self.clock = clock
@@ -317,7 +317,7 @@ class MockVehicle:
         )
 
     def _prearm_reason(self, now_s: float, cond: VehicleConditions) -> str:
-        return self.commander._prearm_failure(now_s, self.airframe, cond)
+        return self.commander.prearm_failure(now_s, self.airframe, cond)
 
     def _send_telemetry(self, message_id: int, inputs: TelemetryInputs) -> bool:
         message = encode(message_id, self.endpoint.mav, inputs)
