@@ -213,9 +213,9 @@ async def test_offboard_loss_fails_safe_after_com_of_loss_t_and_mavsdk_sees_it()
         failsafe = next(e for e in vehicle.events if "offboard setpoints lost" in e.text)
         assert failsafe.mode is FlightMode.HOLD  # COM_OBL_RC_ACT = 5
         last_setpoint = vehicle.commander.last_setpoint_s
-        tick = fleet.tick_s
-        # failsafe on the vehicle clock: COM_OF_LOSS_T after the last setpoint, within one tick
-        assert loss_s <= failsafe.time_s - last_setpoint <= loss_s + tick + 1e-6
+        # failsafe on the vehicle clock: COM_OF_LOSS_T after the last setpoint, within one telemetry
+        # period (LOCAL_POSITION_NED, 30 Hz); the vehicle checks every 10 ms tick
+        assert loss_s < failsafe.time_s - last_setpoint <= loss_s + 1.0 / 30.0
         # MAVSDK learns it from the next HEARTBEAT (1 Hz)
         assert seen - stopped < loss_s + 1.0 + 0.5
 

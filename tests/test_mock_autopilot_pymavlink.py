@@ -144,3 +144,23 @@ def test_two_vehicles_answer_only_commands_for_their_own_system_id() -> None:
         assert two.command(m.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
         assert fleet.vehicle(2).truth().armed and not fleet.vehicle(1).truth().armed
         assert one.heartbeat().get_srcSystem() == 1 and two.heartbeat().get_srcSystem() == 2
+
+
+def test_garbage_and_unusable_setpoints_are_counted_and_dropped() -> None:
+    (config, port), = loopback_configs(1)
+    with FleetThread([config]) as fleet, PlainClient(port) as client:
+        assert client.heartbeat() is not None
+        vehicle = fleet.vehicle(1)
+        host, mock_port = vehicle.local_address
+        client.conn.port.sendto(b"\xfd\x09garbage-not-mavlink" * 3, (host, mock_port))
+        nan = float("nan")
+        client.velocity(nan, 0.0, 0.0)  # non-finite value in a used field
+        client.conn.mav.set_position_target_local_ned_send(  # unsupported frame (GLOBAL)
+            0, 1, 1, m.MAV_FRAME_GLOBAL, 0b0000_1001_1100_0111, 0, 0, 0, 1, 0, 0, 0, 0, 0, 0, 0
+        )
+        deadline = time.monotonic() + 3
+        while vehicle.rejected_setpoints < 2 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert vehicle.rejected_setpoints == 2 and vehicle.setpoints_received == 0
+        assert vehicle.endpoint.stats.bad_packets >= 1
+        assert client.command(m.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED  # still alive and well

@@ -13,7 +13,6 @@ import asyncio
 import ipaddress
 import logging
 import random
-import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -143,13 +142,14 @@ class MavlinkEndpoint(asyncio.DatagramProtocol):
             return
         delay = faults.delay_s(self._rng)
         if delay > 0.0 and self._loop is not None:
-            self._loop.call_later(delay, self._deliver, data, addr, time.monotonic())
+            self._loop.call_later(delay, self._deliver, data, addr)
         else:
-            self._deliver(data, addr, time.monotonic())
+            self._deliver(data, addr)
 
-    def _deliver(self, data: bytes, addr: tuple[str, int], _arrived: float) -> None:
+    def _deliver(self, data: bytes, addr: tuple[str, int]) -> None:
         if self._transport is None:
             return
+        self._reset_parser()  # UDP: a packet never spans datagrams, so a leftover partial frame is junk
         try:
             messages = self._parser.parse_buffer(data) or []
         except Exception:  # pymavlink raises on some malformed input even when robust
@@ -169,6 +169,15 @@ class MavlinkEndpoint(asyncio.DatagramProtocol):
             except Exception:  # a message the vehicle cannot digest is counted, never fatal
                 self.stats.bad_packets += 1
                 LOG.exception("sys %d: error handling %s", self.system_id, message.get_type())
+
+    def _reset_parser(self) -> None:
+        parser = self._parser
+        if len(parser.buf) - parser.buf_index > 0:
+            self.stats.bad_packets += 1
+        parser.buf = bytearray()
+        parser.buf_index = 0
+        parser.expected_length = m.HEADER_LEN_V1 + 2
+        parser.have_prefix_error = False
 
     def error_received(self, exc: Exception) -> None:  # e.g. ICMP port unreachable: client not up yet
         LOG.debug("sys %d: socket error %s", self.system_id, exc)

@@ -70,7 +70,8 @@ class FleetThread:
 
         self._thread = threading.Thread(target=main, name="mock-fleet", daemon=True)
         self._thread.start()
-        started.wait(10.0)
+        if not started.wait(10.0):
+            raise TimeoutError("mock fleet did not start within 10 s")
         if failure:
             raise failure[0]
         return self.fleet
