@@ -246,3 +246,17 @@ async def test_a_manual_fleet_only_moves_when_stepped() -> None:
         sent = fleet.vehicle(2).endpoint.stats.sent
         assert sent[mavlink2.MAVLINK_MSG_ID_ATTITUDE] == 51  # t = 0, 0.02, ..., 1.00
         assert sent[mavlink2.MAVLINK_MSG_ID_HEARTBEAT] == 2
+
+
+def test_wind_pushes_the_airframe_and_attitude_noise_shakes_it() -> None:
+    from sitl.mock_autopilot import Wind
+
+    wind = Wind(accel_ned_m_s2=(0.4, 0.0, 0.0), attitude_noise_rad=0.01)
+    rng = np.random.default_rng(1)
+    state, rolls = airborne(), []
+    for _ in range(500):
+        state = step_powered(state, VelocityCommand((0.0, 0.0, 0.0)), LIMITS, DT, wind, rng)
+        rolls.append(state.roll_rad)
+    # steady state of the lag loop: v = wind * tau downwind
+    assert state.velocity_ned_m_s[0] == pytest.approx(0.4 * LIMITS.velocity_time_constant_s, rel=0.05)
+    assert 0.005 < float(np.std(rolls)) < 0.02
