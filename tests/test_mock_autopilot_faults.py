@@ -99,6 +99,8 @@ def test_deny_arming_fails_the_prearm_check_bit_and_denies_arm() -> None:
         status = client.recv("SYS_STATUS")
         assert not status.onboard_control_sensors_health & m.MAV_SYS_STATUS_PREARM_CHECK
         assert client.command(m.MAV_CMD_COMPONENT_ARM_DISARM, 1) == DENIED
+        text = client.recv("STATUSTEXT", 1.0)
+        assert text is not None and text.text.startswith("Arming denied")  # as PX4 tells the operator
         fleet.vehicle(1).faults.deny_arming = False
         assert client.command(m.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
 

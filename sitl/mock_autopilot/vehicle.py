@@ -282,6 +282,8 @@ class MockVehicle:
                 "sys %d t=%.2f %s [mode=%s armed=%s]",
                 self.system_id, event.time_s, event.text, event.mode.name, event.armed,
             )
+            if "failsafe" in event.text:
+                self.status_text(event.text, m.MAV_SEVERITY_WARNING)
             if self.on_event is not None:
                 self.on_event(self, event)
 
@@ -318,6 +320,11 @@ class MockVehicle:
 
     def _prearm_reason(self, now_s: float, cond: VehicleConditions) -> str:
         return self.commander.prearm_failure(now_s, self.airframe, cond)
+
+    def status_text(self, text: str, severity: int) -> None:
+        """STATUSTEXT as PX4 sends it for denials and failsafes (50 characters at most)."""
+        raw = text[:50].encode("ascii", "replace")
+        self.endpoint.send(self.endpoint.mav.statustext_encode(severity, raw))
 
     def _send_telemetry(self, message_id: int, inputs: TelemetryInputs) -> bool:
         message = encode(message_id, self.endpoint.mav, inputs)
@@ -393,6 +400,8 @@ class MockVehicle:
                 command, int(result), 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
             )
         )
+        if result is CommandResult.DENIED and text:
+            self.status_text(text, m.MAV_SEVERITY_CRITICAL)
         follow_up = self._follow_up
         if follow_up is not None:
             self._follow_up = None
