@@ -260,3 +260,18 @@ def test_wind_pushes_the_airframe_and_attitude_noise_shakes_it() -> None:
     # steady state of the lag loop: v = wind * tau downwind
     assert state.velocity_ned_m_s[0] == pytest.approx(0.4 * LIMITS.velocity_time_constant_s, rel=0.05)
     assert 0.005 < float(np.std(rolls)) < 0.02
+
+
+@pytest.mark.parametrize("mode", [FlightMode.POSCTL, FlightMode.HOLD])
+def test_pilot_takeover_leaves_offboard_and_ignores_setpoints(mode: FlightMode) -> None:
+    sim = Sim()
+    sim.c.arm(sim.t, sim.a, OK)
+    sim.c.takeoff(sim.t, sim.a, OK)
+    sim.run(3.0)
+    sp = Setpoint(velocity_ned_m_s=(2.0, 0.0, 0.0))
+    sim.c.on_setpoint(sp, sim.t)
+    assert sim.c.set_mode(FlightMode.OFFBOARD, sim.t, sim.a, OK)[0] is CommandResult.ACCEPTED
+    sim.run(1.0, setpoint=sp)
+    sim.c.pilot_takeover(mode, sim.t, sim.a)
+    sim.run(3.0, setpoint=sp)  # the companion keeps streaming
+    assert sim.c.mode is mode and abs(sim.a.velocity_ned_m_s[0]) < 0.05

@@ -129,6 +129,8 @@ async def test_mavsdk_flies_a_velocity_circle_and_reads_back_the_path() -> None:
         model_error = np.linalg.norm(got - predicted, axis=1)
         lag_bound_m = 2 * speed_m_s * vehicle.limits().velocity_time_constant_s + 0.2
         path_error = np.linalg.norm(got - ideal, axis=1)
+        print(f"circle: {len(got)} positions, max |telemetry - model| {model_error.max():.3f} m, "
+              f"max |telemetry - commanded path| {path_error.max():.3f} m (bound {lag_bound_m:.2f} m)")
         assert model_error.max() < 0.25, f"telemetry vs model: max {model_error.max():.3f} m"
         assert path_error.max() < lag_bound_m, f"telemetry vs commanded path: max {path_error.max():.3f} m"
         assert abs(got[:, 2] - start_state.position_ned_m[2]).max() < 0.1  # level circle
