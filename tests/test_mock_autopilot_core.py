@@ -273,5 +273,8 @@ def test_pilot_takeover_leaves_offboard_and_ignores_setpoints(mode: FlightMode) 
     assert sim.c.set_mode(FlightMode.OFFBOARD, sim.t, sim.a, OK)[0] is CommandResult.ACCEPTED
     sim.run(1.0, setpoint=sp)
     sim.c.pilot_takeover(mode, sim.t, sim.a)
-    sim.run(3.0, setpoint=sp)  # the companion keeps streaming
-    assert sim.c.mode is mode and abs(sim.a.velocity_ned_m_s[0]) < 0.05
+    taken_over_at = sim.a.position_ned_m.copy()
+    sim.run(6.0, setpoint=sp)  # the companion keeps streaming 2 m/s north
+    assert sim.c.mode is mode
+    assert abs(sim.a.velocity_ned_m_s[0]) < 0.05  # stopped: holds instead of following
+    assert np.linalg.norm(sim.a.position_ned_m - taken_over_at) < 1.0  # braked back to the takeover point
