@@ -1,0 +1,257 @@
+"""The control step: estimator -> zone -> AS encirclement law -> safety filter (pure, batched).
+
+Public API (a batch of B scenarios; the flight service uses B = 1, the Monte Carlo thousands)::
+
+    params = make_core_params(mission)            # derived, per-step numbers (frozen)
+    state = make_initial_state(params, batch)     # CoreState
+    state, out = core_step(params, state, inputs) # CoreInputs -> CoreOutputs
+
+Both guardians run the same step on the same shared inputs (their two positions, their two ranges) and
+each flies its own row of ``out.velocity_setpoint_ned_m_s``; the result is identical on both, so they
+agree on the zone and on the orbit phase (which is a function of the shared step counter).
+Everything is in the mission frame NED (m, m/s, z down). Time enters only through ``inputs.step``
+(k, counted from mission start) and the mission's rate.
+
+Engagement: when the zone says Omega3 but ``inputs.engagement_authorised`` is false the guardians keep
+the Omega2 orbit (radius r2) and ``out.engagement_held`` is true; the r3 countdown starts only when
+authorisation arrives.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.encirclement import (
+    OrbitParams,
+    as_velocity_ned_m_s,
+    guardian_offsets_ned_m,
+    r3_decrement_m,
+    r3_next_m,
+)
+from companion.estimators import (
+    Estimate,
+    EstimatorParams,
+    EstimatorState,
+    Observation,
+    estimator_step,
+    make_estimator_state,
+)
+from companion.mission import Mission
+from companion.safety import SafetyLimits, safety_filter
+from companion.zones import MONITOR, PROTECT, TAKEDOWN, ZoneParams, decide_zone
+
+Array = np.ndarray
+
+
+@dataclass(frozen=True)
+class CoreParams:
+    dt_s: float
+    estimator: EstimatorParams
+    orbit: OrbitParams
+    zones: ZoneParams
+    safety: SafetyLimits
+    r1_m: float
+    r2_m: float
+    r_bar_m: float
+    iota_m: float  # per step
+    height_above_target1_m: float
+    face_target: bool
+
+
+@dataclass(frozen=True)
+class CoreState:
+    estimator: EstimatorState
+    zone: Array  # (B,) decided zone (1, 2, 3)
+    flown_zone: Array  # (B,) zone whose law is flown (3 only when engagement is authorised)
+    steps_in_zone: Array  # (B,)
+    steps_around_target2: Array  # (B,) consecutive steps flown in Omega2/Omega3 (for k~)
+    r3_m: Array  # (B,)
+    r3_decrement_m: Array  # (B,) per-step decrement fixed at Omega3 entry
+    target1_prev_ned_m: Array  # (B,3)
+    has_target1_prev: Array  # (B,) bool
+    velocity_cmd_ned_m_s: Array  # (B,2,3) previous filtered command
+
+
+@dataclass(frozen=True)
+class CoreInputs:
+    step: int  # k, steps since mission start (shared by both guardians)
+    guardian_position_ned_m: Array  # (B,2,3): row 0 guardian 1, row 1 guardian 2
+    range_m: Array  # (B,2) measured ranges to Target 2
+    range_valid: Array  # (B,2) bool; a missing range -> the estimator predicts only
+    target1_position_ned_m: Array  # (B,3) Target 1 (the vehicle itself; h is added here)
+    engagement_authorised: Array  # (B,) bool
+
+
+@dataclass(frozen=True)
+class CoreOutputs:
+    velocity_setpoint_ned_m_s: Array  # (B,2,3) after the safety filter: what to send
+    velocity_raw_ned_m_s: Array  # (B,2,3) the paper's law before the filter
+    safety_flags: Array  # (B,2) companion.safety FLAG_* bits
+    yaw_deg: Array  # (B,2) yaw setpoint, degrees from north
+    zone: Array  # (B,) decided zone 1 protect / 2 monitor / 3 takedown
+    flown_zone: Array  # (B,) zone whose law was flown
+    engagement_held: Array  # (B,) bool: Omega3 decided but not authorised, holding the Omega2 orbit
+    target2: Estimate  # position (B,3), velocity (B,3), covariance (B,6,6), displacement, valid
+    target_distance_m: Array  # (B,) estimated |s2_hat - (s1 + h)|
+    orbit_centre_ned_m: Array  # (B,3) centre the guardians circle this step
+    orbit_radius_m: Array  # (B,) radius used for o(k+1)
+    orbit_phase_rad: float  # nu k pi (mod 2 pi) at this step
+    offset_next_ned_m: Array  # (B,2,3) o_i(k+1): where each guardian should be relative to the centre
+
+
+def make_core_params(mission: Mission) -> CoreParams:
+    dt = 1.0 / mission.mission.rate_hz
+    e, c, z, s = mission.estimator, mission.control, mission.zones, mission.safety
+    return CoreParams(
+        dt_s=dt,
+        estimator=EstimatorParams(
+            kind=e.kind,
+            dt_s=dt,
+            range_sigma_m=e.range_sigma_m,
+            v_check_m_s=e.v_check_m_s,
+            forgetting_factor=e.forgetting_factor,
+            compensator_delay_steps=round(e.compensator_delay_s / dt),
+            rls_initial_gain=e.rls_initial_gain,
+            process_accel_m_s2=e.process_accel_m_s2,
+            initial_position_sigma_m=e.initial_position_sigma_m,
+            initial_velocity_sigma_m_s=e.initial_velocity_sigma_m_s,
+            gate_sigma=e.gate_sigma,
+        ),
+        orbit=OrbitParams(
+            alpha=c.alpha,
+            orbit_rate_rad_s=2.0 * math.pi / c.orbit_period_s,
+            vertical_rate_rad_s=2.0 * math.pi / c.vertical_period_s,
+            vertical_amplitude=c.vertical_amplitude,
+            formation_phase_rad=math.radians(c.formation_phase_deg),
+        ),
+        zones=ZoneParams(
+            z1_m=z.z1_m,
+            z2_m=z.z2_m,
+            z3_m=z.z3_m,
+            hysteresis_m=z.hysteresis_m,
+            min_dwell_steps=round(z.min_dwell_s / dt),
+            latch_takedown=z.latch_takedown,
+        ),
+        safety=SafetyLimits(
+            max_speed_xy_m_s=s.max_speed_xy_m_s,
+            max_speed_up_m_s=s.max_speed_up_m_s,
+            max_speed_down_m_s=s.max_speed_down_m_s,
+            max_accel_xy_m_s2=s.max_accel_xy_m_s2,
+            max_accel_z_m_s2=s.max_accel_z_m_s2,
+            altitude_floor_m=s.altitude_floor_m,
+            altitude_ceiling_m=s.altitude_ceiling_m,
+            min_separation_m=s.min_separation_m,
+            separation_recovery_m_s=s.separation_recovery_m_s,
+        ),
+        r1_m=c.r1_m,
+        r2_m=c.r2_m,
+        r_bar_m=c.r_bar_m,
+        iota_m=c.iota_m_s * dt,
+        height_above_target1_m=c.height_above_target1_m,
+        face_target=c.yaw_mode == "face_target",
+    )
+
+
+def make_initial_state(params: CoreParams, batch: int) -> CoreState:
+    ones = np.ones(batch, dtype=np.int64)
+    return CoreState(
+        estimator=make_estimator_state(params.estimator, batch),
+        zone=ones * PROTECT,
+        flown_zone=ones * PROTECT,
+        steps_in_zone=np.zeros(batch, dtype=np.int64),
+        steps_around_target2=np.zeros(batch, dtype=np.int64),
+        r3_m=np.full(batch, params.r2_m),
+        r3_decrement_m=np.zeros(batch),
+        target1_prev_ned_m=np.zeros((batch, 3)),
+        has_target1_prev=np.zeros(batch, dtype=bool),
+        velocity_cmd_ned_m_s=np.zeros((batch, 2, 3)),
+    )
+
+
+def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple[CoreState, CoreOutputs]:
+    """One control tick for the whole batch: returns the next state and the outputs."""
+    dt = params.dt_s
+    p = inputs.guardian_position_ned_m
+    est_state, est = estimator_step(
+        params.estimator,
+        state.estimator,
+        Observation(
+            guardian_position_ned_m=p,
+            range_m=inputs.range_m,
+            range_valid=inputs.range_valid,
+            compensator_on=state.steps_around_target2 >= params.estimator.compensator_delay_steps,
+        ),
+    )
+    # Target 1's virtual point h above the vehicle (paper Sec. II); NED: up is -z.
+    virtual_t1 = inputs.target1_position_ned_m.copy()
+    virtual_t1[:, 2] -= params.height_above_target1_m
+    gap = est.position_ned_m - virtual_t1
+    distance = np.sqrt(np.sum(gap * gap, axis=-1))
+    zone, steps_in_zone = decide_zone(params.zones, state.zone, state.steps_in_zone, distance, est.valid)
+    authorised = np.asarray(inputs.engagement_authorised, dtype=bool)
+    held = (zone == TAKEDOWN) & ~authorised
+    flown = np.where(held, MONITOR, zone)
+    # r3 law: r3 = r2 and the decrement fixed at the entry into Omega3.
+    entering = (flown == TAKEDOWN) & (state.flown_zone != TAKEDOWN)
+    entry_disp = np.sqrt(np.sum(est.displacement_m * est.displacement_m, axis=-1))
+    z = params.zones
+    decrement = np.where(
+        entering,
+        r3_decrement_m(params.r2_m, params.r_bar_m, z.z1_m, z.z2_m, entry_disp, params.iota_m),
+        state.r3_decrement_m,
+    )
+    r3_now = np.where(entering, params.r2_m, state.r3_m)
+    r3_next = r3_next_m(r3_now, decrement, params.r_bar_m)
+    r_now = np.where(flown == PROTECT, params.r1_m, np.where(flown == MONITOR, params.r2_m, r3_now))
+    r_next = np.where(flown == PROTECT, params.r1_m, np.where(flown == MONITOR, params.r2_m, r3_next))
+    # Centre and its per-step displacement: Target 1 (known) in Omega1, the estimate of Target 2 otherwise.
+    t1 = inputs.target1_position_ned_m
+    t1_disp = np.where(state.has_target1_prev[:, None], t1 - state.target1_prev_ned_m, 0.0)
+    protect = (flown == PROTECT)[:, None]
+    centre = np.where(protect, virtual_t1, est.position_ned_m)
+    centre_disp = np.where(protect, t1_disp, est.displacement_m)
+    t_now = inputs.step * dt
+    offset_now = guardian_offsets_ned_m(params.orbit, r_now, t_now)
+    offset_next = guardian_offsets_ned_m(params.orbit, r_next, t_now + dt)
+    v_raw = as_velocity_ned_m_s(
+        params.orbit.alpha, dt, p - centre[:, None, :], offset_now, offset_next, centre_disp
+    )
+    v_cmd, flags = safety_filter(params.safety, dt, v_raw, state.velocity_cmd_ned_m_s, p)
+    if params.face_target:
+        to_centre = centre[:, None, :] - p
+        yaw = np.degrees(np.arctan2(to_centre[..., 1], to_centre[..., 0]))
+    else:
+        # The attitude law u_bar = -Log(R)/t (geometry.attitude_rate_command_rad_s) drives R to I:
+        # body axes aligned with the mission frame, i.e. yaw 0 (north). PX4 flies roll and pitch itself.
+        yaw = np.zeros(p.shape[:2])
+    new_state = CoreState(
+        estimator=est_state,
+        zone=zone,
+        flown_zone=flown,
+        steps_in_zone=steps_in_zone,
+        steps_around_target2=np.where(flown >= MONITOR, state.steps_around_target2 + 1, 0),
+        r3_m=np.where(flown == TAKEDOWN, r3_next, params.r2_m),
+        r3_decrement_m=decrement,
+        target1_prev_ned_m=t1.copy(),
+        has_target1_prev=np.ones_like(state.has_target1_prev),
+        velocity_cmd_ned_m_s=v_cmd,
+    )
+    theta = (params.orbit.orbit_rate_rad_s * t_now) % (2.0 * math.pi)
+    return new_state, CoreOutputs(
+        velocity_setpoint_ned_m_s=v_cmd,
+        velocity_raw_ned_m_s=v_raw,
+        safety_flags=flags,
+        yaw_deg=yaw,
+        zone=zone,
+        flown_zone=flown,
+        engagement_held=held,
+        target2=est,
+        target_distance_m=distance,
+        orbit_centre_ned_m=centre,
+        orbit_radius_m=r_next,
+        orbit_phase_rad=theta,
+        offset_next_ned_m=offset_next,
+    )

@@ -1,0 +1,78 @@
+"""The paper's anti-synchronised (AS) encirclement law and its radius schedule (pure, batched).
+
+Case 1/2/3 of the paper (eqs. (9)-(11)) are one law with a different centre, radius and feed-forward:
+
+    t u_i = (alpha - 1) q_i - alpha o_i(k) + o_i(k+1) + d          (notes item 5)
+
+where ``q_i = p_i - centre`` (drone minus target), ``d`` is the centre's displacement per step and
+``o_i`` the guardian's place on the orbit: ``o_2 = +zeta`` and, for the default formation phase pi,
+``o_1 = -zeta`` (diametrically opposite; other phases are allowed). With ``q_i^+ = q_i + t u_i - d_true``
+the tracking error ``e_i = q_i - o_i`` obeys ``e_i^+ = alpha e_i + (d - d_true)`` (Appendix B).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.geometry import shape_offset_ned_m
+
+Array = np.ndarray
+
+
+@dataclass(frozen=True)
+class OrbitParams:
+    alpha: float  # per-step contraction of the tracking error
+    orbit_rate_rad_s: float  # nu pi / t
+    vertical_rate_rad_s: float  # (pi / 8) / t for the paper's g(k)
+    vertical_amplitude: float  # a in g(k) = a cos(...)
+    formation_phase_rad: float  # phase of guardian 1 relative to guardian 2 (pi = AS)
+
+
+def orbit_angles_rad(params: OrbitParams, time_s: Array | float) -> tuple[Array, Array]:
+    """(orbit angle nu k pi, vertical angle k pi / 8) at a time, from the per-second rates."""
+    t = np.asarray(time_s, dtype=float)
+    return params.orbit_rate_rad_s * t, params.vertical_rate_rad_s * t
+
+
+def guardian_offsets_ned_m(params: OrbitParams, radius_m: Array, time_s: Array | float) -> Array:
+    """Both guardians' places on the orbit relative to its centre, (B,2,3): row 0 = guardian 1."""
+    theta, psi = orbit_angles_rad(params, time_s)
+    r = np.asarray(radius_m, dtype=float)[..., None]  # (B,1)
+    phases = np.array([params.formation_phase_rad, 0.0])
+    th = np.asarray(theta)[..., None] if np.ndim(theta) else theta
+    ps = np.asarray(psi)[..., None] if np.ndim(psi) else psi
+    return shape_offset_ned_m(r, th, ps, params.vertical_amplitude, phases)
+
+
+def as_velocity_ned_m_s(
+    alpha: float,
+    dt_s: float,
+    relative_position_m: Array,
+    offset_now_m: Array,
+    offset_next_m: Array,
+    centre_displacement_m: Array,
+) -> Array:
+    """u_i = ((alpha-1) q_i - alpha o_i(k) + o_i(k+1) + d) / t  (eqs. (9)-(11), notes item 5), (B,2,3)."""
+    return (
+        (alpha - 1.0) * relative_position_m
+        - alpha * offset_now_m
+        + offset_next_m
+        + centre_displacement_m[:, None, :]
+    ) / dt_s
+
+
+def r3_decrement_m(
+    r2_m: float, r_bar_m: float, z1_m: float, z2_m: float, entry_displacement_m: Array, iota_m: float
+) -> Array:
+    """Per-step radius decrement (r2 - r_bar)(|v_hat(Omega3(0))| + iota)/(z2 - z1) (the r3 law, notes item 6).
+
+    ``entry_displacement_m`` is |d| in metres per step at the entry into Omega3; ``iota_m`` is in m/step.
+    """
+    return (r2_m - r_bar_m) * (entry_displacement_m + iota_m) / (z2_m - z1_m)
+
+
+def r3_next_m(r3_m: Array, decrement_m: Array, r_bar_m: float) -> Array:
+    """r3^+ = max(r3 - decrement, r_bar): the radius falls from r2 to r_bar and stays there."""
+    return np.maximum(r3_m - decrement_m, r_bar_m)

@@ -1,0 +1,308 @@
+"""Estimators of Target 2 from the two guardian ranges, vectorised over a leading batch axis (pure).
+
+Three estimators share one state layout and one step signature:
+
+- ``tpe``: the paper's Target Position Estimator (eqs. (5)-(7)) with paper-notes' signs: RLS with
+  forgetting factor gamma_1 on ``varpi = q12^T q_2``, prediction with the displacement compensator
+  ``d = clamp(c - c_prev, v_check t)`` switched on once the guardians have spent k~ steps around
+  Target 2. Kept faithful, including its closed-loop failure (paper-notes). Working in the absolute
+  target position ``s = p2 - q_2`` with the guardian's measured displacement is the same recursion as the
+  paper's ``q(k|k-1) = q(k-1) + t u(k-1) - d`` whenever the guardian flies its command.
+  Its covariance is an honest stand-in: ``var(varpi) * eta_1`` for position (eta_1 is kept as its
+  inverse, the form eq. (8) prints, which stays positive definite), ``v_check^2 / 3`` per axis for
+  velocity (RLS with forgetting has no calibrated covariance).
+- ``kf``: constant-velocity Kalman filter, state [s (3), v (3)], on the same ``varpi`` with its proper
+  variance ``sigma^2 (d1^2 + d2^2) + sigma^4 / 2`` (paper-notes), white-acceleration process noise.
+- ``ekf``: constant-velocity extended Kalman filter on the two raw ranges ``d_i = |p_i - s|``.
+
+Every estimator starts at the intersection-circle centre of its first valid range pair, predicts only
+when a range is missing, and returns :class:`Estimate` (position, velocity, 6x6 covariance and the
+per-step displacement the controller feeds forward). ``kf``/``ekf`` can gate innovations at
+``gate_sigma`` standard deviations (0 = off) against gross outliers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from companion.geometry import clamp_norm, intersection_circle, varpi, varpi_variance
+
+Array = np.ndarray
+
+ESTIMATOR_KINDS: tuple[str, ...] = ("tpe", "kf", "ekf")
+_RLS_INFO_FLOOR = 1e-9 * np.eye(3)
+
+
+@dataclass(frozen=True)
+class EstimatorParams:
+    kind: str
+    dt_s: float
+    range_sigma_m: float
+    v_check_m_s: float
+    forgetting_factor: float
+    compensator_delay_steps: int
+    rls_initial_gain: float
+    process_accel_m_s2: float
+    initial_position_sigma_m: float
+    initial_velocity_sigma_m_s: float
+    gate_sigma: float
+
+
+@dataclass(frozen=True)
+class EstimatorState:
+    initialised: Array  # (B,) bool
+    position_ned_m: Array  # (B,3)
+    velocity_ned_m_s: Array  # (B,3)
+    covariance: Array  # (B,6,6) kf/ekf filter covariance (tpe: unused)
+    rls_info: Array  # (B,3,3) TPE eta_1^-1, the RLS information matrix (kf/ekf: unused)
+    centre_prev_ned_m: Array  # (B,3) previous intersection-circle centre (TPE compensator)
+    centre_gap_steps: Array  # (B,) steps since centre_prev was measured
+    displacement_m: Array  # (B,3) per-step displacement used in the last prediction
+    rejected_count: Array  # (B,) innovations refused by the gate so far
+
+
+@dataclass(frozen=True)
+class Observation:
+    guardian_position_ned_m: Array  # (B,2,3)
+    range_m: Array  # (B,2)
+    range_valid: Array  # (B,2) bool
+    compensator_on: Array  # (B,) bool: guardians have spent k~ steps around Target 2 (TPE only)
+
+
+@dataclass(frozen=True)
+class Estimate:
+    valid: Array  # (B,) bool: the estimator has been initialised
+    position_ned_m: Array  # (B,3)
+    velocity_ned_m_s: Array  # (B,3)
+    covariance: Array  # (B,6,6) [position, velocity]
+    displacement_m: Array  # (B,3) per-step displacement fed forward by the controller (clamped)
+
+
+def make_estimator_state(params: EstimatorParams, batch: int) -> EstimatorState:
+    if params.kind not in ESTIMATOR_KINDS:
+        raise ValueError(f"unknown estimator kind {params.kind!r}")
+    z3 = np.zeros((batch, 3))
+    return EstimatorState(
+        initialised=np.zeros(batch, dtype=bool),
+        position_ned_m=z3.copy(),
+        velocity_ned_m_s=z3.copy(),
+        covariance=np.zeros((batch, 6, 6)),
+        rls_info=np.broadcast_to(np.eye(3), (batch, 3, 3)).copy(),
+        centre_prev_ned_m=z3.copy(),
+        centre_gap_steps=np.zeros(batch, dtype=np.int64),
+        displacement_m=z3.copy(),
+        rejected_count=np.zeros(batch, dtype=np.int64),
+    )
+
+
+def _initial_covariance(params: EstimatorParams, batch: int) -> Array:
+    diag = np.array([params.initial_position_sigma_m**2] * 3 + [params.initial_velocity_sigma_m_s**2] * 3)
+    return np.broadcast_to(np.diag(diag), (batch, 6, 6)).copy()
+
+
+def _initialise(
+    params: EstimatorParams, state: EstimatorState, centre: Array, both_valid: Array
+) -> tuple[EstimatorState, Array]:
+    """Start uninitialised rows at the circle centre of their first valid pair; returns (state, fresh)."""
+    fresh = both_valid & ~state.initialised
+    if not np.any(fresh):
+        return state, fresh
+    b = fresh.shape[0]
+    f3 = fresh[:, None]
+    info0 = np.broadcast_to(np.eye(3) / params.rls_initial_gain, (b, 3, 3))
+    state = replace(
+        state,
+        initialised=state.initialised | fresh,
+        position_ned_m=np.where(f3, centre, state.position_ned_m),
+        velocity_ned_m_s=np.where(f3, 0.0, state.velocity_ned_m_s),
+        covariance=np.where(fresh[:, None, None], _initial_covariance(params, b), state.covariance),
+        rls_info=np.where(fresh[:, None, None], info0, state.rls_info),
+        centre_prev_ned_m=np.where(f3, centre, state.centre_prev_ned_m),
+        centre_gap_steps=np.where(fresh, 0, state.centre_gap_steps),
+    )
+    return state, fresh
+
+
+def _estimate(params: EstimatorParams, state: EstimatorState, covariance: Array) -> Estimate:
+    return Estimate(
+        valid=state.initialised,
+        position_ned_m=state.position_ned_m,
+        velocity_ned_m_s=state.velocity_ned_m_s,
+        covariance=covariance,
+        displacement_m=state.displacement_m,
+    )
+
+
+# --------------------------------------------------------------------------- TPE (paper)
+
+
+def _tpe_step(
+    params: EstimatorParams, state: EstimatorState, obs: Observation
+) -> tuple[EstimatorState, Estimate]:
+    p = obs.guardian_position_ned_m
+    p1, p2 = p[:, 0], p[:, 1]
+    both = obs.range_valid[:, 0] & obs.range_valid[:, 1]
+    d1 = np.where(both, obs.range_m[:, 0], 0.0)
+    d2 = np.where(both, obs.range_m[:, 1], 0.0)
+    centre, _, _ = intersection_circle(p1, p2, d1, d2)
+    state, fresh = _initialise(params, state, centre, both)
+    live = state.initialised & ~fresh
+    upd = live & both
+    # Displacement compensator (eq. (6c), notes item 4): clamp(c - c_prev, v_check t) once k~ has elapsed.
+    gap = state.centre_gap_steps + 1
+    limit = params.v_check_m_s * params.dt_s * gap
+    comp = clamp_norm(centre - state.centre_prev_ned_m, limit)
+    disp = np.where((upd & obs.compensator_on)[:, None], comp, 0.0)
+    s_pred = state.position_ned_m + disp  # eq. (6b) in absolute form: s(k|k-1) = s(k-1) + d
+    q12 = p1 - p2
+    gamma = params.forgetting_factor
+    # eq. (8) as printed, in information form (numerically stable): eta^-1 = gamma eta^-1(-) + q12 q12^T;
+    # eq. (7) K = eta(-) q12 / (gamma + q12^T eta(-) q12) equals eta q12 by the inversion lemma.
+    # A 1e-9 floor keeps eta^-1 invertible when q12 stops turning (e.g. parked guardians); it is
+    # 10 orders of magnitude below the information one step brings (|q12|^2 ~ 1-100 m^2).
+    info_new = gamma * state.rls_info + q12[:, :, None] * q12[:, None, :] + _RLS_INFO_FLOOR
+    gain = np.linalg.solve(info_new, q12[:, :, None])[:, :, 0]
+    innovation = varpi(d1, d2, q12) - np.einsum("bi,bi->b", q12, p2 - s_pred)  # eq. (6a), (6d)
+    s_new = s_pred - gain * innovation[:, None]  # q = q(k|k-1) + K e  <=>  s = s(k|k-1) - K e
+    u3 = upd[:, None]
+    state = replace(
+        state,
+        position_ned_m=np.where(u3, s_new, state.position_ned_m),
+        velocity_ned_m_s=np.where(
+            u3, disp / params.dt_s, np.where(live[:, None], 0.0, state.velocity_ned_m_s)
+        ),
+        rls_info=np.where(upd[:, None, None], info_new, state.rls_info),
+        centre_prev_ned_m=np.where(u3, centre, state.centre_prev_ned_m),
+        centre_gap_steps=np.where(upd | fresh, 0, state.centre_gap_steps + 1),
+        displacement_m=np.where(u3, disp, 0.0),
+    )
+    var_w = varpi_variance(np.maximum(d1, 1.0), np.maximum(d2, 1.0), params.range_sigma_m)
+    cov = np.zeros((p.shape[0], 6, 6))
+    cov[:, :3, :3] = var_w[:, None, None] * np.linalg.inv(state.rls_info)  # stand-in: var(varpi) eta_1
+    cov[:, 3:, 3:] = np.eye(3) * (params.v_check_m_s**2 / 3.0)
+    return state, _estimate(params, state, cov)
+
+
+# --------------------------------------------------------------------------- constant-velocity filters
+
+
+def _cv_predict(params: EstimatorParams, state: EstimatorState, live: Array) -> tuple[Array, Array]:
+    """x(k|k-1) = F x, P(k|k-1) = F P F^T + Q for a constant-velocity target with white acceleration."""
+    dt = params.dt_s
+    x = np.concatenate([state.position_ned_m, state.velocity_ned_m_s], axis=1)
+    x_pred = x.copy()
+    x_pred[:, :3] += dt * x[:, 3:]
+    p = state.covariance
+    pp, pv, vp, vv = p[:, :3, :3], p[:, :3, 3:], p[:, 3:, :3], p[:, 3:, 3:]
+    q = params.process_accel_m_s2**2
+    eye = np.eye(3)
+    p_pred = np.empty_like(p)
+    p_pred[:, :3, :3] = pp + dt * (pv + vp) + (dt * dt) * vv + (q * dt**4 / 4.0) * eye
+    p_pred[:, :3, 3:] = pv + dt * vv + (q * dt**3 / 2.0) * eye
+    p_pred[:, 3:, :3] = vp + dt * vv + (q * dt**3 / 2.0) * eye
+    p_pred[:, 3:, 3:] = vv + (q * dt * dt) * eye
+    x_pred = np.where(live[:, None], x_pred, x)
+    p_pred = np.where(live[:, None, None], p_pred, p)
+    return x_pred, p_pred
+
+
+def _finish_cv(
+    params: EstimatorParams, state: EstimatorState, x: Array, p: Array, rejected: Array
+) -> tuple[EstimatorState, Estimate]:
+    p = 0.5 * (p + np.swapaxes(p, 1, 2))
+    velocity = x[:, 3:]
+    disp = clamp_norm(velocity * params.dt_s, params.v_check_m_s * params.dt_s)
+    state = replace(
+        state,
+        position_ned_m=x[:, :3],
+        velocity_ned_m_s=velocity,
+        covariance=p,
+        displacement_m=np.where(state.initialised[:, None], disp, 0.0),
+        rejected_count=state.rejected_count + rejected,
+    )
+    return state, _estimate(params, state, p)
+
+
+def _kf_step(
+    params: EstimatorParams, state: EstimatorState, obs: Observation
+) -> tuple[EstimatorState, Estimate]:
+    p = obs.guardian_position_ned_m
+    p1, p2 = p[:, 0], p[:, 1]
+    both = obs.range_valid[:, 0] & obs.range_valid[:, 1]
+    d1 = np.where(both, obs.range_m[:, 0], 0.0)
+    d2 = np.where(both, obs.range_m[:, 1], 0.0)
+    centre, _, _ = intersection_circle(p1, p2, d1, d2)
+    state, fresh = _initialise(params, state, centre, both)
+    live = state.initialised & ~fresh
+    x, cov = _cv_predict(params, state, live)
+    q12 = p1 - p2
+    # Linear pseudo-measurement: varpi = q12^T (p2 - s) + noise, so H = [-q12^T, 0].
+    h = np.zeros((p.shape[0], 6))
+    h[:, :3] = -q12
+    innovation = varpi(d1, d2, q12) - np.einsum("bi,bi->b", q12, p2 - x[:, :3])
+    ph = np.einsum("bij,bj->bi", cov, h)
+    s = np.einsum("bi,bi->b", h, ph) + varpi_variance(d1, d2, params.range_sigma_m)
+    upd = live & both
+    rejected = np.zeros(p.shape[0], dtype=np.int64)
+    if params.gate_sigma > 0.0:
+        bad = upd & (innovation * innovation > (params.gate_sigma**2) * s)
+        rejected = bad.astype(np.int64)
+        upd = upd & ~bad
+    gain = ph / s[:, None]
+    x = np.where(upd[:, None], x + gain * innovation[:, None], x)
+    cov = np.where(upd[:, None, None], cov - s[:, None, None] * gain[:, :, None] * gain[:, None, :], cov)
+    return _finish_cv(params, state, x, cov, rejected)
+
+
+def _ekf_step(
+    params: EstimatorParams, state: EstimatorState, obs: Observation
+) -> tuple[EstimatorState, Estimate]:
+    p = obs.guardian_position_ned_m
+    valid = obs.range_valid
+    both = valid[:, 0] & valid[:, 1]
+    rng = np.where(valid, obs.range_m, 0.0)
+    centre, _, _ = intersection_circle(p[:, 0], p[:, 1], rng[:, 0], rng[:, 1])
+    state, fresh = _initialise(params, state, centre, both)
+    live = state.initialised & ~fresh
+    x, cov = _cv_predict(params, state, live)
+    rel = x[:, None, :3] - p  # (B,2,3) target minus guardian
+    pred_range = np.sqrt(np.sum(rel * rel, axis=-1))
+    use = valid & live[:, None]
+    h = np.zeros((p.shape[0], 2, 6))
+    h[:, :, :3] = rel / np.maximum(pred_range, 1e-6)[..., None]  # d|p_i - s| / ds
+    innovation = rng - pred_range
+    r = params.range_sigma_m**2
+    ph = np.einsum("bij,bkj->bik", cov, h)  # P H^T (B,6,2)
+    s_diag = np.einsum("bki,bik->bk", h, ph) + r
+    rejected = np.zeros(p.shape[0], dtype=np.int64)
+    if params.gate_sigma > 0.0:
+        bad = use & (innovation * innovation > (params.gate_sigma**2) * s_diag)
+        rejected = np.sum(bad, axis=1)
+        use = use & ~bad
+    h = h * use[..., None]
+    innovation = innovation * use
+    ph = np.einsum("bij,bkj->bik", cov, h)
+    s = np.einsum("bki,bil->bkl", h, ph) + r * np.eye(2)
+    det = s[:, 0, 0] * s[:, 1, 1] - s[:, 0, 1] * s[:, 1, 0]
+    s_inv = np.empty_like(s)
+    s_inv[:, 0, 0] = s[:, 1, 1]
+    s_inv[:, 1, 1] = s[:, 0, 0]
+    s_inv[:, 0, 1] = -s[:, 0, 1]
+    s_inv[:, 1, 0] = -s[:, 1, 0]
+    s_inv /= det[:, None, None]
+    gain = ph @ s_inv  # (B,6,2)
+    x = x + np.einsum("bik,bk->bi", gain, innovation)
+    cov = cov - gain @ s @ np.swapaxes(gain, 1, 2)
+    return _finish_cv(params, state, x, cov, rejected)
+
+
+_STEPS = {"tpe": _tpe_step, "kf": _kf_step, "ekf": _ekf_step}
+
+
+def estimator_step(
+    params: EstimatorParams, state: EstimatorState, obs: Observation
+) -> tuple[EstimatorState, Estimate]:
+    """One estimation step for the whole batch; returns the new state and the estimate."""
+    return _STEPS[params.kind](params, state, obs)

@@ -1,0 +1,358 @@
+"""Mission files: TOML validated into frozen dataclasses (pure: parsing only, no other I/O).
+
+One section of the file = one frozen dataclass; a field's metadata carries its unit (already part of the
+key name: ``r1_m``, ``orbit_period_s``), its allowed range and, for strings, its allowed values. Unknown
+keys, wrong types, out-of-range values and inconsistent combinations are refused with a
+:class:`MissionError` naming the key path and the value. A later issue adds a section by writing a
+dataclass and adding one field to :class:`Mission`.
+
+Parameters the paper gives per step (nu, g(k), iota, v_check) are stored per second so the loop rate can
+change without changing the flight path (``rate_hz`` is a separate key):
+- ``control.orbit_period_s``      = 2 t / nu             (nu = 1/40 at t = 0.1 s -> 8 s)
+- ``control.vertical_period_s``   = 16 t                 (g(k) = a cos(k pi / 8) -> 1.6 s at 10 Hz)
+- ``control.iota_m_s``            = iota / t             (0.03 m/step -> 0.3 m/s)
+- ``estimator.v_check_m_s``       = v_check / t
+- ``estimator.compensator_delay_s`` = k~ t
+``control.alpha`` stays a per-step contraction because Theorem 2's bound (|alpha| < 1/sqrt 3) is per step.
+Heights and altitudes are positive up (metres above the mission origin); positions are NED (z down).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+import tomllib
+import typing
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+
+class MissionError(ValueError):
+    """A mission file or override was refused; the message names the key path and the value."""
+
+
+def _f(unit: str, lo: float | None = None, hi: float | None = None, *, lo_open: bool = False, **kw: Any):
+    """Field metadata: unit and allowed range (inclusive unless ``lo_open``)."""
+    meta = {"unit": unit, "min": lo, "max": hi, "lo_open": lo_open}
+    return field(metadata=meta, **kw)
+
+
+def _choice(*choices: str, **kw: Any):
+    return field(metadata={"choices": choices}, **kw)
+
+
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class Origin:
+    """Geodetic origin of the mission frame (NED about this point)."""
+
+    lat_deg: float = _f("deg", -90.0, 90.0)
+    lon_deg: float = _f("deg", -180.0, 180.0)
+    alt_m: float = _f("m", -500.0, 9000.0)
+
+
+@dataclass(frozen=True)
+class MissionSection:
+    name: str
+    origin: Origin
+    rate_hz: float = _f("Hz", 1.0, 200.0)
+    duration_s: float = _f("s", 0.0, 3600.0, lo_open=True)
+    engagement: str = _choice("operator", "auto", default="operator")
+
+
+@dataclass(frozen=True)
+class GuardiansSection:
+    """Initial guardian positions (NED, m): row 0 = guardian 1, row 1 = guardian 2."""
+
+    start_ned_m: tuple[Vec3, Vec3]
+
+
+@dataclass(frozen=True)
+class EstimatorSection:
+    kind: str = _choice("tpe", "kf", "ekf")
+    range_sigma_m: float = _f("m", 0.0, 10.0, lo_open=True)  # the filter's assumed range noise
+    v_check_m_s: float = _f("m/s", 0.0, 100.0, lo_open=True)  # bound on T2 speed (paper v_check / t)
+    forgetting_factor: float = _f("", 0.0, 1.0, lo_open=True, default=0.45)  # TPE gamma_1
+    compensator_delay_s: float = _f("s", 0.0, 600.0, default=2.0)  # TPE k~ (as time)
+    rls_initial_gain: float = _f("1/m^2", 0.0, 1e6, lo_open=True, default=1.0)  # TPE eta_1(0) = g I
+    process_accel_m_s2: float = _f("m/s^2", 0.0, 100.0, lo_open=True, default=1.0)  # kf/ekf white accel
+    initial_position_sigma_m: float = _f("m", 0.0, 1e4, lo_open=True, default=30.0)
+    initial_velocity_sigma_m_s: float = _f("m/s", 0.0, 1e3, lo_open=True, default=5.0)
+    gate_sigma: float = _f("sigma", 0.0, 1e3, default=0.0)  # kf/ekf innovation gate; 0 = off
+
+
+@dataclass(frozen=True)
+class ControlSection:
+    alpha: float = _f("per step", -0.5773, 0.5773)  # Theorem 2: |alpha| < 1/sqrt(3)
+    orbit_period_s: float = _f("s", 0.0, 3600.0, lo_open=True)
+    vertical_amplitude: float = _f("fraction of r", 0.0, 2.0)  # a in g(k) = a cos(...)
+    vertical_period_s: float = _f("s", 0.0, 3600.0, lo_open=True)
+    r1_m: float = _f("m", 0.0, 500.0, lo_open=True)
+    r2_m: float = _f("m", 0.0, 500.0, lo_open=True)
+    r_bar_m: float = _f("m", 0.0, 500.0, lo_open=True)
+    iota_m_s: float = _f("m/s", 0.0, 100.0)
+    height_above_target1_m: float = _f("m", -100.0, 1000.0)  # h: virtual point above Target 1
+    formation_phase_deg: float = _f("deg", -360.0, 360.0, default=180.0)  # 180 = the paper's AS
+    yaw_mode: str = _choice("world", "face_target", default="world")
+
+
+@dataclass(frozen=True)
+class ZonesSection:
+    z1_m: float = _f("m", 0.0, 1e4, lo_open=True)
+    z2_m: float = _f("m", 0.0, 1e4, lo_open=True)
+    z3_m: float = _f("m", 0.0, 1e4, lo_open=True)
+    hysteresis_m: float = _f("m", 0.0, 1e3, default=1.0)
+    min_dwell_s: float = _f("s", 0.0, 600.0, default=0.5)
+    latch_takedown: bool = True
+
+
+@dataclass(frozen=True)
+class SafetySection:
+    max_speed_xy_m_s: float = _f("m/s", 0.0, 100.0, lo_open=True)
+    max_speed_up_m_s: float = _f("m/s", 0.0, 100.0, lo_open=True)
+    max_speed_down_m_s: float = _f("m/s", 0.0, 100.0, lo_open=True)
+    max_accel_xy_m_s2: float = _f("m/s^2", 0.0, 1e6, lo_open=True)
+    max_accel_z_m_s2: float = _f("m/s^2", 0.0, 1e6, lo_open=True)
+    altitude_floor_m: float = _f("m", -1000.0, 10000.0)
+    altitude_ceiling_m: float = _f("m", -1000.0, 10000.0)
+    min_separation_m: float = _f("m", 0.0, 1000.0)
+    separation_recovery_m_s: float = _f("m/s", 0.0, 100.0, default=1.0)
+
+
+@dataclass(frozen=True)
+class Target1Section:
+    """The protected ground vehicle: constant speed on a constant-curvature path (world model)."""
+
+    start_ned_m: Vec3
+    speed_m_s: float = _f("m/s", 0.0, 100.0)
+    heading_deg: float = _f("deg", -360.0, 360.0)
+    turn_rate_deg_s: float = _f("deg/s", -90.0, 90.0)  # negative = left turn
+
+
+@dataclass(frozen=True)
+class Target2Section:
+    """The hostile drone (world model): pursuit of a point above Target 1, optionally evasive."""
+
+    start_ned_m: Vec3
+    speed_m_s: float = _f("m/s", 0.0, 100.0)
+    aim_height_m: float = _f("m", -100.0, 1000.0, default=2.0)
+    mode: str = _choice("straight", "evasive", default="straight")
+    start_jitter_m: float = _f("m", 0.0, 1000.0, default=0.0)
+    weave_amplitude_m: float = _f("m", 0.0, 1000.0, default=0.0)
+    weave_period_s: float = _f("s", 0.0, 3600.0, lo_open=True, default=6.0)
+    accel_sigma_m_s2: float = _f("m/s^2", 0.0, 100.0, default=0.0)  # random acceleration per axis
+    accel_correlation_s: float = _f("s", 0.0, 3600.0, lo_open=True, default=3.0)
+    max_speed_m_s: float = _f("m/s", 0.0, 100.0, lo_open=True, default=5.0)
+
+
+@dataclass(frozen=True)
+class SensorSection:
+    """The range sensor (world model): Gaussian noise, dropouts and gross outliers."""
+
+    range_sigma_m: float = _f("m", 0.0, 100.0)
+    dropout_probability: float = _f("", 0.0, 1.0, default=0.0)
+    outlier_probability: float = _f("", 0.0, 1.0, default=0.0)
+    outlier_sigma_m: float = _f("m", 0.0, 1e4, default=5.0)
+
+
+@dataclass(frozen=True)
+class SimSection:
+    capture_radius_m: float = _f("m", 0.0, 100.0, lo_open=True)
+    settle_s: float = _f("s", 0.0, 600.0, default=3.0)  # excluded from tracking RMSE after a zone change
+    operator_delay_s: float = _f("s", 0.0, 3600.0, default=0.0)  # engagement="operator": authorisation lag
+
+
+@dataclass(frozen=True)
+class Mission:
+    mission: MissionSection
+    guardians: GuardiansSection
+    estimator: EstimatorSection
+    control: ControlSection
+    zones: ZonesSection
+    safety: SafetySection
+    target1: Target1Section
+    target2: Target2Section
+    sensor: SensorSection
+    sim: SimSection
+
+
+# --------------------------------------------------------------------------- validation
+
+
+def _fmt(value: Any) -> str:
+    return repr(value) if isinstance(value, str) else str(value)
+
+
+def _convert(tp: Any, value: Any, path: str, meta: Mapping[str, Any]) -> Any:
+    origin = typing.get_origin(tp)
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            raise MissionError(f"{path} = {_fmt(value)}: expected a table [{path}]")
+        return _build(tp, value, path)
+    if origin is tuple:
+        args = typing.get_args(tp)
+        if not isinstance(value, list) or len(value) != len(args):
+            raise MissionError(f"{path} = {_fmt(value)}: expected an array of {len(args)} items")
+        return tuple(
+            _convert(a, v, f"{path}[{i}]", meta) for i, (a, v) in enumerate(zip(args, value, strict=True))
+        )
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise MissionError(f"{path} = {_fmt(value)}: expected true or false")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            unit = meta.get("unit")
+            raise MissionError(f"{path} = {_fmt(value)}: expected a number" + (f" in {unit}" if unit else ""))
+        number = float(value)
+        if not math.isfinite(number):
+            raise MissionError(f"{path} = {_fmt(value)}: must be finite")
+        lo, hi, unit = meta.get("min"), meta.get("max"), meta.get("unit", "")
+        low_bad = lo is not None and (number <= lo if meta.get("lo_open") else number < lo)
+        if low_bad or (hi is not None and number > hi):
+            bracket = "(" if meta.get("lo_open") else "["
+            raise MissionError(f"{path} = {_fmt(value)}: out of range {bracket}{lo}, {hi}] {unit}".rstrip())
+        return number
+    if tp is str:
+        if not isinstance(value, str):
+            raise MissionError(f"{path} = {_fmt(value)}: expected a string")
+        choices = meta.get("choices")
+        if choices and value not in choices:
+            raise MissionError(f"{path} = {_fmt(value)}: must be one of {', '.join(map(repr, choices))}")
+        return value
+    raise TypeError(f"unsupported schema type {tp!r} at {path}")  # a schema bug, not user input
+
+
+def _build(cls: type, table: Mapping[str, Any], prefix: str) -> Any:
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    for key in table:
+        if key not in fields:
+            path = f"{prefix}.{key}" if prefix else key
+            near = difflib.get_close_matches(key, list(fields), n=1, cutoff=0.6)
+            hint = f" (did you mean {near[0]!r}? units are part of key names)" if near else ""
+            raise MissionError(f"{path} = {_fmt(table[key])}: unknown key{hint}")
+    values: dict[str, Any] = {}
+    for name, fld in fields.items():
+        path = f"{prefix}.{name}" if prefix else name
+        if name in table:
+            values[name] = _convert(hints[name], table[name], path, fld.metadata)
+        elif fld.default is dataclasses.MISSING and fld.default_factory is dataclasses.MISSING:
+            raise MissionError(f"{path}: missing required key")
+    return cls(**values)
+
+
+def _check_consistency(m: Mission) -> None:
+    def need(ok: bool, msg: str) -> None:
+        if not ok:
+            raise MissionError(msg)
+
+    z = m.zones
+    need(z.z1_m < z.z2_m, f"zones.z2_m = {z.z2_m}: must be greater than zones.z1_m ({z.z1_m})")
+    need(z.z2_m < z.z3_m, f"zones.z3_m = {z.z3_m}: must be greater than zones.z2_m ({z.z2_m})")
+    c = m.control
+    need(c.r_bar_m < c.r2_m, f"control.r_bar_m = {c.r_bar_m}: must be less than control.r2_m ({c.r2_m})")
+    s = m.safety
+    need(
+        s.altitude_floor_m < s.altitude_ceiling_m,
+        f"safety.altitude_ceiling_m = {s.altitude_ceiling_m}: must be above safety.altitude_floor_m "
+        f"({s.altitude_floor_m})",
+    )
+    dt = 1.0 / m.mission.rate_hz
+    need(
+        m.mission.duration_s >= dt,
+        f"mission.duration_s = {m.mission.duration_s}: shorter than one step ({dt} s)",
+    )
+
+
+# --------------------------------------------------------------------------- loading and overrides
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """``dotted.key=value`` -> (key, value); the value is read as TOML, else taken as a string."""
+    key, sep, raw = text.partition("=")
+    key = key.strip()
+    if not sep or not key:
+        raise MissionError(f"--set {text!r}: expected dotted.key=value")
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    return key, value
+
+
+def apply_overrides(raw: dict[str, Any], overrides: Iterable[tuple[str, Any]]) -> dict[str, Any]:
+    """Set dotted keys in a (copied) raw mission table; the schema then validates the result."""
+    out = _deep_copy(raw)
+    for key, value in overrides:
+        parts = key.split(".")
+        node = out
+        for i, part in enumerate(parts[:-1]):
+            nxt = node.setdefault(part, {})
+            if not isinstance(nxt, dict):
+                raise MissionError(f"{'.'.join(parts[: i + 1])} = {_fmt(nxt)}: not a table, cannot set {key}")
+            node = nxt
+        node[parts[-1]] = value
+    return out
+
+
+def _deep_copy(table: dict[str, Any]) -> dict[str, Any]:
+    return {k: _deep_copy(v) if isinstance(v, dict) else v for k, v in table.items()}
+
+
+def mission_from_dict(raw: Mapping[str, Any]) -> Mission:
+    mission = _build(Mission, raw, "")
+    _check_consistency(mission)
+    return mission
+
+
+def shipped_missions() -> list[str]:
+    """Names of the missions shipped in ``companion.missions``."""
+    root = resources.files("companion.missions")
+    return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".toml"))
+
+
+def read_mission_text(name_or_path: str) -> tuple[str, str]:
+    """Return (source label, TOML text) for a path, or for the name of a shipped mission."""
+    path = Path(name_or_path)
+    if path.suffix == ".toml" or path.exists():
+        try:
+            return str(path), path.read_text(encoding="utf-8")
+        except OSError as exc:
+            raise MissionError(f"mission file {name_or_path!r}: {exc.strerror or exc}") from None
+    resource = resources.files("companion.missions").joinpath(f"{name_or_path}.toml")
+    if not resource.is_file():
+        known = ", ".join(shipped_missions())
+        raise MissionError(f"mission {name_or_path!r}: no such file or shipped mission (shipped: {known})")
+    return f"{name_or_path} (shipped)", resource.read_text(encoding="utf-8")
+
+
+def load_mission(name_or_path: str, overrides: Iterable[str] = ()) -> Mission:
+    """Read, override (``dotted.key=value`` strings) and validate a mission; raises :class:`MissionError`."""
+    label, text = read_mission_text(name_or_path)
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise MissionError(f"{label}: not valid TOML: {exc}") from None
+    raw = apply_overrides(raw, [parse_override(o) for o in overrides])
+    try:
+        return mission_from_dict(raw)
+    except MissionError as exc:
+        raise MissionError(f"{label}: {exc}") from None
+
+
+__all__ = [
+    "Mission",
+    "MissionError",
+    "apply_overrides",
+    "load_mission",
+    "mission_from_dict",
+    "parse_override",
+    "shipped_missions",
+]

@@ -1,0 +1,126 @@
+"""Safety filter applied after the paper's law (pure, batched over (B, 2 guardians, 3)).
+
+Order and guarantees (NED, z down; altitudes are heights, positive up):
+1. acceleration: the change from the previous filtered command is limited to ``a_xy dt`` (horizontal norm)
+   and ``a_z dt`` (vertical);
+2. speed: horizontal norm <= ``max_speed_xy``, climb <= ``max_speed_up``, descent <= ``max_speed_down``
+   (radial scaling / clipping: a projection, so it never undoes step 1);
+3. altitude envelope: the vertical velocity keeps the next position inside [floor, ceiling]; a guardian
+   outside the envelope heads back at the fastest allowed vertical speed;
+4. guardian separation: when the two guardians would end the step closer than ``min_separation_m`` both
+   velocities are scaled by a common factor in [0, 1] (a brake, which keeps steps 2-3), and guardians
+   already too close are pushed apart horizontally at ``separation_recovery_m_s``.
+Steps 2-4 always hold. Step 1 yields to steps 3-4 when they must act; the returned flags say which limit
+shaped each command (``FLAG_*`` bits) and ``FLAG_ACCEL_OVERRIDDEN`` marks a step where the acceleration
+limit had to give way.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+Array = np.ndarray
+
+FLAG_ACCEL = 1
+FLAG_SPEED = 2
+FLAG_ALTITUDE = 4
+FLAG_SEPARATION = 8
+FLAG_ACCEL_OVERRIDDEN = 16
+
+_TOL = 1e-9
+
+
+@dataclass(frozen=True)
+class SafetyLimits:
+    max_speed_xy_m_s: float
+    max_speed_up_m_s: float
+    max_speed_down_m_s: float
+    max_accel_xy_m_s2: float
+    max_accel_z_m_s2: float
+    altitude_floor_m: float
+    altitude_ceiling_m: float
+    min_separation_m: float
+    separation_recovery_m_s: float
+
+
+def _limit_horizontal(v: Array, limit: float) -> tuple[Array, Array]:
+    """Scale the horizontal part of (...,3) vectors to norm <= limit; returns (vector, was_limited)."""
+    n = np.sqrt(v[..., 0] ** 2 + v[..., 1] ** 2)
+    scale = np.minimum(1.0, limit / np.maximum(n, 1e-300))
+    out = v.copy()
+    out[..., 0] *= scale
+    out[..., 1] *= scale
+    return out, scale < 1.0
+
+
+def safety_filter(
+    limits: SafetyLimits,
+    dt_s: float,
+    velocity_raw_ned_m_s: Array,
+    velocity_prev_ned_m_s: Array,
+    position_ned_m: Array,
+) -> tuple[Array, Array]:
+    """Filter both guardians' velocity commands; returns (velocity (B,2,3), flags (B,2) int)."""
+    flags = np.zeros(velocity_raw_ned_m_s.shape[:-1], dtype=np.int64)
+    # 1. acceleration
+    dv, lim_a = _limit_horizontal(
+        velocity_raw_ned_m_s - velocity_prev_ned_m_s, limits.max_accel_xy_m_s2 * dt_s
+    )
+    dz_max = limits.max_accel_z_m_s2 * dt_s
+    lim_az = np.abs(dv[..., 2]) > dz_max
+    dv[..., 2] = np.clip(dv[..., 2], -dz_max, dz_max)
+    v = velocity_prev_ned_m_s + dv
+    flags |= np.where(lim_a | lim_az, FLAG_ACCEL, 0)
+    # 2. speed (NED: negative vz climbs)
+    v, lim_s = _limit_horizontal(v, limits.max_speed_xy_m_s)
+    vz = v[..., 2]
+    lim_sz = (vz < -limits.max_speed_up_m_s) | (vz > limits.max_speed_down_m_s)
+    v[..., 2] = np.clip(vz, -limits.max_speed_up_m_s, limits.max_speed_down_m_s)
+    flags |= np.where(lim_s | lim_sz, FLAG_SPEED, 0)
+    # 3. altitude envelope: -ceiling <= z + vz dt <= -floor
+    z = position_ned_m[..., 2]
+    lo = np.maximum((-limits.altitude_ceiling_m - z) / dt_s, -limits.max_speed_up_m_s)
+    hi = np.minimum((-limits.altitude_floor_m - z) / dt_s, limits.max_speed_down_m_s)
+    below_floor = z > -limits.altitude_floor_m
+    outside_fix = np.where(below_floor, -limits.max_speed_up_m_s, limits.max_speed_down_m_s)
+    vz = v[..., 2]
+    vz_new = np.where(lo <= hi, np.clip(vz, lo, hi), outside_fix)
+    flags |= np.where(np.abs(vz_new - vz) > _TOL, FLAG_ALTITUDE, 0)
+    v[..., 2] = vz_new
+    # 4. separation between the two guardians (linear prediction over one step)
+    if limits.min_separation_m > 0.0:
+        v = _separation(limits, dt_s, v, position_ned_m, flags)
+    change = v - velocity_prev_ned_m_s
+    over_xy = (
+        np.sqrt(change[..., 0] ** 2 + change[..., 1] ** 2)
+        > limits.max_accel_xy_m_s2 * dt_s * (1 + 1e-9) + _TOL
+    )
+    over_z = np.abs(change[..., 2]) > dz_max * (1 + 1e-9) + _TOL
+    flags |= np.where(over_xy | over_z, FLAG_ACCEL_OVERRIDDEN, 0)
+    return v, flags
+
+
+def _separation(limits: SafetyLimits, dt_s: float, v: Array, position_ned_m: Array, flags: Array) -> Array:
+    delta = position_ned_m[:, 0] - position_ned_m[:, 1]  # (B,3) guardian 1 minus guardian 2
+    dist = np.sqrt(np.sum(delta * delta, axis=-1))
+    n = delta / np.maximum(dist, 1e-9)[:, None]
+    rate = np.sum(n * (v[:, 0] - v[:, 1]), axis=-1)  # d(dist)/dt along the baseline
+    needed = (limits.min_separation_m - dist) / dt_s  # rate needed to end the step at d_min
+    safe_now = dist >= limits.min_separation_m
+    brake = safe_now & (rate < needed)
+    mu = np.where(brake, needed / np.where(rate < 0.0, rate, -1.0), 1.0)  # rate < needed <= 0
+    mu = np.where(safe_now, np.clip(mu, 0.0, 1.0), 0.0)
+    v = v * mu[:, None, None]
+    # Already too close: push apart horizontally (the brake above stopped any closing motion).
+    nxy = n.copy()
+    nxy[:, 2] = 0.0
+    nxy_norm = np.sqrt(np.sum(nxy * nxy, axis=-1))
+    push_speed = min(limits.separation_recovery_m_s, limits.max_speed_xy_m_s)
+    push = np.where(((~safe_now) & (nxy_norm > 0.1))[:, None], nxy / np.maximum(nxy_norm, 1e-9)[:, None], 0.0)
+    v[:, 0] += push_speed * push
+    v[:, 1] -= push_speed * push
+    acted = brake | ~safe_now
+    flags |= np.where(acted[:, None], FLAG_SEPARATION, 0)
+    return v

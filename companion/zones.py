@@ -1,0 +1,60 @@
+"""Zone decision on the estimated target-to-target distance, with hysteresis, dwell and latch (pure).
+
+Paper: Omega1 ``d >= z3`` (protect Target 1), Omega2 ``z2 <= d < z3`` (encircle Target 2),
+Omega3 ``z1 <= d < z2`` (take down). The paper leaves the inside of z1 open: it stays Omega3 here.
+Without hysteresis the estimate chatters across a boundary 7-21 times per run (paper-notes), so:
+- escalation (towards Omega3) happens at once when ``d`` crosses a boundary;
+- de-escalation needs ``d >= boundary + hysteresis_m`` and at least ``min_dwell_steps`` in the zone;
+- with ``latch_takedown`` Omega3 is final (the radius law is a one-way countdown);
+- without a valid estimate the zone is Omega1.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+Array = np.ndarray
+
+PROTECT = 1  # Omega1
+MONITOR = 2  # Omega2
+TAKEDOWN = 3  # Omega3
+ZONE_NAMES: dict[int, str] = {PROTECT: "protect", MONITOR: "monitor", TAKEDOWN: "takedown"}
+
+
+@dataclass(frozen=True)
+class ZoneParams:
+    z1_m: float
+    z2_m: float
+    z3_m: float
+    hysteresis_m: float
+    min_dwell_steps: int
+    latch_takedown: bool
+
+
+def raw_zone(distance_m: Array, params: ZoneParams) -> Array:
+    """The paper's zone of a distance, without memory."""
+    return np.where(
+        distance_m >= params.z3_m, PROTECT, np.where(distance_m >= params.z2_m, MONITOR, TAKEDOWN)
+    )
+
+
+def decide_zone(
+    params: ZoneParams, previous_zone: Array, steps_in_zone: Array, distance_m: Array, estimate_valid: Array
+) -> tuple[Array, Array]:
+    """Return (zone, steps_in_zone) for this step, both (B,)."""
+    d = np.where(estimate_valid, distance_m, np.inf)
+    escalated = raw_zone(d, params)  # where d alone puts us
+    # De-escalation target: the zone of d measured against boundaries pushed out by the hysteresis.
+    relaxed = raw_zone(d - params.hysteresis_m, params)
+    may_leave = steps_in_zone >= params.min_dwell_steps
+    zone = np.where(
+        escalated > previous_zone,
+        escalated,
+        np.where(may_leave & (relaxed < previous_zone), relaxed, previous_zone),
+    )
+    if params.latch_takedown:
+        zone = np.where(previous_zone == TAKEDOWN, TAKEDOWN, zone)
+    steps = np.where(zone == previous_zone, steps_in_zone + 1, 0)
+    return zone.astype(np.int64), steps.astype(np.int64)

@@ -1,0 +1,314 @@
+"""Closed-loop Monte Carlo of a whole mission (protect -> monitor -> take-down), batched and parallel.
+
+One scenario per batch row: the world (``sitl.world``) moves Target 1 and Target 2 and measures the
+ranges, the core (``companion.core.core_step``) estimates, decides and commands, and the guardians fly
+their filtered commands exactly (the paper's kinematics ``p+ = p + t u``). A run ends at capture (a
+guardian within ``sim.capture_radius_m`` of Target 2); it succeeds when Target 2 was still outside z1 of
+Target 1's virtual point at that moment.
+
+Runs are split into fixed chunks of ``CHUNK_RUNS`` with seeds spawned from one ``SeedSequence``, so the
+result depends on (mission, runs, seed) only, never on the number of worker processes.
+
+Metrics (per run, then summarised): T2 estimation error RMSE per decided zone; tracking error RMSE
+``|p_i - centre - o_i|`` against the true centre (Target 1's virtual point in Omega1, Target 2 in
+Omega2/3), excluding ``sim.settle_s`` after each change of the flown zone; capture, success, time to
+capture, Target 2's distance to Target 1 at capture; maximum commanded speed; zone switches.
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing as mp
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from companion.core import CoreInputs, core_step, make_core_params, make_initial_state
+from companion.mission import Mission
+from companion.zones import ZONE_NAMES
+from sitl.world import make_target2, measure_ranges, step_target2, target1_position_ned_m
+
+CHUNK_RUNS = 250
+PHASES = ("protect", "monitor", "takedown")
+
+
+@dataclass
+class RunMetrics:
+    captured: np.ndarray
+    success: np.ndarray
+    capture_time_s: np.ndarray
+    t2_to_t1_at_capture_m: np.ndarray
+    est_sq_sum: np.ndarray  # (B,3) per phase
+    est_count: np.ndarray  # (B,3)
+    trk_sq_sum: np.ndarray  # (B,2) t1, t2
+    trk_count: np.ndarray  # (B,2)
+    max_speed_m_s: np.ndarray
+    zone_switches: np.ndarray
+
+    @staticmethod
+    def concat(parts: list[RunMetrics]) -> RunMetrics:
+        return RunMetrics(
+            **{
+                name: np.concatenate([getattr(p, name) for p in parts])
+                for name in RunMetrics.__dataclass_fields__
+            }
+        )
+
+
+@dataclass
+class Trace:
+    """Time series of the first run of the first chunk (for --plot)."""
+
+    time_s: list[float] = field(default_factory=list)
+    zone: list[int] = field(default_factory=list)
+    est_error_m: list[float] = field(default_factory=list)
+    tracking_error_m: list[float] = field(default_factory=list)
+    guardians_ned_m: list[np.ndarray] = field(default_factory=list)
+    target1_ned_m: list[np.ndarray] = field(default_factory=list)
+    target2_ned_m: list[np.ndarray] = field(default_factory=list)
+    estimate_ned_m: list[np.ndarray] = field(default_factory=list)
+
+
+def simulate_batch(
+    mission: Mission,
+    batch: int,
+    rng: np.random.Generator,
+    trace: Trace | None = None,
+    on_steps: Callable[[int], None] | None = None,
+) -> RunMetrics:
+    """Run ``batch`` scenarios of ``mission`` to the end; ``on_steps(n)`` reports progress in run-steps."""
+    params = make_core_params(mission)
+    dt = params.dt_s
+    n_steps = round(mission.mission.duration_s / dt)
+    settle_steps = round(mission.sim.settle_s / dt)
+    h = params.height_above_target1_m
+    z1 = params.zones.z1_m
+    state = make_initial_state(params, batch)
+    p = np.broadcast_to(np.asarray(mission.guardians.start_ned_m, dtype=float), (batch, 2, 3)).copy()
+    t2 = make_target2(mission.target2, batch, rng)
+    auto = mission.mission.engagement == "auto"
+    operator_delay_steps = round(mission.sim.operator_delay_s / dt)
+    first_takedown = np.full(batch, -1, dtype=np.int64)
+    active = np.ones(batch, dtype=bool)
+    m = RunMetrics(
+        captured=np.zeros(batch, dtype=bool),
+        success=np.zeros(batch, dtype=bool),
+        capture_time_s=np.full(batch, np.nan),
+        t2_to_t1_at_capture_m=np.full(batch, np.nan),
+        est_sq_sum=np.zeros((batch, 3)),
+        est_count=np.zeros((batch, 3), dtype=np.int64),
+        trk_sq_sum=np.zeros((batch, 2)),
+        trk_count=np.zeros((batch, 2), dtype=np.int64),
+        max_speed_m_s=np.zeros(batch),
+        zone_switches=np.zeros(batch, dtype=np.int64),
+    )
+    prev_zone = np.ones(batch, dtype=np.int64)
+    prev_flown = np.ones(batch, dtype=np.int64)
+    since_flown_change = np.zeros(batch, dtype=np.int64)
+    rows = np.arange(batch)
+    s1 = target1_position_ned_m(mission.target1, 0.0, batch)
+    reported = 0
+    for k in range(n_steps):
+        t = k * dt
+        ranges, valid = measure_ranges(mission.sensor, p, t2.position_ned_m, rng)
+        authorised = (
+            np.ones(batch, dtype=bool)
+            if auto
+            else ((first_takedown >= 0) & (k - first_takedown >= operator_delay_steps))
+        )
+        state, out = core_step(
+            params,
+            state,
+            CoreInputs(
+                step=k,
+                guardian_position_ned_m=p,
+                range_m=ranges,
+                range_valid=valid,
+                target1_position_ned_m=s1,
+                engagement_authorised=authorised,
+            ),
+        )
+        zone = out.zone
+        first_takedown = np.where((first_takedown < 0) & (zone == 3), k, first_takedown)
+        err = out.target2.position_ned_m - t2.position_ned_m
+        err_sq = np.sum(err * err, axis=-1)
+        col = zone - 1
+        m.est_sq_sum[rows, col] += np.where(active, err_sq, 0.0)
+        m.est_count[rows, col] += active
+        m.zone_switches += active & (zone != prev_zone)
+        prev_zone = zone
+        v = out.velocity_setpoint_ned_m_s
+        speed = np.sqrt(np.max(np.sum(v * v, axis=-1), axis=-1))
+        m.max_speed_m_s = np.where(active, np.maximum(m.max_speed_m_s, speed), m.max_speed_m_s)
+        # The world moves one step.
+        p = np.where(active[:, None, None], p + dt * v, p)
+        t2 = step_target2(mission.target2, t2, s1, t, dt, rng)
+        s1 = target1_position_ned_m(mission.target1, t + dt, batch)
+        flown = out.flown_zone
+        since_flown_change = np.where(flown == prev_flown, since_flown_change + 1, 0)
+        prev_flown = flown
+        virtual_t1 = s1.copy()
+        virtual_t1[:, 2] -= h
+        true_centre = np.where((flown == 1)[:, None], virtual_t1, t2.position_ned_m)
+        trk = p - true_centre[:, None, :] - out.offset_next_ned_m
+        trk_sq = np.mean(np.sum(trk * trk, axis=-1), axis=-1)
+        counted = active & (since_flown_change >= settle_steps)
+        tcol = np.where(flown == 1, 0, 1)
+        m.trk_sq_sum[rows, tcol] += np.where(counted, trk_sq, 0.0)
+        m.trk_count[rows, tcol] += counted
+        # Capture: a guardian within the capture radius of Target 2.
+        rel = p - t2.position_ned_m[:, None, :]
+        miss = np.sqrt(np.min(np.sum(rel * rel, axis=-1), axis=-1))
+        caught = active & (miss <= mission.sim.capture_radius_m)
+        if np.any(caught):
+            gap = t2.position_ned_m - virtual_t1
+            d12 = np.sqrt(np.sum(gap * gap, axis=-1))
+            m.captured |= caught
+            m.success |= caught & (d12 >= z1)
+            m.capture_time_s = np.where(caught, (k + 1) * dt, m.capture_time_s)
+            m.t2_to_t1_at_capture_m = np.where(caught, d12, m.t2_to_t1_at_capture_m)
+            active = active & ~caught
+        if trace is not None:
+            trace.time_s.append(t)
+            trace.zone.append(int(zone[0]))
+            trace.est_error_m.append(float(math.sqrt(err_sq[0])))
+            trace.tracking_error_m.append(float(math.sqrt(trk_sq[0])))
+            trace.guardians_ned_m.append(p[0].copy())
+            trace.target1_ned_m.append(s1[0].copy())
+            trace.target2_ned_m.append(t2.position_ned_m[0].copy())
+            trace.estimate_ned_m.append(out.target2.position_ned_m[0].copy())
+            if not active[0]:
+                trace = None
+        if on_steps is not None and (k % 50 == 49 or k == n_steps - 1):
+            on_steps((k + 1) * batch - reported)
+            reported = (k + 1) * batch
+        if not np.any(active) and trace is None:
+            break
+    if on_steps is not None and reported < n_steps * batch:
+        on_steps(n_steps * batch - reported)
+    return m
+
+
+# --------------------------------------------------------------------------- parallel driver
+
+
+def _chunk_sizes(runs: int) -> list[int]:
+    return [min(CHUNK_RUNS, runs - start) for start in range(0, runs, CHUNK_RUNS)]
+
+
+def _worker(mission: Mission, chunks: list[tuple[int, int, np.random.SeedSequence]], counter, queue) -> None:
+    def bump(n: int) -> None:
+        with counter.get_lock():
+            counter.value += n
+
+    try:
+        for index, size, seed in chunks:
+            metrics = simulate_batch(mission, size, np.random.default_rng(seed), None, bump)
+            queue.put((index, metrics, None))
+    except Exception as exc:  # report to the parent, which raises
+        queue.put((-1, None, f"{type(exc).__name__}: {exc}"))
+
+
+def run_montecarlo(
+    mission: Mission,
+    runs: int,
+    seed: int,
+    workers: int | None = None,
+    progress: Callable[[float], None] | None = None,
+    want_trace: bool = False,
+) -> tuple[RunMetrics, Trace | None, float]:
+    """Run ``runs`` scenarios; returns (metrics, trace of run 0 or None, elapsed seconds)."""
+    sizes = _chunk_sizes(runs)
+    seeds = np.random.SeedSequence(seed).spawn(len(sizes))
+    n_steps = round(mission.mission.duration_s * mission.mission.rate_hz)
+    total = float(max(1, runs * n_steps))
+    workers = max(1, min(workers or os.cpu_count() or 1, len(sizes)))
+    trace = Trace() if want_trace else None
+    start = time.perf_counter()
+    results: dict[int, RunMetrics] = {}
+    done = [0]
+
+    def local_progress(n: int) -> None:
+        done[0] += n
+        if progress:
+            progress(done[0] / total)
+
+    # Chunk 0 always runs here (it carries the trace); the rest go to worker processes.
+    pending = list(range(1, len(sizes)))
+    procs: list[mp.Process] = []
+    if pending and workers > 1:
+        ctx = mp.get_context("fork")
+        counter = ctx.Value("q", 0)
+        queue = ctx.Queue()
+        shares = [pending[i :: workers - 1] for i in range(workers - 1)]
+        for share in shares:
+            if share:
+                job = [(i, sizes[i], seeds[i]) for i in share]
+                proc = ctx.Process(target=_worker, args=(mission, job, counter, queue), daemon=True)
+                proc.start()
+                procs.append(proc)
+        results[0] = simulate_batch(mission, sizes[0], np.random.default_rng(seeds[0]), trace, local_progress)
+        try:
+            while len(results) < len(sizes):
+                try:
+                    index, metrics, error = queue.get(timeout=0.1)
+                except Exception:  # queue.Empty: just refresh the progress bar
+                    if progress:
+                        progress((done[0] + counter.value) / total)
+                    if not any(p.is_alive() for p in procs) and queue.empty():
+                        raise RuntimeError("a Monte Carlo worker died") from None
+                    continue
+                if error is not None:
+                    raise RuntimeError(f"Monte Carlo worker failed: {error}")
+                results[index] = metrics
+                if progress:
+                    progress((done[0] + counter.value) / total)
+        finally:
+            for proc in procs:
+                proc.join(timeout=5)
+                if proc.is_alive():
+                    proc.terminate()
+    else:
+        results[0] = simulate_batch(mission, sizes[0], np.random.default_rng(seeds[0]), trace, local_progress)
+        for i in pending:
+            results[i] = simulate_batch(
+                mission, sizes[i], np.random.default_rng(seeds[i]), None, local_progress
+            )
+    elapsed = time.perf_counter() - start
+    return RunMetrics.concat([results[i] for i in range(len(sizes))]), trace, elapsed
+
+
+def _median(values: np.ndarray) -> float | None:
+    values = values[np.isfinite(values)]
+    return float(np.median(values)) if values.size else None
+
+
+def summarise(metrics: RunMetrics, mission: Mission, seed: int, elapsed_s: float) -> dict:
+    """The JSON summary: medians over runs of per-run RMSEs (runs without samples in a phase skipped)."""
+    runs = int(metrics.captured.size)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        est_rmse = np.sqrt(metrics.est_sq_sum / metrics.est_count)
+        trk_rmse = np.sqrt(metrics.trk_sq_sum / metrics.trk_count)
+    return {
+        "mission": mission.mission.name,
+        "estimator": mission.estimator.kind,
+        "runs": runs,
+        "seed": seed,
+        "success_rate": float(np.mean(metrics.success)) if runs else 0.0,
+        "capture_rate": float(np.mean(metrics.captured)) if runs else 0.0,
+        "t2_error_rmse_m": {name: _median(est_rmse[:, i]) for i, name in enumerate(PHASES)},
+        "tracking_error_rmse_m": {"t1": _median(trk_rmse[:, 0]), "t2": _median(trk_rmse[:, 1])},
+        "time_to_capture_s": _median(metrics.capture_time_s),
+        "t2_to_t1_at_capture_m": _median(metrics.t2_to_t1_at_capture_m),
+        "max_speed_command_m_s": float(np.max(metrics.max_speed_m_s)) if runs else 0.0,
+        "zone_switches": float(np.mean(metrics.zone_switches)) if runs else 0.0,
+        "elapsed_s": elapsed_s,
+        "runs_per_s": runs / elapsed_s if elapsed_s > 0 else None,
+        "statistic": "t2_error_rmse_m, tracking_error_rmse_m, time and distance: medians over runs",
+    }
+
+
+__all__ = ["PHASES", "ZONE_NAMES", "RunMetrics", "Trace", "run_montecarlo", "simulate_batch", "summarise"]
