@@ -15,7 +15,7 @@ from collections.abc import Sequence
 from companion import __version__
 
 # Sub-commands in the order ``guardian --help`` lists them. Add one line per command that lands.
-COMMAND_MODULES: tuple[str, ...] = ()
+COMMAND_MODULES: tuple[str, ...] = ("companion.commands.sim",)
 
 
 def build_parser() -> argparse.ArgumentParser:

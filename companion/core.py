@@ -27,6 +27,7 @@ import numpy as np
 from companion.encirclement import (
     OrbitParams,
     as_velocity_ned_m_s,
+    braking_limited_velocity_ned_m_s,
     guardian_offsets_ned_m,
     r3_decrement_m,
     r3_next_m,
@@ -59,6 +60,7 @@ class CoreParams:
     iota_m: float  # per step
     height_above_target1_m: float
     face_target: bool
+    braking_aware: bool
 
 
 @dataclass(frozen=True)
@@ -152,6 +154,7 @@ def make_core_params(mission: Mission) -> CoreParams:
         iota_m=c.iota_m_s * dt,
         height_above_target1_m=c.height_above_target1_m,
         face_target=c.yaw_mode == "face_target",
+        braking_aware=c.braking_aware,
     )
 
 
@@ -219,6 +222,10 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
     v_raw = as_velocity_ned_m_s(
         params.orbit.alpha, dt, p - centre[:, None, :], offset_now, offset_next, centre_disp
     )
+    if params.braking_aware:
+        v_raw = braking_limited_velocity_ned_m_s(
+            v_raw, p - centre[:, None, :], offset_now, params.orbit.alpha, dt, params.safety.max_accel_xy_m_s2
+        )
     v_cmd, flags = safety_filter(params.safety, dt, v_raw, state.velocity_cmd_ned_m_s, p)
     if params.face_target:
         to_centre = centre[:, None, :] - p

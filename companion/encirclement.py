@@ -63,6 +63,30 @@ def as_velocity_ned_m_s(
     ) / dt_s
 
 
+def braking_limited_velocity_ned_m_s(
+    velocity_ned_m_s: Array,
+    relative_position_m: Array,
+    offset_now_m: Array,
+    alpha: float,
+    dt_s: float,
+    accel_m_s2: float,
+) -> Array:
+    """Option beyond the paper (``control.braking_aware``): cap the feedback part of the AS law.
+
+    The law's feedback ``(alpha - 1) e / t`` (``e = q - o``) asks for speeds a vehicle with an acceleration
+    limit cannot stop from in time; behind the safety filter's acceleration limit that overshoots and
+    rings. Capping its magnitude at ``sqrt(2 a |e|)`` (the speed from which ``a`` stops within ``|e|``)
+    keeps the approach monotone. The feed-forward part (orbit motion and centre displacement) is kept.
+    """
+    error = relative_position_m - offset_now_m
+    feedback = (alpha - 1.0) * error / dt_s
+    fb_norm = np.sqrt(np.sum(feedback * feedback, axis=-1, keepdims=True))
+    err_norm = np.sqrt(np.sum(error * error, axis=-1, keepdims=True))
+    cap = np.sqrt(2.0 * accel_m_s2 * err_norm)
+    scale = np.minimum(1.0, cap / np.maximum(fb_norm, 1e-12))
+    return velocity_ned_m_s - feedback * (1.0 - scale)
+
+
 def r3_decrement_m(
     r2_m: float, r_bar_m: float, z1_m: float, z2_m: float, entry_displacement_m: Array, iota_m: float
 ) -> Array:

@@ -89,7 +89,9 @@ class EstimatorSection:
 
 @dataclass(frozen=True)
 class ControlSection:
-    alpha: float = _f("per step", -0.5773, 0.5773)  # Theorem 2: |alpha| < 1/sqrt(3)
+    # Per-step contraction of the tracking error, e+ = alpha e (Appendix B). Theorem 2's sufficient bound
+    # is |alpha| < 1/sqrt(3); the error dynamics are stable for |alpha| < 1, which is what is enforced.
+    alpha: float = _f("per step", -0.999, 0.999)
     orbit_period_s: float = _f("s", 0.0, 3600.0, lo_open=True)
     vertical_amplitude: float = _f("fraction of r", 0.0, 2.0)  # a in g(k) = a cos(...)
     vertical_period_s: float = _f("s", 0.0, 3600.0, lo_open=True)
@@ -100,6 +102,7 @@ class ControlSection:
     height_above_target1_m: float = _f("m", -100.0, 1000.0)  # h: virtual point above Target 1
     formation_phase_deg: float = _f("deg", -360.0, 360.0, default=180.0)  # 180 = the paper's AS
     yaw_mode: str = _choice("world", "face_target", default="world")
+    braking_aware: bool = False  # beyond the paper: cap the law's feedback at sqrt(2 a |e|)
 
 
 @dataclass(frozen=True)
