@@ -121,6 +121,7 @@ def make_core_params(mission: Mission) -> CoreParams:
             initial_position_sigma_m=e.initial_position_sigma_m,
             initial_velocity_sigma_m_s=e.initial_velocity_sigma_m_s,
             gate_sigma=e.gate_sigma,
+            ekf_switch_sigma_m=e.ekf_switch_sigma_m,
         ),
         orbit=OrbitParams(
             alpha=c.alpha,

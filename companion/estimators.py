@@ -13,7 +13,8 @@ Three estimators share one state layout and one step signature:
   velocity (RLS with forgetting has no calibrated covariance).
 - ``kf``: constant-velocity Kalman filter, state [s (3), v (3)], on the same ``varpi`` with its proper
   variance ``sigma^2 (d1^2 + d2^2) + sigma^4 / 2`` (paper-notes), white-acceleration process noise.
-- ``ekf``: constant-velocity extended Kalman filter on the two raw ranges ``d_i = |p_i - s|``.
+- ``ekf``: constant-velocity extended Kalman filter on the two raw ranges ``d_i = |p_i - s|``, started by the
+  ``kf`` update until its position sigma falls below ``ekf_switch_sigma_m``.
 
 Every estimator starts at the intersection-circle centre of its first valid range pair, predicts only
 when a range is missing, and returns :class:`Estimate` (position, velocity, 6x6 covariance and the
@@ -48,6 +49,7 @@ class EstimatorParams:
     initial_position_sigma_m: float
     initial_velocity_sigma_m_s: float
     gate_sigma: float
+    ekf_switch_sigma_m: float = 0.3  # ekf: range updates once the position sigma is below this
 
 
 @dataclass(frozen=True)
@@ -225,26 +227,17 @@ def _finish_cv(
     return state, _estimate(params, state, p)
 
 
-def _kf_step(
-    params: EstimatorParams, state: EstimatorState, obs: Observation
-) -> tuple[EstimatorState, Estimate]:
-    p = obs.guardian_position_ned_m
+def _varpi_update(
+    params: EstimatorParams, x: Array, cov: Array, p: Array, d1: Array, d2: Array, upd: Array
+) -> tuple[Array, Array, Array]:
+    """Kalman update on varpi = q12^T (p2 - s) + noise (linear: H = [-q12^T, 0]); returns (x, P, rejected)."""
     p1, p2 = p[:, 0], p[:, 1]
-    both = obs.range_valid[:, 0] & obs.range_valid[:, 1]
-    d1 = np.where(both, obs.range_m[:, 0], 0.0)
-    d2 = np.where(both, obs.range_m[:, 1], 0.0)
-    centre, _, _ = intersection_circle(p1, p2, d1, d2)
-    state, fresh = _initialise(params, state, centre, both)
-    live = state.initialised & ~fresh
-    x, cov = _cv_predict(params, state, live)
     q12 = p1 - p2
-    # Linear pseudo-measurement: varpi = q12^T (p2 - s) + noise, so H = [-q12^T, 0].
     h = np.zeros((p.shape[0], 6))
     h[:, :3] = -q12
     innovation = varpi(d1, d2, q12) - np.einsum("bi,bi->b", q12, p2 - x[:, :3])
     ph = np.einsum("bij,bj->bi", cov, h)
     s = np.einsum("bi,bi->b", h, ph) + varpi_variance(d1, d2, params.range_sigma_m)
-    upd = live & both
     rejected = np.zeros(p.shape[0], dtype=np.int64)
     if params.gate_sigma > 0.0:
         bad = upd & (innovation * innovation > (params.gate_sigma**2) * s)
@@ -253,23 +246,15 @@ def _kf_step(
     gain = ph / s[:, None]
     x = np.where(upd[:, None], x + gain * innovation[:, None], x)
     cov = np.where(upd[:, None, None], cov - s[:, None, None] * gain[:, :, None] * gain[:, None, :], cov)
-    return _finish_cv(params, state, x, cov, rejected)
+    return x, cov, rejected
 
 
-def _ekf_step(
-    params: EstimatorParams, state: EstimatorState, obs: Observation
-) -> tuple[EstimatorState, Estimate]:
-    p = obs.guardian_position_ned_m
-    valid = obs.range_valid
-    both = valid[:, 0] & valid[:, 1]
-    rng = np.where(valid, obs.range_m, 0.0)
-    centre, _, _ = intersection_circle(p[:, 0], p[:, 1], rng[:, 0], rng[:, 1])
-    state, fresh = _initialise(params, state, centre, both)
-    live = state.initialised & ~fresh
-    x, cov = _cv_predict(params, state, live)
+def _range_update(
+    params: EstimatorParams, x: Array, cov: Array, p: Array, rng: Array, use: Array
+) -> tuple[Array, Array, Array]:
+    """EKF update on the two raw ranges d_i = |p_i - s|; returns (x, P, rejected)."""
     rel = x[:, None, :3] - p  # (B,2,3) target minus guardian
     pred_range = np.sqrt(np.sum(rel * rel, axis=-1))
-    use = valid & live[:, None]
     h = np.zeros((p.shape[0], 2, 6))
     h[:, :, :3] = rel / np.maximum(pred_range, 1e-6)[..., None]  # d|p_i - s| / ds
     innovation = rng - pred_range
@@ -295,7 +280,49 @@ def _ekf_step(
     gain = ph @ s_inv  # (B,6,2)
     x = x + np.einsum("bik,bk->bi", gain, innovation)
     cov = cov - gain @ s @ np.swapaxes(gain, 1, 2)
+    return x, cov, rejected
+
+
+def _kf_step(
+    params: EstimatorParams, state: EstimatorState, obs: Observation
+) -> tuple[EstimatorState, Estimate]:
+    p = obs.guardian_position_ned_m
+    both = obs.range_valid[:, 0] & obs.range_valid[:, 1]
+    d1 = np.where(both, obs.range_m[:, 0], 0.0)
+    d2 = np.where(both, obs.range_m[:, 1], 0.0)
+    centre, _, _ = intersection_circle(p[:, 0], p[:, 1], d1, d2)
+    state, fresh = _initialise(params, state, centre, both)
+    live = state.initialised & ~fresh
+    x, cov = _cv_predict(params, state, live)
+    x, cov, rejected = _varpi_update(params, x, cov, p, d1, d2, live & both)
     return _finish_cv(params, state, x, cov, rejected)
+
+
+def _ekf_step(
+    params: EstimatorParams, state: EstimatorState, obs: Observation
+) -> tuple[EstimatorState, Estimate]:
+    """Range EKF, bootstrapped by the linear varpi update while its position sigma exceeds the switch.
+
+    From a poor prior the range linearisation overshoots across the baseline (the ranges are flat to
+    first order there) and can lock onto a wrong point; the varpi update is linear and cannot.
+    """
+    p = obs.guardian_position_ned_m
+    valid = obs.range_valid
+    both = valid[:, 0] & valid[:, 1]
+    rng = np.where(valid, obs.range_m, 0.0)
+    centre, _, _ = intersection_circle(p[:, 0], p[:, 1], rng[:, 0], rng[:, 1])
+    state, fresh = _initialise(params, state, centre, both)
+    live = state.initialised & ~fresh
+    x, cov = _cv_predict(params, state, live)
+    pos_var = cov[:, 0, 0] + cov[:, 1, 1] + cov[:, 2, 2]
+    settled = pos_var <= params.ekf_switch_sigma_m**2
+    x_r, cov_r, rej_r = _range_update(params, x, cov, p, rng, valid & (live & settled)[:, None])
+    if np.all(settled):
+        return _finish_cv(params, state, x_r, cov_r, rej_r)
+    x_w, cov_w, rej_w = _varpi_update(params, x, cov, p, rng[:, 0], rng[:, 1], live & both & ~settled)
+    x = np.where(settled[:, None], x_r, x_w)
+    cov = np.where(settled[:, None, None], cov_r, cov_w)
+    return _finish_cv(params, state, x, cov, np.where(settled, rej_r, rej_w))
 
 
 _STEPS = {"tpe": _tpe_step, "kf": _kf_step, "ekf": _ekf_step}

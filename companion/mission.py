@@ -85,6 +85,7 @@ class EstimatorSection:
     initial_position_sigma_m: float = _f("m", 0.0, 1e4, lo_open=True, default=30.0)
     initial_velocity_sigma_m_s: float = _f("m/s", 0.0, 1e3, lo_open=True, default=5.0)
     gate_sigma: float = _f("sigma", 0.0, 1e3, default=0.0)  # kf/ekf innovation gate; 0 = off
+    ekf_switch_sigma_m: float = _f("m", 0.0, 1e4, lo_open=True, default=0.3)  # ekf: varpi until this sigma
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,8 @@ Order and guarantees (NED, z down; altitudes are heights, positive up):
 2. speed: horizontal norm <= ``max_speed_xy``, climb <= ``max_speed_up``, descent <= ``max_speed_down``
    (radial scaling / clipping: a projection, so it never undoes step 1);
 3. altitude envelope: the vertical velocity keeps the next position inside [floor, ceiling]; a guardian
-   outside the envelope heads back at the fastest allowed vertical speed;
+   outside the envelope heads back at the fastest allowed vertical speed (slower only while step 4
+   brakes, never away from the envelope);
 4. guardian separation: when the two guardians would end the step closer than ``min_separation_m`` both
    velocities are scaled by a common factor in [0, 1] (a brake, which keeps steps 2-3), and guardians
    already too close are pushed apart horizontally at ``separation_recovery_m_s``.
@@ -110,7 +111,8 @@ def _separation(limits: SafetyLimits, dt_s: float, v: Array, position_ned_m: Arr
     needed = (limits.min_separation_m - dist) / dt_s  # rate needed to end the step at d_min
     safe_now = dist >= limits.min_separation_m
     brake = safe_now & (rate < needed)
-    mu = np.where(brake, needed / np.where(rate < 0.0, rate, -1.0), 1.0)  # rate < needed <= 0
+    mu = np.ones_like(rate)
+    np.divide(needed, rate, out=mu, where=brake)  # rate < needed <= 0, so mu in [0, 1)
     mu = np.where(safe_now, np.clip(mu, 0.0, 1.0), 0.0)
     v = v * mu[:, None, None]
     # Already too close: push apart horizontally (the brake above stopped any closing motion).

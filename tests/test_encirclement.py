@@ -1,0 +1,81 @@
+"""The AS law's convergence and the r3 radius law (companion.encirclement)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from companion.encirclement import (
+    OrbitParams,
+    as_velocity_ned_m_s,
+    guardian_offsets_ned_m,
+    r3_decrement_m,
+    r3_next_m,
+)
+
+DT = 0.1
+
+
+def test_as_law_error_shrinks_by_alpha_each_step_for_a_static_target() -> None:
+    for alpha in (0.5, -0.3, 0.9):
+        orbit = OrbitParams(alpha, math.pi / 4, math.pi / 0.8, 0.3, math.pi)
+        centre = np.array([[3.0, -2.0, -5.0]])
+        p = np.array([[[10.0, 4.0, -1.0], [-7.0, 2.0, -9.0]]])
+        radius = np.array([3.0])
+        errors = []
+        for k in range(30):
+            o_now = guardian_offsets_ned_m(orbit, radius, k * DT)
+            o_next = guardian_offsets_ned_m(orbit, radius, (k + 1) * DT)
+            errors.append(np.linalg.norm(p - centre[:, None] - o_now, axis=-1)[0])
+            u = as_velocity_ned_m_s(alpha, DT, p - centre[:, None], o_now, o_next, np.zeros((1, 3)))
+            p = p + DT * u  # paper eq. (1) with R = I
+        errors = np.array(errors)
+        ratios = errors[1:12] / errors[:11]
+        np.testing.assert_allclose(ratios, abs(alpha), rtol=1e-6)
+
+
+def test_guardians_are_diametrically_opposite_at_the_default_phase() -> None:
+    orbit = OrbitParams(0.0, 0.3, 2.0, 0.3, math.pi)
+    o = guardian_offsets_ned_m(orbit, np.array([2.0, 5.0]), 1.7)
+    np.testing.assert_allclose(o[:, 0], -o[:, 1], atol=1e-12)
+    quarter = OrbitParams(0.0, 0.3, 2.0, 0.0, math.pi / 2)
+    o = guardian_offsets_ned_m(quarter, np.array([2.0]), 1.7)
+    assert abs(np.dot(o[0, 0], o[0, 1])) < 1e-12  # 90 degrees apart on a flat orbit
+
+
+def test_moving_centre_is_tracked_exactly_with_its_displacement_fed_forward() -> None:
+    orbit = OrbitParams(-0.001, math.pi / 4, math.pi / 0.8, 0.3, math.pi)
+    step = np.array([[0.05, -0.02, 0.01]])
+    centre = np.zeros((1, 3))
+    p = np.array([[[1.0, 1.0, 1.0], [-1.0, 2.0, 0.0]]])
+    for k in range(20):
+        o_now = guardian_offsets_ned_m(orbit, np.array([3.0]), k * DT)
+        o_next = guardian_offsets_ned_m(orbit, np.array([3.0]), (k + 1) * DT)
+        u = as_velocity_ned_m_s(orbit.alpha, DT, p - centre[:, None], o_now, o_next, step)
+        p, centre = p + DT * u, centre + step
+    err = p - centre[:, None] - guardian_offsets_ned_m(orbit, np.array([3.0]), 20 * DT)
+    assert np.max(np.abs(err)) < 1e-9
+
+
+def test_r3_law_takes_r2_to_r_bar_as_target_goes_from_z2_to_z1() -> None:
+    r2, r_bar, z1, z2 = 3.0, 0.1, 4.0, 12.0
+    speed_step = 0.1  # |v_hat| in m/step at the entry into Omega3; iota = 0
+    dec = r3_decrement_m(r2, r_bar, z1, z2, np.array([speed_step]), 0.0)
+    distance, r3, steps = z2, np.array([r2]), 0
+    radii = [float(r3[0])]
+    while distance > z1 + 1e-9:
+        r3 = r3_next_m(r3, dec, r_bar)
+        distance -= speed_step
+        steps += 1
+        radii.append(float(r3[0]))
+    assert steps == 80
+    assert abs(radii[-1] - r_bar) < 1e-9
+    assert all(r > r_bar + 1e-9 for r in radii[:-1])
+    assert np.all(np.diff(radii) < 0)
+    # iota > 0 reaches r_bar earlier (a margin), and the radius never goes below r_bar
+    dec_iota = r3_decrement_m(r2, r_bar, z1, z2, np.array([speed_step]), 0.03)
+    r = np.array([r2])
+    for _ in range(80):
+        r = r3_next_m(r, dec_iota, r_bar)
+    assert r[0] == r_bar

@@ -1,0 +1,115 @@
+"""Every limit of the safety filter under random inputs (companion.safety, hypothesis)."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from companion.safety import (
+    FLAG_ACCEL_OVERRIDDEN,
+    FLAG_ALTITUDE,
+    FLAG_SEPARATION,
+    SafetyLimits,
+    safety_filter,
+)
+
+LIMITS = SafetyLimits(
+    max_speed_xy_m_s=10.0,
+    max_speed_up_m_s=2.5,
+    max_speed_down_m_s=1.2,
+    max_accel_xy_m_s2=3.0,
+    max_accel_z_m_s2=3.0,
+    altitude_floor_m=3.0,
+    altitude_ceiling_m=60.0,
+    min_separation_m=0.9,
+    separation_recovery_m_s=1.0,
+)
+DT = 0.05
+TOL = 1e-9
+
+coord = st.floats(-50.0, 50.0, allow_nan=False)
+speed = st.floats(-400.0, 400.0, allow_nan=False)
+vec = st.tuples(speed, speed, speed)
+pos = st.tuples(coord, coord, st.floats(-80.0, 5.0, allow_nan=False))
+
+
+def _inside_speed_limits(v: np.ndarray) -> np.ndarray:
+    return (
+        (np.hypot(v[..., 0], v[..., 1]) <= LIMITS.max_speed_xy_m_s * (1 + 1e-12) + TOL)
+        & (v[..., 2] >= -LIMITS.max_speed_up_m_s - TOL)
+        & (v[..., 2] <= LIMITS.max_speed_down_m_s + TOL)
+    )
+
+
+def _filter(raw, prev, p):
+    return safety_filter(LIMITS, DT, np.array([raw], float), np.array([prev], float), np.array([p], float))
+
+
+@settings(max_examples=300, deadline=None)
+@given(raw=st.tuples(vec, vec), prev=st.tuples(vec, vec), p=st.tuples(pos, pos))
+def test_speed_limits_always_hold(raw, prev, p) -> None:
+    v, _ = _filter(raw, prev, p)
+    assert np.all(_inside_speed_limits(v))
+    assert np.all(np.isfinite(v))
+
+
+@settings(max_examples=300, deadline=None)
+@given(raw=st.tuples(vec, vec), prev=st.tuples(vec, vec), p=st.tuples(pos, pos))
+def test_altitude_envelope_holds_or_is_regained(raw, prev, p) -> None:
+    v, flags = _filter(raw, prev, p)
+    pos0 = np.array(p, float)
+    z_next = pos0[:, 2] + DT * v[0, :, 2]
+    floor_z, ceil_z = -LIMITS.altitude_floor_m, -LIMITS.altitude_ceiling_m
+    for i in range(2):
+        z = pos0[i, 2]
+        if ceil_z <= z <= floor_z:
+            assert ceil_z - TOL <= z_next[i] <= floor_z + TOL
+        else:  # outside: heading back, at full vertical speed unless the separation guard brakes
+            back = -LIMITS.max_speed_up_m_s if z > floor_z else LIMITS.max_speed_down_m_s
+            if flags[0, i] & FLAG_SEPARATION:
+                assert 0.0 <= v[0, i, 2] / back <= 1.0 + 1e-12
+            else:
+                assert v[0, i, 2] == back
+
+
+@settings(max_examples=300, deadline=None)
+@given(raw=st.tuples(vec, vec), prev=st.tuples(vec, vec), p=st.tuples(pos, pos))
+def test_guardian_separation_never_drops_below_the_minimum(raw, prev, p) -> None:
+    v, _ = _filter(raw, prev, p)
+    pos0 = np.array(p, float)
+    d0 = np.linalg.norm(pos0[0] - pos0[1])
+    d1 = np.linalg.norm(pos0[0] + DT * v[0, 0] - pos0[1] - DT * v[0, 1])
+    if d0 >= LIMITS.min_separation_m:
+        assert d1 >= LIMITS.min_separation_m - 1e-9
+    else:
+        assert d1 >= d0 - 1e-9
+
+
+small = st.floats(-1.0, 1.0, allow_nan=False)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    raw=st.tuples(vec, vec),
+    prev=st.tuples(st.tuples(small, small, small), st.tuples(small, small, small)),
+    p=st.tuples(pos, pos),
+)
+def test_acceleration_limit_holds_unless_an_envelope_guard_overrode_it(raw, prev, p) -> None:
+    v, flags = _filter(raw, prev, p)
+    dv = v[0] - np.array(prev, float)
+    for i in range(2):
+        overridden = bool(flags[0, i] & FLAG_ACCEL_OVERRIDDEN)
+        within = (np.hypot(dv[i, 0], dv[i, 1]) <= LIMITS.max_accel_xy_m_s2 * DT * (1 + 1e-9) + TOL) and (
+            abs(dv[i, 2]) <= LIMITS.max_accel_z_m_s2 * DT * (1 + 1e-9) + TOL
+        )
+        assert within != overridden
+        if overridden:  # only the altitude or separation guard may override it
+            assert flags[0, i] & (FLAG_ALTITUDE | FLAG_SEPARATION)
+
+
+def test_a_calm_command_passes_unchanged() -> None:
+    raw = [[1.0, 0.5, -0.2], [-1.0, 0.2, 0.1]]
+    v, flags = _filter(raw, raw, [[0.0, -5.0, -10.0], [0.0, 5.0, -10.0]])
+    np.testing.assert_allclose(v[0], raw)
+    assert np.all(flags == 0)
