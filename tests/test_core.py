@@ -1,0 +1,102 @@
+"""The control step API (companion.core): shapes, batching, engagement hold, dropouts, yaw."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from companion.core import CoreInputs, core_step, make_core_params, make_initial_state
+from companion.mission import load_mission
+from companion.zones import MONITOR, TAKEDOWN
+
+
+def _inputs(k, p, t2, t1, authorised, valid=None):
+    ranges = np.linalg.norm(p - t2[:, None, :], axis=-1)
+    b = p.shape[0]
+    return CoreInputs(
+        step=k,
+        guardian_position_ned_m=p,
+        range_m=ranges,
+        range_valid=np.ones((b, 2), bool) if valid is None else valid,
+        target1_position_ned_m=t1,
+        engagement_authorised=np.full(b, authorised),
+    )
+
+
+def _fly(mission, steps, authorised=True, t2_start=(0.0, 8.0, -12.0), batch=1):
+    params = make_core_params(mission)
+    state = make_initial_state(params, batch)
+    p = np.broadcast_to(np.asarray(mission.guardians.start_ned_m), (batch, 2, 3)).copy()
+    t1 = np.zeros((batch, 3))
+    t2 = np.broadcast_to(np.asarray(t2_start), (batch, 3)).copy()
+    outs = []
+    for k in range(steps):
+        state, out = core_step(params, state, _inputs(k, p, t2, t1, authorised))
+        p = p + params.dt_s * out.velocity_setpoint_ned_m_s
+        outs.append(out)
+    return state, outs
+
+
+def test_outputs_have_the_documented_shapes() -> None:
+    m = load_mission("realistic")
+    _, outs = _fly(m, 3, batch=4)
+    out = outs[-1]
+    assert out.velocity_setpoint_ned_m_s.shape == (4, 2, 3)
+    assert out.velocity_raw_ned_m_s.shape == (4, 2, 3)
+    assert out.yaw_deg.shape == (4, 2)
+    assert out.zone.shape == out.flown_zone.shape == out.engagement_held.shape == (4,)
+    assert out.target2.position_ned_m.shape == out.target2.velocity_ned_m_s.shape == (4, 3)
+    assert out.target2.covariance.shape == (4, 6, 6)
+    assert isinstance(out.orbit_phase_rad, float)
+
+
+def test_a_batch_row_does_not_depend_on_the_others() -> None:
+    m = load_mission("realistic")
+    params = make_core_params(m)
+    p = np.array([m.guardians.start_ned_m] * 3, float)
+    p[1] += 5.0
+    t2 = np.array([[20.0, 10.0, -8.0], [25.0, -5.0, -6.0], [20.0, 10.0, -8.0]])
+    t1 = np.zeros((3, 3))
+    _, out3 = core_step(params, make_initial_state(params, 3), _inputs(0, p, t2, t1, True))
+    _, out1 = core_step(params, make_initial_state(params, 1), _inputs(0, p[:1], t2[:1], t1[:1], True))
+    np.testing.assert_allclose(out3.velocity_setpoint_ned_m_s[0], out1.velocity_setpoint_ned_m_s[0])
+    np.testing.assert_allclose(out3.velocity_setpoint_ned_m_s[2], out1.velocity_setpoint_ned_m_s[0])
+
+
+@pytest.mark.parametrize("authorised", [True, False])
+def test_takedown_needs_engagement_authorisation(authorised: bool) -> None:
+    m = load_mission("realistic", ["estimator.kind=kf"])
+    # Target 2 parked 10 m from Target 1's virtual point: inside z2 (15 m), the decided zone is Omega3.
+    _, outs = _fly(m, 200, authorised=authorised, t2_start=(0.0, 10.0, -10.0))
+    last = outs[-1]
+    assert last.zone[0] == TAKEDOWN
+    if authorised:
+        assert last.flown_zone[0] == TAKEDOWN and not last.engagement_held[0]
+        assert last.orbit_radius_m[0] < m.control.r2_m
+    else:
+        assert last.flown_zone[0] == MONITOR and last.engagement_held[0]
+        assert last.orbit_radius_m[0] == m.control.r2_m
+
+
+def test_missing_ranges_keep_the_loop_running() -> None:
+    m = load_mission("realistic", ["estimator.kind=kf"])
+    params = make_core_params(m)
+    state = make_initial_state(params, 1)
+    p = np.array([m.guardians.start_ned_m], float)
+    t2, t1 = np.array([[30.0, 5.0, -8.0]]), np.zeros((1, 3))
+    for k in range(50):
+        valid = np.array([[k % 3 != 0, k % 5 != 0]])
+        inputs = _inputs(k, p, t2, t1, True, valid)
+        ranges = np.where(valid, inputs.range_m, np.nan)
+        inputs = CoreInputs(k, p, ranges, valid, t1, np.ones(1, bool))
+        state, out = core_step(params, state, inputs)
+        assert np.all(np.isfinite(out.velocity_setpoint_ned_m_s))
+        p = p + params.dt_s * out.velocity_setpoint_ned_m_s
+
+
+def test_yaw_modes() -> None:
+    _, outs = _fly(load_mission("paper"), 2)
+    assert np.all(outs[-1].yaw_deg == 0.0)  # the paper's attitude law: body axes = mission axes
+    _, outs = _fly(load_mission("realistic"), 2, t2_start=(60.0, 60.0, -10.0))  # protecting Target 1
+    yaw = outs[-1].yaw_deg[0]
+    assert abs(((yaw[0] - yaw[1] + 180) % 360) - 180) == pytest.approx(180.0, abs=5.0)  # facing the centre

@@ -1,0 +1,126 @@
+"""Mission files: shipped missions validate; bad input is refused clearly (companion.mission)."""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from importlib import resources
+
+import pytest
+
+from companion.mission import (
+    Mission,
+    MissionError,
+    load_mission,
+    mission_from_dict,
+    parse_override,
+    shipped_missions,
+)
+
+
+def _raw(name: str = "paper") -> dict:
+    return tomllib.loads(resources.files("companion.missions").joinpath(f"{name}.toml").read_text())
+
+
+def test_shipped_missions_load_into_frozen_dataclasses() -> None:
+    assert {"paper", "realistic"} <= set(shipped_missions())
+    for name in shipped_missions():
+        m = load_mission(name)
+        assert isinstance(m, Mission)
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            m.control.alpha = 0.5  # type: ignore[misc]
+
+
+def test_paper_mission_stores_per_step_values_per_second() -> None:
+    m = load_mission("paper")
+    dt = 1.0 / m.mission.rate_hz
+    assert m.mission.rate_hz == 10.0
+    assert 2 * dt / m.control.orbit_period_s == pytest.approx(1 / 40)  # nu
+    assert m.control.vertical_period_s == pytest.approx(16 * dt)  # g(k) = 0.3 cos(k pi / 8)
+    assert m.control.iota_m_s * dt == pytest.approx(0.03)  # iota per step
+    assert (m.control.alpha, m.control.r1_m, m.control.r2_m, m.control.r_bar_m) == (-0.001, 5.8, 3.0, 0.1)
+    assert m.estimator.forgetting_factor == 0.45
+
+
+def test_realistic_mission_stays_inside_px4_default_limits_and_above_the_floor() -> None:
+    m = load_mission("realistic")
+    s, c = m.safety, m.control
+    assert s.max_speed_xy_m_s <= 12 and s.max_speed_up_m_s <= 3 and s.max_speed_down_m_s <= 1.5
+    lowest_orbit = c.height_above_target1_m - c.vertical_amplitude * c.r1_m
+    assert lowest_orbit > s.altitude_floor_m
+    assert m.mission.engagement == "auto"
+    assert 60 <= m.mission.duration_s <= 80
+
+
+@pytest.mark.parametrize(
+    ("section", "key", "value", "expected"),
+    [
+        ("control", "r1_ft", 3.0, "control.r1_ft = 3.0: unknown key (did you mean 'r1_m'?"),
+        ("control", "colour", "red", "control.colour = 'red': unknown key"),
+        ("control", "alpha", "fast", "control.alpha = 'fast': expected a number"),
+        ("control", "alpha", 1.5, "control.alpha = 1.5: out of range"),
+        ("zones", "latch_takedown", 1, "zones.latch_takedown = 1: expected true or false"),
+        ("estimator", "kind", "ukf", "estimator.kind = 'ukf': must be one of 'tpe', 'kf', 'ekf'"),
+        ("mission", "engagement", "maybe", "mission.engagement = 'maybe': must be one of 'operator', 'auto'"),
+        ("mission", "rate_hz", 0.0, "mission.rate_hz = 0.0: out of range"),
+        (
+            "guardians",
+            "start_ned_m",
+            [[0, 0, 0]],
+            "guardians.start_ned_m = [[0, 0, 0]]: expected an array of 2",
+        ),
+        ("zones", "z1_m", 30.0, "zones.z2_m = 12.0: must be greater than zones.z1_m (30.0)"),
+        ("safety", "altitude_floor_m", 2000.0, "safety.altitude_ceiling_m = 1000.0: must be above"),
+    ],
+)
+def test_bad_values_are_refused_with_the_key_path_and_the_value(section, key, value, expected) -> None:
+    raw = _raw()
+    raw[section][key] = value
+    with pytest.raises(MissionError) as err:
+        mission_from_dict(raw)
+    assert expected in str(err.value)
+
+
+def test_missing_keys_sections_and_nested_errors_name_their_path() -> None:
+    raw = _raw()
+    del raw["control"]["r2_m"]
+    with pytest.raises(MissionError, match=r"control\.r2_m: missing required key"):
+        mission_from_dict(raw)
+    raw = _raw()
+    del raw["sensor"]
+    with pytest.raises(MissionError, match="sensor: missing required key"):
+        mission_from_dict(raw)
+    raw = _raw()
+    raw["mission"]["origin"]["lat_deg"] = 123.0
+    with pytest.raises(MissionError, match=r"mission\.origin\.lat_deg = 123\.0: out of range"):
+        mission_from_dict(raw)
+    raw = _raw()
+    raw["surprise"] = {"x": 1}
+    with pytest.raises(MissionError, match=r"surprise = .*unknown key"):
+        mission_from_dict(raw)
+
+
+def test_overrides_are_parsed_as_toml_and_validated() -> None:
+    assert parse_override("estimator.kind=ekf") == ("estimator.kind", "ekf")
+    assert parse_override("control.alpha = 0.5") == ("control.alpha", 0.5)
+    assert parse_override("zones.latch_takedown=false") == ("zones.latch_takedown", False)
+    m = load_mission("paper", ["estimator.kind=kf", "sensor.range_sigma_m=0.05"])
+    assert (m.estimator.kind, m.sensor.range_sigma_m) == ("kf", 0.05)
+    with pytest.raises(MissionError, match=r"estimator\.knd = 'kf': unknown key"):
+        load_mission("paper", ["estimator.knd=kf"])
+    with pytest.raises(MissionError, match=r"expected dotted\.key=value"):
+        load_mission("paper", ["estimator.kind"])
+
+
+def test_missions_resolve_by_path_or_name(tmp_path) -> None:
+    path = tmp_path / "mine.toml"
+    path.write_text(resources.files("companion.missions").joinpath("paper.toml").read_text())
+    assert load_mission(str(path)).mission.name == "paper"
+    with pytest.raises(MissionError, match="no such file or shipped mission"):
+        load_mission("no-such-mission")
+    with pytest.raises(MissionError, match="No such file"):
+        load_mission(str(tmp_path / "absent.toml"))
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[mission\n")
+    with pytest.raises(MissionError, match="not valid TOML"):
+        load_mission(str(bad))

@@ -1,0 +1,54 @@
+"""Monte Carlo: fixed-seed regression per estimator, determinism across workers (sitl.montecarlo)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from companion.mission import load_mission
+from sitl.montecarlo import run_montecarlo, summarise
+
+# Recorded with: run_montecarlo(load_mission("paper", ["estimator.kind=" + kind]), 12, seed=7, workers=1).
+# A change of the algorithm that moves these numbers must be deliberate (re-record and say why).
+REGRESSION = {
+    "tpe": (0.25, 1.0, 1.5041987003507635, 34.95),
+    "kf": (1.0, 1.0, 0.03893391555713701, 29.3),
+    "ekf": (1.0, 1.0, 0.02789271177752002, 29.3),
+}
+
+
+@pytest.mark.parametrize("kind", ["tpe", "kf", "ekf"])
+def test_fixed_seed_regression(kind: str) -> None:
+    mission = load_mission("paper", [f"estimator.kind={kind}"])
+    metrics, _, elapsed = run_montecarlo(mission, 12, seed=7, workers=1)
+    s = summarise(metrics, mission, 7, elapsed)
+    got = (s["success_rate"], s["capture_rate"], s["t2_error_rmse_m"]["monitor"], s["time_to_capture_s"])
+    expected = REGRESSION[kind]
+    assert got[0] == pytest.approx(expected[0])
+    assert got[1] == pytest.approx(expected[1])
+    assert got[2] == pytest.approx(expected[2], rel=1e-6)
+    if expected[3] is None:
+        assert got[3] is None
+    else:
+        assert got[3] == pytest.approx(expected[3], rel=1e-9)
+
+
+def test_paper_behaviour_in_brief() -> None:
+    """The faithful TPE loop fails, the Kalman filter on the same varpi succeeds (paper-notes)."""
+    tpe = load_mission("paper")
+    kf = load_mission("paper", ["estimator.kind=kf"])
+    m_tpe, _, e1 = run_montecarlo(tpe, 10, seed=3, workers=1)
+    m_kf, _, e2 = run_montecarlo(kf, 10, seed=3, workers=1)
+    s_tpe, s_kf = summarise(m_tpe, tpe, 3, e1), summarise(m_kf, kf, 3, e2)
+    assert s_tpe["t2_error_rmse_m"]["monitor"] > 0.5
+    assert s_kf["t2_error_rmse_m"]["monitor"] < 0.06
+    assert s_kf["success_rate"] == 1.0
+    assert s_kf["tracking_error_rmse_m"]["t1"] < 1e-3
+
+
+def test_result_does_not_depend_on_the_number_of_workers() -> None:
+    mission = load_mission("paper", ["estimator.kind=kf", "mission.duration_s=20"])
+    a, _, _ = run_montecarlo(mission, 260, seed=11, workers=1)  # two chunks
+    b, _, _ = run_montecarlo(mission, 260, seed=11, workers=2)
+    np.testing.assert_array_equal(a.est_sq_sum, b.est_sq_sum)
+    np.testing.assert_array_equal(a.captured, b.captured)
