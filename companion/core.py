@@ -40,6 +40,7 @@ from companion.estimators import (
     estimator_step,
     make_estimator_state,
 )
+from companion.geometry import sq_norm
 from companion.mission import Mission
 from companion.safety import SafetyLimits, safety_filter
 from companion.zones import MONITOR, PROTECT, TAKEDOWN, ZoneParams, decide_zone
@@ -193,14 +194,14 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
     virtual_t1 = inputs.target1_position_ned_m.copy()
     virtual_t1[:, 2] -= params.height_above_target1_m
     gap = est.position_ned_m - virtual_t1
-    distance = np.sqrt(np.sum(gap * gap, axis=-1))
+    distance = np.sqrt(sq_norm(gap))
     zone, steps_in_zone = decide_zone(params.zones, state.zone, state.steps_in_zone, distance, est.valid)
     authorised = np.asarray(inputs.engagement_authorised, dtype=bool)
     held = (zone == TAKEDOWN) & ~authorised
     flown = np.where(held, MONITOR, zone)
     # r3 law: r3 = r2 and the decrement fixed at the entry into Omega3.
     entering = (flown == TAKEDOWN) & (state.flown_zone != TAKEDOWN)
-    entry_disp = np.sqrt(np.sum(est.displacement_m * est.displacement_m, axis=-1))
+    entry_disp = np.sqrt(sq_norm(est.displacement_m))
     z = params.zones
     decrement = np.where(
         entering,

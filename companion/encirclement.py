@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.geometry import shape_offset_ned_m
+from companion.geometry import shape_offset_ned_m, sq_norm
 
 Array = np.ndarray
 
@@ -80,8 +80,8 @@ def braking_limited_velocity_ned_m_s(
     """
     error = relative_position_m - offset_now_m
     feedback = (alpha - 1.0) * error / dt_s
-    fb_norm = np.sqrt(np.sum(feedback * feedback, axis=-1, keepdims=True))
-    err_norm = np.sqrt(np.sum(error * error, axis=-1, keepdims=True))
+    fb_norm = np.sqrt(sq_norm(feedback)[..., None])
+    err_norm = np.sqrt(sq_norm(error)[..., None])
     cap = np.sqrt(2.0 * accel_m_s2 * err_norm)
     scale = np.minimum(1.0, cap / np.maximum(fb_norm, 1e-12))
     return velocity_ned_m_s - feedback * (1.0 - scale)

@@ -24,11 +24,11 @@ per-step displacement the controller feeds forward). ``kf``/``ekf`` can gate inn
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from companion.geometry import clamp_norm, intersection_circle, varpi, varpi_variance
+from companion.geometry import clamp_norm, intersection_circle, sq_norm, varpi, varpi_variance
 
 Array = np.ndarray
 
@@ -50,6 +50,13 @@ class EstimatorParams:
     initial_velocity_sigma_m_s: float
     gate_sigma: float
     ekf_switch_sigma_m: float = 0.3  # ekf: range updates once the position sigma is below this
+    cv_process_noise: Array = field(init=False, repr=False, compare=False)  # Q, derived once
+
+    def __post_init__(self) -> None:
+        """Q of a piecewise-constant white acceleration (per axis): q [[dt^4/4, dt^3/2], [dt^3/2, dt^2]]."""
+        dt, q = self.dt_s, self.process_accel_m_s2**2
+        block = q * np.array([[dt**4 / 4.0, dt**3 / 2.0], [dt**3 / 2.0, dt * dt]])
+        object.__setattr__(self, "cv_process_noise", np.kron(block, np.eye(3)))
 
 
 @dataclass(frozen=True)
@@ -109,7 +116,7 @@ def _initialise(
 ) -> tuple[EstimatorState, Array]:
     """Start uninitialised rows at the circle centre of their first valid pair; returns (state, fresh)."""
     fresh = both_valid & ~state.initialised
-    if not np.any(fresh):
+    if not fresh.any():
         return state, fresh
     b = fresh.shape[0]
     f3 = fresh[:, None]
@@ -197,16 +204,13 @@ def _cv_predict(params: EstimatorParams, state: EstimatorState, live: Array) -> 
     x_pred = x.copy()
     x_pred[:, :3] += dt * x[:, 3:]
     p = state.covariance
-    pp, pv, vp, vv = p[:, :3, :3], p[:, :3, 3:], p[:, 3:, :3], p[:, 3:, 3:]
-    q = params.process_accel_m_s2**2
-    eye = np.eye(3)
-    p_pred = np.empty_like(p)
-    p_pred[:, :3, :3] = pp + dt * (pv + vp) + (dt * dt) * vv + (q * dt**4 / 4.0) * eye
-    p_pred[:, :3, 3:] = pv + dt * vv + (q * dt**3 / 2.0) * eye
-    p_pred[:, 3:, :3] = vp + dt * vv + (q * dt**3 / 2.0) * eye
-    p_pred[:, 3:, 3:] = vv + (q * dt * dt) * eye
-    x_pred = np.where(live[:, None], x_pred, x)
-    p_pred = np.where(live[:, None, None], p_pred, p)
+    p_pred = p.copy()
+    p_pred[:, :3, :] += dt * p[:, 3:, :]  # F P
+    p_pred[:, :, :3] += dt * p_pred[:, :, 3:]  # (F P) F^T
+    p_pred += params.cv_process_noise
+    if not live.all():
+        x_pred = np.where(live[:, None], x_pred, x)
+        p_pred = np.where(live[:, None, None], p_pred, p)
     return x_pred, p_pred
 
 
@@ -244,9 +248,11 @@ def _varpi_update(
         rejected = bad.astype(np.int64)
         upd = upd & ~bad
     gain = ph / s[:, None]
-    x = np.where(upd[:, None], x + gain * innovation[:, None], x)
-    cov = np.where(upd[:, None, None], cov - s[:, None, None] * gain[:, :, None] * gain[:, None, :], cov)
-    return x, cov, rejected
+    x_new = x + gain * innovation[:, None]
+    cov_new = cov - s[:, None, None] * gain[:, :, None] * gain[:, None, :]
+    if upd.all():
+        return x_new, cov_new, rejected
+    return np.where(upd[:, None], x_new, x), np.where(upd[:, None, None], cov_new, cov), rejected
 
 
 def _range_update(
@@ -254,7 +260,7 @@ def _range_update(
 ) -> tuple[Array, Array, Array]:
     """EKF update on the two raw ranges d_i = |p_i - s|; returns (x, P, rejected)."""
     rel = x[:, None, :3] - p  # (B,2,3) target minus guardian
-    pred_range = np.sqrt(np.sum(rel * rel, axis=-1))
+    pred_range = np.sqrt(sq_norm(rel))
     h = np.zeros((p.shape[0], 2, 6))
     h[:, :, :3] = rel / np.maximum(pred_range, 1e-6)[..., None]  # d|p_i - s| / ds
     innovation = rng - pred_range
@@ -317,7 +323,7 @@ def _ekf_step(
     pos_var = cov[:, 0, 0] + cov[:, 1, 1] + cov[:, 2, 2]
     settled = pos_var <= params.ekf_switch_sigma_m**2
     x_r, cov_r, rej_r = _range_update(params, x, cov, p, rng, valid & (live & settled)[:, None])
-    if np.all(settled):
+    if settled.all():
         return _finish_cv(params, state, x_r, cov_r, rej_r)
     x_w, cov_w, rej_w = _varpi_update(params, x, cov, p, rng[:, 0], rng[:, 1], live & both & ~settled)
     x = np.where(settled[:, None], x_r, x_w)

@@ -18,9 +18,14 @@ Array = np.ndarray
 _EPS = 1e-12
 
 
+def sq_norm(vector: Array) -> Array:
+    """|v|^2 over the last axis of (...,3) vectors (explicit: faster than a reduction on tiny axes)."""
+    return vector[..., 0] * vector[..., 0] + vector[..., 1] * vector[..., 1] + vector[..., 2] * vector[..., 2]
+
+
 def varpi(range1_m: Array, range2_m: Array, q12_m: Array) -> Array:
     """Observation varpi = (d1^2 - d2^2 - |q12|^2)/2 = q12^T q_2 (paper eq. (4), notes item 2)."""
-    return 0.5 * (range1_m * range1_m - range2_m * range2_m - np.sum(q12_m * q12_m, axis=-1))
+    return 0.5 * (range1_m * range1_m - range2_m * range2_m - sq_norm(q12_m))
 
 
 def varpi_variance(range1_m: Array, range2_m: Array, sigma_m: float) -> Array:
@@ -39,7 +44,7 @@ def intersection_circle(
     not meet the radius is 0 and the centre is still the foot on the baseline.
     """
     p21 = p2_m - p1_m
-    d12 = np.sqrt(np.sum(p21 * p21, axis=-1))
+    d12 = np.sqrt(sq_norm(p21))
     d12_safe = np.maximum(d12, _EPS)
     d1_sq = range1_m * range1_m
     foot = (d1_sq - range2_m * range2_m + d12 * d12) / (2.0 * d12_safe)  # signed foot a
@@ -50,11 +55,8 @@ def intersection_circle(
 
 def clamp_norm(vector: Array, max_norm: Array | float) -> Array:
     """Scale each vector (last axis) down to at most ``max_norm`` (paper eq. (6c)'s saturation)."""
-    norm = np.sqrt(np.sum(vector * vector, axis=-1, keepdims=True))
-    limit = np.asarray(max_norm, dtype=float)
-    if limit.ndim:
-        limit = limit[..., None]
-    return vector * (limit / np.maximum(norm, limit))
+    norm = np.sqrt(sq_norm(vector))
+    return vector * (max_norm / np.maximum(norm, max_norm))[..., None]
 
 
 def shape_offset_ned_m(
@@ -75,7 +77,12 @@ def shape_offset_ned_m(
     theta = orbit_angle_rad + phase_rad
     up = vertical_amplitude * np.cos(vertical_angle_rad + phase_rad)
     r = np.asarray(radius_m, dtype=float)
-    return np.stack(np.broadcast_arrays(r * np.sin(theta), r * np.cos(theta), -r * up), axis=-1)
+    north = r * np.sin(theta)
+    out = np.empty((*north.shape, 3))
+    out[..., 0] = north
+    out[..., 1] = r * np.cos(theta)
+    out[..., 2] = -r * up
+    return out
 
 
 def hat(omega: Array) -> Array:

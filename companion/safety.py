@@ -22,6 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from companion.geometry import sq_norm
+
 Array = np.ndarray
 
 FLAG_ACCEL = 1
@@ -71,14 +73,14 @@ def safety_filter(
     )
     dz_max = limits.max_accel_z_m_s2 * dt_s
     lim_az = np.abs(dv[..., 2]) > dz_max
-    dv[..., 2] = np.clip(dv[..., 2], -dz_max, dz_max)
+    dv[..., 2] = np.minimum(np.maximum(dv[..., 2], -dz_max), dz_max)
     v = velocity_prev_ned_m_s + dv
     flags |= np.where(lim_a | lim_az, FLAG_ACCEL, 0)
     # 2. speed (NED: negative vz climbs)
     v, lim_s = _limit_horizontal(v, limits.max_speed_xy_m_s)
     vz = v[..., 2]
     lim_sz = (vz < -limits.max_speed_up_m_s) | (vz > limits.max_speed_down_m_s)
-    v[..., 2] = np.clip(vz, -limits.max_speed_up_m_s, limits.max_speed_down_m_s)
+    v[..., 2] = np.minimum(np.maximum(vz, -limits.max_speed_up_m_s), limits.max_speed_down_m_s)
     flags |= np.where(lim_s | lim_sz, FLAG_SPEED, 0)
     # 3. altitude envelope: -ceiling <= z + vz dt <= -floor
     z = position_ned_m[..., 2]
@@ -87,7 +89,7 @@ def safety_filter(
     below_floor = z > -limits.altitude_floor_m
     outside_fix = np.where(below_floor, -limits.max_speed_up_m_s, limits.max_speed_down_m_s)
     vz = v[..., 2]
-    vz_new = np.where(lo <= hi, np.clip(vz, lo, hi), outside_fix)
+    vz_new = np.where(lo <= hi, np.minimum(np.maximum(vz, lo), hi), outside_fix)
     flags |= np.where(np.abs(vz_new - vz) > _TOL, FLAG_ALTITUDE, 0)
     v[..., 2] = vz_new
     # 4. separation between the two guardians (linear prediction over one step)
@@ -105,20 +107,23 @@ def safety_filter(
 
 def _separation(limits: SafetyLimits, dt_s: float, v: Array, position_ned_m: Array, flags: Array) -> Array:
     delta = position_ned_m[:, 0] - position_ned_m[:, 1]  # (B,3) guardian 1 minus guardian 2
-    dist = np.sqrt(np.sum(delta * delta, axis=-1))
+    dist = np.sqrt(sq_norm(delta))
     n = delta / np.maximum(dist, 1e-9)[:, None]
-    rate = np.sum(n * (v[:, 0] - v[:, 1]), axis=-1)  # d(dist)/dt along the baseline
+    dv = v[:, 0] - v[:, 1]
+    rate = n[:, 0] * dv[:, 0] + n[:, 1] * dv[:, 1] + n[:, 2] * dv[:, 2]  # d(dist)/dt along the baseline
     needed = (limits.min_separation_m - dist) / dt_s  # rate needed to end the step at d_min
     safe_now = dist >= limits.min_separation_m
     brake = safe_now & (rate < needed)
+    if not brake.any() and safe_now.all():  # the common case: nothing to do
+        return v
     mu = np.ones_like(rate)
     np.divide(needed, rate, out=mu, where=brake)  # rate < needed <= 0, so mu in [0, 1)
-    mu = np.where(safe_now, np.clip(mu, 0.0, 1.0), 0.0)
+    mu = np.where(safe_now, np.minimum(np.maximum(mu, 0.0), 1.0), 0.0)
     v = v * mu[:, None, None]
     # Already too close: push apart horizontally (the brake above stopped any closing motion).
     nxy = n.copy()
     nxy[:, 2] = 0.0
-    nxy_norm = np.sqrt(np.sum(nxy * nxy, axis=-1))
+    nxy_norm = np.sqrt(sq_norm(nxy))
     push_speed = min(limits.separation_recovery_m_s, limits.max_speed_xy_m_s)
     push = np.where(((~safe_now) & (nxy_norm > 0.1))[:, None], nxy / np.maximum(nxy_norm, 1e-9)[:, None], 0.0)
     v[:, 0] += push_speed * push

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from companion.core import CoreInputs, core_step, make_core_params, make_initial_state
+from companion.geometry import sq_norm
 from companion.mission import Mission
 from companion.zones import ZONE_NAMES
 from sitl.world import make_target2, measure_ranges, step_target2, target1_position_ned_m
@@ -134,14 +135,14 @@ def simulate_batch(
         zone = out.zone
         first_takedown = np.where((first_takedown < 0) & (zone == 3), k, first_takedown)
         err = out.target2.position_ned_m - t2.position_ned_m
-        err_sq = np.sum(err * err, axis=-1)
+        err_sq = sq_norm(err)
         col = zone - 1
         m.est_sq_sum[rows, col] += np.where(active, err_sq, 0.0)
         m.est_count[rows, col] += active
         m.zone_switches += active & (zone != prev_zone)
         prev_zone = zone
         v = out.velocity_setpoint_ned_m_s
-        speed = np.sqrt(np.max(np.sum(v * v, axis=-1), axis=-1))
+        speed = np.sqrt(np.max(sq_norm(v), axis=-1))
         m.max_speed_m_s = np.where(active, np.maximum(m.max_speed_m_s, speed), m.max_speed_m_s)
         # The world moves one step.
         p = np.where(active[:, None, None], p + dt * v, p)
@@ -154,18 +155,18 @@ def simulate_batch(
         virtual_t1[:, 2] -= h
         true_centre = np.where((flown == 1)[:, None], virtual_t1, t2.position_ned_m)
         trk = p - true_centre[:, None, :] - out.offset_next_ned_m
-        trk_sq = np.mean(np.sum(trk * trk, axis=-1), axis=-1)
+        trk_sq = np.mean(sq_norm(trk), axis=-1)
         counted = active & (since_flown_change >= settle_steps)
         tcol = np.where(flown == 1, 0, 1)
         m.trk_sq_sum[rows, tcol] += np.where(counted, trk_sq, 0.0)
         m.trk_count[rows, tcol] += counted
         # Capture: a guardian within the capture radius of Target 2.
         rel = p - t2.position_ned_m[:, None, :]
-        miss = np.sqrt(np.min(np.sum(rel * rel, axis=-1), axis=-1))
+        miss = np.sqrt(np.min(sq_norm(rel), axis=-1))
         caught = active & (miss <= mission.sim.capture_radius_m)
         if np.any(caught):
             gap = t2.position_ned_m - virtual_t1
-            d12 = np.sqrt(np.sum(gap * gap, axis=-1))
+            d12 = np.sqrt(sq_norm(gap))
             m.captured |= caught
             m.success |= caught & (d12 >= z1)
             m.capture_time_s = np.where(caught, (k + 1) * dt, m.capture_time_s)

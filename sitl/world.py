@@ -16,6 +16,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from companion.geometry import sq_norm
 from companion.mission import SensorSection, Target1Section, Target2Section
 
 Array = np.ndarray
@@ -68,21 +69,21 @@ def step_target2(
     aim = target1_ned_m.copy()
     aim[:, 2] -= cfg.aim_height_m
     to_aim = aim - state.position_ned_m
-    dist = np.sqrt(np.sum(to_aim * to_aim, axis=-1))
+    dist = np.sqrt(sq_norm(to_aim))
     direction = to_aim / np.maximum(dist, 1e-9)[:, None]
     speed = np.minimum(cfg.speed_m_s, dist / dt_s)  # do not overshoot the aim point
     velocity = speed[:, None] * direction
     perturbation = state.perturbation_m_s
     if cfg.mode == "evasive":
         lateral = np.stack([-direction[:, 1], direction[:, 0], np.zeros_like(dist)], axis=-1)
-        lateral /= np.maximum(np.sqrt(np.sum(lateral * lateral, axis=-1)), 1e-9)[:, None]
+        lateral /= np.maximum(np.sqrt(sq_norm(lateral)), 1e-9)[:, None]
         w = 2.0 * math.pi / cfg.weave_period_s
         weave = cfg.weave_amplitude_m * w * np.cos(w * time_s + state.weave_phase_rad)
         tau = cfg.accel_correlation_s
         accel = rng.normal(0.0, cfg.accel_sigma_m_s2, size=perturbation.shape)
         perturbation = perturbation + dt_s * (accel - perturbation / tau)
         velocity = velocity + weave[:, None] * lateral + perturbation
-    norm = np.sqrt(np.sum(velocity * velocity, axis=-1))
+    norm = np.sqrt(sq_norm(velocity))
     velocity = velocity * (np.minimum(1.0, cfg.max_speed_m_s / np.maximum(norm, 1e-9)))[:, None]
     return replace(
         state,
@@ -97,7 +98,7 @@ def measure_ranges(
 ) -> tuple[Array, Array]:
     """Both guardians' ranges to Target 2: (range_m (B,2), valid (B,2) bool)."""
     rel = guardian_ned_m - target2_ned_m[:, None, :]
-    true_range = np.sqrt(np.sum(rel * rel, axis=-1))
+    true_range = np.sqrt(sq_norm(rel))
     shape = true_range.shape
     measured = true_range + cfg.range_sigma_m * rng.standard_normal(shape)
     if cfg.outlier_probability > 0.0:

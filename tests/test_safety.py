@@ -65,8 +65,11 @@ def test_altitude_envelope_holds_or_is_regained(raw, prev, p) -> None:
         z = pos0[i, 2]
         if ceil_z <= z <= floor_z:
             assert ceil_z - TOL <= z_next[i] <= floor_z + TOL
-        else:  # outside: heading back, at full vertical speed unless the separation guard brakes
+        else:  # outside: back inside after this step, or heading back at full speed (slower only
+            # while the separation guard brakes)
             back = -LIMITS.max_speed_up_m_s if z > floor_z else LIMITS.max_speed_down_m_s
+            if ceil_z - TOL <= z_next[i] <= floor_z + TOL:
+                continue
             if flags[0, i] & FLAG_SEPARATION:
                 assert 0.0 <= v[0, i, 2] / back <= 1.0 + 1e-12
             else:
