@@ -32,7 +32,7 @@ from companion.mission import Mission
 from companion.zones import ZONE_NAMES
 from sitl.world import make_target2, measure_ranges, step_target2, target1_position_ned_m
 
-CHUNK_RUNS = 250
+CHUNK_RUNS = 500
 PHASES = ("protect", "monitor", "takedown")
 
 
@@ -79,8 +79,12 @@ def simulate_batch(
     rng: np.random.Generator,
     trace: Trace | None = None,
     on_steps: Callable[[int], None] | None = None,
+    run_to_end: bool = False,
 ) -> RunMetrics:
-    """Run ``batch`` scenarios of ``mission`` to the end; ``on_steps(n)`` reports progress in run-steps."""
+    """Run ``batch`` scenarios of ``mission``; ``on_steps(n)`` reports progress in run-steps.
+
+    The loop stops once every run has been captured unless ``run_to_end`` (benchmarks: fixed cost).
+    """
     params = make_core_params(mission)
     dt = params.dt_s
     n_steps = round(mission.mission.duration_s / dt)
@@ -186,7 +190,7 @@ def simulate_batch(
         if on_steps is not None and (k % 50 == 49 or k == n_steps - 1):
             on_steps((k + 1) * batch - reported)
             reported = (k + 1) * batch
-        if not np.any(active) and trace is None:
+        if not run_to_end and trace is None and not active.any():
             break
     if on_steps is not None and reported < n_steps * batch:
         on_steps(n_steps * batch - reported)
@@ -200,14 +204,16 @@ def _chunk_sizes(runs: int) -> list[int]:
     return [min(CHUNK_RUNS, runs - start) for start in range(0, runs, CHUNK_RUNS)]
 
 
-def _worker(mission: Mission, chunks: list[tuple[int, int, np.random.SeedSequence]], counter, queue) -> None:
+def _worker(
+    mission: Mission, chunks: list[tuple[int, int, np.random.SeedSequence]], counter, queue, run_to_end: bool
+) -> None:
     def bump(n: int) -> None:
         with counter.get_lock():
             counter.value += n
 
     try:
         for index, size, seed in chunks:
-            metrics = simulate_batch(mission, size, np.random.default_rng(seed), None, bump)
+            metrics = simulate_batch(mission, size, np.random.default_rng(seed), None, bump, run_to_end)
             queue.put((index, metrics, None))
     except Exception as exc:  # report to the parent, which raises
         queue.put((-1, None, f"{type(exc).__name__}: {exc}"))
@@ -220,6 +226,7 @@ def run_montecarlo(
     workers: int | None = None,
     progress: Callable[[float], None] | None = None,
     want_trace: bool = False,
+    run_to_end: bool = False,
 ) -> tuple[RunMetrics, Trace | None, float]:
     """Run ``runs`` scenarios; returns (metrics, trace of run 0 or None, elapsed seconds)."""
     sizes = _chunk_sizes(runs)
@@ -237,47 +244,49 @@ def run_montecarlo(
         if progress:
             progress(done[0] / total)
 
-    # Chunk 0 always runs here (it carries the trace); the rest go to worker processes.
-    pending = list(range(1, len(sizes)))
+    # Chunks are dealt round-robin: slot 0 is this process (it runs chunk 0, which carries the trace),
+    # slots 1.. are worker processes.
+    mine = list(range(0, len(sizes), workers))
     procs: list[mp.Process] = []
-    if pending and workers > 1:
+    counter = queue = None
+    if workers > 1:
         ctx = mp.get_context("fork")
         counter = ctx.Value("q", 0)
         queue = ctx.Queue()
-        shares = [pending[i :: workers - 1] for i in range(workers - 1)]
-        for share in shares:
-            if share:
-                job = [(i, sizes[i], seeds[i]) for i in share]
-                proc = ctx.Process(target=_worker, args=(mission, job, counter, queue), daemon=True)
-                proc.start()
-                procs.append(proc)
-        results[0] = simulate_batch(mission, sizes[0], np.random.default_rng(seeds[0]), trace, local_progress)
-        try:
-            while len(results) < len(sizes):
-                try:
-                    index, metrics, error = queue.get(timeout=0.1)
-                except Exception:  # queue.Empty: just refresh the progress bar
-                    if progress:
-                        progress((done[0] + counter.value) / total)
-                    if not any(p.is_alive() for p in procs) and queue.empty():
-                        raise RuntimeError("a Monte Carlo worker died") from None
-                    continue
-                if error is not None:
-                    raise RuntimeError(f"Monte Carlo worker failed: {error}")
-                results[index] = metrics
+        for slot in range(1, workers):
+            job = [(i, sizes[i], seeds[i]) for i in range(slot, len(sizes), workers)]
+            proc = ctx.Process(target=_worker, args=(mission, job, counter, queue, run_to_end), daemon=True)
+            proc.start()
+            procs.append(proc)
+    try:
+        for i in mine:
+            results[i] = simulate_batch(
+                mission,
+                sizes[i],
+                np.random.default_rng(seeds[i]),
+                trace if i == 0 else None,
+                local_progress,
+                run_to_end,
+            )
+        while len(results) < len(sizes):
+            try:
+                index, metrics, error = queue.get(timeout=0.1)
+            except Exception:  # queue.Empty: refresh the progress bar, check the workers live
                 if progress:
                     progress((done[0] + counter.value) / total)
-        finally:
-            for proc in procs:
-                proc.join(timeout=5)
-                if proc.is_alive():
-                    proc.terminate()
-    else:
-        results[0] = simulate_batch(mission, sizes[0], np.random.default_rng(seeds[0]), trace, local_progress)
-        for i in pending:
-            results[i] = simulate_batch(
-                mission, sizes[i], np.random.default_rng(seeds[i]), None, local_progress
-            )
+                if not any(p.is_alive() for p in procs) and queue.empty():
+                    raise RuntimeError("a Monte Carlo worker died") from None
+                continue
+            if error is not None:
+                raise RuntimeError(f"Monte Carlo worker failed: {error}")
+            results[index] = metrics
+            if progress:
+                progress((done[0] + counter.value) / total)
+    finally:
+        for proc in procs:
+            proc.join(timeout=5)
+            if proc.is_alive():
+                proc.terminate()
     elapsed = time.perf_counter() - start
     return RunMetrics.concat([results[i] for i in range(len(sizes))]), trace, elapsed
 

@@ -47,8 +47,8 @@ def test_paper_behaviour_in_brief() -> None:
 
 
 def test_result_does_not_depend_on_the_number_of_workers() -> None:
-    mission = load_mission("paper", ["estimator.kind=kf", "mission.duration_s=20"])
-    a, _, _ = run_montecarlo(mission, 260, seed=11, workers=1)  # two chunks
-    b, _, _ = run_montecarlo(mission, 260, seed=11, workers=2)
+    mission = load_mission("paper", ["estimator.kind=kf", "mission.duration_s=5"])
+    a, _, _ = run_montecarlo(mission, 1010, seed=11, workers=1)  # three chunks
+    b, _, _ = run_montecarlo(mission, 1010, seed=11, workers=2)
     np.testing.assert_array_equal(a.est_sq_sum, b.est_sq_sum)
     np.testing.assert_array_equal(a.captured, b.captured)
