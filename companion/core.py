@@ -199,34 +199,49 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
     authorised = np.asarray(inputs.engagement_authorised, dtype=bool)
     held = (zone == TAKEDOWN) & ~authorised
     flown = np.where(held, MONITOR, zone)
-    # r3 law: r3 = r2 and the decrement fixed at the entry into Omega3.
-    entering = (flown == TAKEDOWN) & (state.flown_zone != TAKEDOWN)
-    entry_disp = np.sqrt(sq_norm(est.displacement_m))
-    z = params.zones
-    decrement = np.where(
-        entering,
-        r3_decrement_m(params.r2_m, params.r_bar_m, z.z1_m, z.z2_m, entry_disp, params.iota_m),
-        state.r3_decrement_m,
-    )
-    r3_now = np.where(entering, params.r2_m, state.r3_m)
-    r3_next = r3_next_m(r3_now, decrement, params.r_bar_m)
-    r_now = np.where(flown == PROTECT, params.r1_m, np.where(flown == MONITOR, params.r2_m, r3_now))
-    r_next = np.where(flown == PROTECT, params.r1_m, np.where(flown == MONITOR, params.r2_m, r3_next))
+    in_takedown = flown == TAKEDOWN
+    if in_takedown.any():
+        # r3 law: r3 = r2 and the decrement fixed at the entry into Omega3.
+        entering = in_takedown & (state.flown_zone != TAKEDOWN)
+        entry_disp = np.sqrt(sq_norm(est.displacement_m))
+        z = params.zones
+        decrement = np.where(
+            entering,
+            r3_decrement_m(params.r2_m, params.r_bar_m, z.z1_m, z.z2_m, entry_disp, params.iota_m),
+            state.r3_decrement_m,
+        )
+        r3_now = np.where(entering, params.r2_m, state.r3_m)
+        r3_next = r3_next_m(r3_now, decrement, params.r_bar_m)
+    else:
+        decrement, r3_now = state.r3_decrement_m, state.r3_m
+        r3_next = r3_now
+    zone_index = flown - 1
+    r_now = np.choose(zone_index, (params.r1_m, params.r2_m, r3_now))
+    r_next = np.choose(zone_index, (params.r1_m, params.r2_m, r3_next))
     # Centre and its per-step displacement: Target 1 (known) in Omega1, the estimate of Target 2 otherwise.
     t1 = inputs.target1_position_ned_m
-    t1_disp = np.where(state.has_target1_prev[:, None], t1 - state.target1_prev_ned_m, 0.0)
-    protect = (flown == PROTECT)[:, None]
-    centre = np.where(protect, virtual_t1, est.position_ned_m)
-    centre_disp = np.where(protect, t1_disp, est.displacement_m)
+    if state.has_target1_prev.all():
+        t1_disp = t1 - state.target1_prev_ned_m
+    else:
+        t1_disp = np.where(state.has_target1_prev[:, None], t1 - state.target1_prev_ned_m, 0.0)
+    protect = flown == PROTECT
+    if protect.all():
+        centre, centre_disp = virtual_t1, t1_disp
+    elif not protect.any():
+        centre, centre_disp = est.position_ned_m, est.displacement_m
+    else:
+        centre = np.where(protect[:, None], virtual_t1, est.position_ned_m)
+        centre_disp = np.where(protect[:, None], t1_disp, est.displacement_m)
     t_now = inputs.step * dt
-    offset_now = guardian_offsets_ned_m(params.orbit, r_now, t_now)
-    offset_next = guardian_offsets_ned_m(params.orbit, r_next, t_now + dt)
-    v_raw = as_velocity_ned_m_s(
-        params.orbit.alpha, dt, p - centre[:, None, :], offset_now, offset_next, centre_disp
+    # o_i(k) and o_i(k+1) in one call: radii (2,B) at times (2,1) -> (2,B,2,3)
+    offset_now, offset_next = guardian_offsets_ned_m(
+        params.orbit, np.stack([r_now, r_next]), np.array([[t_now], [t_now + dt]])
     )
+    relative = p - centre[:, None, :]
+    v_raw = as_velocity_ned_m_s(params.orbit.alpha, dt, relative, offset_now, offset_next, centre_disp)
     if params.braking_aware:
         v_raw = braking_limited_velocity_ned_m_s(
-            v_raw, p - centre[:, None, :], offset_now, params.orbit.alpha, dt, params.safety.max_accel_xy_m_s2
+            v_raw, relative, offset_now, params.orbit.alpha, dt, params.safety.max_accel_xy_m_s2
         )
     v_cmd, flags = safety_filter(params.safety, dt, v_raw, state.velocity_cmd_ned_m_s, p)
     if params.face_target:
@@ -242,7 +257,7 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
         flown_zone=flown,
         steps_in_zone=steps_in_zone,
         steps_around_target2=np.where(flown >= MONITOR, state.steps_around_target2 + 1, 0),
-        r3_m=np.where(flown == TAKEDOWN, r3_next, params.r2_m),
+        r3_m=np.where(in_takedown, r3_next, params.r2_m),
         r3_decrement_m=decrement,
         target1_prev_ned_m=t1.copy(),
         has_target1_prev=np.ones_like(state.has_target1_prev),

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from companion.geometry import clamp_norm, intersection_circle, sq_norm, varpi, varpi_variance
+from companion.geometry import clamp_norm, dot3, intersection_circle, sq_norm, varpi, varpi_variance
 
 Array = np.ndarray
 
@@ -239,9 +239,9 @@ def _varpi_update(
     q12 = p1 - p2
     h = np.zeros((p.shape[0], 6))
     h[:, :3] = -q12
-    innovation = varpi(d1, d2, q12) - np.einsum("bi,bi->b", q12, p2 - x[:, :3])
-    ph = np.einsum("bij,bj->bi", cov, h)
-    s = np.einsum("bi,bi->b", h, ph) + varpi_variance(d1, d2, params.range_sigma_m)
+    innovation = varpi(d1, d2, q12) - dot3(q12, p2 - x[:, :3])
+    ph = (cov @ h[:, :, None])[:, :, 0]
+    s = -dot3(q12, ph[:, :3]) + varpi_variance(d1, d2, params.range_sigma_m)
     rejected = np.zeros(p.shape[0], dtype=np.int64)
     if params.gate_sigma > 0.0:
         bad = upd & (innovation * innovation > (params.gate_sigma**2) * s)
@@ -296,9 +296,12 @@ def _kf_step(
     both = obs.range_valid[:, 0] & obs.range_valid[:, 1]
     d1 = np.where(both, obs.range_m[:, 0], 0.0)
     d2 = np.where(both, obs.range_m[:, 1], 0.0)
-    centre, _, _ = intersection_circle(p[:, 0], p[:, 1], d1, d2)
-    state, fresh = _initialise(params, state, centre, both)
-    live = state.initialised & ~fresh
+    if state.initialised.all():
+        live = state.initialised
+    else:
+        centre, _, _ = intersection_circle(p[:, 0], p[:, 1], d1, d2)
+        state, fresh = _initialise(params, state, centre, both)
+        live = state.initialised & ~fresh
     x, cov = _cv_predict(params, state, live)
     x, cov, rejected = _varpi_update(params, x, cov, p, d1, d2, live & both)
     return _finish_cv(params, state, x, cov, rejected)
@@ -316,9 +319,12 @@ def _ekf_step(
     valid = obs.range_valid
     both = valid[:, 0] & valid[:, 1]
     rng = np.where(valid, obs.range_m, 0.0)
-    centre, _, _ = intersection_circle(p[:, 0], p[:, 1], rng[:, 0], rng[:, 1])
-    state, fresh = _initialise(params, state, centre, both)
-    live = state.initialised & ~fresh
+    if state.initialised.all():
+        live = state.initialised
+    else:
+        centre, _, _ = intersection_circle(p[:, 0], p[:, 1], rng[:, 0], rng[:, 1])
+        state, fresh = _initialise(params, state, centre, both)
+        live = state.initialised & ~fresh
     x, cov = _cv_predict(params, state, live)
     pos_var = cov[:, 0, 0] + cov[:, 1, 1] + cov[:, 2, 2]
     settled = pos_var <= params.ekf_switch_sigma_m**2

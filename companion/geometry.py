@@ -23,6 +23,11 @@ def sq_norm(vector: Array) -> Array:
     return vector[..., 0] * vector[..., 0] + vector[..., 1] * vector[..., 1] + vector[..., 2] * vector[..., 2]
 
 
+def dot3(a: Array, b: Array) -> Array:
+    """a . b over the last axis of (...,3) vectors."""
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
+
+
 def varpi(range1_m: Array, range2_m: Array, q12_m: Array) -> Array:
     """Observation varpi = (d1^2 - d2^2 - |q12|^2)/2 = q12^T q_2 (paper eq. (4), notes item 2)."""
     return 0.5 * (range1_m * range1_m - range2_m * range2_m - sq_norm(q12_m))

@@ -95,6 +95,8 @@ def safety_filter(
     # 4. separation between the two guardians (linear prediction over one step)
     if limits.min_separation_m > 0.0:
         v = _separation(limits, dt_s, v, position_ned_m, flags)
+    if not (flags & (FLAG_ALTITUDE | FLAG_SEPARATION)).any():
+        return v, flags  # steps 2 alone cannot undo step 1 (projections), so nothing was overridden
     change = v - velocity_prev_ned_m_s
     over_xy = (
         np.sqrt(change[..., 0] ** 2 + change[..., 1] ** 2)
