@@ -310,7 +310,8 @@ def _kf_step(
 def _ekf_step(
     params: EstimatorParams, state: EstimatorState, obs: Observation
 ) -> tuple[EstimatorState, Estimate]:
-    """Range EKF, bootstrapped by the linear varpi update while its position sigma exceeds the switch.
+    """Range EKF; the linear varpi update stands in while the position sigma exceeds the switch or while
+    a guardian is within 3 sigma of the estimate (a take-down at r_bar), where ranges do not linearise.
 
     From a poor prior the range linearisation overshoots across the baseline (the ranges are flat to
     first order there) and can lock onto a wrong point; the varpi update is linear and cannot.
@@ -327,7 +328,10 @@ def _ekf_step(
         live = state.initialised & ~fresh
     x, cov = _cv_predict(params, state, live)
     pos_var = cov[:, 0, 0] + cov[:, 1, 1] + cov[:, 2, 2]
-    settled = pos_var <= params.ekf_switch_sigma_m**2
+    rel = x[:, None, :3] - p
+    nearest_sq = np.minimum(sq_norm(rel[:, 0]), sq_norm(rel[:, 1]))
+    # Ranges are linearisable only when the guardians are well outside the position uncertainty.
+    settled = (pos_var <= params.ekf_switch_sigma_m**2) & (nearest_sq >= 9.0 * pos_var)
     x_r, cov_r, rej_r = _range_update(params, x, cov, p, rng, valid & (live & settled)[:, None])
     if settled.all():
         return _finish_cv(params, state, x_r, cov_r, rej_r)

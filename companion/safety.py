@@ -11,7 +11,8 @@ Order and guarantees (NED, z down; altitudes are heights, positive up):
 4. guardian separation: when the two guardians would end the step closer than ``min_separation_m`` both
    velocities are scaled by a common factor in [0, 1] (a brake, which keeps steps 2-3), and guardians
    already too close are pushed apart horizontally at ``separation_recovery_m_s``.
-Steps 2-4 always hold. Step 1 yields to steps 3-4 when they must act; the returned flags say which limit
+Steps 2-4 always hold. Step 1 holds whenever the previous command was inside the speed limits (as it is
+when it came from this filter) and yields to steps 3-4 when they must act; the returned flags say which limit
 shaped each command (``FLAG_*`` bits) and ``FLAG_ACCEL_OVERRIDDEN`` marks a step where the acceleration
 limit had to give way.
 """

@@ -12,8 +12,8 @@ from sitl.montecarlo import run_montecarlo, summarise
 # A change of the algorithm that moves these numbers must be deliberate (re-record and say why).
 REGRESSION = {
     "tpe": (0.25, 1.0, 1.5041987003507635, 34.95),
-    "kf": (1.0, 1.0, 0.03893391555713701, 29.3),
-    "ekf": (1.0, 1.0, 0.02789271177752002, 29.3),
+    "kf": (1.0, 1.0, 0.036792352333219244, 29.3),
+    "ekf": (1.0, 1.0, 0.02257879837086666, 29.3),
 }
 
 

@@ -1,0 +1,100 @@
+"""Monte Carlo figures for the issue's numbers: reproduce the paper, then try to beat it.
+
+    python benchmarks/paper_numbers.py [--runs 1000] [--seed 1] [--only NAME ...]
+
+Each line is one configuration of a shipped mission plus ``--set`` overrides (exactly what
+``guardian sim MISSION --set ...`` would run) with its success rate and T2 error in Omega2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from companion.mission import load_mission
+from sitl.montecarlo import run_montecarlo, summarise
+
+S01 = ["sensor.range_sigma_m=0.01", "estimator.range_sigma_m=0.01"]
+S05 = ["sensor.range_sigma_m=0.05", "estimator.range_sigma_m=0.05"]
+FAST = ["target2.speed_m_s=2.0", "estimator.v_check_m_s=4.0"]
+EVASIVE = [
+    "target2.mode=evasive",
+    "target2.weave_amplitude_m=1.5",
+    "target2.weave_period_s=6.0",
+    "target2.accel_sigma_m_s2=0.9",
+    "target2.accel_correlation_s=2.0",
+    "target2.max_speed_m_s=3.0",
+    "estimator.v_check_m_s=6.0",
+]
+
+CONFIGS: list[tuple[str, str, list[str]]] = [
+    # reproduction (paper-notes table)
+    ("paper tpe s=0", "paper", ["sensor.range_sigma_m=0.0", "estimator.range_sigma_m=0.001"]),
+    ("paper tpe s=0.01", "paper", S01),
+    ("paper tpe s=0.05", "paper", S05),
+    ("paper kf s=0.01", "paper", [*S01, "estimator.kind=kf"]),
+    ("paper kf s=0.05", "paper", [*S05, "estimator.kind=kf"]),
+    ("paper ekf s=0.05", "paper", [*S05, "estimator.kind=ekf"]),
+    # beyond the paper: T2 at 2 m/s, sigma = 0.05
+    ("v2 kf", "paper", [*S05, *FAST, "estimator.kind=kf"]),
+    ("v2 ekf", "paper", [*S05, *FAST, "estimator.kind=ekf"]),
+    ("v2 ekf q=0.3", "paper", [*S05, *FAST, "estimator.kind=ekf", "estimator.process_accel_m_s2=0.3"]),
+    ("v2 ekf phase 90", "paper", [*S05, *FAST, "estimator.kind=ekf", "control.formation_phase_deg=90"]),
+    ("v2 ekf iota 0.6", "paper", [*S05, *FAST, "estimator.kind=ekf", "control.iota_m_s=0.6"]),
+    ("v2 ekf z2 14", "paper", [*S05, *FAST, "estimator.kind=ekf", "zones.z2_m=14"]),
+    # beyond the paper: evasive target, sigma = 0.05
+    ("evasive kf", "paper", [*S05, *EVASIVE, "estimator.kind=kf", "estimator.process_accel_m_s2=1.0"]),
+    ("evasive ekf", "paper", [*S05, *EVASIVE, "estimator.kind=ekf", "estimator.process_accel_m_s2=1.0"]),
+    (
+        "evasive ekf phase 90",
+        "paper",
+        [
+            *S05,
+            *EVASIVE,
+            "estimator.kind=ekf",
+            "estimator.process_accel_m_s2=1.0",
+            "control.formation_phase_deg=90",
+        ],
+    ),
+    (
+        "evasive ekf iota 0.6",
+        "paper",
+        [*S05, *EVASIVE, "estimator.kind=ekf", "estimator.process_accel_m_s2=1.0", "control.iota_m_s=0.6"],
+    ),
+    # the shipped realistic mission (PX4 limits) and its evasive variant
+    ("realistic", "realistic", []),
+    ("realistic evasive", "realistic", ["target2.mode=evasive"]),
+]
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--runs", type=int, default=1000)
+    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--only", nargs="*", default=None, help="configuration names (substring match)")
+    args = parser.parse_args()
+    print(
+        f"{'configuration':<26} {'success':>8} {'capture':>8} {'T2 err Om2':>11} {'T1 track':>10}  overrides"
+    )
+    for name, mission_name, overrides in CONFIGS:
+        if args.only and not any(o in name for o in args.only):
+            continue
+        mission = load_mission(mission_name, overrides)
+        metrics, _, elapsed = run_montecarlo(mission, args.runs, args.seed)
+        s = summarise(metrics, mission, args.seed, elapsed)
+        err = s["t2_error_rmse_m"]["monitor"]
+        t1 = s["tracking_error_rmse_m"]["t1"]
+        print(
+            f"{name:<26} {100 * s['success_rate']:7.1f}% {100 * s['capture_rate']:7.1f}% "
+            f"{err if err is not None else float('nan'):10.3f}m {t1 if t1 is not None else float('nan'):9.1e}m"
+            f"  {mission_name} {' '.join(overrides)}",
+            flush=True,
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
