@@ -86,10 +86,12 @@ def main() -> int:
         metrics, _, elapsed = run_montecarlo(mission, args.runs, args.seed)
         s = summarise(metrics, mission, args.seed, elapsed)
         err = s["t2_error_rmse_m"]["monitor"]
+        err = float("nan") if err is None else err
         t1 = s["tracking_error_rmse_m"]["t1"]
+        t1 = float("nan") if t1 is None else t1
         print(
             f"{name:<26} {100 * s['success_rate']:7.1f}% {100 * s['capture_rate']:7.1f}% "
-            f"{err if err is not None else float('nan'):10.3f}m {t1 if t1 is not None else float('nan'):9.1e}m"
+            f"{err:10.3f}m {t1:9.1e}m"
             f"  {mission_name} {' '.join(overrides)}",
             flush=True,
         )
