@@ -62,6 +62,7 @@ class CoreParams:
     height_above_target1_m: float
     face_target: bool
     braking_aware: bool
+    striker: bool
 
 
 @dataclass(frozen=True)
@@ -100,7 +101,7 @@ class CoreOutputs:
     target2: Estimate  # position (B,3), velocity (B,3), covariance (B,6,6), displacement, valid
     target_distance_m: Array  # (B,) estimated |s2_hat - (s1 + h)|
     orbit_centre_ned_m: Array  # (B,3) centre the guardians circle this step
-    orbit_radius_m: Array  # (B,) radius used for o(k+1)
+    orbit_radius_m: Array  # (B,) guardian 1's radius for o(k+1) (guardian 2 keeps r2 in striker mode)
     orbit_phase_rad: float  # nu k pi (mod 2 pi) at this step
     offset_next_ned_m: Array  # (B,2,3) o_i(k+1): where each guardian should be relative to the centre
 
@@ -157,6 +158,7 @@ def make_core_params(mission: Mission) -> CoreParams:
         height_above_target1_m=c.height_above_target1_m,
         face_target=c.yaw_mode == "face_target",
         braking_aware=c.braking_aware,
+        striker=c.takedown_mode == "striker",
     )
 
 
@@ -218,6 +220,14 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
     zone_index = flown - 1
     r_now = np.choose(zone_index, (params.r1_m, params.r2_m, r3_now))
     r_next = np.choose(zone_index, (params.r1_m, params.r2_m, r3_next))
+    if params.striker:  # guardian 2 keeps the r2 orbit in Omega3 (its radius column)
+        r2_col_now = np.where(in_takedown, params.r2_m, r_now)
+        r2_col_next = np.where(in_takedown, params.r2_m, r_next)
+        r_now = np.stack([r_now, r2_col_now], axis=-1)
+        r_next = np.stack([r_next, r2_col_next], axis=-1)
+    else:
+        r_now = np.stack([r_now, r_now], axis=-1)
+        r_next = np.stack([r_next, r_next], axis=-1)
     # Centre and its per-step displacement: Target 1 (known) in Omega1, the estimate of Target 2 otherwise.
     t1 = inputs.target1_position_ned_m
     if state.has_target1_prev.all():
@@ -233,7 +243,7 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
         centre = np.where(protect[:, None], virtual_t1, est.position_ned_m)
         centre_disp = np.where(protect[:, None], t1_disp, est.displacement_m)
     t_now = inputs.step * dt
-    # o_i(k) and o_i(k+1) in one call: radii (2,B) at times (2,1) -> (2,B,2,3)
+    # o_i(k) and o_i(k+1) in one call: radii (2,B,2 guardians) at times (2,1) -> (2,B,2,3)
     offset_now, offset_next = guardian_offsets_ned_m(
         params.orbit, np.stack([r_now, r_next]), np.array([[t_now], [t_now + dt]])
     )
@@ -275,7 +285,7 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
         target2=est,
         target_distance_m=distance,
         orbit_centre_ned_m=centre,
-        orbit_radius_m=r_next,
+        orbit_radius_m=r_next[:, 0],
         orbit_phase_rad=theta,
         offset_next_ned_m=offset_next,
     )

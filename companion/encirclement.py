@@ -37,9 +37,12 @@ def orbit_angles_rad(params: OrbitParams, time_s: Array | float) -> tuple[Array,
 
 
 def guardian_offsets_ned_m(params: OrbitParams, radius_m: Array, time_s: Array | float) -> Array:
-    """Both guardians' places on the orbit relative to its centre, (B,2,3): row 0 = guardian 1."""
+    """Both guardians' places on the orbit relative to its centre, (B,2,3): row 0 = guardian 1.
+
+    ``radius_m`` is (..., 2), one radius per guardian.
+    """
     theta, psi = orbit_angles_rad(params, time_s)
-    r = np.asarray(radius_m, dtype=float)[..., None]  # (B,1)
+    r = np.asarray(radius_m, dtype=float)
     phases = np.array([params.formation_phase_rad, 0.0])
     th = np.asarray(theta)[..., None] if np.ndim(theta) else theta
     ps = np.asarray(psi)[..., None] if np.ndim(psi) else psi

@@ -310,11 +310,12 @@ def _kf_step(
 def _ekf_step(
     params: EstimatorParams, state: EstimatorState, obs: Observation
 ) -> tuple[EstimatorState, Estimate]:
-    """Range EKF; the linear varpi update stands in while the position sigma exceeds the switch or while
-    a guardian is within 3 sigma of the estimate (a take-down at r_bar), where ranges do not linearise.
+    """Range EKF; the linear varpi update stands in while the position sigma exceeds the switch.
 
     From a poor prior the range linearisation overshoots across the baseline (the ranges are flat to
-    first order there) and can lock onto a wrong point; the varpi update is linear and cannot.
+    first order there) and can lock onto a wrong point; the varpi update is linear and cannot. A range
+    whose guardian is within 3 sigma of the estimate (a take-down at r_bar) does not linearise either and
+    is left out; when neither range linearises, the varpi update is used.
     """
     p = obs.guardian_position_ned_m
     valid = obs.range_valid
@@ -329,10 +330,10 @@ def _ekf_step(
     x, cov = _cv_predict(params, state, live)
     pos_var = cov[:, 0, 0] + cov[:, 1, 1] + cov[:, 2, 2]
     rel = x[:, None, :3] - p
-    nearest_sq = np.minimum(sq_norm(rel[:, 0]), sq_norm(rel[:, 1]))
-    # Ranges are linearisable only when the guardians are well outside the position uncertainty.
-    settled = (pos_var <= params.ekf_switch_sigma_m**2) & (nearest_sq >= 9.0 * pos_var)
-    x_r, cov_r, rej_r = _range_update(params, x, cov, p, rng, valid & (live & settled)[:, None])
+    far = (rel[..., 0] ** 2 + rel[..., 1] ** 2 + rel[..., 2] ** 2) >= 9.0 * pos_var[:, None]  # (B,2)
+    usable = valid & far & ((pos_var <= params.ekf_switch_sigma_m**2) & live)[:, None]
+    settled = usable.any(axis=1)
+    x_r, cov_r, rej_r = _range_update(params, x, cov, p, rng, usable)
     if settled.all():
         return _finish_cv(params, state, x_r, cov_r, rej_r)
     x_w, cov_w, rej_w = _varpi_update(params, x, cov, p, rng[:, 0], rng[:, 1], live & both & ~settled)

@@ -104,6 +104,9 @@ class ControlSection:
     formation_phase_deg: float = _f("deg", -360.0, 360.0, default=180.0)  # 180 = the paper's AS
     yaw_mode: str = _choice("world", "face_target", default="world")
     braking_aware: bool = False  # beyond the paper: cap the law's feedback at sqrt(2 a |e|)
+    # beyond the paper: "both" guardians close in (the paper), or "striker": guardian 1 closes in while
+    # guardian 2 keeps the r2 orbit and keeps observing
+    takedown_mode: str = _choice("both", "striker", default="both")
 
 
 @dataclass(frozen=True)

@@ -22,7 +22,7 @@ def test_as_law_error_shrinks_by_alpha_each_step_for_a_static_target() -> None:
         orbit = OrbitParams(alpha, math.pi / 4, math.pi / 0.8, 0.3, math.pi)
         centre = np.array([[3.0, -2.0, -5.0]])
         p = np.array([[[10.0, 4.0, -1.0], [-7.0, 2.0, -9.0]]])
-        radius = np.array([3.0])
+        radius = np.array([[3.0, 3.0]])
         errors = []
         for k in range(30):
             o_now = guardian_offsets_ned_m(orbit, radius, k * DT)
@@ -37,10 +37,10 @@ def test_as_law_error_shrinks_by_alpha_each_step_for_a_static_target() -> None:
 
 def test_guardians_are_diametrically_opposite_at_the_default_phase() -> None:
     orbit = OrbitParams(0.0, 0.3, 2.0, 0.3, math.pi)
-    o = guardian_offsets_ned_m(orbit, np.array([2.0, 5.0]), 1.7)
+    o = guardian_offsets_ned_m(orbit, np.array([[2.0, 2.0], [5.0, 5.0]]), 1.7)
     np.testing.assert_allclose(o[:, 0], -o[:, 1], atol=1e-12)
     quarter = OrbitParams(0.0, 0.3, 2.0, 0.0, math.pi / 2)
-    o = guardian_offsets_ned_m(quarter, np.array([2.0]), 1.7)
+    o = guardian_offsets_ned_m(quarter, np.array([[2.0, 2.0]]), 1.7)
     assert abs(np.dot(o[0, 0], o[0, 1])) < 1e-12  # 90 degrees apart on a flat orbit
 
 
@@ -50,11 +50,11 @@ def test_moving_centre_is_tracked_exactly_with_its_displacement_fed_forward() ->
     centre = np.zeros((1, 3))
     p = np.array([[[1.0, 1.0, 1.0], [-1.0, 2.0, 0.0]]])
     for k in range(20):
-        o_now = guardian_offsets_ned_m(orbit, np.array([3.0]), k * DT)
-        o_next = guardian_offsets_ned_m(orbit, np.array([3.0]), (k + 1) * DT)
+        o_now = guardian_offsets_ned_m(orbit, np.array([[3.0, 3.0]]), k * DT)
+        o_next = guardian_offsets_ned_m(orbit, np.array([[3.0, 3.0]]), (k + 1) * DT)
         u = as_velocity_ned_m_s(orbit.alpha, DT, p - centre[:, None], o_now, o_next, step)
         p, centre = p + DT * u, centre + step
-    err = p - centre[:, None] - guardian_offsets_ned_m(orbit, np.array([3.0]), 20 * DT)
+    err = p - centre[:, None] - guardian_offsets_ned_m(orbit, np.array([[3.0, 3.0]]), 20 * DT)
     assert np.max(np.abs(err)) < 1e-9
 
 

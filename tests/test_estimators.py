@@ -34,7 +34,7 @@ def _params(kind: str, sigma: float, **kw) -> EstimatorParams:
 
 
 def _guardians(k: int, batch: int, radius: float = 3.0) -> np.ndarray:
-    return TARGET + guardian_offsets_ned_m(ORBIT, np.full(batch, radius), k * DT)
+    return TARGET + guardian_offsets_ned_m(ORBIT, np.full((batch, 2), radius), k * DT)
 
 
 def _run(params: EstimatorParams, steps: int, batch: int, sigma: float, seed: int = 0):
