@@ -20,15 +20,18 @@ from sitl.montecarlo import run_montecarlo, summarise
 S01 = ["sensor.range_sigma_m=0.01", "estimator.range_sigma_m=0.01"]
 S05 = ["sensor.range_sigma_m=0.05", "estimator.range_sigma_m=0.05"]
 FAST = ["target2.speed_m_s=2.0", "estimator.v_check_m_s=4.0"]
+# Weaving target: weave 1 m at 6 s (RMS acceleration 0.78 m/s^2) plus white acceleration 0.25 m/s^2 per
+# axis: about the RMS 0.9 m/s^2 of paper-notes' weaving target.
 EVASIVE = [
     "target2.mode=evasive",
-    "target2.weave_amplitude_m=1.5",
+    "target2.weave_amplitude_m=1.0",
     "target2.weave_period_s=6.0",
-    "target2.accel_sigma_m_s2=0.9",
+    "target2.accel_sigma_m_s2=0.25",
     "target2.accel_correlation_s=2.0",
     "target2.max_speed_m_s=3.0",
     "estimator.v_check_m_s=6.0",
 ]
+EKF_90 = ["estimator.kind=ekf", "control.formation_phase_deg=90", "estimator.ekf_switch_sigma_m=3.0"]
 
 CONFIGS: list[tuple[str, str, list[str]]] = [
     # reproduction (paper-notes table)
@@ -45,28 +48,47 @@ CONFIGS: list[tuple[str, str, list[str]]] = [
     ("v2 ekf phase 90", "paper", [*S05, *FAST, "estimator.kind=ekf", "control.formation_phase_deg=90"]),
     ("v2 ekf iota 0.6", "paper", [*S05, *FAST, "estimator.kind=ekf", "control.iota_m_s=0.6"]),
     ("v2 ekf z2 14", "paper", [*S05, *FAST, "estimator.kind=ekf", "zones.z2_m=14"]),
+    ("v2 ekf phase 90 switch 3", "paper", [*S05, *FAST, *EKF_90]),
+    ("v2 ekf 90 striker", "paper", [*S05, *FAST, *EKF_90, "control.takedown_mode=striker"]),
     # beyond the paper: evasive target, sigma = 0.05
     ("evasive kf", "paper", [*S05, *EVASIVE, "estimator.kind=kf", "estimator.process_accel_m_s2=1.0"]),
     ("evasive ekf", "paper", [*S05, *EVASIVE, "estimator.kind=ekf", "estimator.process_accel_m_s2=1.0"]),
+    ("evasive ekf 90", "paper", [*S05, *EVASIVE, *EKF_90, "estimator.process_accel_m_s2=1.0"]),
     (
-        "evasive ekf phase 90",
+        "evasive ekf 90 iota .6",
+        "paper",
+        [*S05, *EVASIVE, *EKF_90, "estimator.process_accel_m_s2=1.0", "control.iota_m_s=0.6"],
+    ),
+    (
+        "evasive ekf 90 striker",
+        "paper",
+        [*S05, *EVASIVE, *EKF_90, "estimator.process_accel_m_s2=1.0", "control.takedown_mode=striker"],
+    ),
+    (
+        "evasive ekf 90 strk iota",
         "paper",
         [
             *S05,
             *EVASIVE,
-            "estimator.kind=ekf",
+            *EKF_90,
             "estimator.process_accel_m_s2=1.0",
-            "control.formation_phase_deg=90",
+            "control.takedown_mode=striker",
+            "control.iota_m_s=0.6",
         ],
-    ),
-    (
-        "evasive ekf iota 0.6",
-        "paper",
-        [*S05, *EVASIVE, "estimator.kind=ekf", "estimator.process_accel_m_s2=1.0", "control.iota_m_s=0.6"],
     ),
     # the shipped realistic mission (PX4 limits) and its evasive variant
     ("realistic", "realistic", []),
     ("realistic evasive", "realistic", ["target2.mode=evasive"]),
+    (
+        "realistic evasive ekf 90 strk",
+        "realistic",
+        [
+            "target2.mode=evasive",
+            *EKF_90,
+            "control.takedown_mode=striker",
+            "estimator.process_accel_m_s2=1.0",
+        ],
+    ),
 ]
 
 
