@@ -237,10 +237,9 @@ def _varpi_update(
     """Kalman update on varpi = q12^T (p2 - s) + noise (linear: H = [-q12^T, 0]); returns (x, P, rejected)."""
     p1, p2 = p[:, 0], p[:, 1]
     q12 = p1 - p2
-    h = np.zeros((p.shape[0], 6))
-    h[:, :3] = -q12
     innovation = varpi(d1, d2, q12) - dot3(q12, p2 - x[:, :3])
-    ph = (cov @ h[:, :, None])[:, :, 0]
+    # P H^T with H = [-q12^T, 0]: three column multiply-adds instead of a batched matmul
+    ph = -(cov[:, :, 0] * q12[:, 0:1] + cov[:, :, 1] * q12[:, 1:2] + cov[:, :, 2] * q12[:, 2:3])
     s = -dot3(q12, ph[:, :3]) + varpi_variance(d1, d2, params.range_sigma_m)
     rejected = np.zeros(p.shape[0], dtype=np.int64)
     if params.gate_sigma > 0.0:
@@ -249,7 +248,7 @@ def _varpi_update(
         upd = upd & ~bad
     gain = ph / s[:, None]
     x_new = x + gain * innovation[:, None]
-    cov_new = cov - s[:, None, None] * gain[:, :, None] * gain[:, None, :]
+    cov_new = cov - ph[:, :, None] * gain[:, None, :]  # P - K S K^T = P - (P H^T)(P H^T)^T / S
     if upd.all():
         return x_new, cov_new, rejected
     return np.where(upd[:, None], x_new, x), np.where(upd[:, None, None], cov_new, cov), rejected

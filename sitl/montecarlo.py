@@ -34,6 +34,7 @@ from sitl.world import make_target2, measure_ranges, step_target2, target1_posit
 
 CHUNK_RUNS = 500
 PHASES = ("protect", "monitor", "takedown")
+_ZONE_COLUMNS = np.array([1, 2, 3])
 
 
 @dataclass
@@ -113,7 +114,6 @@ def simulate_batch(
     prev_zone = np.ones(batch, dtype=np.int64)
     prev_flown = np.ones(batch, dtype=np.int64)
     since_flown_change = np.zeros(batch, dtype=np.int64)
-    rows = np.arange(batch)
     s1 = target1_position_ned_m(mission.target1, 0.0, batch)
     reported = 0
     for k in range(n_steps):
@@ -140,9 +140,9 @@ def simulate_batch(
         first_takedown = np.where((first_takedown < 0) & (zone == 3), k, first_takedown)
         err = out.target2.position_ned_m - t2.position_ned_m
         err_sq = sq_norm(err)
-        col = zone - 1
-        m.est_sq_sum[rows, col] += np.where(active, err_sq, 0.0)
-        m.est_count[rows, col] += active
+        in_phase = (zone[:, None] == _ZONE_COLUMNS) & active[:, None]  # (B,3) one-hot, active runs only
+        m.est_sq_sum += in_phase * err_sq[:, None]
+        m.est_count += in_phase
         m.zone_switches += active & (zone != prev_zone)
         prev_zone = zone
         v = out.velocity_setpoint_ned_m_s
@@ -161,9 +161,9 @@ def simulate_batch(
         trk = p - true_centre[:, None, :] - out.offset_next_ned_m
         trk_sq = np.mean(sq_norm(trk), axis=-1)
         counted = active & (since_flown_change >= settle_steps)
-        tcol = np.where(flown == 1, 0, 1)
-        m.trk_sq_sum[rows, tcol] += np.where(counted, trk_sq, 0.0)
-        m.trk_count[rows, tcol] += counted
+        around = np.stack([counted & (flown == 1), counted & (flown != 1)], axis=1)  # (B,2): t1, t2
+        m.trk_sq_sum += around * trk_sq[:, None]
+        m.trk_count += around
         # Capture: a guardian within the capture radius of Target 2.
         rel = p - t2.position_ned_m[:, None, :]
         miss = np.sqrt(np.min(sq_norm(rel), axis=-1))
