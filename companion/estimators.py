@@ -215,9 +215,10 @@ def _cv_predict(params: EstimatorParams, state: EstimatorState, live: Array) -> 
 
 
 def _finish_cv(
-    params: EstimatorParams, state: EstimatorState, x: Array, p: Array, rejected: Array
+    params: EstimatorParams, state: EstimatorState, x: Array, p: Array, rejected: Array, symmetrise: bool
 ) -> tuple[EstimatorState, Estimate]:
-    p = 0.5 * (p + np.swapaxes(p, 1, 2))
+    if symmetrise:
+        p = 0.5 * (p + np.swapaxes(p, 1, 2))
     velocity = x[:, 3:]
     disp = clamp_norm(velocity * params.dt_s, params.v_check_m_s * params.dt_s)
     state = replace(
@@ -248,7 +249,8 @@ def _varpi_update(
         upd = upd & ~bad
     gain = ph / s[:, None]
     x_new = x + gain * innovation[:, None]
-    cov_new = cov - ph[:, :, None] * gain[:, None, :]  # P - K S K^T = P - (P H^T)(P H^T)^T / S
+    # P - K S K^T = P - (P H^T)(P H^T)^T / S, formed symmetrically so P stays exactly symmetric
+    cov_new = cov - (ph[:, :, None] * ph[:, None, :]) / s[:, None, None]
     if upd.all():
         return x_new, cov_new, rejected
     return np.where(upd[:, None], x_new, x), np.where(upd[:, None, None], cov_new, cov), rejected
@@ -303,7 +305,7 @@ def _kf_step(
         live = state.initialised & ~fresh
     x, cov = _cv_predict(params, state, live)
     x, cov, rejected = _varpi_update(params, x, cov, p, d1, d2, live & both)
-    return _finish_cv(params, state, x, cov, rejected)
+    return _finish_cv(params, state, x, cov, rejected, symmetrise=False)
 
 
 def _ekf_step(
@@ -334,11 +336,11 @@ def _ekf_step(
     settled = usable.any(axis=1)
     x_r, cov_r, rej_r = _range_update(params, x, cov, p, rng, usable)
     if settled.all():
-        return _finish_cv(params, state, x_r, cov_r, rej_r)
+        return _finish_cv(params, state, x_r, cov_r, rej_r, symmetrise=True)
     x_w, cov_w, rej_w = _varpi_update(params, x, cov, p, rng[:, 0], rng[:, 1], live & both & ~settled)
     x = np.where(settled[:, None], x_r, x_w)
     cov = np.where(settled[:, None, None], cov_r, cov_w)
-    return _finish_cv(params, state, x, cov, np.where(settled, rej_r, rej_w))
+    return _finish_cv(params, state, x, cov, np.where(settled, rej_r, rej_w), symmetrise=True)
 
 
 _STEPS = {"tpe": _tpe_step, "kf": _kf_step, "ekf": _ekf_step}
