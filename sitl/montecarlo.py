@@ -6,8 +6,9 @@ their filtered commands exactly (the paper's kinematics ``p+ = p + t u``). A run
 guardian within ``sim.capture_radius_m`` of Target 2); it succeeds when Target 2 was still outside z1 of
 Target 1's virtual point at that moment.
 
-Runs are split into fixed chunks of ``CHUNK_RUNS`` with seeds spawned from one ``SeedSequence``, so the
-result depends on (mission, runs, seed) only, never on the number of worker processes.
+Runs are split into an even number of near-equal chunks of at most ``CHUNK_RUNS`` (a function of the
+number of runs only) with seeds spawned from one ``SeedSequence``, so the result depends on (mission, runs,
+seed) only, never on the number of worker processes.
 
 Metrics (per run, then summarised): T2 estimation error RMSE per decided zone; tracking error RMSE
 ``|p_i - centre - o_i|`` against the true centre (Target 1's virtual point in Omega1, Target 2 in
@@ -32,7 +33,7 @@ from companion.mission import Mission
 from companion.zones import ZONE_NAMES
 from sitl.world import make_target2, measure_ranges, step_target2, target1_position_ned_m
 
-CHUNK_RUNS = 500
+CHUNK_RUNS = 1000
 PHASES = ("protect", "monitor", "takedown")
 _ZONE_COLUMNS = np.array([1, 2, 3])
 
@@ -201,7 +202,10 @@ def simulate_batch(
 
 
 def _chunk_sizes(runs: int) -> list[int]:
-    return [min(CHUNK_RUNS, runs - start) for start in range(0, runs, CHUNK_RUNS)]
+    """Split runs into an even number of near-equal chunks of at most ``CHUNK_RUNS`` (depends on runs only)."""
+    n_chunks = 1 if runs <= 1 else 2 * math.ceil(runs / (2 * CHUNK_RUNS))
+    base, extra = divmod(runs, n_chunks)
+    return [base + (1 if i < extra else 0) for i in range(n_chunks)]
 
 
 def _worker(

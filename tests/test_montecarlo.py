@@ -11,9 +11,9 @@ from sitl.montecarlo import run_montecarlo, summarise
 # Recorded with: run_montecarlo(load_mission("paper", ["estimator.kind=" + kind]), 12, seed=7, workers=1).
 # A change of the algorithm that moves these numbers must be deliberate (re-record and say why).
 REGRESSION = {
-    "tpe": (0.25, 1.0, 1.5041987003507635, 34.95),
-    "kf": (1.0, 1.0, 0.036792352333219244, 29.3),
-    "ekf": (1.0, 1.0, 0.02257879837086666, 29.3),
+    "tpe": (0.16666666666666666, 0.9166666666666666, 1.5617372356158623, 31.3),
+    "kf": (1.0, 1.0, 0.04061257261508091, 29.3),
+    "ekf": (1.0, 1.0, 0.024435175159266652, 29.3),
 }
 
 
@@ -48,7 +48,7 @@ def test_paper_behaviour_in_brief() -> None:
 
 def test_result_does_not_depend_on_the_number_of_workers() -> None:
     mission = load_mission("paper", ["estimator.kind=kf", "mission.duration_s=5"])
-    a, _, _ = run_montecarlo(mission, 1010, seed=11, workers=1)  # three chunks
+    a, _, _ = run_montecarlo(mission, 1010, seed=11, workers=1)  # two chunks
     b, _, _ = run_montecarlo(mission, 1010, seed=11, workers=2)
     np.testing.assert_array_equal(a.est_sq_sum, b.est_sq_sum)
     np.testing.assert_array_equal(a.captured, b.captured)
