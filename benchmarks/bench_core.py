@@ -111,7 +111,10 @@ def main() -> int:
     parser.add_argument("--runs", type=int, default=2000)
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     args = parser.parse_args()
-    print(f"machine: {os.cpu_count()} cores, numpy {np.__version__}, python {sys.version.split()[0]}")
+    print(
+        f"machine: {os.cpu_count()} cores, numpy {np.__version__}, python {sys.version.split()[0]}, "
+        f"load average {os.getloadavg()[0]:.2f} (other processes share these cores)"
+    )
     print("\n1. control step, batch of one (realistic mission, closed loop), microseconds")
     base50, base99 = bench_plain_numpy_step(args.steps)
     print(f"   plain-numpy baseline (KF + AS law + clip, inline)   p50 {base50:7.1f}   p99 {base99:7.1f}")
@@ -133,6 +136,7 @@ def main() -> int:
         f"   batched, {args.workers} processes, {args.runs} runs                     {many:8.1f} runs/s"
         f"   ({many / single:.0f}x baseline; {flag} >= 1000 runs/s)"
     )
+    print(f"\nload average at the end: {os.getloadavg()[0]:.2f}")
     return 0
 
 

@@ -202,7 +202,7 @@ def simulate_batch(
 
 
 def _chunk_sizes(runs: int) -> list[int]:
-    """Split runs into an even number of near-equal chunks of at most ``CHUNK_RUNS`` (depends on runs only)."""
+    """An even number of near-equal chunks of at most ``CHUNK_RUNS`` runs (a function of runs only)."""
     n_chunks = 1 if runs <= 1 else 2 * math.ceil(runs / (2 * CHUNK_RUNS))
     base, extra = divmod(runs, n_chunks)
     return [base + (1 if i < extra else 0) for i in range(n_chunks)]
