@@ -76,6 +76,18 @@ CONFIGS: list[tuple[str, str, list[str]]] = [
             "control.iota_m_s=0.6",
         ],
     ),
+    (
+        "evasive ekf 90 strk iota1",
+        "paper",
+        [
+            *S05,
+            *EVASIVE,
+            *EKF_90,
+            "estimator.process_accel_m_s2=1.0",
+            "control.takedown_mode=striker",
+            "control.iota_m_s=1.0",
+        ],
+    ),
     # the shipped realistic mission (PX4 limits) and its evasive variant
     ("realistic", "realistic", []),
     ("realistic evasive", "realistic", ["target2.mode=evasive"]),
