@@ -49,14 +49,10 @@ class SafetyLimits:
     separation_recovery_m_s: float
 
 
-def _limit_horizontal(v: Array, limit: float) -> tuple[Array, Array]:
-    """Scale the horizontal part of (...,3) vectors to norm <= limit; returns (vector, was_limited)."""
-    n = np.sqrt(v[..., 0] ** 2 + v[..., 1] ** 2)
-    scale = np.minimum(1.0, limit / np.maximum(n, 1e-300))
-    out = v.copy()
-    out[..., 0] *= scale
-    out[..., 1] *= scale
-    return out, scale < 1.0
+def _limit_horizontal(vx: Array, vy: Array, limit: float) -> tuple[Array, Array, Array]:
+    """Scale horizontal components to a norm <= limit; returns (vx, vy, was_limited)."""
+    scale = np.minimum(1.0, limit / np.maximum(np.sqrt(vx * vx + vy * vy), 1e-300))
+    return vx * scale, vy * scale, scale < 1.0
 
 
 def safety_filter(
@@ -67,38 +63,41 @@ def safety_filter(
     position_ned_m: Array,
 ) -> tuple[Array, Array]:
     """Filter both guardians' velocity commands; returns (velocity (B,2,3), flags (B,2) int)."""
-    flags = np.zeros(velocity_raw_ned_m_s.shape[:-1], dtype=np.int64)
+    raw, prev = velocity_raw_ned_m_s, velocity_prev_ned_m_s
+    up, down = limits.max_speed_up_m_s, limits.max_speed_down_m_s
     # 1. acceleration
-    dv, lim_a = _limit_horizontal(
-        velocity_raw_ned_m_s - velocity_prev_ned_m_s, limits.max_accel_xy_m_s2 * dt_s
+    dx, dy, lim_a = _limit_horizontal(
+        raw[..., 0] - prev[..., 0], raw[..., 1] - prev[..., 1], limits.max_accel_xy_m_s2 * dt_s
     )
     dz_max = limits.max_accel_z_m_s2 * dt_s
-    lim_az = np.abs(dv[..., 2]) > dz_max
-    dv[..., 2] = np.minimum(np.maximum(dv[..., 2], -dz_max), dz_max)
-    v = velocity_prev_ned_m_s + dv
-    flags |= np.where(lim_a | lim_az, FLAG_ACCEL, 0)
+    dz = raw[..., 2] - prev[..., 2]
+    dz_lim = np.minimum(np.maximum(dz, -dz_max), dz_max)
+    flags = FLAG_ACCEL * (lim_a | (dz_lim != dz))
     # 2. speed (NED: negative vz climbs)
-    v, lim_s = _limit_horizontal(v, limits.max_speed_xy_m_s)
-    vz = v[..., 2]
-    lim_sz = (vz < -limits.max_speed_up_m_s) | (vz > limits.max_speed_down_m_s)
-    v[..., 2] = np.minimum(np.maximum(vz, -limits.max_speed_up_m_s), limits.max_speed_down_m_s)
-    flags |= np.where(lim_s | lim_sz, FLAG_SPEED, 0)
+    vx, vy, lim_s = _limit_horizontal(prev[..., 0] + dx, prev[..., 1] + dy, limits.max_speed_xy_m_s)
+    vz_acc = prev[..., 2] + dz_lim
+    vz = np.minimum(np.maximum(vz_acc, -up), down)
+    flags |= FLAG_SPEED * (lim_s | (vz != vz_acc))
     # 3. altitude envelope: -ceiling <= z + vz dt <= -floor
     z = position_ned_m[..., 2]
-    lo = np.maximum((-limits.altitude_ceiling_m - z) / dt_s, -limits.max_speed_up_m_s)
-    hi = np.minimum((-limits.altitude_floor_m - z) / dt_s, limits.max_speed_down_m_s)
-    below_floor = z > -limits.altitude_floor_m
-    outside_fix = np.where(below_floor, -limits.max_speed_up_m_s, limits.max_speed_down_m_s)
-    vz = v[..., 2]
-    vz_new = np.where(lo <= hi, np.minimum(np.maximum(vz, lo), hi), outside_fix)
-    flags |= np.where(np.abs(vz_new - vz) > _TOL, FLAG_ALTITUDE, 0)
-    v[..., 2] = vz_new
+    lo = np.maximum((-limits.altitude_ceiling_m - z) / dt_s, -up)
+    hi = np.minimum((-limits.altitude_floor_m - z) / dt_s, down)
+    inside = lo <= hi
+    if inside.all():
+        vz_new = np.minimum(np.maximum(vz, lo), hi)
+    else:  # outside the envelope: head back at the fastest allowed vertical speed
+        outside_fix = np.where(z > -limits.altitude_floor_m, -up, down)
+        vz_new = np.where(inside, np.minimum(np.maximum(vz, lo), hi), outside_fix)
+    altitude_acted = np.abs(vz_new - vz) > _TOL
+    flags |= FLAG_ALTITUDE * altitude_acted
+    v = np.stack([vx, vy, vz_new], axis=-1)
     # 4. separation between the two guardians (linear prediction over one step)
+    separation_acted = False
     if limits.min_separation_m > 0.0:
-        v = _separation(limits, dt_s, v, position_ned_m, flags)
-    if not (flags & (FLAG_ALTITUDE | FLAG_SEPARATION)).any():
-        return v, flags  # steps 2 alone cannot undo step 1 (projections), so nothing was overridden
-    change = v - velocity_prev_ned_m_s
+        v, separation_acted = _separation(limits, dt_s, v, position_ned_m, flags)
+    if not (separation_acted or altitude_acted.any()):
+        return v, flags  # step 2 alone cannot undo step 1 (projections), so nothing was overridden
+    change = v - prev
     over_xy = (
         np.sqrt(change[..., 0] ** 2 + change[..., 1] ** 2)
         > limits.max_accel_xy_m_s2 * dt_s * (1 + 1e-9) + _TOL
@@ -108,7 +107,9 @@ def safety_filter(
     return v, flags
 
 
-def _separation(limits: SafetyLimits, dt_s: float, v: Array, position_ned_m: Array, flags: Array) -> Array:
+def _separation(
+    limits: SafetyLimits, dt_s: float, v: Array, position_ned_m: Array, flags: Array
+) -> tuple[Array, bool]:
     delta = position_ned_m[:, 0] - position_ned_m[:, 1]  # (B,3) guardian 1 minus guardian 2
     dist = np.sqrt(sq_norm(delta))
     n = delta / np.maximum(dist, 1e-9)[:, None]
@@ -118,7 +119,7 @@ def _separation(limits: SafetyLimits, dt_s: float, v: Array, position_ned_m: Arr
     safe_now = dist >= limits.min_separation_m
     brake = safe_now & (rate < needed)
     if not brake.any() and safe_now.all():  # the common case: nothing to do
-        return v
+        return v, False
     mu = np.ones_like(rate)
     np.divide(needed, rate, out=mu, where=brake)  # rate < needed <= 0, so mu in [0, 1)
     mu = np.where(safe_now, np.minimum(np.maximum(mu, 0.0), 1.0), 0.0)
@@ -133,4 +134,4 @@ def _separation(limits: SafetyLimits, dt_s: float, v: Array, position_ned_m: Arr
     v[:, 1] -= push_speed * push
     acted = brake | ~safe_now
     flags |= np.where(acted[:, None], FLAG_SEPARATION, 0)
-    return v
+    return v, True
