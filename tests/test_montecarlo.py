@@ -52,3 +52,16 @@ def test_result_does_not_depend_on_the_number_of_workers() -> None:
     b, _, _ = run_montecarlo(mission, 1010, seed=11, workers=2)
     np.testing.assert_array_equal(a.est_sq_sum, b.est_sq_sum)
     np.testing.assert_array_equal(a.captured, b.captured)
+
+
+def test_realistic_mission_tells_the_whole_story_inside_px4_limits() -> None:
+    mission = load_mission("realistic")
+    metrics, _, elapsed = run_montecarlo(mission, 20, seed=5, workers=1)
+    s = summarise(metrics, mission, 5, elapsed)
+    assert all(s["t2_error_rmse_m"][phase] is not None for phase in ("protect", "monitor", "takedown"))
+    assert s["success_rate"] >= 0.9
+    assert 30.0 < s["time_to_capture_s"] < mission.mission.duration_s
+    limits = mission.safety
+    assert (
+        s["max_speed_command_m_s"] <= (limits.max_speed_xy_m_s**2 + limits.max_speed_up_m_s**2) ** 0.5 + 1e-9
+    )
