@@ -16,6 +16,7 @@ from companion import __version__
 
 # Sub-commands in the order ``guardian --help`` lists them. Add one line per command that lands.
 COMMAND_MODULES: tuple[str, ...] = (
+    "companion.commands.sim",
     "companion.commands.mock_autopilot",
     "companion.commands.start",
     "companion.commands.abort",
