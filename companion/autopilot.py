@@ -1,0 +1,263 @@
+"""Autopilot adapter: PX4 through MAVSDK 4 (``mavsdk.asyncio``), as Guardian needs it.
+
+One reader task per telemetry stream keeps a timestamped latest-value cache (position, velocity, attitude,
+flight mode, armed, landed state, battery, health), converted at this edge into plain Guardian dataclasses so
+nothing above this module sees a MAVSDK type. Commands (arm, take off, offboard, hold, land, RTL) raise
+:class:`AutopilotError`, whose message names the action and MAVSDK's result.
+
+The telemetry flight mode is the truth about the vehicle's mode; MAVSDK's local ``offboard.is_active()`` is
+only what MAVSDK believes it asked for. Command acks can arrive before the heartbeat that shows the new mode,
+so every mode change here waits for telemetry to show it (:meth:`AutopilotAdapter.wait_for_mode`).
+
+MAVSDK re-sends the last offboard setpoint at 20 Hz by itself: if the caller hangs, the vehicle keeps flying
+its last command. The service therefore runs its own setpoint watchdog (``companion.watchdog``) on top.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import time
+from collections.abc import AsyncIterator, Callable
+from dataclasses import dataclass
+from typing import Any
+
+from companion.telemetry_cache import LatestValues
+
+# Flight-mode names as Guardian uses them (MAVSDK's FlightMode enum names).
+OFFBOARD = "OFFBOARD"
+HOLD = "HOLD"
+LAND = "LAND"
+RETURN_TO_LAUNCH = "RETURN_TO_LAUNCH"
+TAKEOFF = "TAKEOFF"
+
+
+class AutopilotError(Exception):
+    """A command or connection to the autopilot failed; the message says which and why."""
+
+
+@dataclass(frozen=True)
+class GlobalPosition:
+    latitude_deg: float
+    longitude_deg: float
+    absolute_altitude_m: float
+    relative_altitude_m: float
+
+
+@dataclass(frozen=True)
+class VelocityNed:
+    north_m_s: float
+    east_m_s: float
+    down_m_s: float
+
+
+@dataclass(frozen=True)
+class Attitude:
+    roll_deg: float
+    pitch_deg: float
+    yaw_deg: float
+
+
+@dataclass(frozen=True)
+class Battery:
+    remaining_fraction: float
+    voltage_v: float
+
+
+@dataclass(frozen=True)
+class Health:
+    local_position_ok: bool
+    global_position_ok: bool
+    home_position_ok: bool
+    armable: bool
+
+
+# Stream name -> (subscribe method of TelemetryAsync, converter to a Guardian dataclass or plain value).
+def _position(p: Any) -> GlobalPosition:
+    return GlobalPosition(p.latitude_deg, p.longitude_deg, p.absolute_altitude_m, p.relative_altitude_m)
+
+
+def _velocity(v: Any) -> VelocityNed:
+    return VelocityNed(v.north_m_s, v.east_m_s, v.down_m_s)
+
+
+def _attitude(a: Any) -> Attitude:
+    return Attitude(a.roll_deg, a.pitch_deg, a.yaw_deg)
+
+
+def _battery(b: Any) -> Battery:
+    remaining = b.remaining_percent
+    # MAVSDK 4 reports remaining_percent in 0..100; older bindings used 0..1.
+    fraction = remaining / 100.0 if remaining > 1.0 else remaining
+    return Battery(fraction, b.voltage_v)
+
+
+def _health(h: Any) -> Health:
+    return Health(h.is_local_position_ok, h.is_global_position_ok, h.is_home_position_ok, h.is_armable)
+
+
+def _name(enum_value: Any) -> str:
+    return enum_value.name
+
+
+STREAMS: dict[str, tuple[str, Callable[[Any], Any]]] = {
+    "position": ("subscribe_position", _position),
+    "velocity_ned": ("subscribe_velocity_ned", _velocity),
+    "attitude": ("subscribe_attitude_euler", _attitude),
+    "flight_mode": ("subscribe_flight_mode", _name),
+    "armed": ("subscribe_armed", bool),
+    "landed_state": ("subscribe_landed_state", _name),
+    "battery": ("subscribe_battery", _battery),
+    "health": ("subscribe_health", _health),
+}
+
+
+class AutopilotAdapter:
+    """One PX4 vehicle over MAVSDK. Use ``async with AutopilotAdapter(url) as autopilot:``."""
+
+    def __init__(self, url: str, *, clock_s: Callable[[], float] = time.monotonic) -> None:
+        self.url = url
+        self.telemetry = LatestValues(clock_s)
+        self._mavsdk: Any = None
+        self._system: Any = None
+        self._action: Any = None
+        self._offboard: Any = None
+        self._tel: Any = None
+        self._offboard_setpoint: Any = None
+        self._readers: list[asyncio.Task[None]] = []
+
+    # ---- connection -------------------------------------------------------------------------------
+    async def __aenter__(self) -> AutopilotAdapter:
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
+    async def connect(self, timeout_s: float = 10.0) -> None:
+        """Open the connection, wait for an autopilot and start one reader task per stream."""
+        from mavsdk.asyncio import ComponentType, Configuration, Mavsdk, MavsdkConnectionError
+        from mavsdk.asyncio.plugins.action import ActionAsync
+        from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityNedYaw
+        from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+        self._velocity_ned_yaw = VelocityNedYaw
+        config = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
+        self._mavsdk = Mavsdk(config)
+        try:
+            await self._mavsdk.add_any_connection(self.url)
+        except MavsdkConnectionError as error:
+            await self.close()
+            raise AutopilotError(f"cannot open autopilot connection {self.url!r}: {error}") from None
+        self._system = await self._mavsdk.first_autopilot(timeout_s=timeout_s)
+        if self._system is None:
+            await self.close()
+            raise AutopilotError(f"no autopilot heard on {self.url!r} within {timeout_s:g} s")
+        # Plugins first, before we need their data (design.md).
+        self._action = ActionAsync(self._system)
+        self._offboard = OffboardAsync(self._system)
+        self._tel = TelemetryAsync(self._system)
+        for name, (method, convert) in STREAMS.items():
+            stream = getattr(self._tel, method)()
+            self._readers.append(asyncio.create_task(self._read(name, stream, convert), name=f"tel-{name}"))
+
+    async def _read(self, name: str, stream: AsyncIterator[Any], convert: Callable[[Any], Any]) -> None:
+        async for sample in stream:
+            self.telemetry.put(name, convert(sample))
+
+    async def close(self) -> None:
+        for task in self._readers:
+            task.cancel()
+        for task in self._readers:
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await task
+        self._readers.clear()
+        if self._mavsdk is not None:
+            mavsdk, self._mavsdk = self._mavsdk, None
+            with contextlib.suppress(Exception):
+                await mavsdk.destroy()
+
+    async def system_id(self) -> int:
+        return int(await self._system.get_system_id())
+
+    # ---- state from telemetry -------------------------------------------------------------------
+    @property
+    def flight_mode(self) -> str | None:
+        return self.telemetry.value("flight_mode")
+
+    @property
+    def armed(self) -> bool:
+        return bool(self.telemetry.value("armed", False))
+
+    def healthy(self) -> bool:
+        """Global and local position, home, and armable: what PX4 needs to fly offboard."""
+        health: Health | None = self.telemetry.value("health")
+        return bool(
+            health
+            and health.local_position_ok
+            and health.global_position_ok
+            and health.home_position_ok
+            and health.armable
+        )
+
+    async def wait_until(self, predicate: Callable[[], bool], timeout_s: float, what: str) -> None:
+        """Poll the telemetry cache until ``predicate()``; raise AutopilotError naming ``what`` on timeout."""
+        deadline_s = time.monotonic() + timeout_s
+        while not predicate():
+            if time.monotonic() > deadline_s:
+                raise AutopilotError(f"timed out after {timeout_s:g} s waiting for {what}")
+            await asyncio.sleep(0.02)
+
+    async def wait_healthy(self, timeout_s: float = 30.0) -> None:
+        await self.wait_until(self.healthy, timeout_s, "autopilot health (position, home, armable)")
+
+    async def wait_for_mode(self, mode: str, timeout_s: float = 5.0) -> None:
+        await self.wait_until(lambda: self.flight_mode == mode, timeout_s, f"flight mode {mode}")
+
+    # ---- commands -----------------------------------------------------------------------------------
+    async def _command(self, what: str, call: Callable[[], Any]) -> None:
+        try:
+            await call()
+        except Exception as error:  # MAVSDK raises ActionError / OffboardError carrying .result
+            result = getattr(error, "result", None)
+            reason = getattr(result, "name", None) or str(error) or type(error).__name__
+            raise AutopilotError(f"{what} failed: {reason}") from None
+
+    async def arm(self) -> None:
+        await self._command("arm", self._action.arm)
+        await self.wait_until(lambda: self.armed, 5.0, "armed")
+
+    async def disarm(self) -> None:
+        await self._command("disarm", self._action.disarm)
+
+    async def set_takeoff_altitude(self, altitude_m: float) -> None:
+        await self._command("set takeoff altitude", lambda: self._action.set_takeoff_altitude(altitude_m))
+
+    async def takeoff(self) -> None:
+        await self._command("takeoff", self._action.takeoff)
+
+    async def hold(self) -> None:
+        await self._command("hold", self._action.hold)
+
+    async def land(self) -> None:
+        await self._command("land", self._action.land)
+
+    async def return_to_launch(self) -> None:
+        await self._command("return to launch", self._action.return_to_launch)
+
+    async def set_velocity_ned(self, velocity_ned_m_s: tuple[float, float, float], yaw_deg: float) -> None:
+        """Stream one offboard velocity setpoint (NED, m/s) with a yaw (deg, from north)."""
+        north, east, down = (float(v) for v in velocity_ned_m_s)
+        if not all(math.isfinite(v) for v in (north, east, down, yaw_deg)):
+            raise AutopilotError(f"refusing non-finite setpoint {velocity_ned_m_s!r}, yaw {yaw_deg!r}")
+        setpoint = self._velocity_ned_yaw(north, east, down, float(yaw_deg))
+        await self._command("set velocity setpoint", lambda: self._offboard.set_velocity_ned(setpoint))
+
+    async def start_offboard(self, velocity_ned_m_s: tuple[float, float, float], yaw_deg: float) -> None:
+        """Set a first setpoint (PX4 needs one), switch to OFFBOARD and wait for telemetry to show it."""
+        await self.set_velocity_ned(velocity_ned_m_s, yaw_deg)
+        await self._command("start offboard", self._offboard.start)
+        await self.wait_for_mode(OFFBOARD)
+
+    async def stop_offboard(self) -> None:
+        await self._command("stop offboard", self._offboard.stop)
