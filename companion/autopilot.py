@@ -253,11 +253,36 @@ class AutopilotAdapter:
         setpoint = self._velocity_ned_yaw(north, east, down, float(yaw_deg))
         await self._command("set velocity setpoint", lambda: self._offboard.set_velocity_ned(setpoint))
 
-    async def start_offboard(self, velocity_ned_m_s: tuple[float, float, float], yaw_deg: float) -> None:
-        """Set a first setpoint (PX4 needs one), switch to OFFBOARD and wait for telemetry to show it."""
+    async def start_offboard(
+        self, velocity_ned_m_s: tuple[float, float, float], yaw_deg: float, stream_first_s: float = 0.5
+    ) -> None:
+        """Stream a first setpoint, switch to OFFBOARD and wait for telemetry to show it.
+
+        PX4 enters OFFBOARD only once setpoints stream at more than 2 Hz. MAVSDK re-sends the setpoint at
+        20 Hz from the moment it is set, so streaming for ``stream_first_s`` before asking is enough.
+        """
         await self.set_velocity_ned(velocity_ned_m_s, yaw_deg)
+        await asyncio.sleep(stream_first_s)
         await self._command("start offboard", self._offboard.start)
         await self.wait_for_mode(OFFBOARD)
 
     async def stop_offboard(self) -> None:
         await self._command("stop offboard", self._offboard.stop)
+
+    def emergency_hold_blocking(self) -> None:
+        """From any thread, without the event loop: zero the re-sent setpoint, then command HOLD.
+
+        For the watchdog thread when the control loop has frozen. It calls MAVSDK's blocking plugin behind
+        the same async plugin instance (``_plugin``), so the setpoint MAVSDK keeps re-sending is the one
+        zeroed here, not a second stream from a second plugin.
+        """
+        offboard_blocking = self._offboard._plugin
+        action_blocking = self._action._plugin
+        try:
+            offboard_blocking.set_velocity_ned(self._velocity_ned_yaw(0.0, 0.0, 0.0, self._last_yaw_deg()))
+        finally:
+            action_blocking.hold()
+
+    def _last_yaw_deg(self) -> float:
+        attitude: Attitude | None = self.telemetry.value("attitude")
+        return attitude.yaw_deg if attitude is not None and math.isfinite(attitude.yaw_deg) else 0.0
