@@ -172,6 +172,61 @@ class SimSection:
     operator_delay_s: float = _f("s", 0.0, 3600.0, default=0.0)  # engagement="operator": authorisation lag
 
 
+def _ports(default: tuple[int, int]):
+    return field(metadata={"unit": "port", "min": 1.0, "max": 65535.0}, default=default)
+
+
+@dataclass(frozen=True)
+class LinksSection:
+    """Where the service's UDP endpoints bind and send (guardian N uses index N-1 of each pair)."""
+
+    bind_host: str = "127.0.0.1"
+    peer_host: str = "127.0.0.1"
+    peer_ports: tuple[int, int] = _ports((15601, 15602))
+    range_ports: tuple[int, int] = _ports((15611, 15612))
+    target1_ports: tuple[int, int] = _ports((15621, 15622))
+    peer_rate_hz: float = _f("Hz", 1.0, 200.0, default=10.0)
+    max_range_pair_skew_s: float = _f("s", 0.0, 10.0, lo_open=True, default=0.25)  # older peer range: unused
+
+
+@dataclass(frozen=True)
+class FlightSection:
+    """How the service flies the vehicle (take-off, abort, interception, watchdog)."""
+
+    takeoff_altitude_m: float = _f("m", 0.5, 500.0, default=5.0)  # above the take-off point
+    takeoff_tolerance_m: float = _f("m", 0.0, 50.0, lo_open=True, default=0.5)
+    abort_action: str = _choice("rtl", "land", "hold", default="rtl")
+    interception_radius_m: float = _f("m", 0.0, 100.0, lo_open=True, default=1.5)  # range collapse
+    interception_ticks: int = _f("ticks", 1.0, 1e4, default=5)
+    loss_radius_m: float = _f("m", 0.0, 1000.0, lo_open=True, default=5.0)  # loss after take-down
+    loss_ticks: int = _f("ticks", 1.0, 1e4, default=25)
+    intercepted_hold_s: float = _f("s", 0.0, 600.0, default=3.0)
+    preflight_timeout_s: float = _f("s", 0.0, 3600.0, lo_open=True, default=60.0)
+    watchdog_deadline_s: float = _f("s", 0.0, 10.0, lo_open=True, default=0.25)  # setpoint deadline
+    autopilot_connect_timeout_s: float = _f("s", 0.0, 600.0, lo_open=True, default=30.0)
+    command_retry_s: float = _f("s", 0.0, 60.0, lo_open=True, default=2.0)  # retry a failed mode change
+
+
+@dataclass(frozen=True)
+class FailsafeSection:
+    """Input-age limits and failsafe thresholds (actions: companion.statemachine's table)."""
+
+    peer_timeout_s: float = _f("s", 0.0, 60.0, lo_open=True, default=0.5)
+    target1_timeout_s: float = _f("s", 0.0, 60.0, lo_open=True, default=1.0)
+    range_timeout_s: float = _f("s", 0.0, 60.0, lo_open=True, default=0.5)
+    autopilot_timeout_s: float = _f("s", 0.0, 60.0, lo_open=True, default=1.0)  # no position telemetry
+    low_battery_fraction: float = _f("", 0.0, 1.0, default=0.30)
+    critical_battery_fraction: float = _f("", 0.0, 1.0, default=0.15)
+    geofence_radius_m: float = _f("m", 0.0, 1e5, lo_open=True, default=500.0)  # horizontal, about origin
+    geofence_max_altitude_m: float = _f("m", 0.0, 1e4, lo_open=True, default=120.0)  # above origin
+    max_range_m: float = _f("m", 0.0, 2e4, lo_open=True, default=1000.0)  # longer: implausible
+    max_range_rate_m_s: float = _f("m/s", 0.0, 1e3, lo_open=True, default=20.0)  # faster jump: implausible
+    min_range_quality: int = _f("percent", 0.0, 100.0, default=0)
+    implausible_ticks: int = _f("ticks", 1.0, 1e4, default=10)  # consecutive implausible -> failsafe
+    max_position_sigma_m: float = _f("m", 0.0, 1e5, lo_open=True, default=200.0)  # sqrt(trace P_pos)
+    max_rejected_ticks: int = _f("ticks", 1.0, 1e4, default=10)  # consecutive gated innovations
+
+
 @dataclass(frozen=True)
 class Mission:
     mission: MissionSection
@@ -184,6 +239,9 @@ class Mission:
     target2: Target2Section
     sensor: SensorSection
     sim: SimSection
+    links: LinksSection = field(default_factory=LinksSection)
+    flight: FlightSection = field(default_factory=FlightSection)
+    failsafe: FailsafeSection = field(default_factory=FailsafeSection)
 
 
 # --------------------------------------------------------------------------- validation
@@ -209,6 +267,13 @@ def _convert(tp: Any, value: Any, path: str, meta: Mapping[str, Any]) -> Any:
     if tp is bool:
         if not isinstance(value, bool):
             raise MissionError(f"{path} = {_fmt(value)}: expected true or false")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise MissionError(f"{path} = {_fmt(value)}: expected an integer")
+        lo, hi = meta.get("min"), meta.get("max")
+        if (lo is not None and value < lo) or (hi is not None and value > hi):
+            raise MissionError(f"{path} = {_fmt(value)}: out of range [{lo:g}, {hi:g}]")
         return value
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
@@ -268,6 +333,15 @@ def _check_consistency(m: Mission) -> None:
         f"safety.altitude_ceiling_m = {s.altitude_ceiling_m}: must be above safety.altitude_floor_m "
         f"({s.altitude_floor_m})",
     )
+    f = m.failsafe
+    need(
+        f.critical_battery_fraction <= f.low_battery_fraction,
+        f"failsafe.critical_battery_fraction = {f.critical_battery_fraction}: must not exceed "
+        f"failsafe.low_battery_fraction ({f.low_battery_fraction})",
+    )
+    for name in ("peer_ports", "range_ports", "target1_ports"):
+        pair = getattr(m.links, name)
+        need(pair[0] != pair[1], f"links.{name} = {list(pair)}: the two guardians need different ports")
     dt = 1.0 / m.mission.rate_hz
     need(
         m.mission.duration_s >= dt,

@@ -40,6 +40,9 @@ FAILSAFE, ABORT and RETURN only an action more severe than the current one takes
 =====================  ==================================================  ========  =====================
 reason                 trigger                                             action    checked in
 =====================  ==================================================  ========  =====================
+WATCHDOG_TRIPPED       the service's setpoint watchdog fired (the loop      HOLD [3]  every state where we
+                       missed its deadline); the mode left OFFBOARD by      (already  command the vehicle
+                       our own doing, so this is not a pilot takeover       held)
 PILOT_TAKEOVER         mode left OFFBOARD without our asking, or a          RELEASE   every state where we
                        pilot mode (manual/position/altitude) while we       (stop     command the vehicle
                        command: stop commanding, never re-enter OFFBOARD    command-
@@ -61,6 +64,9 @@ PEER_FAILSAFE          peer in FAILSAFE, or no longer flying the mission    RTL 
 [2] in IDLE, PREFLIGHT and LANDED only while the vehicle is armed or in the air; the action is then the
     one in the table. Whenever the vehicle is landed and disarmed every failsafe action is NONE. In
     PREFLIGHT the other conditions are readiness checks (they block take-off), not failsafes.
+
+[3] the watchdog thread has already zeroed the setpoint and commanded HOLD; the machine keeps HOLD
+    until the operator aborts (RTL/LAND) or lands the vehicle.
 
 ABORT commands ``abort_action`` (RTL by default), or LAND if a LAND failsafe was active, or RELEASE after
 a pilot takeover; `abort` from ABORT changes nothing. ABORT and FAILSAFE are left only by `start` once
@@ -119,6 +125,7 @@ SEVERITY = {
 
 
 class FailsafeReason(Enum):
+    WATCHDOG_TRIPPED = "control loop missed its deadline"
     PILOT_TAKEOVER = "pilot takeover"
     AUTOPILOT_LINK_LOST = "autopilot link lost"
     BATTERY_CRITICAL = "battery critical"
@@ -133,6 +140,7 @@ class FailsafeReason(Enum):
 
 
 FAILSAFE_ACTION: dict[FailsafeReason, VehicleCommand] = {
+    FailsafeReason.WATCHDOG_TRIPPED: VehicleCommand.HOLD,
     FailsafeReason.PILOT_TAKEOVER: VehicleCommand.RELEASE,
     FailsafeReason.AUTOPILOT_LINK_LOST: VehicleCommand.HOLD,
     FailsafeReason.BATTERY_CRITICAL: VehicleCommand.LAND,
@@ -248,6 +256,7 @@ class Facts:
     in_air: bool = False
     landed: bool = True  # landed state says on ground
     offboard_active: bool = False  # the telemetry flight mode is OFFBOARD (the truth, not MAVSDK's flag)
+    watchdog_tripped: bool = False  # the service's setpoint watchdog held the vehicle
     pilot_mode: bool = False  # the telemetry flight mode is a pilot mode (manual, altitude, position...)
     takeoff_altitude_reached: bool = False
     battery_fraction: float = 1.0  # 0..1; NaN when unknown (not a failsafe by itself)
@@ -324,6 +333,8 @@ class MissionStateMachine:
         commanding = s in FLYING_STATES or (
             s in SAFETY_STATES and mem.safety_command is not VehicleCommand.NONE
         )
+        if commanding and not mem.released and f.watchdog_tripped:
+            return FailsafeReason.WATCHDOG_TRIPPED
         if commanding and not mem.released:
             left_offboard = (
                 self._command is VehicleCommand.OFFBOARD and mem.offboard_seen and not f.offboard_active

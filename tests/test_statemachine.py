@@ -256,7 +256,17 @@ FAILSAFE_FACTS: dict[FailsafeReason, dict[str, object]] = {
     FailsafeReason.PEER_LOST: dict(peer_age_s=0.7),
     FailsafeReason.PEER_FAILSAFE: dict(peer=PeerView(S.FAILSAFE, S.FAILSAFE)),
     FailsafeReason.PILOT_TAKEOVER: dict(pilot_mode=True),
+    FailsafeReason.WATCHDOG_TRIPPED: dict(watchdog_tripped=True),
 }
+
+
+def test_watchdog_hold_is_not_taken_for_a_pilot_takeover() -> None:
+    h = reach(S.PROTECT)
+    h.tick(offboard_active=True)
+    d = h.tick(offboard_active=False, watchdog_tripped=True)  # our watchdog left OFFBOARD, not a pilot
+    assert (d.state, d.failsafe, d.command) == (S.FAILSAFE, FailsafeReason.WATCHDOG_TRIPPED, VehicleCommand.HOLD)
+    d = h.tick(offboard_active=False, watchdog_tripped=True, abort=True)
+    assert d.state is S.ABORT and d.command is VehicleCommand.RTL  # the operator can still bring it home
 
 
 def test_every_failsafe_reason_has_a_test_case() -> None:
