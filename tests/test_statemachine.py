@@ -264,7 +264,8 @@ def test_watchdog_hold_is_not_taken_for_a_pilot_takeover() -> None:
     h = reach(S.PROTECT)
     h.tick(offboard_active=True)
     d = h.tick(offboard_active=False, watchdog_tripped=True)  # our watchdog left OFFBOARD, not a pilot
-    assert (d.state, d.failsafe, d.command) == (S.FAILSAFE, FailsafeReason.WATCHDOG_TRIPPED, VehicleCommand.HOLD)
+    assert (d.state, d.failsafe) == (S.FAILSAFE, FailsafeReason.WATCHDOG_TRIPPED)
+    assert d.command is VehicleCommand.HOLD
     d = h.tick(offboard_active=False, watchdog_tripped=True, abort=True)
     assert d.state is S.ABORT and d.command is VehicleCommand.RTL  # the operator can still bring it home
 
