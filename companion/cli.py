@@ -18,6 +18,7 @@ from companion import __version__
 COMMAND_MODULES: tuple[str, ...] = (
     "companion.commands.sim",
     "companion.commands.mock_autopilot",
+    "companion.commands.run",
     "companion.commands.start",
     "companion.commands.abort",
     "companion.commands.engage",

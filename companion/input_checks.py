@@ -1,0 +1,90 @@
+"""Per-tick checks of the service's inputs that feed the state machine's failsafes (pure, no I/O).
+
+* Range plausibility: a RANGE datagram with a return is implausible when its value is beyond
+  ``failsafe.max_range_m``, its quality is below ``failsafe.min_range_quality``, or it jumps from the
+  previous accepted return faster than ``failsafe.max_range_rate_m_s`` (plus 6 sigma of the sensor noise).
+  An implausible range is not given to the estimator (it predicts only that step). One outlier is normal
+  for a real sensor; ``failsafe.implausible_ticks`` implausible returns in a row raise RANGE_IMPLAUSIBLE.
+* Estimator health: the estimate is diverged when it is not finite, when the position standard deviation
+  sqrt(trace P_pos) exceeds ``failsafe.max_position_sigma_m``, or when the estimator's innovation gate
+  refused ``failsafe.max_rejected_ticks`` steps in a row (innovations out of bounds).
+* Geofence: a cylinder about the mission origin, radius ``failsafe.geofence_radius_m`` and height
+  ``failsafe.geofence_max_altitude_m`` (mission frame, NED: the height is -z).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.mission import FailsafeSection
+
+
+@dataclass
+class RangePlausibility:
+    limits: FailsafeSection
+    range_sigma_m: float
+    last_range_m: float = math.nan
+    last_time_s: float = math.nan
+    implausible_in_row: int = 0
+    implausible_total: int = 0
+
+    def check(self, range_m: float, measured_time_s: float, quality: int) -> bool:
+        """Check one new return (call once per datagram); True when it may be used."""
+        lim = self.limits
+        ok = 0.0 <= range_m <= lim.max_range_m and quality >= lim.min_range_quality
+        if ok and math.isfinite(self.last_range_m):
+            dt_s = max(0.0, measured_time_s - self.last_time_s)
+            ok = abs(range_m - self.last_range_m) <= lim.max_range_rate_m_s * dt_s + 6.0 * self.range_sigma_m
+        if ok:
+            self.last_range_m, self.last_time_s = range_m, measured_time_s
+            self.implausible_in_row = 0
+        else:
+            self.implausible_in_row += 1
+            self.implausible_total += 1
+        return ok
+
+    @property
+    def plausible(self) -> bool:
+        """False once ``implausible_ticks`` returns in a row were implausible (until a plausible one)."""
+        return self.implausible_in_row < self.limits.implausible_ticks
+
+    def reset(self) -> None:
+        self.last_range_m = self.last_time_s = math.nan
+        self.implausible_in_row = 0
+
+
+@dataclass
+class EstimatorHealth:
+    limits: FailsafeSection
+    last_rejected_count: int = 0
+    rejected_in_row: int = 0
+    position_sigma_m: float = math.nan
+
+    def update(
+        self, valid: bool, position_ned_m: np.ndarray, covariance: np.ndarray, rejected_count: int
+    ) -> bool:
+        """One estimator step (batch row 0 already taken); True while the estimate is healthy."""
+        self.rejected_in_row = self.rejected_in_row + 1 if rejected_count > self.last_rejected_count else 0
+        self.last_rejected_count = rejected_count
+        if not valid:
+            self.position_sigma_m = math.nan
+            return True  # no estimate yet (no return so far): nothing can have diverged
+        self.position_sigma_m = float(np.sqrt(max(0.0, float(np.trace(covariance[:3, :3])))))
+        finite = bool(np.all(np.isfinite(position_ned_m)) and np.all(np.isfinite(covariance)))
+        return (
+            finite
+            and self.position_sigma_m <= self.limits.max_position_sigma_m
+            and self.rejected_in_row < self.limits.max_rejected_ticks
+        )
+
+    def reset(self) -> None:
+        self.last_rejected_count = 0
+        self.rejected_in_row = 0
+
+
+def inside_geofence(position_ned_m: np.ndarray, limits: FailsafeSection) -> bool:
+    north, east, down = (float(v) for v in position_ned_m)
+    return math.hypot(north, east) <= limits.geofence_radius_m and -down <= limits.geofence_max_altitude_m

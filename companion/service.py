@@ -1,0 +1,662 @@
+"""The guardian service: the asyncio shell around the pure core, one per drone.
+
+``GuardianService(config).run()`` connects the autopilot adapter (MAVSDK), opens the three links (peer,
+Target-1 receiver, range feed), the operator endpoint, the setpoint watchdog and the flight log, then runs
+the control loop until the mission has ended with the vehicle landed and disarmed, or a signal stops it.
+
+One tick (at ``mission.rate_hz``; ticked by the arrival of a range datagram when the feed is live, so a
+range goes to the autopilot without waiting for a timer, and by the timer otherwise):
+
+1. inputs with their ages: own position (global position -> mission frame), velocity, mode, battery from
+   the telemetry cache; the peer's PEER_STATE; own RANGE (plausibility-checked); the peer's range, paired
+   with ours through the estimated clock offset (unused when further apart than
+   ``links.max_range_pair_skew_s``); Target 1 (extrapolated to now by its velocity);
+2. from TAKEOFF to TAKEDOWN: ``core_step`` on a batch of one with both guardians' rows; this guardian
+   flies its own row (``drone_id - 1``). k comes from ``companion.orbit_clock`` (shared epoch);
+3. ``Facts`` -> ``MissionStateMachine.step`` -> ``Decision``;
+4. ``VehicleCommander.apply``: OFFBOARD streams the safety-filtered velocity setpoint + yaw and kicks the
+   watchdog; TAKEOFF/HOLD/LAND/RTL are mode changes; RELEASE (pilot takeover) commands nothing, ever;
+5. a tick line in the flight log (and an event line per state change); PEER_STATE goes out on the peer
+   link at ``links.peer_rate_hz`` from what this tick decided.
+
+Exit status (``run``): 0 the mission ended with the vehicle landed and disarmed (LANDED after RETURN, or
+ABORT/FAILSAFE once landed); 1 stopped by SIGINT/SIGTERM (the vehicle is left holding, landing or
+returning, never flying an old setpoint); 3 the autopilot or a link could not be opened; 4 an internal
+error (the vehicle is left holding). The reason is in ``ServiceResult.message``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import dataclasses
+import math
+import signal
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from companion.autopilot import OFFBOARD, AutopilotAdapter, AutopilotError
+from companion.core import CoreInputs, CoreOutputs, core_step, make_core_params, make_initial_state
+from companion.flightlog import FlightLog
+from companion.frames import MissionFrame
+from companion.input_checks import EstimatorHealth, RangePlausibility, inside_geofence
+from companion.links import (
+    Clocks,
+    Kind,
+    LinkKeys,
+    PeerState,
+    PeriodicSender,
+    Signer,
+    open_endpoint,
+    pair_ranges,
+    peer_link_config,
+    range_feed_config,
+    target1_config,
+)
+from companion.links.endpoint import LinkEndpoint, Received
+from companion.mission import Mission
+from companion.operator import LatchedCommands, OperatorError, OperatorServer
+from companion.orbit_clock import SharedStepClock
+from companion.statemachine import (
+    MISSION_INPUT_STATES,
+    SAFETY_STATES,
+    Decision,
+    Facts,
+    MissionState,
+    MissionStateMachine,
+    PeerView,
+    StateMachineConfig,
+    VehicleCommand,
+    Zone,
+)
+from companion.vehicle_commander import VehicleCommander
+from companion.watchdog import SetpointWatchdog
+
+EXIT_LANDED = 0
+EXIT_STOPPED = 1
+EXIT_SETUP_FAILED = 3
+EXIT_INTERNAL_ERROR = 4
+TARGET1_SENDER_ID = 200
+RANGE_SENDER_BASE = 100
+PILOT_MODES = frozenset({"MANUAL", "ALTCTL", "POSCTL", "ACRO", "STABILIZED", "RATTITUDE"})
+AIRBORNE_LANDED_STATES = frozenset({"IN_AIR", "TAKING_OFF", "LANDING"})
+PEER_HAS_EPOCH = frozenset(
+    {
+        MissionState.TAKEOFF,
+        MissionState.PROTECT,
+        MissionState.MONITOR,
+        MissionState.TAKEDOWN,
+        MissionState.INTERCEPTED,
+    }
+)
+
+
+@dataclass(frozen=True)
+class ServiceConfig:
+    mission: Mission
+    drone_id: int  # 1 or 2
+    autopilot_url: str
+    keys: LinkKeys
+    socket_dir: Path | None = None
+    log_path: Path | None = None
+    clocks: Clocks = field(default_factory=Clocks)
+
+    def __post_init__(self) -> None:
+        if self.drone_id not in (1, 2):
+            raise ValueError(f"drone_id must be 1 or 2, got {self.drone_id!r}")
+
+    @property
+    def row(self) -> int:
+        return self.drone_id - 1
+
+    @property
+    def peer_id(self) -> int:
+        return 3 - self.drone_id
+
+
+@dataclass(frozen=True)
+class ServiceResult:
+    exit_code: int
+    message: str
+
+
+def state_machine_config(mission: Mission) -> StateMachineConfig:
+    f, fl = mission.failsafe, mission.flight
+    return StateMachineConfig(
+        engagement_mode=mission.mission.engagement,
+        peer_timeout_s=f.peer_timeout_s,
+        target1_timeout_s=f.target1_timeout_s,
+        range_timeout_s=f.range_timeout_s,
+        low_battery_fraction=f.low_battery_fraction,
+        critical_battery_fraction=f.critical_battery_fraction,
+        capture_radius_m=fl.interception_radius_m,
+        capture_ticks=fl.interception_ticks,
+        loss_radius_m=fl.loss_radius_m,
+        loss_ticks=fl.loss_ticks,
+        intercepted_hold_s=fl.intercepted_hold_s,
+        preflight_timeout_s=fl.preflight_timeout_s,
+        abort_action=VehicleCommand(fl.abort_action),
+    )
+
+
+def _vec(values: Any) -> list[float]:
+    return [float(v) for v in values]
+
+
+class GuardianService:
+    def __init__(self, config: ServiceConfig) -> None:
+        self.config = config
+        m = config.mission
+        self.mission = m
+        self.frame = MissionFrame(m.mission.origin.lat_deg, m.mission.origin.lon_deg, m.mission.origin.alt_m)
+        self.period_s = 1.0 / m.mission.rate_hz
+        self.core_params = make_core_params(m)
+        self.core_state = make_initial_state(self.core_params, 1)
+        self.machine = MissionStateMachine(state_machine_config(m))
+        self.step_clock = SharedStepClock(m.mission.rate_hz)
+        self.range_check = RangePlausibility(m.failsafe, m.sensor.range_sigma_m)
+        self.estimator_health = EstimatorHealth(m.failsafe)
+        self.commands = LatchedCommands(
+            self.status, engage_allowed=self.machine.engage_allowed, on_abort=self._range_event_set
+        )
+        self.adapter = AutopilotAdapter(config.autopilot_url, clock_s=config.clocks.monotonic_s)
+        self.watchdog = SetpointWatchdog(m.flight.watchdog_deadline_s, self.adapter.emergency_hold_blocking)
+        self.commander: VehicleCommander | None = None
+        self.log: FlightLog | None = None
+        self.peer_link: LinkEndpoint | None = None
+        self.range_link: LinkEndpoint | None = None
+        self.target1_link: LinkEndpoint | None = None
+        self.operator: OperatorServer | None = None
+        self.peer_sender: PeriodicSender | None = None
+        self.decision: Decision | None = None
+        self.ticks = 0
+        self.overruns = 0
+        self.started_monotonic_s = math.nan
+        self.last_tick: dict[str, Any] = {}
+        self.tick_hooks: list[Any] = []  # tests: callables(service) run at the end of each tick
+        self._stop = asyncio.Event()
+        self._stop_reason = ""
+        self._range_event = asyncio.Event()
+        self._last_range_seq = -1
+        self._own_range_ok = False
+        self._position_ned_m = np.full(3, np.nan)
+        self._velocity_ned_m_s = np.zeros(3)
+        self._peer_position_ned_m: np.ndarray | None = None
+        self._peer_velocity_ned_m_s = np.zeros(3)
+        self._watchdog_reported = False
+        self._airborne_seen = False
+
+    # ---- operator / status ---------------------------------------------------------------------------
+    def _range_event_set(self) -> None:
+        self._range_event.set()  # abort: run a tick now
+
+    def status(self) -> dict[str, Any]:
+        d = self.decision
+        return {
+            "drone": self.config.drone_id,
+            "state": d.state.name if d else MissionState.IDLE.name,
+            "reason": d.reason if d else self.machine.reason,
+            "zone": d.zone.name if d else Zone.NONE.name,
+            "command": d.command.value if d else VehicleCommand.NONE.value,
+            "failsafe": d.failsafe.name if d and d.failsafe else None,
+            "engagement_authorised": bool(d.engagement_authorised) if d else False,
+            "step": self.step_clock.step(self.config.clocks.wall_s()),
+            "ticks": self.ticks,
+            "watchdog_tripped": self.watchdog.tripped,
+            "input_ages_s": {k: (v if math.isfinite(v) else None) for k, v in self._ages().items()},
+        }
+
+    def stop(self, reason: str = "stopped") -> None:
+        """Ask the service to shut down (thread-unsafe; from another thread use ``request_stop``)."""
+        self._stop_reason = self._stop_reason or reason
+        self._stop.set()
+        self._range_event.set()
+
+    def request_stop(self, loop: asyncio.AbstractEventLoop, reason: str = "stopped") -> None:
+        loop.call_soon_threadsafe(self.stop, reason)
+
+    def block_event_loop_for_test(self, loop: asyncio.AbstractEventLoop, seconds: float) -> None:
+        """Test hook: freeze this service's event loop (as a hung await would) for ``seconds``."""
+        loop.call_soon_threadsafe(time.sleep, seconds)
+
+    # ---- life cycle --------------------------------------------------------------------------------
+    async def run(self, *, install_signal_handlers: bool = False) -> ServiceResult:
+        loop = asyncio.get_running_loop()
+        if install_signal_handlers:
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                loop.add_signal_handler(sig, self.stop, f"stopped by {signal.Signals(sig).name}")
+        try:
+            try:
+                await self._open()
+            except (AutopilotError, OperatorError, OSError) as error:
+                return ServiceResult(EXIT_SETUP_FAILED, f"drone {self.config.drone_id}: {error}")
+            try:
+                code, message = await self._loop()
+            except Exception as error:  # a bug must still leave the vehicle safe
+                code = EXIT_INTERNAL_ERROR
+                message = f"drone {self.config.drone_id}: internal error {type(error).__name__}: {error}"
+                if self.log is not None:
+                    self.log.event("internal_error", error=message)
+            if self.commander is not None and code != EXIT_LANDED:
+                left = await self.commander.leave_safe()
+                message = f"{message}; vehicle {left}"
+            if self.log is not None:
+                self.log.event("shutdown", exit_code=code, message=message)
+            return ServiceResult(code, message)
+        finally:
+            await self._close()
+            if install_signal_handlers:
+                for sig in (signal.SIGINT, signal.SIGTERM):
+                    loop.remove_signal_handler(sig)
+
+    async def _open(self) -> None:
+        cfg, m = self.config, self.mission
+        links = m.links
+        if cfg.log_path is not None:
+            self.log = FlightLog(
+                cfg.log_path,
+                {
+                    "drone": cfg.drone_id,
+                    "mission": m.mission.name,
+                    "rate_hz": m.mission.rate_hz,
+                    "origin": dataclasses.asdict(m.mission.origin),
+                    "autopilot": cfg.autopilot_url,
+                },
+            )
+        await self.adapter.connect(timeout_s=m.flight.autopilot_connect_timeout_s)
+        row, other = cfg.row, 1 - cfg.row
+        signer = Signer(cfg.drone_id, cfg.keys, cfg.clocks)
+        self.peer_link = await open_endpoint(
+            (links.bind_host, links.peer_ports[row]),
+            peer_link_config(cfg.keys, cfg.peer_id),
+            signer,
+            remote=(links.peer_host, links.peer_ports[other]),
+            clocks=cfg.clocks,
+        )
+        self.range_link = await open_endpoint(
+            (links.bind_host, links.range_ports[row]),
+            range_feed_config(cfg.keys, RANGE_SENDER_BASE + cfg.drone_id),
+            clocks=cfg.clocks,
+            on_datagram=self._on_range,
+        )
+        self.target1_link = await open_endpoint(
+            (links.bind_host, links.target1_ports[row]),
+            target1_config(cfg.keys, TARGET1_SENDER_ID),
+            clocks=cfg.clocks,
+        )
+        self.operator = OperatorServer(self.commands, cfg.drone_id, cfg.socket_dir)
+        await self.operator.start()
+        self.commander = VehicleCommander(
+            self.adapter,
+            self.watchdog,
+            takeoff_altitude_m=m.flight.takeoff_altitude_m,
+            retry_s=m.flight.command_retry_s,
+            on_event=self._event,
+        )
+        self.watchdog.start()
+        self.peer_sender = PeriodicSender(self.peer_link, self._peer_state_payload, links.peer_rate_hz)
+        self.peer_sender.start()
+        self._event("started", url=cfg.autopilot_url, socket=str(self.operator.path))
+
+    async def _close(self) -> None:
+        self.watchdog.stop()
+        if self.peer_sender is not None:
+            await self.peer_sender.stop()
+        if self.operator is not None:
+            with contextlib.suppress(Exception):
+                await self.operator.close()
+        for link in (self.peer_link, self.range_link, self.target1_link):
+            if link is not None:
+                link.close()
+        await self.adapter.close()
+        if self.log is not None:
+            self.log.close()
+
+    def _event(self, name: str, **fields: Any) -> None:
+        if self.log is not None:
+            self.log.event(name, **fields)
+
+    # ---- inputs ------------------------------------------------------------------------------------
+    def _on_range(self, received: Received) -> None:
+        self._range_event.set()
+
+    def _ages(self) -> dict[str, float]:
+        now = self.config.clocks.monotonic_s()
+        tel = self.adapter.telemetry
+        return {
+            "position": tel.age_s("position"),
+            "velocity": tel.age_s("velocity_ned"),
+            "flight_mode": tel.age_s("flight_mode"),
+            "battery": tel.age_s("battery"),
+            "peer": self.peer_link.age_s(Kind.PEER_STATE, now) if self.peer_link else math.inf,
+            "range": self.range_link.age_s(Kind.RANGE, now) if self.range_link else math.inf,
+            "target1": self.target1_link.age_s(Kind.TARGET1, now) if self.target1_link else math.inf,
+        }
+
+    def _peer_state_payload(self) -> PeerState | None:
+        """PEER_STATE from this tick's decision; k is computed now so the peer can recover our epoch."""
+        if not np.all(np.isfinite(self._position_ned_m)):
+            return None
+        d = self.decision
+        state = d.state if d else MissionState.IDLE
+        desired = d.desired_state if d else MissionState.IDLE
+        zone = d.zone if d else Zone.NONE
+        own = self.range_link.latest(Kind.RANGE) if self.range_link else None
+        valid = own is not None and own.payload.valid and self._own_range_ok
+        attitude = self.adapter.telemetry.value("attitude")
+        return PeerState(
+            position_ned_m=tuple(_vec(self._position_ned_m)),
+            velocity_ned_m_s=tuple(_vec(self._velocity_ned_m_s)),
+            attitude_deg=(attitude.roll_deg, attitude.pitch_deg, attitude.yaw_deg)
+            if attitude
+            else (0.0, 0.0, 0.0),
+            range_m=float(own.payload.range_m) if valid else math.nan,
+            range_time_s=float(own.payload.measured_time_s) if own is not None else 0.0,
+            orbit_phase_rad=float(self.last_tick.get("orbit_phase_rad") or 0.0),
+            orbit_step=self.step_clock.step(self.config.clocks.wall_s()),
+            mission_state=int(state),
+            desired_state=int(desired),
+            zone=int(zone),
+            range_valid=bool(valid),
+            engagement_authorised=bool(d.engagement_authorised) if d else False,
+        )
+
+    # ---- the loop ----------------------------------------------------------------------------------
+    async def _loop(self) -> tuple[int, str]:
+        loop = asyncio.get_running_loop()
+        self.started_monotonic_s = loop.time()
+        next_deadline = loop.time()
+        last_tick_s = -math.inf
+        while not self._stop.is_set():
+            now = loop.time()
+            # A range datagram ticks at once (at most one tick per half period); the timer otherwise.
+            wait_s = max(0.0, next_deadline - now)
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._range_event.wait(), wait_s)
+            self._range_event.clear()
+            if self._stop.is_set():
+                break
+            now = loop.time()
+            if now - last_tick_s < 0.5 * self.period_s:
+                await asyncio.sleep(0.5 * self.period_s - (now - last_tick_s))
+                now = loop.time()
+            if now - last_tick_s > 1.5 * self.period_s and self.ticks > 0:
+                self.overruns += 1
+            last_tick_s = now
+            await self.tick()
+            next_deadline = now + 1.5 * self.period_s if self._range_live() else now + self.period_s
+            ended = self._mission_ended()
+            if ended:
+                return EXIT_LANDED, ended
+        return EXIT_STOPPED, f"drone {self.config.drone_id}: {self._stop_reason or 'stopped'}"
+
+    def _range_live(self) -> bool:
+        return self.range_link is not None and self.range_link.age_s(Kind.RANGE) < self.period_s
+
+    def _mission_ended(self) -> str:
+        d = self.decision
+        if d is None or self.adapter.armed:
+            return ""
+        landed = self.adapter.telemetry.value("landed_state") == "ON_GROUND"
+        if d.state is MissionState.LANDED and landed:
+            return f"drone {self.config.drone_id}: mission complete, landed and disarmed"
+        if d.state in SAFETY_STATES and landed and self._airborne_seen:
+            why = d.failsafe.value if d.failsafe else "abort"
+            return f"drone {self.config.drone_id}: ended in {d.state.name} ({why}), landed and disarmed"
+        return ""
+
+    def _inputs(self, now_mono: float, now_wall: float) -> dict[str, Any]:
+        """Read every cache once; returns what the tick needs (positions, ranges, Target 1, ages)."""
+        tel = self.adapter.telemetry
+        ages = self._ages()
+        position = tel.value("position")
+        if position is not None:
+            self._position_ned_m = self.frame.to_ned_m(
+                position.latitude_deg, position.longitude_deg, position.absolute_altitude_m
+            )
+        velocity = tel.value("velocity_ned")
+        if velocity is not None:
+            self._velocity_ned_m_s = np.array([velocity.north_m_s, velocity.east_m_s, velocity.down_m_s])
+        # own range: check each new datagram once
+        own = self.range_link.latest(Kind.RANGE) if self.range_link else None
+        if own is not None and own.datagram.header.sequence != self._last_range_seq:
+            self._last_range_seq = own.datagram.header.sequence
+            r = own.payload
+            self._own_range_ok = bool(r.valid) and self.range_check.check(
+                r.range_m, r.measured_time_s, r.quality
+            )
+        own_fresh = own is not None and ages["range"] <= self.mission.failsafe.range_timeout_s
+        own_valid = own_fresh and own.payload.valid and self._own_range_ok
+        # peer
+        peer_rec = self.peer_link.latest(Kind.PEER_STATE) if self.peer_link else None
+        peer: PeerState | None = peer_rec.payload if peer_rec is not None else None
+        peer_fresh = peer is not None and ages["peer"] <= self.mission.failsafe.peer_timeout_s
+        peer_range_ok = False
+        skew_s = math.nan
+        if peer is not None:
+            self._peer_position_ned_m = np.array(peer.position_ned_m)
+            self._peer_velocity_ned_m_s = np.array(peer.velocity_ned_m_s)
+            if MissionState(peer.mission_state) in PEER_HAS_EPOCH:
+                self.step_clock.observe_peer(peer_rec.datagram.header.timestamp_s, peer.orbit_step)
+            if own is not None and peer.range_valid and peer_fresh:
+                pair = pair_ranges(
+                    own.payload.range_m,
+                    own.payload.measured_time_s,
+                    peer.range_m,
+                    peer.range_time_s,
+                    self.peer_link.clock_offset(self.config.peer_id),
+                    now_wall,
+                )
+                skew_s = pair.skew_s
+                peer_range_ok = abs(skew_s) <= self.mission.links.max_range_pair_skew_s
+        # Target 1, extrapolated to now
+        t1_rec = self.target1_link.latest(Kind.TARGET1) if self.target1_link else None
+        target1 = None
+        if t1_rec is not None:
+            t1 = t1_rec.payload
+            lead_s = min(max(0.0, now_wall - t1.fix_time_s), self.mission.failsafe.target1_timeout_s)
+            target1 = np.array(t1.position_ned_m) + lead_s * np.array(t1.velocity_ned_m_s)
+        return {
+            "ages": ages,
+            "own_range_m": float(own.payload.range_m) if own_valid else math.nan,
+            "peer_range_m": float(peer.range_m) if peer_range_ok and peer is not None else math.nan,
+            "range_skew_s": skew_s,
+            "peer": peer,
+            "peer_fresh": peer_fresh,
+            "target1": target1,
+        }
+
+    def _run_core(self, step: int, inp: dict[str, Any], engaged: bool) -> CoreOutputs | None:
+        if self._peer_position_ned_m is None or inp["target1"] is None:
+            return None
+        if not np.all(np.isfinite(self._position_ned_m)):
+            return None
+        row = self.config.row
+        positions = np.zeros((1, 2, 3))
+        positions[0, row] = self._position_ned_m
+        positions[0, 1 - row] = self._peer_position_ned_m
+        ranges = np.zeros((1, 2))
+        ranges[0, row] = inp["own_range_m"]
+        ranges[0, 1 - row] = inp["peer_range_m"]
+        valid = np.isfinite(ranges)
+        inputs = CoreInputs(
+            step=step,
+            guardian_position_ned_m=positions,
+            range_m=np.where(valid, ranges, 0.0),
+            range_valid=valid,
+            target1_position_ned_m=inp["target1"][None, :],
+            engagement_authorised=np.array([engaged]),
+        )
+        self.core_state, out = core_step(self.core_params, self.core_state, inputs)
+        return out
+
+    def _fly_from_measured_velocity(self) -> None:
+        """Not flying the law: the acceleration limit starts from the vehicles' measured velocities."""
+        v = np.zeros((1, 2, 3))
+        v[0, self.config.row] = self._velocity_ned_m_s
+        v[0, 1 - self.config.row] = self._peer_velocity_ned_m_s
+        self.core_state = dataclasses.replace(self.core_state, velocity_cmd_ned_m_s=v)
+
+    def _new_sortie(self) -> None:
+        self.core_state = make_initial_state(self.core_params, 1)
+        self.step_clock.reset()
+        self.range_check.reset()
+        self.estimator_health.reset()
+        self.watchdog.reset()
+        self._watchdog_reported = False
+
+    async def tick(self) -> None:
+        clocks = self.config.clocks
+        now_mono, now_wall = clocks.monotonic_s(), clocks.wall_s()
+        pending = self.commands.take()
+        inp = self._inputs(now_mono, now_wall)
+        ages = inp["ages"]
+        tel = self.adapter.telemetry
+        prev = self.decision
+        prev_state = prev.state if prev else MissionState.IDLE
+        if pending.start and prev_state in (MissionState.IDLE, MissionState.LANDED, *SAFETY_STATES):
+            self._new_sortie()
+        step = self.step_clock.step(now_wall)
+        out: CoreOutputs | None = None
+        estimator_ok = True
+        if prev_state in MISSION_INPUT_STATES:
+            engaged = prev_state is MissionState.TAKEDOWN
+            out = self._run_core(step, inp, engaged)
+            if out is not None:
+                est = out.target2
+                estimator_ok = self.estimator_health.update(
+                    bool(est.valid[0]),
+                    est.position_ned_m[0],
+                    est.covariance[0],
+                    int(self.core_state.estimator.rejected_count[0]),
+                )
+        zone = Zone(int(out.zone[0])) if out is not None and bool(out.target2.valid[0]) else Zone.NONE
+        landed_state = tel.value("landed_state")
+        battery = tel.value("battery")
+        mode = self.adapter.flight_mode
+        position = tel.value("position")
+        relative_alt_m = position.relative_altitude_m if position is not None else math.nan
+        peer = inp["peer"]
+        ranges = [r for r in (inp["own_range_m"], inp["peer_range_m"]) if math.isfinite(r)]
+        if self.watchdog.tripped and not self._watchdog_reported:
+            self._watchdog_reported = True
+            self._event(
+                "watchdog_tripped",
+                tripped_at_monotonic_s=self.watchdog.tripped_at_s,
+                error=repr(self.watchdog.trip_error) if self.watchdog.trip_error else None,
+            )
+        facts = Facts(
+            now_s=now_mono,
+            autopilot_connected=ages["position"] <= self.mission.failsafe.autopilot_timeout_s,
+            autopilot_healthy=self.adapter.healthy(),
+            armed=self.adapter.armed,
+            in_air=landed_state in AIRBORNE_LANDED_STATES,
+            landed=landed_state == "ON_GROUND",
+            offboard_active=mode == OFFBOARD,
+            watchdog_tripped=self.watchdog.tripped,
+            pilot_mode=mode in PILOT_MODES,
+            takeoff_altitude_reached=relative_alt_m
+            >= self.mission.flight.takeoff_altitude_m - self.mission.flight.takeoff_tolerance_m,
+            battery_fraction=battery.remaining_fraction if battery is not None else math.nan,
+            inside_geofence=bool(np.all(np.isfinite(self._position_ned_m)))
+            and inside_geofence(self._position_ned_m, self.mission.failsafe),
+            estimator_ok=estimator_ok,
+            peer_age_s=ages["peer"],
+            target1_age_s=ages["target1"],
+            range_age_s=ages["range"],
+            range_plausible=self.range_check.plausible,
+            zone=zone,
+            peer=PeerView.from_wire(peer.mission_state, peer.desired_state, peer.zone) if peer else None,
+            closest_range_m=min(ranges) if ranges else math.nan,
+            start=pending.start,
+            abort=pending.abort,
+            engage=pending.engage,
+        )
+        decision = self.machine.step(facts)
+        self.decision = decision
+        if decision.changed:
+            if decision.state is MissionState.TAKEOFF:
+                self.step_clock.fix(now_wall)
+            if self.log is not None:
+                self.log.state_change(decision, t_s=now_wall, zone=zone)
+        self._airborne_seen = self._airborne_seen or facts.in_air
+        velocity: tuple[float, float, float] | None = None
+        yaw_deg = 0.0
+        if out is not None and decision.command is VehicleCommand.OFFBOARD:
+            velocity = tuple(_vec(out.velocity_setpoint_ned_m_s[0, self.config.row]))  # type: ignore[assignment]
+            yaw_deg = float(out.yaw_deg[0, self.config.row])
+        elif out is not None:
+            self._fly_from_measured_velocity()
+        assert self.commander is not None
+        sent = await self.commander.apply(decision.command, velocity, yaw_deg)
+        self.ticks += 1
+        self._write_tick(now_wall, decision, zone, out, inp, step, sent, estimator_ok)
+        for hook in self.tick_hooks:
+            hook(self)
+
+    def _write_tick(
+        self,
+        now_wall: float,
+        d: Decision,
+        zone: Zone,
+        out: CoreOutputs | None,
+        inp: dict[str, Any],
+        step: int,
+        sent: bool,
+        estimator_ok: bool,
+    ) -> None:
+        row = self.config.row
+        record: dict[str, Any] = {
+            "t_s": now_wall,
+            "state": d.state,
+            "desired_state": d.desired_state,
+            "zone": zone,
+            "flown_zone": d.zone,
+            "command": d.command.value,
+            "reason": d.reason,
+            "step": step,
+            "position_ned_m": self._position_ned_m,
+            "velocity_ned_m_s": self._velocity_ned_m_s,
+            "peer_position_ned_m": self._peer_position_ned_m,
+            "target1_ned_m": inp["target1"],
+            "range_m": inp["own_range_m"],
+            "peer_range_m": inp["peer_range_m"],
+            "range_skew_s": inp["range_skew_s"],
+            "input_ages_s": inp["ages"],
+            "estimator_ok": estimator_ok,
+            "position_sigma_m": self.estimator_health.position_sigma_m,
+            "target2_estimate_ned_m": None,
+            "covariance_trace": None,
+            "velocity_raw_ned_m_s": None,
+            "velocity_setpoint_ned_m_s": None,
+            "setpoint_sent_t_s": self.commander.last_setpoint_sent_wall_s
+            if sent and self.commander
+            else None,
+            "orbit_phase_rad": None,
+            "mode": self.adapter.flight_mode,
+        }
+        if out is not None:
+            record.update(
+                target2_estimate_ned_m=out.target2.position_ned_m[0] if bool(out.target2.valid[0]) else None,
+                covariance_trace=float(np.trace(out.target2.covariance[0])),
+                velocity_raw_ned_m_s=out.velocity_raw_ned_m_s[0, row],
+                velocity_setpoint_ned_m_s=out.velocity_setpoint_ned_m_s[0, row],
+                orbit_phase_rad=out.orbit_phase_rad,
+                orbit_centre_ned_m=out.orbit_centre_ned_m[0],
+                orbit_radius_m=float(out.orbit_radius_m[0]),
+                safety_flags=int(out.safety_flags[0, row]),
+            )
+        if self.ticks % 10 == 1:
+            record["links"] = {
+                "peer": self.peer_link.counters() if self.peer_link else None,
+                "range": self.range_link.counters() if self.range_link else None,
+                "target1": self.target1_link.counters() if self.target1_link else None,
+                "range_implausible_total": self.range_check.implausible_total,
+            }
+        self.last_tick = record
+        if self.log is not None:
+            self.log.tick(record)

@@ -1,0 +1,154 @@
+"""Turns the state machine's ``VehicleCommand`` of each tick into autopilot calls (asyncio shell).
+
+A change of command starts one transition task (arm + take off, OFFBOARD, HOLD, LAND, RTL) so the control
+loop never waits on a mode change; a failed transition is logged and retried every ``retry_s`` while the
+command stays the same (e.g. HOLD after the autopilot link comes back). In OFFBOARD every tick streams the
+safety-filtered velocity setpoint and kicks the watchdog; in every other command the watchdog is disarmed.
+
+RELEASE (a pilot took over) stops all commanding: no setpoint, no mode change, and in particular OFFBOARD
+is never requested again by this object until the state machine asks for it in a new sortie.
+Leaving OFFBOARD for HOLD/LAND/RTL first zeroes the setpoint MAVSDK keeps re-sending.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import time
+from collections.abc import Awaitable, Callable
+from typing import Any
+
+from companion.autopilot import HOLD, LAND, OFFBOARD, RETURN_TO_LAUNCH, AutopilotAdapter, AutopilotError
+from companion.statemachine import VehicleCommand
+from companion.watchdog import SetpointWatchdog
+
+Vector3 = tuple[float, float, float]
+
+
+class VehicleCommander:
+    def __init__(
+        self,
+        adapter: AutopilotAdapter,
+        watchdog: SetpointWatchdog,
+        *,
+        takeoff_altitude_m: float,
+        retry_s: float,
+        on_event: Callable[..., Any] = lambda name, **fields: None,
+    ) -> None:
+        self.adapter = adapter
+        self.watchdog = watchdog
+        self.takeoff_altitude_m = takeoff_altitude_m
+        self.retry_s = retry_s
+        self.on_event = on_event
+        self.command = VehicleCommand.NONE
+        self.setpoints_sent = 0
+        self.setpoint_errors = 0
+        self.last_setpoint_sent_wall_s: float | None = None
+        self._setpoint: tuple[Vector3, float] = ((0.0, 0.0, 0.0), 0.0)
+        self._transition: asyncio.Task[None] | None = None
+
+    # ---- per tick ----------------------------------------------------------------------------------
+    async def apply(self, command: VehicleCommand, velocity_ned_m_s: Vector3 | None, yaw_deg: float) -> bool:
+        """Apply this tick's command; returns True when a setpoint went out this tick."""
+        if velocity_ned_m_s is not None:
+            self._setpoint = (velocity_ned_m_s, yaw_deg)
+        if command is not self.command:
+            previous, self.command = self.command, command
+            self._start_transition(command, previous)
+        if command is not VehicleCommand.OFFBOARD or velocity_ned_m_s is None:
+            self.watchdog.disarm()
+            return False
+        try:
+            await self.adapter.set_velocity_ned(velocity_ned_m_s, yaw_deg)
+        except AutopilotError as error:
+            self.setpoint_errors += 1
+            self.on_event("setpoint_error", error=str(error))
+            return False
+        self.setpoints_sent += 1
+        self.last_setpoint_sent_wall_s = time.time()
+        self.watchdog.kick()
+        return True
+
+    # ---- transitions -------------------------------------------------------------------------------
+    def _start_transition(self, command: VehicleCommand, previous: VehicleCommand) -> None:
+        if self._transition is not None and not self._transition.done():
+            self._transition.cancel()
+        action = self._action_for(command, previous)
+        self._transition = None
+        if action is not None:
+            self._transition = asyncio.get_running_loop().create_task(
+                self._retrying(command, action), name=f"command-{command.value}"
+            )
+        self.on_event("command", command=command.value, previous=previous.value)
+
+    def _action_for(
+        self, command: VehicleCommand, previous: VehicleCommand
+    ) -> Callable[[], Awaitable[None]] | None:
+        a = self.adapter
+        from_offboard = previous is VehicleCommand.OFFBOARD
+
+        async def leave_offboard_then(call: Callable[[], Awaitable[None]], mode: str) -> None:
+            if from_offboard:
+                await a.set_velocity_ned((0.0, 0.0, 0.0), self._setpoint[1])
+            if a.flight_mode != mode:
+                await call()
+            await a.wait_for_mode(mode)
+
+        if command is VehicleCommand.TAKEOFF:
+            return self._takeoff
+        if command is VehicleCommand.OFFBOARD:
+            return lambda: a.start_offboard(*self._setpoint)
+        if command is VehicleCommand.HOLD:
+            return lambda: leave_offboard_then(a.hold, HOLD)
+        if command is VehicleCommand.LAND:
+            return lambda: leave_offboard_then(a.land, LAND)
+        if command is VehicleCommand.RTL:
+            return lambda: leave_offboard_then(a.return_to_launch, RETURN_TO_LAUNCH)
+        return None  # NONE, RELEASE: nothing to do (RELEASE: never fight the pilot)
+
+    async def _takeoff(self) -> None:
+        a = self.adapter
+        await a.set_takeoff_altitude(self.takeoff_altitude_m)
+        if not a.armed:
+            await a.arm()
+        await a.takeoff()
+
+    async def _retrying(self, command: VehicleCommand, action: Callable[[], Awaitable[None]]) -> None:
+        attempt = 0
+        while self.command is command:
+            attempt += 1
+            try:
+                await action()
+            except AutopilotError as error:
+                self.on_event("command_failed", command=command.value, attempt=attempt, error=str(error))
+                await asyncio.sleep(self.retry_s)
+                continue
+            self.on_event("command_done", command=command.value, attempt=attempt)
+            return
+
+    @property
+    def transition_busy(self) -> bool:
+        return self._transition is not None and not self._transition.done()
+
+    async def leave_safe(self) -> str:
+        """Shutdown: leave the vehicle holding (or landing/returning if it is); returns what it did."""
+        if self._transition is not None and not self._transition.done():
+            self._transition.cancel()
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await self._transition
+        self.watchdog.disarm()
+        a = self.adapter
+        mode = a.flight_mode
+        if self.command is VehicleCommand.RELEASE:
+            return "released to the pilot: nothing commanded"
+        if not a.armed:
+            return "on the ground, disarmed"
+        if mode in (LAND, RETURN_TO_LAUNCH, HOLD):
+            return f"left in {mode}"
+        try:
+            if mode == OFFBOARD:
+                await a.set_velocity_ned((0.0, 0.0, 0.0), self._setpoint[1])
+            await a.hold()
+        except AutopilotError as error:
+            return f"HOLD failed on shutdown ({error}); PX4's offboard-loss failsafe will act"
+        return "commanded HOLD"
