@@ -142,6 +142,7 @@ class FeedFaults:
     range_offset_m: float = 0.0  # added to the true range (a bias the estimator cannot explain)
     range_value_m: float | None = None  # send this range instead (e.g. beyond max_range_m)
     target1_silent: bool = False
+    target1_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)  # where Target 1 says it is
     peer_silent: bool = False  # the echo peer stops talking
 
 
@@ -231,7 +232,7 @@ class ScriptedWorld:
             )
             slot.range_sock.send(Range(value, now, True, 100))
         if not f.target1_silent and slot.target1_sock is not None:
-            slot.target1_sock.send(Target1((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), now))
+            slot.target1_sock.send(Target1(f.target1_ned_m, (0.0, 0.0, 0.0), now))
         if slot.echo_peer and not f.peer_silent and slot.peer_sock is not None:
             self._echo(slot, position, now)
 

@@ -1,0 +1,172 @@
+"""Every failsafe of a flying guardian service, against the mock PX4 through real MAVSDK.
+
+Ten services fly at once (one mock vehicle, one service thread and one scripted world slot each, to stay
+within the test budget). Each reaches PROTECT in OFFBOARD, then gets one fault; the test checks the state
+machine's reason and what the vehicle really does (the mock's truth):
+
+peer lost / range feed lost / range implausible / Target 1 lost / estimator diverged / low battery -> RTL;
+battery critical -> LAND; geofence breach (Target 1 jumps away, the orbit follows it out) -> HOLD;
+autopilot link lost (mock blackout) -> HOLD once the link is back; pilot takeover (mode switched to
+POSCTL) -> the service stops commanding and never re-enters OFFBOARD.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import pytest
+from service_harness import (
+    KEYS,
+    GuardianSlot,
+    ScriptedWorld,
+    ServiceThread,
+    home_for,
+    socket_dir,
+    test_mission,
+    wait_for,
+)
+
+from companion.service import ServiceConfig
+from companion.statemachine import FailsafeReason, MissionState
+from sitl.mock_autopilot import FlightMode, MockFleet, MockVehicle, VehicleConfig
+from sitl.mock_autopilot.testing import free_udp_ports
+
+pytestmark = pytest.mark.slow
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    inject: Callable[[GuardianSlot, MockVehicle], None]
+    reason: FailsafeReason
+    mode: FlightMode | None  # what the vehicle ends up doing (None: the pilot's mode, checked apart)
+    overrides: tuple[str, ...] = ()
+
+
+def _set(**faults: object) -> Callable[[GuardianSlot, MockVehicle], None]:
+    def inject(slot: GuardianSlot, vehicle: MockVehicle) -> None:
+        for name, value in faults.items():
+            setattr(slot.faults, name, value)
+
+    return inject
+
+
+def _vehicle(**faults: object) -> Callable[[GuardianSlot, MockVehicle], None]:
+    def inject(slot: GuardianSlot, vehicle: MockVehicle) -> None:
+        for name, value in faults.items():
+            setattr(vehicle.faults, name, value(vehicle) if callable(value) else value)
+
+    return inject
+
+
+SCENARIOS = (
+    Scenario("peer lost", _set(peer_silent=True), FailsafeReason.PEER_LOST, FlightMode.RTL),
+    Scenario("range lost", _set(range_silent=True), FailsafeReason.RANGE_LOST, FlightMode.RTL),
+    Scenario(
+        "range implausible", _set(range_value_m=5000.0), FailsafeReason.RANGE_IMPLAUSIBLE, FlightMode.RTL
+    ),
+    Scenario("Target 1 lost", _set(target1_silent=True), FailsafeReason.TARGET1_LOST, FlightMode.RTL),
+    Scenario(
+        "estimator diverged", _set(range_offset_m=8.0), FailsafeReason.ESTIMATOR_DIVERGED, FlightMode.RTL
+    ),
+    Scenario("low battery", _vehicle(battery_fraction=0.25), FailsafeReason.LOW_BATTERY, FlightMode.RTL),
+    Scenario(
+        "battery critical", _vehicle(battery_fraction=0.10), FailsafeReason.BATTERY_CRITICAL, FlightMode.LAND
+    ),
+    Scenario(
+        "geofence breach",  # Target 1 "moves" 30 m north: the orbit would leave the 12 m fence
+        _set(target1_ned_m=(30.0, 0.0, 0.0)),
+        FailsafeReason.GEOFENCE_BREACH,
+        FlightMode.HOLD,
+        ("failsafe.geofence_radius_m=12.0",),
+    ),
+    Scenario(
+        "autopilot link lost",
+        _vehicle(blackouts_s=lambda v: [(v.now_s(), v.now_s() + 2.5)]),
+        FailsafeReason.AUTOPILOT_LINK_LOST,
+        FlightMode.HOLD,
+    ),
+    Scenario(
+        "pilot takeover", _vehicle(takeover_at_s=lambda v: v.now_s()), FailsafeReason.PILOT_TAKEOVER, None
+    ),
+)
+
+
+async def test_each_failsafe_of_a_flying_service() -> None:
+    missions = [test_mission(*s.overrides) for s in SCENARIOS]
+    client_ports = free_udp_ports(len(SCENARIOS))
+    configs = [
+        VehicleConfig(instance=i, home=home_for(m, (0.0, 0.0)), bind_port=0, remote_port=port)
+        for i, (m, port) in enumerate(zip(missions, client_ports, strict=True))
+    ]
+    problems: list[str] = []
+    with socket_dir() as sockets:
+        async with MockFleet(configs) as fleet:
+            slots = [
+                GuardianSlot(1, m, fleet.vehicle(c.system_id), echo_peer=True)
+                for m, c in zip(missions, configs, strict=True)
+            ]
+            world = await ScriptedWorld(slots).start()
+            guardians = [
+                ServiceThread(
+                    ServiceConfig(m, 1, f"udpin://127.0.0.1:{port}", KEYS, sockets / s.name.replace(" ", "-"))
+                )
+                for m, port, s in zip(missions, client_ports, SCENARIOS, strict=True)
+            ]
+            try:
+                for g in guardians:
+                    g.start()
+                await wait_for(lambda: all(g.service.ticks > 0 for g in guardians), 30.0, "services ticking")
+                for g in guardians:
+                    assert (await g.command("start"))["ok"]
+
+                def flying() -> bool:
+                    return all(
+                        g.state is MissionState.PROTECT and s.vehicle.truth().mode is FlightMode.OFFBOARD
+                        for g, s in zip(guardians, slots, strict=True)
+                    )
+
+                await wait_for(
+                    flying, 45.0, "all in PROTECT, OFFBOARD", lambda: [g.status for g in guardians]
+                )
+                await asyncio.sleep(1.0)  # a second of the orbit (estimator settled, OFFBOARD seen)
+                for scenario, slot in zip(SCENARIOS, slots, strict=True):
+                    scenario.inject(slot, slot.vehicle)
+
+                async def check(scenario: Scenario, g: ServiceThread, slot: GuardianSlot) -> None:
+                    try:
+                        await wait_for(
+                            lambda: g.state is MissionState.FAILSAFE, 10.0, "FAILSAFE", g.service.status
+                        )
+                        d = g.service.decision
+                        assert d is not None and d.failsafe is scenario.reason, d.reason if d else None
+                        if scenario.mode is not None:
+                            await wait_for(
+                                lambda: slot.vehicle.truth().mode is scenario.mode,
+                                10.0,
+                                scenario.mode.name,
+                                lambda: slot.vehicle.truth().mode,
+                            )
+                        else:  # pilot takeover: never fight the pilot
+                            takeover_s = slot.vehicle.now_s()
+                            await asyncio.sleep(2.0)
+                            assert slot.vehicle.truth().mode is FlightMode.POSCTL
+                            later = [e for e in slot.vehicle.events if e.time_s >= takeover_s]
+                            assert all(e.mode is not FlightMode.OFFBOARD for e in later), later
+                            assert g.service.commander is not None
+                            sent = g.service.commander.setpoints_sent
+                            await asyncio.sleep(0.5)
+                            assert g.service.commander.setpoints_sent == sent  # no setpoint calls
+                    except AssertionError as error:
+                        problems.append(f"{scenario.name}: {error}")
+
+                await asyncio.gather(
+                    *(check(s, g, sl) for s, g, sl in zip(SCENARIOS, guardians, slots, strict=True))
+                )
+            finally:
+                for g in guardians:
+                    await asyncio.to_thread(g.stop)
+                await world.stop()
+    assert not problems, "\n".join(problems)
