@@ -68,6 +68,12 @@ class SetpointWatchdog:
         return self._tripped_at_s is not None
 
     @property
+    def last_kick_s(self) -> float | None:
+        """When the last setpoint kicked the watchdog (its clock); None while disarmed."""
+        with self._lock:
+            return self._last_kick_s
+
+    @property
     def tripped_at_s(self) -> float | None:
         return self._tripped_at_s
 
