@@ -19,6 +19,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "companion.commands.sim",
     "companion.commands.mock_autopilot",
     "companion.commands.run",
+    "companion.commands.plot",
     "companion.commands.start",
     "companion.commands.abort",
     "companion.commands.engage",

@@ -20,6 +20,7 @@ from service_harness import (
 )
 
 from companion.flightlog import read_log
+from companion.logplot import plot_logs
 from companion.service import ServiceConfig
 from companion.statemachine import MissionState
 from sitl.mock_autopilot import MockFleet, VehicleConfig
@@ -91,3 +92,4 @@ async def test_takes_off_reaches_the_protect_orbit_and_lands_on_abort(tmp_path) 
     assert any(t["setpoint_sent_t_s"] is not None for t in flying)
     states = [r["state"] for r in records if r.get("event") == "state"]
     assert states[:4] == ["PREFLIGHT", "TAKEOFF", "PROTECT", "ABORT"]
+    assert plot_logs([log_path], tmp_path / "flight.png").stat().st_size > 10_000
