@@ -108,7 +108,7 @@ async def test_each_failsafe_of_a_flying_service() -> None:
                 GuardianSlot(1, m, fleet.vehicle(c.system_id), echo_peer=True)
                 for m, c in zip(missions, configs, strict=True)
             ]
-            world = await ScriptedWorld(slots).start()
+            world = await ScriptedWorld(slots, KEYS).start()
             guardians = [
                 ServiceThread(
                     ServiceConfig(m, 1, f"udpin://127.0.0.1:{port}", KEYS, sockets / s.name.replace(" ", "-"))

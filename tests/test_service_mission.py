@@ -53,7 +53,7 @@ async def test_takes_off_reaches_the_protect_orbit_and_lands_on_abort(tmp_path) 
         async with MockFleet([config]) as fleet:
             vehicle = fleet.vehicle(1)
             slot = GuardianSlot(1, mission, vehicle, echo_peer=True)
-            world = await ScriptedWorld([slot]).start()
+            world = await ScriptedWorld([slot], KEYS).start()
             guardian = ServiceThread(
                 ServiceConfig(mission, 1, f"udpin://127.0.0.1:{client_port}", KEYS, sockets, log_path)
             ).start()

@@ -38,7 +38,7 @@ async def test_two_services_agree_on_state_zone_and_step_and_both_abort() -> Non
     with socket_dir() as sockets:
         async with MockFleet(configs) as fleet:
             slots = [GuardianSlot(i + 1, mission, fleet.vehicle(i + 1), echo_peer=False) for i in range(2)]
-            world = await ScriptedWorld(slots).start()
+            world = await ScriptedWorld(slots, KEYS).start()
             guardians = [
                 ServiceThread(ServiceConfig(mission, i + 1, f"udpin://127.0.0.1:{ports[i]}", KEYS, sockets))
                 for i in range(2)

@@ -42,7 +42,7 @@ async def test_frozen_loop_makes_the_vehicle_hold_within_two_periods_of_the_dead
         async with MockFleet([config]) as fleet:
             vehicle = fleet.vehicle(1)
             slot = GuardianSlot(1, mission, vehicle, echo_peer=True)
-            world = await ScriptedWorld([slot], rate_hz=RATE_HZ).start()
+            world = await ScriptedWorld([slot], KEYS, rate_hz=RATE_HZ).start()
             guardian = ServiceThread(
                 ServiceConfig(mission, 1, f"udpin://127.0.0.1:{port}", KEYS, sockets)
             ).start()
