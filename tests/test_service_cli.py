@@ -1,0 +1,135 @@
+"""`guardian run`: bad input is one line and exit 2 (nothing connects); SIGTERM in flight leaves the
+vehicle holding and exits 1 (a real subprocess against the mock, through MAVSDK)."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import signal
+import subprocess
+import sys
+
+import pytest
+from service_harness import (
+    KEY,
+    KEYS,
+    TEST_OVERRIDES,
+    GuardianSlot,
+    ScriptedWorld,
+    home_for,
+    socket_dir,
+    test_mission,
+    wait_for,
+)
+
+from companion.cli import main
+from companion.operator import OperatorError, send_command, socket_path
+from sitl.mock_autopilot import FlightMode, MockFleet, VehicleConfig
+from sitl.mock_autopilot.testing import free_udp_ports
+
+
+@pytest.fixture
+def key_file(tmp_path):
+    path = tmp_path / "link.key"
+    path.write_text(KEY.hex() + "\n")
+    path.chmod(0o600)
+    return path
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--mission", "nope"], "guardian run: mission 'nope': no such file or shipped mission"),
+        (["--mission", "realistic", "--set", "failsafe.peer_timeout_s=-1"], "failsafe.peer_timeout_s = -1"),
+        (
+            ["--mission", "realistic", "--autopilot", "udpin://127.0.0.1:99999"],
+            "port 99999 is not in 1..65535",
+        ),
+        (["--mission", "realistic", "--autopilot", "http://x"], "--autopilot 'http://x': expected udpin://"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(args, message, key_file, capsys) -> None:
+    assert main(["run", "--drone", "1", "--key", str(key_file), *args]) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1
+
+
+def test_unsafe_key_file_is_refused(key_file, capsys) -> None:
+    key_file.chmod(0o644)
+    assert main(["run", "--drone", "1", "--mission", "realistic", "--key", str(key_file)]) == 2
+    assert "group/other must have no access" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+async def test_sigterm_in_flight_leaves_the_vehicle_holding(key_file, tmp_path) -> None:
+    overrides = list(TEST_OVERRIDES)
+    mission = test_mission(*overrides)
+    links = mission.links
+    overrides += [
+        f"links.peer_ports=[{links.peer_ports[0]},{links.peer_ports[1]}]",
+        f"links.range_ports=[{links.range_ports[0]},{links.range_ports[1]}]",
+        f"links.target1_ports=[{links.target1_ports[0]},{links.target1_ports[1]}]",
+    ]
+    (port,) = free_udp_ports(1)
+    config = VehicleConfig(instance=0, home=home_for(mission, (0.0, 0.0)), bind_port=0, remote_port=port)
+    with socket_dir() as sockets:
+        async with MockFleet([config]) as fleet:
+            vehicle = fleet.vehicle(1)
+            world = await ScriptedWorld([GuardianSlot(1, mission, vehicle, echo_peer=True)], KEYS).start()
+            command = [
+                sys.executable,
+                "-m",
+                "companion",
+                "run",
+                "--mission",
+                "realistic",
+                "--drone",
+                "1",
+                "--autopilot",
+                f"udpin://127.0.0.1:{port}",
+                "--key",
+                str(key_file),
+                "--socket-dir",
+                str(sockets),
+                "--log",
+                str(tmp_path / "g1.jsonl"),
+            ]
+            for o in overrides:
+                command += ["--set", o]
+            proc = await asyncio.create_subprocess_exec(
+                *command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env={**os.environ}
+            )
+            path = socket_path(sockets, 1)
+
+            async def ask(what: str) -> dict:
+                return await asyncio.to_thread(send_command, path, what, 1)
+
+            async def state() -> str:
+                try:
+                    return (await ask("status"))["result"]["state"]
+                except OperatorError:
+                    return "not running"
+
+            try:
+                for _ in range(200):
+                    if await state() == "IDLE":
+                        break
+                    await asyncio.sleep(0.1)
+                assert (await ask("start"))["ok"]
+                for _ in range(300):
+                    if await state() == "PROTECT" and vehicle.truth().mode is FlightMode.OFFBOARD:
+                        break
+                    await asyncio.sleep(0.1)
+                assert vehicle.truth().mode is FlightMode.OFFBOARD
+                proc.send_signal(signal.SIGTERM)
+                _, err = await asyncio.wait_for(proc.communicate(), 20.0)
+                assert proc.returncode == 1, err
+                lines = [line for line in err.decode().splitlines() if line.startswith("guardian run:")]
+                assert len(lines) == 1 and "stopped by SIGTERM" in lines[0] and "HOLD" in lines[0], lines
+                await wait_for(lambda: vehicle.truth().mode is FlightMode.HOLD, 3.0, "HOLD")
+                assert vehicle.truth().armed  # left holding in the air, not flying an old setpoint
+            finally:
+                if proc.returncode is None:
+                    proc.kill()
+                    await proc.wait()
+                await world.stop()
