@@ -510,6 +510,7 @@ class GuardianService:
         self._watchdog_reported = False
 
     async def tick(self) -> None:
+        tick_start_s = time.monotonic()
         clocks = self.config.clocks
         now_mono, now_wall = clocks.monotonic_s(), clocks.wall_s()
         pending = self.commands.take()
@@ -594,7 +595,14 @@ class GuardianService:
         assert self.commander is not None
         sent = await self.commander.apply(decision.command, velocity, yaw_deg)
         self.ticks += 1
-        self._write_tick(now_wall, decision, zone, out, inp, step, sent, estimator_ok)
+        timing = {"tick_duration_ms": (time.monotonic() - tick_start_s) * 1e3}
+        own = self.range_link.latest(Kind.RANGE) if self.range_link else None
+        if sent and own is not None and self.commander.last_setpoint_sent_monotonic_s is not None:
+            # this guardian's part of "range in -> setpoint out": datagram received -> setpoint call returned
+            timing["range_to_setpoint_ms"] = (
+                self.commander.last_setpoint_sent_monotonic_s - own.received_monotonic_s
+            ) * 1e3
+        self._write_tick(now_wall, decision, zone, out, inp, step, sent, estimator_ok, timing)
         for hook in self.tick_hooks:
             hook(self)
 
@@ -608,6 +616,7 @@ class GuardianService:
         step: int,
         sent: bool,
         estimator_ok: bool,
+        timing: dict[str, float],
     ) -> None:
         row = self.config.row
         record: dict[str, Any] = {
@@ -638,6 +647,7 @@ class GuardianService:
             else None,
             "orbit_phase_rad": None,
             "mode": self.adapter.flight_mode,
+            **timing,
         }
         if out is not None:
             record.update(

@@ -44,6 +44,7 @@ class VehicleCommander:
         self.setpoints_sent = 0
         self.setpoint_errors = 0
         self.last_setpoint_sent_wall_s: float | None = None
+        self.last_setpoint_sent_monotonic_s: float | None = None
         self._setpoint: tuple[Vector3, float] = ((0.0, 0.0, 0.0), 0.0)
         self._transition: asyncio.Task[None] | None = None
 
@@ -65,6 +66,7 @@ class VehicleCommander:
             self.on_event("setpoint_error", error=str(error))
             return False
         self.setpoints_sent += 1
+        self.last_setpoint_sent_monotonic_s = time.monotonic()
         self.last_setpoint_sent_wall_s = time.time()
         self.watchdog.kick()
         return True
