@@ -253,6 +253,24 @@ class AutopilotAdapter:
         setpoint = self._velocity_ned_yaw(north, east, down, float(yaw_deg))
         await self._command("set velocity setpoint", lambda: self._offboard.set_velocity_ned(setpoint))
 
+    def set_velocity_ned_now(self, velocity_ned_m_s: tuple[float, float, float], yaw_deg: float) -> None:
+        """The same setpoint without the executor hop of ``mavsdk.asyncio`` (it only queues a message).
+
+        MAVSDK's offboard ``set_velocity_ned`` stores the setpoint and sends it; it does not wait for the
+        vehicle, so calling the blocking plugin from the loop thread is short and saves the thread
+        hand-off (the control loop's latency path). Raises AutopilotError like the async call.
+        """
+        north, east, down = (float(v) for v in velocity_ned_m_s)
+        if not all(math.isfinite(v) for v in (north, east, down, yaw_deg)):
+            raise AutopilotError(f"refusing non-finite setpoint {velocity_ned_m_s!r}, yaw {yaw_deg!r}")
+        setpoint = self._velocity_ned_yaw(north, east, down, float(yaw_deg))
+        try:
+            self._offboard._plugin.set_velocity_ned(setpoint)
+        except Exception as error:
+            result = getattr(error, "result", None)
+            reason = getattr(result, "name", None) or str(error) or type(error).__name__
+            raise AutopilotError(f"set velocity setpoint failed: {reason}") from None
+
     async def start_offboard(
         self, velocity_ned_m_s: tuple[float, float, float], yaw_deg: float, stream_first_s: float = 0.5
     ) -> None:

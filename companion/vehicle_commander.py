@@ -60,7 +60,7 @@ class VehicleCommander:
             self.watchdog.disarm()
             return False
         try:
-            await self.adapter.set_velocity_ned(velocity_ned_m_s, yaw_deg)
+            self.adapter.set_velocity_ned_now(velocity_ned_m_s, yaw_deg)  # no executor hop (latency)
         except AutopilotError as error:
             self.setpoint_errors += 1
             self.on_event("setpoint_error", error=str(error))
