@@ -26,7 +26,7 @@ from companion.links.validate import ValidatorConfig, peer_link_config
 from companion.mission import Mission
 from sitl.mock_autopilot import MockVehicle
 
-TARGET2_NED_M = np.array([40.0, 30.0, -10.0])  # ~50 m from Target 1: zone Ω1 (beyond z3 = 30 m)
+TARGET2_NED_M = np.array([70.0, 50.0, -10.0])  # ~86 m from Target 1: zone Ω1, far beyond z3 = 30 m
 
 
 @dataclass
