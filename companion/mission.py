@@ -224,7 +224,7 @@ class FailsafeSection:
     min_range_quality: int = _f("percent", 0.0, 100.0, default=0)
     implausible_ticks: int = _f("ticks", 1.0, 1e4, default=10)  # consecutive implausible -> failsafe
     max_position_sigma_m: float = _f("m", 0.0, 1e5, lo_open=True, default=200.0)  # sqrt(trace P_pos)
-    max_rejected_ticks: int = _f("ticks", 1.0, 1e4, default=10)  # consecutive gated innovations
+    max_rejected_ticks: int = _f("ticks", 1.0, 1e4, default=40)  # consecutive gated innovations
 
 
 @dataclass(frozen=True)

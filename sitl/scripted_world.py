@@ -64,6 +64,7 @@ class ScriptedWorld:
     ) -> None:
         self.slots = slots
         self.keys = keys
+        self.target2_ned_m = TARGET2_NED_M.copy()  # a test may move it
         self.on_range_sent = on_range_sent
         self.period_s = 1.0 / rate_hz
         self.rng = np.random.default_rng(seed)
@@ -125,7 +126,7 @@ class ScriptedWorld:
             await asyncio.sleep(max(0.0, next_s - loop.time()))
 
     def _range_m(self, position_ned_m: np.ndarray) -> float:
-        return float(np.linalg.norm(TARGET2_NED_M - position_ned_m) + self.rng.normal(0.0, 0.05))
+        return float(np.linalg.norm(self.target2_ned_m - position_ned_m) + self.rng.normal(0.0, 0.05))
 
     def _send(self, slot: GuardianSlot) -> None:
         now = self.clocks.wall_s()
