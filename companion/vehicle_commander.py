@@ -5,8 +5,10 @@ loop never waits on a mode change; a failed transition is logged and retried eve
 command stays the same (e.g. HOLD after the autopilot link comes back). In OFFBOARD every tick streams the
 safety-filtered velocity setpoint and kicks the watchdog; in every other command the watchdog is disarmed.
 
-RELEASE (a pilot took over) stops all commanding: no setpoint, no mode change, and in particular OFFBOARD
-is never requested again by this object until the state machine asks for it in a new sortie.
+RELEASE (a pilot took over) stops all commanding: no setpoint stream, no mode change, and in particular
+OFFBOARD is never requested again by this object until the state machine asks for it in a new sortie.
+Its one action is to zero the setpoint MAVSDK keeps re-sending (PX4 ignores it outside OFFBOARD; should
+the pilot ever select OFFBOARD on the RC, the vehicle then stops instead of flying our last vector).
 Leaving OFFBOARD for HOLD/LAND/RTL first zeroes the setpoint MAVSDK keeps re-sending.
 """
 
@@ -106,7 +108,9 @@ class VehicleCommander:
             return lambda: leave_offboard_then(a.land, LAND)
         if command is VehicleCommand.RTL:
             return lambda: leave_offboard_then(a.return_to_launch, RETURN_TO_LAUNCH)
-        return None  # NONE, RELEASE: nothing to do (RELEASE: never fight the pilot)
+        if command is VehicleCommand.RELEASE and from_offboard:
+            return lambda: a.set_velocity_ned((0.0, 0.0, 0.0), self._setpoint[1])  # no mode change
+        return None  # NONE (and RELEASE when we were not in OFFBOARD): nothing to do
 
     async def _takeoff(self) -> None:
         a = self.adapter

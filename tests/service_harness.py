@@ -48,8 +48,10 @@ TEST_OVERRIDES = (
 )
 
 
-def test_mission(*extra: str) -> Mission:
-    ports = free_udp_ports(6)
+def test_mission(*extra: str, ports: list[int] | None = None) -> Mission:
+    """The test mission on free link ports (pass ``ports``, 6 of them, when several missions must not
+    collide: ports from separate ``free_udp_ports`` calls can repeat)."""
+    ports = ports if ports is not None else free_udp_ports(6)
     links = (
         f"links.peer_ports=[{ports[0]},{ports[1]}]",
         f"links.range_ports=[{ports[2]},{ports[3]}]",

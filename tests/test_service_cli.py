@@ -63,14 +63,15 @@ def test_unsafe_key_file_is_refused(key_file, capsys) -> None:
 @pytest.mark.slow
 async def test_sigterm_in_flight_leaves_the_vehicle_holding(key_file, tmp_path) -> None:
     overrides = list(TEST_OVERRIDES)
-    mission = test_mission(*overrides)
+    ports = free_udp_ports(7)  # one call: all distinct
+    mission = test_mission(*overrides, ports=ports[:6])
     links = mission.links
     overrides += [
         f"links.peer_ports=[{links.peer_ports[0]},{links.peer_ports[1]}]",
         f"links.range_ports=[{links.range_ports[0]},{links.range_ports[1]}]",
         f"links.target1_ports=[{links.target1_ports[0]},{links.target1_ports[1]}]",
     ]
-    (port,) = free_udp_ports(1)
+    port = ports[6]
     config = VehicleConfig(instance=0, home=home_for(mission, (0.0, 0.0)), bind_port=0, remote_port=port)
     with socket_dir() as sockets:
         async with MockFleet([config]) as fleet:

@@ -95,8 +95,10 @@ SCENARIOS = (
 
 
 async def test_each_failsafe_of_a_flying_service() -> None:
-    missions = [test_mission(*s.overrides) for s in SCENARIOS]
-    client_ports = free_udp_ports(len(SCENARIOS))
+    n = len(SCENARIOS)
+    ports = free_udp_ports(7 * n)  # one call: every port distinct
+    missions = [test_mission(*s.overrides, ports=ports[6 * i : 6 * i + 6]) for i, s in enumerate(SCENARIOS)]
+    client_ports = ports[6 * n :]
     configs = [
         VehicleConfig(instance=i, home=home_for(m, (0.0, 0.0)), bind_port=0, remote_port=port)
         for i, (m, port) in enumerate(zip(missions, client_ports, strict=True))
@@ -118,7 +120,14 @@ async def test_each_failsafe_of_a_flying_service() -> None:
             try:
                 for g in guardians:
                     g.start()
-                await wait_for(lambda: all(g.service.ticks > 0 for g in guardians), 30.0, "services ticking")
+                await wait_for(
+                    lambda: all(g.service.ticks > 0 for g in guardians),
+                    30.0,
+                    "services ticking",
+                    lambda: [
+                        (g.config.drone_id, g.result, g.error) for g in guardians if g.service.ticks == 0
+                    ],
+                )
                 for g in guardians:
                     assert (await g.command("start"))["ok"]
 

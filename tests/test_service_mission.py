@@ -43,8 +43,9 @@ CONTRACT_TICK_FIELDS = {
 
 
 async def test_takes_off_reaches_the_protect_orbit_and_lands_on_abort(tmp_path) -> None:
-    mission = test_mission()
-    (client_port,) = free_udp_ports(1)
+    ports = free_udp_ports(7)  # one call: all distinct
+    mission = test_mission(ports=ports[:6])
+    client_port = ports[6]
     config = VehicleConfig(
         instance=0, home=home_for(mission, (0.0, 0.0)), bind_port=0, remote_port=client_port
     )

@@ -31,8 +31,9 @@ pytestmark = pytest.mark.slow
 
 
 async def test_two_services_agree_on_state_zone_and_step_and_both_abort() -> None:
-    mission = test_mission()
-    ports = free_udp_ports(2)
+    all_ports = free_udp_ports(8)  # one call: all distinct
+    mission = test_mission(ports=all_ports[:6])
+    ports = all_ports[6:]
     homes = [home_for(mission, (0.0, -4.0)), home_for(mission, (0.0, 4.0))]
     configs = [VehicleConfig(instance=i, home=homes[i], bind_port=0, remote_port=ports[i]) for i in range(2)]
     with socket_dir() as sockets:

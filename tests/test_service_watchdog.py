@@ -35,8 +35,11 @@ DEADLINE_S = 0.4
 
 
 async def test_frozen_loop_makes_the_vehicle_hold_within_two_periods_of_the_deadline() -> None:
-    mission = test_mission(f"mission.rate_hz={RATE_HZ}", f"flight.watchdog_deadline_s={DEADLINE_S}")
-    (port,) = free_udp_ports(1)
+    ports = free_udp_ports(7)  # one call: all distinct
+    mission = test_mission(
+        f"mission.rate_hz={RATE_HZ}", f"flight.watchdog_deadline_s={DEADLINE_S}", ports=ports[:6]
+    )
+    port = ports[6]
     config = VehicleConfig(instance=0, home=home_for(mission, (0.0, 0.0)), bind_port=0, remote_port=port)
     with socket_dir() as sockets:
         async with MockFleet([config]) as fleet:
