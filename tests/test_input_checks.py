@@ -1,0 +1,52 @@
+"""Input checks behind the failsafes: range plausibility, estimator health, geofence."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from companion.input_checks import EstimatorHealth, RangePlausibility, inside_geofence
+from companion.mission import FailsafeSection
+
+LIMITS = FailsafeSection(
+    max_range_m=500.0, max_range_rate_m_s=20.0, implausible_ticks=3, max_rejected_ticks=3
+)
+
+
+def test_one_outlier_is_dropped_but_only_a_run_of_them_is_implausible() -> None:
+    check = RangePlausibility(LIMITS, range_sigma_m=0.05)
+    assert check.check(50.0, 0.0, 100)
+    assert not check.check(80.0, 0.1, 100)  # 30 m in 0.1 s: a jump
+    assert check.plausible  # one outlier is not a failsafe
+    assert check.check(50.5, 0.2, 100)  # consistent with the last good return (20 m/s x 0.2 s)
+    for t in (0.3, 0.4, 0.5):
+        assert not check.check(600.0, t, 100)  # beyond max_range_m
+    assert not check.plausible and check.implausible_total == 4
+    assert check.check(51.0, 0.6, 100) and check.plausible
+
+
+def test_low_quality_is_implausible() -> None:
+    check = RangePlausibility(FailsafeSection(min_range_quality=50), range_sigma_m=0.05)
+    assert not check.check(10.0, 0.0, 49) and check.check(10.0, 0.1, 50)
+
+
+def test_estimator_health() -> None:
+    health = EstimatorHealth(LIMITS)
+    p = np.zeros(3)
+    cov = np.eye(6)
+    assert health.update(False, p, cov * math.nan, 0)  # no estimate yet: nothing diverged
+    assert health.update(True, p, cov, 0) and health.position_sigma_m == math.sqrt(3)
+    assert not health.update(True, p, cov * 1e6, 0)  # sigma beyond max_position_sigma_m
+    assert not health.update(True, p * math.nan, cov, 0)
+    for rejected in (1, 2):
+        assert health.update(True, p, cov, rejected)
+    assert not health.update(True, p, cov, 3)  # the gate refused three steps in a row
+    assert health.update(True, p, cov, 3)  # an accepted step resets the run
+
+
+def test_geofence_is_a_cylinder_about_the_origin() -> None:
+    fence = FailsafeSection(geofence_radius_m=100.0, geofence_max_altitude_m=50.0)
+    assert inside_geofence(np.array([60.0, 79.0, -49.0]), fence)
+    assert not inside_geofence(np.array([60.0, 81.0, -10.0]), fence)
+    assert not inside_geofence(np.array([0.0, 0.0, -51.0]), fence)  # NED: height is -z
