@@ -18,7 +18,6 @@ from companion import __version__
 COMMAND_MODULES: tuple[str, ...] = (
     "companion.commands.sim",
     "companion.commands.mock_autopilot",
-
     "companion.commands.run",
     "companion.commands.plot",
     "companion.commands.start",
