@@ -66,6 +66,12 @@ class Battery:
 
 
 @dataclass(frozen=True)
+class GpsInfo:
+    num_satellites: int
+    fix_type: str  # MAVSDK FixType name: NO_GPS, NO_FIX, FIX_2D, FIX_3D, FIX_DGPS, RTK_FLOAT, RTK_FIXED
+
+
+@dataclass(frozen=True)
 class Health:
     local_position_ok: bool
     global_position_ok: bool
@@ -97,6 +103,10 @@ def _health(h: Any) -> Health:
     return Health(h.is_local_position_ok, h.is_global_position_ok, h.is_home_position_ok, h.is_armable)
 
 
+def _gps_info(g: Any) -> GpsInfo:
+    return GpsInfo(int(g.num_satellites), g.fix_type.name)
+
+
 def _name(enum_value: Any) -> str:
     return enum_value.name
 
@@ -110,6 +120,7 @@ STREAMS: dict[str, tuple[str, Callable[[Any], Any]]] = {
     "landed_state": ("subscribe_landed_state", _name),
     "battery": ("subscribe_battery", _battery),
     "health": ("subscribe_health", _health),
+    "gps_info": ("subscribe_gps_info", _gps_info),
 }
 
 
@@ -124,6 +135,7 @@ class AutopilotAdapter:
         self._action: Any = None
         self._offboard: Any = None
         self._tel: Any = None
+        self._param: Any = None
         self._offboard_setpoint: Any = None
         self._readers: list[asyncio.Task[None]] = []
 
@@ -139,6 +151,7 @@ class AutopilotAdapter:
         from mavsdk.asyncio import ComponentType, Configuration, Mavsdk, MavsdkConnectionError
         from mavsdk.asyncio.plugins.action import ActionAsync
         from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityNedYaw
+        from mavsdk.asyncio.plugins.param import ParamAsync
         from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
         self._velocity_ned_yaw = VelocityNedYaw
@@ -157,6 +170,7 @@ class AutopilotAdapter:
         self._action = ActionAsync(self._system)
         self._offboard = OffboardAsync(self._system)
         self._tel = TelemetryAsync(self._system)
+        self._param = ParamAsync(self._system)
         for name, (method, convert) in STREAMS.items():
             stream = getattr(self._tel, method)()
             self._readers.append(asyncio.create_task(self._read(name, stream, convert), name=f"tel-{name}"))
@@ -179,6 +193,23 @@ class AutopilotAdapter:
 
     async def system_id(self) -> int:
         return int(await self._system.get_system_id())
+
+    # ---- parameters (read only) -----------------------------------------------------------------
+    async def get_param_float(self, name: str) -> float:
+        """Read a REAL32 PX4 parameter; AutopilotError naming it and MAVSDK's result if that fails."""
+        return float(await self._get_param(name, self._param.get_param_float))
+
+    async def get_param_int(self, name: str) -> int:
+        """Read an INT32 PX4 parameter; AutopilotError naming it and MAVSDK's result if that fails."""
+        return int(await self._get_param(name, self._param.get_param_int))
+
+    async def _get_param(self, name: str, getter: Callable[[str], Any]) -> Any:
+        try:
+            return await getter(name)
+        except Exception as error:  # MAVSDK raises ParamError carrying .result (TIMEOUT, WRONG_TYPE...)
+            result = getattr(error, "result", None)
+            reason = getattr(result, "name", None) or str(error) or type(error).__name__
+            raise AutopilotError(f"reading parameter {name} failed: {reason}") from None
 
     # ---- state from telemetry -------------------------------------------------------------------
     @property

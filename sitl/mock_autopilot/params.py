@@ -41,6 +41,8 @@ PX4_PARAMS: dict[str, ParamSpec] = {
     "COM_OF_LOSS_T": ParamSpec(1.0, minimum=0.0, maximum=60.0),
     # 0 Position, 1 Altitude, 2 Manual, 3 Return, 4 Land, 5 Hold, 6 Terminate, 7 Disarm
     "COM_OBL_RC_ACT": ParamSpec(0, is_int=True, minimum=0, maximum=7),
+    # RC-loss exceptions, a bitmask: 1 Mission, 2 Auto modes, 4 Offboard, 8 External, 16 Altitude Cruise
+    "COM_RCL_EXCEPT": ParamSpec(0, is_int=True, minimum=0, maximum=31),
     "COM_DISARM_LAND": ParamSpec(2.0, minimum=-1.0, maximum=20.0),
     "COM_DISARM_PRFLT": ParamSpec(10.0, minimum=-1.0, maximum=30.0),
     # 0 Warning, 2 Land mode, 3 Return at critical level, land at emergency level
