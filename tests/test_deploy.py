@@ -7,11 +7,14 @@ unit and the scripts use.
 
 from __future__ import annotations
 
+import argparse
 import re
 import shlex
 from pathlib import Path
 
 import pytest
+
+from companion.cli import build_parser
 
 ROOT = Path(__file__).resolve().parents[1]
 GUIDE = ROOT / "docs" / "deploy.md"
@@ -20,11 +23,20 @@ SITL_README = ROOT / "sitl" / "px4" / "README.md"
 SITL_LIB = ROOT / "sitl" / "px4" / "lib.sh"
 DRY_RUN = ROOT / "sitl" / "px4" / "dry-run.sh"
 
+
+def cli_flags(sub: str) -> set[str]:
+    """The long options of ``guardian SUB`` as its parser defines them."""
+    parser = build_parser()
+    subparsers = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    actions = subparsers.choices[sub]._actions
+    return {o for a in actions for o in a.option_strings if o.startswith("--")} - {"--help"}
+
+
 # The CLI of the service (issue 5, issue 8): sub-commands and the flags each takes.
 RUN_FLAGS = {"--mission", "--drone", "--autopilot", "--key"}
 CLI_FLAGS = {
     "run": RUN_FLAGS,
-    "preflight": {"--mission", "--drone", "--autopilot"},
+    "preflight": cli_flags("preflight"),
     "start": {"--drone", "--all", "--json"},
     "abort": {"--drone", "--all", "--json"},
     "engage": {"--drone", "--all", "--json"},
