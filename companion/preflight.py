@@ -24,7 +24,7 @@ from enum import Enum
 
 import numpy as np
 
-from companion.autopilot import Battery, GlobalPosition, GpsInfo, Health
+from companion.autopilot import AutopilotAdapter, Battery, GlobalPosition, GpsInfo, Health
 from companion.frames import MissionFrame
 from companion.input_checks import RangePlausibility, inside_geofence
 from companion.links.keys import LinkKeys
@@ -502,44 +502,52 @@ TELEMETRY_GRACE_S = 2.0  # after connecting, wait at least this long for complet
 
 async def gather_autopilot(url: str, connect_timeout_s: float, until_monotonic_s: float) -> AutopilotFacts:
     """Connect, read the parameters, and wait for complete, healthy telemetry until the deadline (but at
-    least ``TELEMETRY_GRACE_S`` after connecting). Read only: nothing is commanded or written."""
+    least ``TELEMETRY_GRACE_S`` after connecting). Read only: nothing is commanded or written. Any
+    failure becomes ``AutopilotFacts.error`` (a row), never an exception."""
     from companion.autopilot import AutopilotAdapter, AutopilotError
 
     adapter = AutopilotAdapter(url)
     try:
-        try:
-            await adapter.connect(timeout_s=connect_timeout_s)
-        except AutopilotError as error:
-            return AutopilotFacts(url, error=str(error))
-        system_id = await adapter.system_id()
-        params: dict[str, ParamReading] = {}
-        for name, is_int in params_to_read(url):
-            try:
-                value = await (adapter.get_param_int(name) if is_int else adapter.get_param_float(name))
-                params[name] = ParamReading(float(value))
-            except AutopilotError as error:
-                reason = str(error).replace(f"reading parameter {name} failed: ", "could not read: ")
-                params[name] = ParamReading(error=reason)
-        tel = adapter.telemetry
-        until_monotonic_s = max(until_monotonic_s, time.monotonic() + TELEMETRY_GRACE_S)
-
-        def complete() -> bool:
-            have = all(tel.value(k) is not None for k in ("position", "battery", "gps_info", "health"))
-            return have and adapter.healthy()
-
-        while not complete() and time.monotonic() < until_monotonic_s:
-            await asyncio.sleep(0.05)
-        return AutopilotFacts(
-            url,
-            system_id=system_id,
-            health=tel.value("health"),
-            gps=tel.value("gps_info"),
-            position=tel.value("position"),
-            battery=tel.value("battery"),
-            params=params,
-        )
+        await adapter.connect(timeout_s=connect_timeout_s)
+        return await _query(adapter, until_monotonic_s)
+    except AutopilotError as error:
+        return AutopilotFacts(url, error=str(error))
+    except Exception as error:  # an unexpected MAVSDK failure: still a row, not a traceback
+        return AutopilotFacts(url, error=f"querying the autopilot failed: {type(error).__name__}: {error}")
     finally:
         await adapter.close()
+
+
+async def _query(adapter: AutopilotAdapter, until_monotonic_s: float) -> AutopilotFacts:
+    from companion.autopilot import AutopilotError
+
+    system_id = await adapter.system_id()
+    params: dict[str, ParamReading] = {}
+    for name, is_int in params_to_read(adapter.url):
+        try:
+            value = await (adapter.get_param_int(name) if is_int else adapter.get_param_float(name))
+            params[name] = ParamReading(float(value))
+        except AutopilotError as error:
+            reason = str(error).replace(f"reading parameter {name} failed: ", "could not read: ")
+            params[name] = ParamReading(error=reason)
+    tel = adapter.telemetry
+    until_monotonic_s = max(until_monotonic_s, time.monotonic() + TELEMETRY_GRACE_S)
+
+    def complete() -> bool:
+        have = all(tel.value(k) is not None for k in ("position", "battery", "gps_info", "health"))
+        return have and adapter.healthy()
+
+    while not complete() and time.monotonic() < until_monotonic_s:
+        await asyncio.sleep(0.05)
+    return AutopilotFacts(
+        adapter.url,
+        system_id=system_id,
+        health=tel.value("health"),
+        gps=tel.value("gps_info"),
+        position=tel.value("position"),
+        battery=tel.value("battery"),
+        params=params,
+    )
 
 
 async def gather(

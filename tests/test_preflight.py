@@ -427,3 +427,13 @@ async def test_malformed_autopilot_url_is_a_failing_row(tmp_path: Path, capsys) 
     report = {c["name"]: c for c in json.loads(capsys.readouterr().out)["checks"]}
     assert code == 1
     assert "--autopilot 'nonsense'" in report["autopilot reachable"]["detail"]
+
+
+def test_serial_links_also_read_the_telem2_parameters() -> None:
+    from companion.preflight import params_to_read
+
+    offboard = [("COM_OF_LOSS_T", False), ("COM_OBL_RC_ACT", True), ("COM_RCL_EXCEPT", True)]
+    assert params_to_read("udpin://0.0.0.0:14540") == offboard
+    assert params_to_read("serial:///dev/ttyAMA0:921600") == [
+        *offboard, ("MAV_1_CONFIG", True), ("MAV_1_MODE", True), ("SER_TEL2_BAUD", True)
+    ]
