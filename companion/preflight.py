@@ -27,7 +27,18 @@ import numpy as np
 from companion.autopilot import AutopilotAdapter, Battery, GlobalPosition, GpsInfo, Health
 from companion.frames import MissionFrame
 from companion.input_checks import RangePlausibility, inside_geofence
-from companion.links.keys import LinkKeys
+from companion.links import (
+    Kind,
+    LinkKeys,
+    Range,
+    Signer,
+    ValidatorConfig,
+    open_endpoint,
+    peer_link_config,
+    range_feed_config,
+    target1_config,
+)
+from companion.links.endpoint import LinkEndpoint, Received
 from companion.mission import Mission
 
 
@@ -590,53 +601,70 @@ async def gather(
     )
 
 
+@dataclass(frozen=True)
+class _LinkSpec:
+    """One link preflight listens on: this drone's port for it, who may send, what counts as heard."""
+
+    name: str  # key in PreflightFacts
+    port: int
+    config: ValidatorConfig
+    heard_kind: Kind  # the datagram kind whose age is reported
+    signer: Signer | None = None  # the peer link only: preflight PINGs the peer
+    remote: tuple[str, int] | None = None
+
+
+def _link_specs(config: GatherConfig, mission: Mission, keys: LinkKeys) -> list[_LinkSpec]:
+    from companion.service import RANGE_SENDER_BASE, TARGET1_SENDER_ID  # the service's sender ids
+
+    links, row = mission.links, config.drone_id - 1
+    return [
+        _LinkSpec(
+            "peer",
+            links.peer_ports[row],
+            peer_link_config(keys, 3 - config.drone_id),
+            Kind.PEER_STATE,
+            Signer(config.drone_id, keys),
+            (links.peer_host, links.peer_ports[1 - row]),
+        ),
+        _LinkSpec("target1", links.target1_ports[row], target1_config(keys, TARGET1_SENDER_ID), Kind.TARGET1),
+        _LinkSpec(
+            "range_feed",
+            links.range_ports[row],
+            range_feed_config(keys, RANGE_SENDER_BASE + config.drone_id),
+            Kind.RANGE,
+        ),
+    ]
+
+
 async def _listen(
     config: GatherConfig, mission: Mission, keys: LinkKeys, until_monotonic_s: float
 ) -> dict[str, LinkFacts | None]:
-    from companion.links import (
-        Kind,
-        Signer,
-        open_endpoint,
-        peer_link_config,
-        range_feed_config,
-        target1_config,
-    )
-    from companion.links.endpoint import LinkEndpoint, Received
-    from companion.service import RANGE_SENDER_BASE, TARGET1_SENDER_ID
-
-    links, row = mission.links, config.drone_id - 1
-    peer_id = 3 - config.drone_id
+    """Bind this drone's three link ports, PING the peer, and report what each heard until the deadline."""
+    host = mission.links.bind_host
     ranges: list[RangeSample] = []
 
     def on_range(received: Received) -> None:
         r = received.payload
-        ranges.append(RangeSample(r.range_m, r.measured_time_s, r.valid, r.quality))  # type: ignore[union-attr]
+        if isinstance(r, Range):
+            ranges.append(RangeSample(r.range_m, r.measured_time_s, r.valid, r.quality))
 
-    specs = {
-        "peer": (links.peer_ports[row], peer_link_config(keys, peer_id), Signer(config.drone_id, keys), None),
-        "target1": (links.target1_ports[row], target1_config(keys, TARGET1_SENDER_ID), None, None),
-        "range_feed": (
-            links.range_ports[row],
-            range_feed_config(keys, RANGE_SENDER_BASE + config.drone_id),
-            None,
-            on_range,
-        ),
-    }  # type: ignore[arg-type]
+    specs = _link_specs(config, mission, keys)
     endpoints: dict[str, LinkEndpoint] = {}
-    errors: dict[str, str] = {}
-    for name, (port, validator, signer, callback) in specs.items():
+    out: dict[str, LinkFacts | None] = {}
+    for spec in specs:
         try:
-            endpoints[name] = await open_endpoint(
-                (links.bind_host, port),
-                validator,
-                signer,
-                remote=(links.peer_host, links.peer_ports[1 - row]) if name == "peer" else None,
-                on_datagram=callback,
+            endpoints[spec.name] = await open_endpoint(
+                (host, spec.port),
+                spec.config,
+                spec.signer,
+                remote=spec.remote,
+                on_datagram=on_range if spec.heard_kind is Kind.RANGE else None,
             )
         except OSError as error:
-            errors[name] = (
-                f"cannot listen on {links.bind_host}:{port} ({error.strerror or error}): stop this drone's "
-                f"guardian service first (systemctl stop guardian@{config.drone_id})"
+            out[spec.name] = LinkFacts(
+                f"{host}:{spec.port}",
+                error=f"cannot listen on {host}:{spec.port} ({error.strerror or error}): stop this drone's "
+                f"guardian service first (systemctl stop guardian@{config.drone_id})",
             )
     try:
         peer = endpoints.get("peer")
@@ -644,30 +672,22 @@ async def _listen(
             if peer is not None:
                 peer.send_ping()
             await asyncio.sleep(min(config.ping_period_s, max(0.0, until_monotonic_s - time.monotonic())))
-        await asyncio.sleep(0.05)  # the last PONG
+        await asyncio.sleep(0.05)  # let the answer to the last PING arrive
     finally:
         for endpoint in endpoints.values():
             endpoint.close()
-    kind_of = {"peer": Kind.PEER_STATE, "target1": Kind.TARGET1, "range_feed": Kind.RANGE}
-    out: dict[str, LinkFacts | None] = {}
-    for name, (port, *_rest) in specs.items():
-        address = f"{links.bind_host}:{port}"
-        if name in errors:
-            out[name] = LinkFacts(address, error=errors[name])
+    for spec in specs:
+        endpoint = endpoints.get(spec.name)
+        if endpoint is None:
             continue
-        endpoint = endpoints[name]
         counters = endpoint.validator.counters()
-        rtt = math.nan
-        if name == "peer":
-            best = endpoint.clock_offset(peer_id).best()
-            rtt = best.delay_s if best is not None else math.nan
-        out[name] = LinkFacts(
-            address,
+        best = endpoint.clock_offset(3 - config.drone_id).best() if spec.name == "peer" else None
+        out[spec.name] = LinkFacts(
+            f"{host}:{spec.port}",
             accepted=counters["accepted"],
             rejected=counters["rejected"],
-            last_age_s=endpoint.age_s(kind_of[name]),
-            round_trip_s=rtt,
-            ranges=tuple(ranges) if name == "range_feed" else (),
+            last_age_s=endpoint.age_s(spec.heard_kind),
+            round_trip_s=best.delay_s if best is not None else math.nan,
+            ranges=tuple(ranges) if spec.heard_kind is Kind.RANGE else (),
         )
     return out
-

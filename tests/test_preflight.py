@@ -21,6 +21,7 @@ from service_harness import KEY, KEYS, TEST_OVERRIDES, home_for, test_mission
 from companion import cli
 from companion.autopilot import Battery, GlobalPosition, GpsInfo, Health
 from companion.frames import MissionFrame
+from companion.links import LinkKeys
 from companion.mission import Mission
 from companion.preflight import (
     OFFBOARD_PARAM_RULES,
@@ -257,7 +258,8 @@ async def _run_side_by_side(
     """One mock vehicle, mission (own ports) and world slot per case; all preflights at once.
 
     A case may give ``params`` (over SAFE_PARAMS), ``faults`` (mock), ``feed`` (FeedFaults), ``peer``
-    (False: no echo peer) and ``home_ne_m`` (start position in the mission frame).
+    (False: no echo peer), ``home_ne_m`` (start position in the mission frame) and ``keys`` (the key
+    preflight holds; the world signs with KEYS).
     """
     ports = free_udp_ports(7 * len(cases))  # one call: ports from separate calls can repeat
     missions = [test_mission(ports=ports[6 * i : 6 * i + 6]) for i in range(len(cases))]
@@ -280,11 +282,12 @@ async def _run_side_by_side(
             for i, (c, m) in enumerate(zip(cases, missions, strict=True))
         ]  # fmt: skip
         world = await ScriptedWorld(slots, KEYS).start()
+        case_keys = [c.get("keys", KEYS) for c in cases]
         try:
             facts = await asyncio.gather(
                 *(
-                    gather(GatherConfig(1, f"udpin://127.0.0.1:{port}", LISTEN_S), m, None, "k", KEYS, None)
-                    for port, m in zip(client_ports, missions, strict=True)
+                    gather(GatherConfig(1, f"udpin://127.0.0.1:{port}", LISTEN_S), m, None, "k", keys, None)
+                    for port, m, keys in zip(client_ports, missions, case_keys, strict=True)
                 )
             )
         finally:
@@ -323,13 +326,14 @@ async def test_good_setup_passes_every_check_through_the_cli(tmp_path: Path, cap
 
 
 @pytest.mark.slow
-async def test_each_unsafe_offboard_parameter_is_named() -> None:
+async def test_each_unsafe_offboard_parameter_is_named_and_a_wrong_key_shows() -> None:
     cases = [
         {"params": {"COM_OBL_RC_ACT": 3}},  # Return
         {"params": {"COM_OF_LOSS_T": 5.0}},
         {"params": {"COM_RCL_EXCEPT": 4}},  # Offboard ignores RC loss
+        {"keys": LinkKeys.single(bytes(range(1, 33)))},  # this drone holds another key than the others
     ]
-    obl, loss, rcl = await _run_side_by_side(cases)
+    obl, loss, rcl, other_key = await _run_side_by_side(cases)
     assert _failing(obl) == {
         "param COM_OBL_RC_ACT": "COM_OBL_RC_ACT = 3 (Return): must be 5 (Hold) or 4 (Land)"
     }
@@ -337,6 +341,12 @@ async def test_each_unsafe_offboard_parameter_is_named() -> None:
     assert _failing(rcl) == {
         "param COM_RCL_EXCEPT": "COM_RCL_EXCEPT = 4: bit 2 (Offboard, value 4) must be clear"
     }
+    wrong_key = _failing(other_key)  # every datagram is refused, and the rows say why
+    assert set(wrong_key) == {"peer reachable", "Target 1 heard", "range feed live"}
+    assert "rejected: " in wrong_key["Target 1 heard"] and "bad_mac" in wrong_key["Target 1 heard"]
+    assert "bad_mac" in wrong_key["range feed live"]
+    # the echo peer refuses our PINGs (and so never answers): nothing at all arrives on the peer port
+    assert "nothing valid from drone 2" in wrong_key["peer reachable"]
 
 
 @pytest.mark.slow
