@@ -22,6 +22,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "companion.commands.abort",
     "companion.commands.engage",
     "companion.commands.status",
+    "companion.commands.dry_run",
 )
 
 

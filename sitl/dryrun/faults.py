@@ -1,0 +1,170 @@
+"""Named ``--fault`` plans for the dry run, what each injects (in the mock or the world) and the safe
+state it must end in, from ``companion.statemachine``'s failsafe table:
+
+=================== ========================================================================================
+name                injected
+=================== ========================================================================================
+peer-loss           the peer link (through the world's relay) is cut for ``peer_cut_s``
+packet-loss         20 % of the datagrams on every link lost: range feeds, Target-1 broadcast, the peer
+                    relay, and MAVLink in both directions (the mock's drop fractions)
+range-dropout       guardian 1's range sensor sends nothing for ``range_silence_s``
+range-outliers      both sensors: 10 % gross outliers (sigma 10 m) for the whole run
+autopilot-blackout  guardian 1's MAVLink link carries nothing for ``autopilot_blackout_s`` (mock blackout)
+pilot-takeover      guardian 2's pilot switches to POSCTL; ``pilot_lands_after_s`` later the pilot lands it
+guardian-failure    guardian 1's motors stop (the mock: it falls, its link goes silent on the ground)
+operator-abort      the operator sends `abort` to guardian 1 when it enters TAKEDOWN
+=================== ========================================================================================
+
+Timed faults start ``trigger_delay_s`` after the first guardian is seen in ``trigger_state`` (its log).
+A guardian left in a HOLD failsafe in the air (the autopilot-link-lost action) is brought down by the
+dry run acting as the operator: `abort` after ``HOLD_ABORT_AFTER_S`` (ABORT -> RTL), as the table's
+"ABORT ... left only by the operator" intends; the report says so.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+HOLD_ABORT_AFTER_S = 5.0
+LADDER_STATES = ("PROTECT", "MONITOR", "TAKEDOWN")
+
+
+@dataclass(frozen=True)
+class FaultPlan:
+    name: str
+    summary: str
+    safe_state: str  # the documented end state, for the report
+    trigger_state: str = "MONITOR"
+    trigger_delay_s: float = 1.0
+    link_loss_fraction: float = 0.0
+    peer_cut_s: float = 0.0
+    range_silence_drone: int | None = None
+    range_silence_s: float = 0.0
+    outlier_probability: float | None = None
+    outlier_sigma_m: float = 10.0
+    autopilot_blackout_drone: int | None = None
+    autopilot_blackout_s: float = 0.0
+    takeover_drone: int | None = None
+    pilot_lands_after_s: float = 4.0
+    failure_drone: int | None = None
+    abort_drone: int | None = None
+    # The outcome that counts as "ended in the documented safe state":
+    expect_intercepted: bool | None = None  # None: either
+    expect_final_states: tuple[frozenset[str], frozenset[str]] = field(
+        default=(frozenset({"LANDED"}), frozenset({"LANDED"}))
+    )
+
+
+def _states(*names: str) -> frozenset[str]:
+    return frozenset(names)
+
+
+SAFE = _states("FAILSAFE", "ABORT")
+
+FAULTS: dict[str, FaultPlan] = {
+    plan.name: plan
+    for plan in (
+        FaultPlan(
+            "peer-loss",
+            "peer link cut for 2 s, 1 s after Ω2 starts",
+            "both guardians: FAILSAFE (peer lost) -> RTL -> landed and disarmed at home",
+            peer_cut_s=2.0,
+            expect_intercepted=False,
+            expect_final_states=(SAFE, SAFE),
+        ),
+        FaultPlan(
+            "packet-loss",
+            "20 % loss on every link (range, Target 1, peer, MAVLink both ways) for the whole run",
+            "mission completes (interception, both landed); a loss burst longer than an input-age limit "
+            "would instead end in that failsafe's RTL, landed",
+            trigger_state="PREFLIGHT",
+            trigger_delay_s=0.0,
+            link_loss_fraction=0.2,
+        ),
+        FaultPlan(
+            "range-dropout",
+            "guardian 1's range sensor silent for 2 s, 1 s after Ω2 starts",
+            "guardian 1: FAILSAFE (range feed lost) -> RTL; guardian 2: FAILSAFE (peer in failsafe) "
+            "-> RTL; both landed and disarmed",
+            range_silence_drone=1,
+            range_silence_s=2.0,
+            expect_intercepted=False,
+            expect_final_states=(SAFE, SAFE),
+        ),
+        FaultPlan(
+            "range-outliers",
+            "10 % gross range outliers (sigma 10 m) on both sensors for the whole run",
+            "mission completes: the estimator's innovation gate rejects the outliers",
+            trigger_state="PREFLIGHT",
+            trigger_delay_s=0.0,
+            outlier_probability=0.10,
+        ),
+        FaultPlan(
+            "autopilot-blackout",
+            "guardian 1's MAVLink link silent for 3 s, 1 s after Ω2 starts",
+            "guardian 1: PX4 offboard-loss failsafe (HOLD), service FAILSAFE (autopilot link lost) -> "
+            "HOLD, then the operator's abort -> RTL; guardian 2: FAILSAFE (peer in failsafe) -> RTL; "
+            "both landed and disarmed",
+            autopilot_blackout_drone=1,
+            autopilot_blackout_s=3.0,
+            expect_intercepted=False,
+            expect_final_states=(SAFE, SAFE),
+        ),
+        FaultPlan(
+            "pilot-takeover",
+            "guardian 2's pilot takes over (POSCTL) 1 s after Ω2 starts and lands it 4 s later",
+            "guardian 2: FAILSAFE (pilot takeover) -> released to the pilot (never re-enters OFFBOARD); "
+            "guardian 1: FAILSAFE (peer in failsafe) -> RTL; both landed and disarmed",
+            takeover_drone=2,
+            expect_intercepted=False,
+            expect_final_states=(SAFE, SAFE),
+        ),
+        FaultPlan(
+            "guardian-failure",
+            "guardian 1's motors stop 1 s after Ω2 starts",
+            "guardian 1: falls, its service FAILSAFE (autopilot link lost), stopped by the dry run; "
+            "guardian 2: FAILSAFE (peer in failsafe / peer lost) -> RTL -> landed and disarmed",
+            failure_drone=1,
+            expect_intercepted=False,
+            expect_final_states=(_states("FAILSAFE"), SAFE),
+        ),
+        FaultPlan(
+            "operator-abort",
+            "the operator aborts guardian 1 0.5 s after it enters TAKEDOWN",
+            "both guardians: ABORT (operator abort / peer aborted) -> RTL -> landed and disarmed",
+            trigger_state="TAKEDOWN",
+            trigger_delay_s=0.5,
+            abort_drone=1,
+            expect_intercepted=False,
+            expect_final_states=(_states("ABORT"), _states("ABORT")),
+        ),
+    )
+}
+
+
+def fault_names() -> list[str]:
+    return list(FAULTS)
+
+
+@dataclass(frozen=True)
+class Outcome:
+    intercepted: bool
+    final_states: tuple[str | None, str | None]
+    on_ground: tuple[bool, bool]
+
+
+def expected_outcome_met(plans: list[FaultPlan], outcome: Outcome) -> tuple[bool, str]:
+    """Did the run end as the plans document? (True, "") or (False, the first difference)."""
+    if not all(outcome.on_ground):
+        airborne = [str(i + 1) for i, ok in enumerate(outcome.on_ground) if not ok]
+        return False, f"guardian {', '.join(airborne)} not on the ground at the end"
+    for plan in plans:
+        if plan.expect_intercepted is not None and outcome.intercepted != plan.expect_intercepted:
+            want = "an interception" if plan.expect_intercepted else "no interception"
+            return False, f"{plan.name}: expected {want}"
+        for i, accepted in enumerate(plan.expect_final_states):
+            state = outcome.final_states[i]
+            if state not in accepted:
+                wanted = " or ".join(sorted(accepted))
+                return False, f"{plan.name}: guardian {i + 1} ended in {state}, expected {wanted}"
+    return True, ""

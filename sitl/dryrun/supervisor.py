@@ -1,0 +1,168 @@
+"""The two ``guardian run`` processes: start each in its own process group, talk to it over its operator
+socket, and stop it (and anything it started) for certain on success, failure and Ctrl-C.
+
+Stopping: SIGINT to the process group (the service leaves the vehicle holding or landing, then exits),
+SIGTERM after ``grace_s``, SIGKILL after ``kill_after_s`` more; then SIGKILL to whatever is left in the
+group. The run's own Ctrl-C never reaches the services directly (own session): the supervisor decides.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from companion.operator import OperatorError, send_command, socket_path
+
+DEFAULT_SERVICE_COMMAND: tuple[str, ...] = (sys.executable, "-m", "companion", "run")
+
+
+def run_argv(
+    base: Sequence[str],
+    *,
+    mission: str,
+    drone: int,
+    autopilot_url: str,
+    key_path: Path,
+    socket_dir: Path,
+    log_path: Path,
+    overrides: Sequence[str] = (),
+) -> list[str]:
+    """The ``guardian run`` command line of the contract (CONTRACT.md)."""
+    argv = [
+        *base,
+        "--mission", mission,
+        "--drone", str(drone),
+        "--autopilot", autopilot_url,
+        "--key", str(key_path),
+        "--socket-dir", str(socket_dir),
+        "--log", str(log_path),
+    ]
+    for override in overrides:
+        argv += ["--set", override]
+    return argv
+
+
+@dataclass
+class ServiceProcess:
+    """One service process; ``output_path`` receives its stdout and stderr."""
+
+    drone: int
+    argv: list[str]
+    output_path: Path
+    process: subprocess.Popen | None = None
+    started_monotonic_s: float = 0.0
+    stop_signals: list[str] = field(default_factory=list)  # what stop() had to send
+
+    def start(self) -> None:
+        with open(self.output_path, "ab") as output:
+            self.process = subprocess.Popen(
+                self.argv,
+                stdin=subprocess.DEVNULL,
+                stdout=output,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,  # own process group: our Ctrl-C does not reach it, killpg does
+                env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            )
+        self.started_monotonic_s = time.monotonic()
+
+    @property
+    def pid(self) -> int | None:
+        return None if self.process is None else self.process.pid
+
+    @property
+    def returncode(self) -> int | None:
+        return None if self.process is None else self.process.poll()
+
+    def running(self) -> bool:
+        return self.process is not None and self.process.poll() is None
+
+    def last_output_line(self) -> str:
+        """The last non-empty line the service printed (its one-line reason on failure)."""
+        try:
+            lines = self.output_path.read_text(encoding="utf-8", errors="replace").splitlines()
+        except OSError:
+            return ""
+        for line in reversed(lines):
+            if line.strip():
+                return line.strip()
+        return ""
+
+    async def wait(self, timeout_s: float) -> int | None:
+        deadline = time.monotonic() + timeout_s
+        while self.running() and time.monotonic() < deadline:
+            await asyncio.sleep(0.05)
+        return self.returncode
+
+    def _signal_group(self, sig: signal.Signals) -> None:
+        if self.process is None:
+            return
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(self.process.pid, sig)
+
+    async def stop(self, grace_s: float = 8.0, kill_after_s: float = 3.0) -> int | None:
+        """Stop the service and its process group; returns its exit status."""
+        if self.process is None:
+            return None
+        for sig, wait_s in ((signal.SIGINT, grace_s), (signal.SIGTERM, kill_after_s), (signal.SIGKILL, 2.0)):
+            if not self.running():
+                break
+            self.stop_signals.append(sig.name)
+            self._signal_group(sig)
+            await self.wait(wait_s)
+        self._signal_group(signal.SIGKILL)  # children left behind in the group, if any
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            self.process.wait(timeout=2.0)
+        return self.returncode
+
+    def group_alive(self) -> bool:
+        """Is any process of this service's group still alive?"""
+        if self.process is None:
+            return False
+        try:
+            os.killpg(self.process.pid, 0)
+        except ProcessLookupError:
+            return False
+        except PermissionError:
+            return True
+        return True
+
+
+async def operator_command(
+    socket_dir: Path, drone: int, command: str, timeout_s: float = 2.0
+) -> dict[str, Any]:
+    """Send an operator command without blocking the event loop; raises ``OperatorError``."""
+    path = socket_path(socket_dir, drone)
+    return await asyncio.to_thread(send_command, path, command, drone, timeout_s)
+
+
+async def wait_for_operator(
+    service: ServiceProcess, socket_dir: Path, timeout_s: float
+) -> dict[str, Any]:
+    """Poll `status` until the service answers; OperatorError if it exits or does not answer in time."""
+    deadline = time.monotonic() + timeout_s
+    last = "no reply"
+    while time.monotonic() < deadline:
+        if not service.running():
+            raise OperatorError(
+                f"guardian {service.drone} exited with status {service.returncode} before it answered: "
+                f"{service.last_output_line() or 'no output'}"
+            )
+        try:
+            reply = await operator_command(socket_dir, service.drone, "status", 1.0)
+        except OperatorError as err:
+            last = str(err)
+        else:
+            if reply.get("ok"):
+                return reply
+            last = str(reply.get("error"))
+        await asyncio.sleep(0.1)
+    raise OperatorError(f"guardian {service.drone} did not answer `status` within {timeout_s:.0f} s ({last})")
