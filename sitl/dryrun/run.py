@@ -57,6 +57,7 @@ class DryRunConfig:
     service_command: tuple[str, ...] = DEFAULT_SERVICE_COMMAND
     startup_timeout_s: float = 40.0
     timeout_s: float | None = None  # default: startup + mission duration + RETURN_MARGIN_S
+    abort_wait_s: float = 45.0  # after the timeout's abort: time to land before the services are stopped
     progress: bool = True
     analyse: bool = True
 
@@ -245,8 +246,11 @@ class DryRun:
                 self.notes.append(f"{self._elapsed():.1f} s: timeout, operator abort to both guardians")
                 for s in running:
                     await self._abort(s.drone)
-            if timed_out and self._elapsed() > self._deadline_s() + 45.0:
-                self.notes.append(f"{self._elapsed():.1f} s: still running 45 s after the abort: stopping")
+            if timed_out and self._elapsed() > self._deadline_s() + self.cfg.abort_wait_s:
+                self.notes.append(
+                    f"{self._elapsed():.1f} s: still running {self.cfg.abort_wait_s:.0f} s after the abort: "
+                    "stopping the services"
+                )
                 return
 
     async def _abort(self, drone: int) -> None:
