@@ -62,7 +62,8 @@ def plot_dry_run(
                 label=f"guardian {i + 1}",
             )
     ax1.set(title="Target 2 estimation error |estimate - truth|", xlabel="time since start [s]", ylabel="m")
-    ax1.legend(fontsize=8)
+    if ax1.get_legend_handles_labels()[0]:
+        ax1.legend(fontsize=8)
 
     ax2 = fig.add_subplot(2, 2, 3)
     h = mission.control.height_above_target1_m

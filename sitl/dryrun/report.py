@@ -28,7 +28,7 @@ from companion.mission import Mission
 PHASES = ("PROTECT", "MONITOR", "TAKEDOWN")
 ZONE_CODES = {1: "PROTECT", 2: "MONITOR", 3: "TAKEDOWN"}
 LATENCY_MATCH_TOLERANCE_M_S = 1e-3
-LATENCY_WINDOW_S = (-0.05, 0.5)
+LATENCY_WINDOW_S = (-0.005, 0.5)  # the receipt may precede the call's return by a little
 
 
 def ticks(log: Sequence[Mapping[str, Any]]) -> list[Mapping[str, Any]]:

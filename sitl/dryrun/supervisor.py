@@ -124,16 +124,33 @@ class ServiceProcess:
         return self.returncode
 
     def group_alive(self) -> bool:
-        """Is any process of this service's group still alive?"""
+        """Is any process of this service's group still alive (zombies awaiting their reaper do not count)?"""
         if self.process is None:
             return False
+        return bool(live_group_members(self.process.pid))
+
+
+def live_group_members(pgid: int) -> list[int]:
+    """Pids of the live (not zombie) processes in process group ``pgid``, from /proc (Linux)."""
+    proc = Path("/proc")
+    if not proc.is_dir():  # not Linux: signal 0 cannot tell zombies apart
         try:
-            os.killpg(self.process.pid, 0)
+            os.killpg(pgid, 0)
         except ProcessLookupError:
-            return False
-        except PermissionError:
-            return True
-        return True
+            return []
+        return [pgid]
+    members = []
+    for entry in proc.iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+        except OSError:
+            continue
+        fields = stat.rsplit(")", 1)[-1].split()  # after "pid (comm)": state ppid pgrp ...
+        if len(fields) >= 3 and int(fields[2]) == pgid and fields[0] != "Z":
+            members.append(int(entry.name))
+    return members
 
 
 async def operator_command(
