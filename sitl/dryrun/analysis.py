@@ -40,6 +40,8 @@ class RunFacts:
     world_links: dict[str, dict[str, int]]
     notes: list[str]
     end_reason: str
+    service_pids: list[int]
+    ports: list[int]  # every port the services were given (all free again at the end)
 
 
 def sim_reference(mission: Mission, seed: int, runs: int = SIM_RUNS) -> dict[str, Any]:
@@ -147,6 +149,8 @@ def analyse(facts: RunFacts, sim_runs: int = SIM_RUNS) -> dict[str, Any]:
             **fault_fields,
             "world_links": facts.world_links,
             "notes": facts.notes,
+            "service_pids": facts.service_pids,
+            "ports": facts.ports,
             "exit_status": exit_status,
             "result": result,
         }

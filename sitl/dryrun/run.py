@@ -23,6 +23,7 @@ import numpy as np
 from companion.links.keys import load_keys
 from companion.mission import Mission
 from companion.operator import OperatorError
+from sitl.dryrun.analysis import RunFacts, analyse
 from sitl.dryrun.faults import FAULTS, HOLD_ABORT_AFTER_S, FaultPlan
 from sitl.dryrun.keyfile import write_key_file
 from sitl.dryrun.logfollow import LogFollower
@@ -348,8 +349,6 @@ class DryRun:
             ports=self.ports.all(),
         )
         if self.cfg.analyse and self.final_truth is not None:
-            from sitl.dryrun.analysis import RunFacts, analyse
-
             facts = RunFacts(
                 mission=self.mission,
                 mission_name=self.cfg.mission_name,
@@ -368,6 +367,8 @@ class DryRun:
                 world_links=self.world_links,
                 notes=self.notes,
                 end_reason=self._end_reason,
+                service_pids=result.pids,
+                ports=result.ports,
             )
             result.summary = analyse(facts)
             result.exit_status = result.summary["exit_status"]

@@ -40,10 +40,12 @@ from sitl.mock_autopilot.faults import Faults
 
 WORLD_RATE_HZ = 50.0
 
-# The mock's PX4 parameters for the dry run (PX4 defaults otherwise): RTL returns at 12 m instead of
-# 60 m and lands at 1.5 m/s instead of 0.7 m/s, so the return fits the 90 s budget; both inside PX4's
-# ranges for these parameters.
-DRY_RUN_PX4_PARAMS: dict[str, float] = {"RTL_RETURN_ALT": 12.0, "MPC_LAND_SPEED": 1.5}
+# The mock's PX4 parameters for the dry run (PX4 defaults otherwise): land at 1.5 m/s instead of 0.7 m/s
+# and return at 12 m / 18 m instead of 60 m, so the return fits the 90 s budget. The two vehicles
+# return at different altitudes (as multi-vehicle operations do): their straight RTL paths home cross,
+# and at one altitude they came within 0.6 m of each other in a dry run.
+DRY_RUN_PX4_PARAMS: dict[str, float] = {"MPC_LAND_SPEED": 1.5}
+DRY_RUN_RTL_RETURN_ALT_M: tuple[float, float] = (12.0, 18.0)
 
 
 @dataclass
@@ -52,6 +54,7 @@ class WorldOptions:
     outlier_probability: float | None = None
     outlier_sigma_m: float = 10.0
     px4_params: dict[str, float] = field(default_factory=lambda: dict(DRY_RUN_PX4_PARAMS))
+    rtl_return_alt_m: tuple[float, float] = DRY_RUN_RTL_RETURN_ALT_M
     speed: float = 1.0
 
 
@@ -125,7 +128,7 @@ class World:
                 home=home,
                 bind_port=0,
                 remote_port=self.ports.autopilot[i],
-                params=dict(self.options.px4_params),
+                params={**self.options.px4_params, "RTL_RETURN_ALT": self.options.rtl_return_alt_m[i]},
                 faults=Faults(drop_in_fraction=loss, drop_out_fraction=loss),
                 tlog_path=str(self.out_dir / f"guardian-{i + 1}.tlog"),
                 seed=self.mock_seed + i,

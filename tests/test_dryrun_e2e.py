@@ -1,0 +1,97 @@
+"""CI dry runs: the default mission end to end, and one run per named fault, each asserting the outcome
+its report states (exit status, interception, each guardian's final state, the fault's documented safe
+state) and that nothing is left running or bound afterwards.
+
+The runs are whole `guardian dry-run` processes (as a user runs them). They start together at the first
+of these tests and run ``PARALLEL_RUNS`` at a time (each needs ~0.3 of a core); each test waits for its
+own run. Wall time of the whole module: see the report of issue 6 / README "Dry run".
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+from concurrent.futures import Future, ThreadPoolExecutor
+from pathlib import Path
+
+import pytest
+
+from sitl.dryrun.faults import FAULTS
+from sitl.dryrun.supervisor import live_group_members
+
+PARALLEL_RUNS = 3
+RUN_TIMEOUT_S = 240.0
+RUNS = ("default", *FAULTS)
+
+pytestmark = pytest.mark.slow
+
+
+def _dry_run(name: str, out: Path) -> tuple[int, dict, str]:
+    argv = [sys.executable, "-m", "companion", "dry-run", "--json", "--out", str(out)]
+    if name != "default":
+        argv += ["--fault", name]
+    done = subprocess.run(argv, capture_output=True, text=True, timeout=RUN_TIMEOUT_S, check=False)
+    summary_path = out / "summary.json"
+    summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
+    return done.returncode, summary, done.stderr[-3000:]
+
+
+@pytest.fixture(scope="module")
+def dry_runs(tmp_path_factory: pytest.TempPathFactory):
+    root = tmp_path_factory.mktemp("dry-runs")
+    pool = ThreadPoolExecutor(max_workers=PARALLEL_RUNS)
+    futures: dict[str, Future] = {name: pool.submit(_dry_run, name, root / name) for name in RUNS}
+    yield futures
+    pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _result(dry_runs: dict[str, Future], name: str) -> tuple[int, dict, str]:
+    status, summary, stderr = dry_runs[name].result(timeout=RUN_TIMEOUT_S * len(RUNS))
+    assert summary, f"{name}: no summary.json (exit {status}): {stderr}"
+    return status, summary, stderr
+
+
+def _assert_cleaned_up(summary: dict) -> None:
+    for pid in summary["service_pids"]:
+        assert not live_group_members(pid), f"service process group {pid} still alive"
+    for port in summary["ports"]:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+            sock.bind(("127.0.0.1", port))
+
+
+def test_default_dry_run_intercepts_outside_z1_and_lands_both(dry_runs) -> None:
+    status, summary, stderr = _result(dry_runs, "default")
+    print(summary.get("report", ""))
+    assert status == 0, f"{summary.get('result')} / {stderr}"
+    hit = summary["interception"]
+    assert hit is not None and not hit["inside_z1"]
+    assert [g["final_state"] for g in summary["guardians"]] == ["LANDED", "LANDED"]
+    assert [g["exit_status"] for g in summary["guardians"]] == [0, 0]
+    assert summary["t2_error_rmse_m"]["monitor"] is not None
+    assert summary["sim"]["t2_error_rmse_m"]["monitor"] is not None
+    assert summary["setpoint_latency"]["count"] > 100
+    for g in summary["guardians"]:
+        assert {"links.peer", "links.range", "links.target1"} <= set(g["rejections"])
+    _assert_cleaned_up(summary)
+    assert os.path.exists(summary["plot"])
+
+
+@pytest.mark.parametrize("name", list(FAULTS))
+def test_fault_ends_in_its_documented_safe_state(dry_runs, name: str) -> None:
+    status, summary, _stderr = _result(dry_runs, name)
+    print(summary.get("report", ""))
+    plan = FAULTS[name]
+    assert summary["faults"][0]["safe_state"] == plan.safe_state
+    assert summary["fault_outcome_met"], f"{summary['fault_outcome_why']}: {summary['result']}"
+    if plan.expect_intercepted is False:
+        assert status == 3 and summary["interception"] is None, summary["result"]
+    elif plan.expect_intercepted is None and summary["interception"] is not None:
+        assert status == 0, summary["result"]
+    states = [g["final_state"] for g in summary["guardians"]]
+    for i, accepted in enumerate(plan.expect_final_states):
+        assert states[i] in accepted, (i + 1, states, summary["result"])
+    assert any(note.startswith(f"{name}") or f"fault {name}" in note for note in summary["notes"])
+    _assert_cleaned_up(summary)
