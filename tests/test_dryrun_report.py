@@ -144,15 +144,22 @@ def test_timeline_final_state_and_rejection_counters() -> None:
 
 def test_fault_outcomes_are_checked_against_the_documented_safe_state() -> None:
     peer_loss = FAULTS["peer-loss"]
-    ok = Outcome(intercepted=False, final_states=("FAILSAFE", "ABORT"), on_ground=(True, True))
+    done = frozenset(FAULTS)
+    ok = Outcome(intercepted=False, final_states=("FAILSAFE", "ABORT"), on_ground=(True, True), injected=done)
     assert expected_outcome_met([peer_loss], ok) == (True, "")
-    met, why = expected_outcome_met([peer_loss], Outcome(False, ("FAILSAFE", "FAILSAFE"), (True, False)))
+    airborne = Outcome(False, ("FAILSAFE", "FAILSAFE"), (True, False), done)
+    met, why = expected_outcome_met([peer_loss], airborne)
     assert not met and "guardian 2 not on the ground" in why
-    met, why = expected_outcome_met([peer_loss], Outcome(True, ("LANDED", "LANDED"), (True, True)))
+    met, why = expected_outcome_met([peer_loss], Outcome(True, ("LANDED", "LANDED"), (True, True), done))
     assert not met and "expected no interception" in why
-    aborted = Outcome(False, ("ABORT", "FAILSAFE"), (True, True))
+    aborted = Outcome(False, ("ABORT", "FAILSAFE"), (True, True), done)
     met, why = expected_outcome_met([FAULTS["operator-abort"]], aborted)
     assert not met and "guardian 2 ended in FAILSAFE" in why
-    assert expected_outcome_met([FAULTS["packet-loss"]], Outcome(True, ("LANDED", "LANDED"), (True, True)))[0]
+    landed = Outcome(True, ("LANDED", "LANDED"), (True, True), done)
+    assert expected_outcome_met([FAULTS["packet-loss"]], landed)[0]
+    # A failsafe for another reason before the fault's trigger is not the fault's safe state.
+    early = Outcome(False, ("FAILSAFE", "FAILSAFE"), (True, True), frozenset())
+    met, why = expected_outcome_met([FAULTS["guardian-failure"]], early)
+    assert not met and "never injected" in why
     assert all(plan.safe_state for plan in FAULTS.values())
     assert len(FAULTS) >= 8

@@ -19,7 +19,7 @@ from companion.links.codec import Range, Target1
 from companion.mission import load_mission
 from sitl.dryrun.feeds import TARGET1_SENDER, FeedSocket, range_payloads, range_sender_id, target1_payload
 from sitl.dryrun.keyfile import write_key_file
-from sitl.dryrun.ports import ServicePorts, service_overrides
+from sitl.dryrun.ports import ServicePorts, ephemeral_low, service_overrides
 from sitl.dryrun.relay import PeerRelay
 from sitl.dryrun.scene import Scene, first_hit, target1_velocity_ned_m_s
 from sitl.world import target1_position_ned_m
@@ -168,7 +168,14 @@ def test_service_overrides_point_each_guardian_at_its_relay_port() -> None:
     assert "links.range_ports=[21, 22]" in g1 and "links.target1_ports=[31, 32]" in g2
     assert 'links.bind_host="127.0.0.1"' in g1
     assert ports.autopilot_url(2) == "udpin://127.0.0.1:2"
-    assert len(set(ServicePorts.allocate().all())) == 8
+    reserved, held = ServicePorts.reserve()
+    ports_now = reserved.all()
+    assert len(set(ports_now)) == 8 and max(ports_now) < ephemeral_low()
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock, pytest.raises(OSError):
+        sock.bind(("127.0.0.1", ports_now[0]))  # held until released
+    held.release()
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", ports_now[0]))
 
 
 async def test_relay_forwards_both_ways_from_the_address_each_guardian_sends_to() -> None:

@@ -40,6 +40,7 @@ class RunFacts:
     world_links: dict[str, dict[str, int]]
     notes: list[str]
     end_reason: str
+    injected: list[str]  # the faults that were injected (a timed fault needs its trigger state)
     service_pids: list[int]
     ports: list[int]  # every port the services were given (all free again at the end)
 
@@ -69,7 +70,13 @@ def decide(facts: RunFacts, final_states: list[str | None], reasons: list[str]) 
     met, why = True, ""
     if facts.plans:
         met, why = expected_outcome_met(
-            facts.plans, Outcome(intercepted, (final_states[0], final_states[1]), (down[0], down[1]))
+            facts.plans,
+            Outcome(
+                intercepted,
+                (final_states[0], final_states[1]),
+                (down[0], down[1]),
+                frozenset(facts.injected),
+            ),
         )
         fault_fields = {"fault_outcome_met": met, "fault_outcome_why": why}
     if intercepted and not hit["inside_z1"] and all(landed):

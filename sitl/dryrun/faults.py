@@ -151,10 +151,14 @@ class Outcome:
     intercepted: bool
     final_states: tuple[str | None, str | None]
     on_ground: tuple[bool, bool]
+    injected: frozenset[str]  # names of the faults that were actually injected
 
 
 def expected_outcome_met(plans: list[FaultPlan], outcome: Outcome) -> tuple[bool, str]:
     """Did the run end as the plans document? (True, "") or (False, the first difference)."""
+    missing = [p.name for p in plans if p.name not in outcome.injected]
+    if missing:
+        return False, f"{', '.join(missing)} never injected (the run did not reach its trigger state)"
     if not all(outcome.on_ground):
         airborne = [str(i + 1) for i, ok in enumerate(outcome.on_ground) if not ok]
         return False, f"guardian {', '.join(airborne)} not on the ground at the end"

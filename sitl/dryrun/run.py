@@ -94,7 +94,7 @@ class DryRun:
             raise FileExistsError(f"--out {self.out_dir}: not empty (each run needs a fresh directory)")
         self.key_path = write_key_file(self.out_dir / "link.key")
         self.socket_dir = Path(tempfile.mkdtemp(prefix="guardian-dryrun-"))  # mode 0700
-        self.ports = ServicePorts.allocate()
+        self.ports, self._port_reservation = ServicePorts.reserve()
         options = WorldOptions(
             link_loss_fraction=max([p.link_loss_fraction for p in self.plans], default=0.0),
         )
@@ -128,17 +128,21 @@ class DryRun:
             await self.world.open()
             world_task = asyncio.create_task(self.world.run(), name="dry-run-world")
             self._start_services()
-            await asyncio.gather(
-                *(wait_for_operator(s, self.socket_dir, self.cfg.startup_timeout_s) for s in self.services)
-            )
-            for service in self.services:
-                await self._command(service.drone, "start")
-            if self.cfg.engage:
+            try:
+                timeout_s = self.cfg.startup_timeout_s
+                await asyncio.gather(*(wait_for_operator(s, self.socket_dir, timeout_s) for s in self.services))
+            except OperatorError as err:
+                self._end_reason = f"start-up failed: {err}"
+            else:
                 for service in self.services:
-                    await self._command(service.drone, "engage")
-            status_task = asyncio.create_task(self._poll_status(), name="dry-run-status")
-            await self._supervise(world_task)
+                    await self._command(service.drone, "start")
+                if self.cfg.engage:
+                    for service in self.services:
+                        await self._command(service.drone, "engage")
+                status_task = asyncio.create_task(self._poll_status(), name="dry-run-status")
+                await self._supervise(world_task)
         finally:
+            self._port_reservation.release()
             for task in (status_task, world_task):
                 if task is not None:
                     task.cancel()
@@ -151,6 +155,7 @@ class DryRun:
 
     def _start_services(self) -> None:
         relay_ports = self.world.relay_ports
+        self._port_reservation.release()  # the services bind them next
         for drone in (1, 2):
             argv = run_argv(
                 self.cfg.service_command,
@@ -367,6 +372,7 @@ class DryRun:
                 world_links=self.world_links,
                 notes=self.notes,
                 end_reason=self._end_reason,
+                injected=sorted(self._fault_done),
                 service_pids=result.pids,
                 ports=result.ports,
             )
