@@ -130,7 +130,9 @@ class DryRun:
             self._start_services()
             try:
                 timeout_s = self.cfg.startup_timeout_s
-                await asyncio.gather(*(wait_for_operator(s, self.socket_dir, timeout_s) for s in self.services))
+                await asyncio.gather(
+                    *(wait_for_operator(s, self.socket_dir, timeout_s) for s in self.services)
+                )
             except OperatorError as err:
                 self._end_reason = f"start-up failed: {err}"
             else:
