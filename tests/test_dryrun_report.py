@@ -145,14 +145,23 @@ def test_timeline_final_state_and_rejection_counters() -> None:
 def test_fault_outcomes_are_checked_against_the_documented_safe_state() -> None:
     peer_loss = FAULTS["peer-loss"]
     done = frozenset(FAULTS)
-    ok = Outcome(intercepted=False, final_states=("FAILSAFE", "ABORT"), on_ground=(True, True), injected=done)
+    ok = Outcome(
+        intercepted=False,
+        final_states=("FAILSAFE", "ABORT"),
+        on_ground=(True, True),
+        injected=done,
+        reasons=("failsafe: peer lost -> rtl", "failsafe: peer lost -> rtl (landed and disarmed)"),
+    )
     assert expected_outcome_met([peer_loss], ok) == (True, "")
+    other = Outcome(False, ("FAILSAFE", "FAILSAFE"), (True, True), done, ("failsafe: range feed lost", ""))
+    met, why = expected_outcome_met([peer_loss], other)
+    assert not met and "guardian 1 ended for 'failsafe: range feed lost'" in why
     airborne = Outcome(False, ("FAILSAFE", "FAILSAFE"), (True, False), done)
     met, why = expected_outcome_met([peer_loss], airborne)
     assert not met and "guardian 2 not on the ground" in why
     met, why = expected_outcome_met([peer_loss], Outcome(True, ("LANDED", "LANDED"), (True, True), done))
     assert not met and "expected no interception" in why
-    aborted = Outcome(False, ("ABORT", "FAILSAFE"), (True, True), done)
+    aborted = Outcome(False, ("ABORT", "FAILSAFE"), (True, True), done, ("operator abort", "x"))
     met, why = expected_outcome_met([FAULTS["operator-abort"]], aborted)
     assert not met and "guardian 2 ended in FAILSAFE" in why
     landed = Outcome(True, ("LANDED", "LANDED"), (True, True), done)

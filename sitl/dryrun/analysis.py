@@ -76,6 +76,7 @@ def decide(facts: RunFacts, final_states: list[str | None], reasons: list[str]) 
                 (final_states[0], final_states[1]),
                 (down[0], down[1]),
                 frozenset(facts.injected),
+                (reasons[0], reasons[1]),
             ),
         )
         fault_fields = {"fault_outcome_met": met, "fault_outcome_why": why}

@@ -53,6 +53,8 @@ class FaultPlan:
     expect_final_states: tuple[frozenset[str], frozenset[str]] = field(
         default=(frozenset({"LANDED"}), frozenset({"LANDED"}))
     )
+    # Per guardian, the final state's reason must contain one of these (empty: any reason).
+    expect_reasons: tuple[tuple[str, ...], tuple[str, ...]] = ((), ())
 
 
 def _states(*names: str) -> frozenset[str]:
@@ -71,6 +73,7 @@ FAULTS: dict[str, FaultPlan] = {
             peer_cut_s=2.0,
             expect_intercepted=False,
             expect_final_states=(SAFE, SAFE),
+            expect_reasons=(("peer lost",), ("peer lost",)),
         ),
         FaultPlan(
             "packet-loss",
@@ -90,6 +93,7 @@ FAULTS: dict[str, FaultPlan] = {
             range_silence_s=2.0,
             expect_intercepted=False,
             expect_final_states=(SAFE, SAFE),
+            expect_reasons=(("range feed lost",), ("peer in failsafe", "range feed lost")),
         ),
         FaultPlan(
             "range-outliers",
@@ -102,13 +106,19 @@ FAULTS: dict[str, FaultPlan] = {
         FaultPlan(
             "autopilot-blackout",
             "guardian 1's MAVLink link silent for 3 s, 1 s after Ω2 starts",
-            "guardian 1: PX4 offboard-loss failsafe (HOLD), service FAILSAFE (autopilot link lost) -> "
-            "HOLD, then the operator's abort -> RTL; guardian 2: FAILSAFE (peer in failsafe) -> RTL; "
-            "both landed and disarmed",
+            "guardian 1: FAILSAFE on the first input that goes stale: estimator diverged (its own "
+            "position stops) -> RTL, or autopilot link lost -> HOLD then the operator's abort -> RTL; "
+            "PX4's offboard-loss failsafe holds it while nothing gets through; guardian 2: FAILSAFE "
+            "(estimator diverged: the peer's position stops too, or peer in failsafe) -> RTL; both "
+            "landed and disarmed",
             autopilot_blackout_drone=1,
             autopilot_blackout_s=3.0,
             expect_intercepted=False,
             expect_final_states=(SAFE, SAFE),
+            expect_reasons=(
+                ("estimator diverged", "autopilot link lost", "operator abort"),
+                ("estimator diverged", "peer in failsafe", "peer aborted"),
+            ),
         ),
         FaultPlan(
             "pilot-takeover",
@@ -118,15 +128,22 @@ FAULTS: dict[str, FaultPlan] = {
             takeover_drone=2,
             expect_intercepted=False,
             expect_final_states=(SAFE, SAFE),
+            expect_reasons=(("peer in failsafe",), ("pilot takeover",)),
         ),
         FaultPlan(
             "guardian-failure",
             "guardian 1's motors stop 1 s after Ω2 starts",
-            "guardian 1: falls, its service FAILSAFE (autopilot link lost), stopped by the dry run; "
-            "guardian 2: FAILSAFE (peer in failsafe / peer lost) -> RTL -> landed and disarmed",
+            "guardian 1: falls; its service FAILSAFE on the first input that goes wrong (estimator "
+            "diverged as it falls, or autopilot link lost once it is silent on the ground), stopped by "
+            "the dry run; guardian 2: FAILSAFE (peer in failsafe, or its own estimator) -> RTL -> "
+            "landed and disarmed",
             failure_drone=1,
             expect_intercepted=False,
             expect_final_states=(_states("FAILSAFE"), SAFE),
+            expect_reasons=(
+                ("estimator diverged", "autopilot link lost"),
+                ("peer in failsafe", "peer lost", "estimator diverged"),
+            ),
         ),
         FaultPlan(
             "operator-abort",
@@ -137,6 +154,7 @@ FAULTS: dict[str, FaultPlan] = {
             abort_drone=1,
             expect_intercepted=False,
             expect_final_states=(_states("ABORT"), _states("ABORT")),
+            expect_reasons=(("operator abort",), ("peer aborted",)),
         ),
     )
 }
@@ -152,6 +170,7 @@ class Outcome:
     final_states: tuple[str | None, str | None]
     on_ground: tuple[bool, bool]
     injected: frozenset[str]  # names of the faults that were actually injected
+    reasons: tuple[str, str] = ("", "")  # the reason of each guardian's final state
 
 
 def expected_outcome_met(plans: list[FaultPlan], outcome: Outcome) -> tuple[bool, str]:
@@ -171,4 +190,10 @@ def expected_outcome_met(plans: list[FaultPlan], outcome: Outcome) -> tuple[bool
             if state not in accepted:
                 wanted = " or ".join(sorted(accepted))
                 return False, f"{plan.name}: guardian {i + 1} ended in {state}, expected {wanted}"
+            reasons = plan.expect_reasons[i]
+            if reasons and not any(r in outcome.reasons[i] for r in reasons):
+                wanted = " or ".join(repr(r) for r in reasons)
+                return False, (
+                    f"{plan.name}: guardian {i + 1} ended for {outcome.reasons[i]!r}, expected {wanted}"
+                )
     return True, ""
