@@ -62,6 +62,7 @@ def _states(*names: str) -> frozenset[str]:
 
 
 SAFE = _states("FAILSAFE", "ABORT")
+LANDED_OR_SAFE = _states("LANDED", "FAILSAFE", "ABORT")
 
 FAULTS: dict[str, FaultPlan] = {
     plan.name: plan
@@ -78,11 +79,12 @@ FAULTS: dict[str, FaultPlan] = {
         FaultPlan(
             "packet-loss",
             "20 % loss on every link (range, Target 1, peer, MAVLink both ways) for the whole run",
-            "mission completes (interception, both landed); a loss burst longer than an input-age limit "
-            "would instead end in that failsafe's RTL, landed",
+            "the mission completes (interception, both landed), or a failsafe (an input too old, or the "
+            "estimator) -> RTL -> both landed and disarmed; no guardian is left flying",
             trigger_state="PREFLIGHT",
             trigger_delay_s=0.0,
             link_loss_fraction=0.2,
+            expect_final_states=(LANDED_OR_SAFE, LANDED_OR_SAFE),
         ),
         FaultPlan(
             "range-dropout",
@@ -98,10 +100,12 @@ FAULTS: dict[str, FaultPlan] = {
         FaultPlan(
             "range-outliers",
             "10 % gross range outliers (sigma 10 m) on both sensors for the whole run",
-            "mission completes: the estimator's innovation gate rejects the outliers",
+            "the mission completes (interception outside z1, both landed): the estimator's innovation "
+            "gate rejects the outliers",
             trigger_state="PREFLIGHT",
             trigger_delay_s=0.0,
             outlier_probability=0.10,
+            expect_intercepted=True,
         ),
         FaultPlan(
             "autopilot-blackout",
