@@ -80,7 +80,7 @@ def _config(tmp_path: Path, **kw) -> DryRunConfig:
 
 @pytest.mark.slow
 async def test_a_run_that_times_out_reports_why_and_cleans_up(tmp_path) -> None:
-    result = await run_dry_run(_config(tmp_path))
+    result = await run_dry_run(_config(tmp_path, engage=True))
     assert result.exit_status == 1
     assert "Target 2 not intercepted" in result.reason and "timed out" in result.reason
     for pid in result.pids:
@@ -93,6 +93,7 @@ async def test_a_run_that_times_out_reports_why_and_cleans_up(tmp_path) -> None:
     summary = json.loads((out / "summary.json").read_text())
     assert summary["exit_status"] == 1 and summary["interception"] is None
     assert any("operator `start` to guardian 1" in n for n in summary["notes"])
+    assert any("operator `engage` to guardian 2" in n for n in summary["notes"])  # after it left IDLE
     assert any("timeout, operator abort" in n for n in summary["notes"])
     for n in (1, 2):
         ticks = [r for r in read_jsonl(out / f"guardian-{n}.jsonl") if r.get("type") == "tick"]

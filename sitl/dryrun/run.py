@@ -140,7 +140,7 @@ class DryRun:
                     await self._command(service.drone, "start")
                 if self.cfg.engage:
                     for service in self.services:
-                        await self._command(service.drone, "engage")
+                        await self._engage(service.drone)
                 status_task = asyncio.create_task(self._poll_status(), name="dry-run-status")
                 await self._supervise(world_task)
         finally:
@@ -190,6 +190,20 @@ class DryRun:
         if command != "status":
             self.notes.append(f"{self._elapsed():.1f} s: operator `{command}` to guardian {drone}")
         return reply
+
+    async def _engage(self, drone: int, timeout_s: float = 10.0) -> None:
+        """Authorise engagement once the service has left IDLE (it takes `engage` from PREFLIGHT on)."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            reply = await self._command(drone, "status")
+            state = (reply or {}).get("result", {}).get("state")
+            if state not in (None, "IDLE"):
+                break
+            await asyncio.sleep(0.1)
+        reply = await self._command(drone, "engage")
+        result = (reply or {}).get("result", {})
+        if reply is not None and result.get("accepted") is False:
+            self.notes.append(f"guardian {drone} refused `engage`: {result.get('message')}")
 
     async def _poll_status(self) -> None:
         while True:
