@@ -215,9 +215,10 @@ def _cv_predict(params: EstimatorParams, state: EstimatorState, live: Array) -> 
 
 
 def _finish_cv(
-    params: EstimatorParams, state: EstimatorState, x: Array, p: Array, rejected: Array
+    params: EstimatorParams, state: EstimatorState, x: Array, p: Array, rejected: Array, symmetrise: bool
 ) -> tuple[EstimatorState, Estimate]:
-    p = 0.5 * (p + np.swapaxes(p, 1, 2))
+    if symmetrise:
+        p = 0.5 * (p + np.swapaxes(p, 1, 2))
     velocity = x[:, 3:]
     disp = clamp_norm(velocity * params.dt_s, params.v_check_m_s * params.dt_s)
     state = replace(
@@ -237,10 +238,9 @@ def _varpi_update(
     """Kalman update on varpi = q12^T (p2 - s) + noise (linear: H = [-q12^T, 0]); returns (x, P, rejected)."""
     p1, p2 = p[:, 0], p[:, 1]
     q12 = p1 - p2
-    h = np.zeros((p.shape[0], 6))
-    h[:, :3] = -q12
     innovation = varpi(d1, d2, q12) - dot3(q12, p2 - x[:, :3])
-    ph = (cov @ h[:, :, None])[:, :, 0]
+    # P H^T with H = [-q12^T, 0]: three column multiply-adds instead of a batched matmul
+    ph = -(cov[:, :, 0] * q12[:, 0:1] + cov[:, :, 1] * q12[:, 1:2] + cov[:, :, 2] * q12[:, 2:3])
     s = -dot3(q12, ph[:, :3]) + varpi_variance(d1, d2, params.range_sigma_m)
     rejected = np.zeros(p.shape[0], dtype=np.int64)
     if params.gate_sigma > 0.0:
@@ -249,7 +249,8 @@ def _varpi_update(
         upd = upd & ~bad
     gain = ph / s[:, None]
     x_new = x + gain * innovation[:, None]
-    cov_new = cov - s[:, None, None] * gain[:, :, None] * gain[:, None, :]
+    # P - K S K^T = P - (P H^T)(P H^T)^T / S, formed symmetrically so P stays exactly symmetric
+    cov_new = cov - (ph[:, :, None] * ph[:, None, :]) / s[:, None, None]
     if upd.all():
         return x_new, cov_new, rejected
     return np.where(upd[:, None], x_new, x), np.where(upd[:, None, None], cov_new, cov), rejected
@@ -304,16 +305,18 @@ def _kf_step(
         live = state.initialised & ~fresh
     x, cov = _cv_predict(params, state, live)
     x, cov, rejected = _varpi_update(params, x, cov, p, d1, d2, live & both)
-    return _finish_cv(params, state, x, cov, rejected)
+    return _finish_cv(params, state, x, cov, rejected, symmetrise=False)
 
 
 def _ekf_step(
     params: EstimatorParams, state: EstimatorState, obs: Observation
 ) -> tuple[EstimatorState, Estimate]:
-    """Range EKF, bootstrapped by the linear varpi update while its position sigma exceeds the switch.
+    """Range EKF; the linear varpi update stands in while the position sigma exceeds the switch.
 
     From a poor prior the range linearisation overshoots across the baseline (the ranges are flat to
-    first order there) and can lock onto a wrong point; the varpi update is linear and cannot.
+    first order there) and can lock onto a wrong point; the varpi update is linear and cannot. A range
+    whose guardian is within 3 sigma of the estimate (a take-down at r_bar) does not linearise either and
+    is left out; when neither range linearises, the varpi update is used.
     """
     p = obs.guardian_position_ned_m
     valid = obs.range_valid
@@ -327,14 +330,17 @@ def _ekf_step(
         live = state.initialised & ~fresh
     x, cov = _cv_predict(params, state, live)
     pos_var = cov[:, 0, 0] + cov[:, 1, 1] + cov[:, 2, 2]
-    settled = pos_var <= params.ekf_switch_sigma_m**2
-    x_r, cov_r, rej_r = _range_update(params, x, cov, p, rng, valid & (live & settled)[:, None])
+    rel = x[:, None, :3] - p
+    far = (rel[..., 0] ** 2 + rel[..., 1] ** 2 + rel[..., 2] ** 2) >= 9.0 * pos_var[:, None]  # (B,2)
+    usable = valid & far & ((pos_var <= params.ekf_switch_sigma_m**2) & live)[:, None]
+    settled = usable.any(axis=1)
+    x_r, cov_r, rej_r = _range_update(params, x, cov, p, rng, usable)
     if settled.all():
-        return _finish_cv(params, state, x_r, cov_r, rej_r)
+        return _finish_cv(params, state, x_r, cov_r, rej_r, symmetrise=True)
     x_w, cov_w, rej_w = _varpi_update(params, x, cov, p, rng[:, 0], rng[:, 1], live & both & ~settled)
     x = np.where(settled[:, None], x_r, x_w)
     cov = np.where(settled[:, None, None], cov_r, cov_w)
-    return _finish_cv(params, state, x, cov, np.where(settled, rej_r, rej_w))
+    return _finish_cv(params, state, x, cov, np.where(settled, rej_r, rej_w), symmetrise=True)
 
 
 _STEPS = {"tpe": _tpe_step, "kf": _kf_step, "ekf": _ekf_step}

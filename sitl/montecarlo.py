@@ -6,8 +6,9 @@ their filtered commands exactly (the paper's kinematics ``p+ = p + t u``). A run
 guardian within ``sim.capture_radius_m`` of Target 2); it succeeds when Target 2 was still outside z1 of
 Target 1's virtual point at that moment.
 
-Runs are split into fixed chunks of ``CHUNK_RUNS`` with seeds spawned from one ``SeedSequence``, so the
-result depends on (mission, runs, seed) only, never on the number of worker processes.
+Runs are split into an even number of near-equal chunks of at most ``CHUNK_RUNS`` (a function of the
+number of runs only) with seeds spawned from one ``SeedSequence``, so the result depends on (mission, runs,
+seed) only, never on the number of worker processes.
 
 Metrics (per run, then summarised): T2 estimation error RMSE per decided zone; tracking error RMSE
 ``|p_i - centre - o_i|`` against the true centre (Target 1's virtual point in Omega1, Target 2 in
@@ -32,8 +33,9 @@ from companion.mission import Mission
 from companion.zones import ZONE_NAMES
 from sitl.world import make_target2, measure_ranges, step_target2, target1_position_ned_m
 
-CHUNK_RUNS = 500
+CHUNK_RUNS = 1000
 PHASES = ("protect", "monitor", "takedown")
+_ZONE_COLUMNS = np.array([1, 2, 3])
 
 
 @dataclass
@@ -113,7 +115,6 @@ def simulate_batch(
     prev_zone = np.ones(batch, dtype=np.int64)
     prev_flown = np.ones(batch, dtype=np.int64)
     since_flown_change = np.zeros(batch, dtype=np.int64)
-    rows = np.arange(batch)
     s1 = target1_position_ned_m(mission.target1, 0.0, batch)
     reported = 0
     for k in range(n_steps):
@@ -140,9 +141,9 @@ def simulate_batch(
         first_takedown = np.where((first_takedown < 0) & (zone == 3), k, first_takedown)
         err = out.target2.position_ned_m - t2.position_ned_m
         err_sq = sq_norm(err)
-        col = zone - 1
-        m.est_sq_sum[rows, col] += np.where(active, err_sq, 0.0)
-        m.est_count[rows, col] += active
+        in_phase = (zone[:, None] == _ZONE_COLUMNS) & active[:, None]  # (B,3) one-hot, active runs only
+        m.est_sq_sum += in_phase * err_sq[:, None]
+        m.est_count += in_phase
         m.zone_switches += active & (zone != prev_zone)
         prev_zone = zone
         v = out.velocity_setpoint_ned_m_s
@@ -161,9 +162,9 @@ def simulate_batch(
         trk = p - true_centre[:, None, :] - out.offset_next_ned_m
         trk_sq = np.mean(sq_norm(trk), axis=-1)
         counted = active & (since_flown_change >= settle_steps)
-        tcol = np.where(flown == 1, 0, 1)
-        m.trk_sq_sum[rows, tcol] += np.where(counted, trk_sq, 0.0)
-        m.trk_count[rows, tcol] += counted
+        around = np.stack([counted & (flown == 1), counted & (flown != 1)], axis=1)  # (B,2): t1, t2
+        m.trk_sq_sum += around * trk_sq[:, None]
+        m.trk_count += around
         # Capture: a guardian within the capture radius of Target 2.
         rel = p - t2.position_ned_m[:, None, :]
         miss = np.sqrt(np.min(sq_norm(rel), axis=-1))
@@ -201,7 +202,10 @@ def simulate_batch(
 
 
 def _chunk_sizes(runs: int) -> list[int]:
-    return [min(CHUNK_RUNS, runs - start) for start in range(0, runs, CHUNK_RUNS)]
+    """An even number of near-equal chunks of at most ``CHUNK_RUNS`` runs (a function of runs only)."""
+    n_chunks = 1 if runs <= 1 else 2 * math.ceil(runs / (2 * CHUNK_RUNS))
+    base, extra = divmod(runs, n_chunks)
+    return [base + (1 if i < extra else 0) for i in range(n_chunks)]
 
 
 def _worker(
