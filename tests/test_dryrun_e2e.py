@@ -28,11 +28,6 @@ RUNS = ("default", *FAULTS)
 
 pytestmark = pytest.mark.slow
 
-# Until the service (issue 5) is merged into this branch there is no `guardian run` to drive; this guard
-# goes when it lands, so the dry runs can never be skipped silently on main.
-if "companion.commands.run" not in __import__("companion.cli").cli.COMMAND_MODULES:
-    pytest.skip("`guardian run` (issue 5) is not on this branch yet", allow_module_level=True)
-
 
 def _dry_run(name: str, out: Path) -> tuple[int, dict, str]:
     argv = [sys.executable, "-m", "companion", "dry-run", "--json", "--out", str(out)]
