@@ -4,7 +4,8 @@ It binds the ports the contract gives it (autopilot, peer, range, Target 1), val
 range and Target-1 ports with the links' validator, answers the operator socket (state IDLE, then
 PREFLIGHT after `start`) and writes a flight log whose ticks carry the link counters. It starts a child
 process (``sleep``) in its process group, so a test can check the whole group is stopped. With
-``--ignore-sigint`` it ignores SIGINT (the supervisor must escalate).
+``--ignore-sigint`` it ignores SIGINT (the supervisor must escalate). With ``FAKE_FAIL_DRONE=N`` in
+the environment, drone N's fake exits with status 4 two seconds after `start` (a service that fails).
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import os
 import signal
 import subprocess
 import sys
@@ -77,8 +79,15 @@ async def serve(args: argparse.Namespace, links: dict) -> int:
     loop.add_signal_handler(signal.SIGTERM, stop.set)
     if not args.ignore_sigint:
         loop.add_signal_handler(signal.SIGINT, stop.set)
+    fail = os.environ.get("FAKE_FAIL_DRONE") == str(n)
+    started_at: list[float] = []
     try:
         while not stop.is_set():
+            if state["state"] != "IDLE" and not started_at:
+                started_at.append(time.monotonic())
+            if fail and started_at and time.monotonic() - started_at[0] > 2.0:
+                print("guardian run: drone 1: failed on purpose (test)", file=sys.stderr, flush=True)
+                return 4
             log.tick(
                 {
                     "t_s": time.time(),

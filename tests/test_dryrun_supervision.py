@@ -109,6 +109,19 @@ async def test_a_run_that_times_out_reports_why_and_cleans_up(tmp_path) -> None:
 
 
 @pytest.mark.slow
+async def test_a_service_that_fails_gets_its_peer_aborted(tmp_path, monkeypatch) -> None:
+    monkeypatch.setenv("FAKE_FAIL_DRONE", "1")
+    result = await run_dry_run(_config(tmp_path, timeout_s=20.0, analyse=True))
+    notes = result.summary["notes"]
+    assert any("guardian 1's service exited with status 4" in n and "aborting guardian 2" in n for n in notes)
+    assert result.summary["guardians"][0]["exit_status"] == 4
+    assert result.summary["guardians"][1]["final_state"] == "ABORT"
+    for pid in result.pids:
+        assert not _group_alive(pid)
+    _assert_ports_free(result.ports)
+
+
+@pytest.mark.slow
 async def test_cancelling_the_run_like_ctrl_c_stops_everything(tmp_path) -> None:
     cfg = _config(tmp_path, timeout_s=60.0, analyse=False)
     task = asyncio.create_task(run_dry_run(cfg))

@@ -113,7 +113,9 @@ class DryRun:
         self._fault_due: dict[str, float] = {}
         self._fault_done: set[str] = set()
         self._hold_since: list[float | None] = [None, None]
-        self._aborted: set[int] = set()
+        self._abort_sent: set[int] = set()  # guardians the dry run (as operator) sent `abort` to
+        self._stopped: set[int] = set()  # services the dry run stopped on purpose
+        self._exit_handled: set[int] = set()
         self._pilot_land_at: dict[int, float] = {}
         self._end_reason = ""
         self.progress = ProgressLine() if cfg.progress else None
@@ -238,30 +240,11 @@ class DryRun:
             await self._apply_faults(now)
             await self._operator_rules(now)
             self._show_progress()
-            running = [s for s in self.services if s.running()]
-            if not running:
+            if not any(s.running() for s in self.services):
                 return
-            for s in running:  # a service whose vehicle is down for good while its peer has gone
-                truth = self.world.vehicle(s.drone).truth()
-                down = truth.landed and (not truth.armed or truth.failed)
-                i = s.drone - 1
-                down_since[i] = (down_since[i] or now) if down else None
-                if len(running) == 1 and down_since[i] is not None and now - down_since[i] > LANDED_GRACE_S:
-                    self.notes.append(
-                        f"{self._elapsed():.1f} s: guardian {s.drone}'s vehicle is on the ground "
-                        f"({'failed' if truth.failed else 'disarmed'}) and its service still runs: stopped"
-                    )
-                    await s.stop()
-            if len(running) == 1 and len(self.services) == 2:
-                gone = next(s for s in self.services if not s.running())
-                if gone.returncode not in (0, None) and gone.drone not in self._aborted:
-                    survivor = running[0]
-                    self.notes.append(
-                        f"{self._elapsed():.1f} s: guardian {gone.drone}'s service exited with status "
-                        f"{gone.returncode}; aborting guardian {survivor.drone}"
-                    )
-                    self._aborted.add(gone.drone)
-                    await self._abort(survivor.drone)
+            await self._stop_services_left_on_the_ground(now, down_since)
+            await self._abort_the_survivor_of_a_failed_service()
+            running = [s for s in self.services if s.running()]
             if not timed_out and self._elapsed() > self._deadline_s():
                 timed_out = True
                 self._end_reason = f"timed out after {self._deadline_s():.0f} s"
@@ -275,10 +258,44 @@ class DryRun:
                 )
                 return
 
+    async def _stop_services_left_on_the_ground(self, now: float, down_since: list[float | None]) -> None:
+        """Its peer's service has ended and this vehicle has been down (disarmed, or failed) for
+        LANDED_GRACE_S, yet its service still runs (it cannot land a crashed vehicle): stop it."""
+        running = [s for s in self.services if s.running()]
+        for s in running:
+            truth = self.world.vehicle(s.drone).truth()
+            down = truth.landed and (not truth.armed or truth.failed)
+            i = s.drone - 1
+            down_since[i] = (down_since[i] or now) if down else None
+            if len(running) == 1 and down_since[i] is not None and now - down_since[i] > LANDED_GRACE_S:
+                self.notes.append(
+                    f"{self._elapsed():.1f} s: guardian {s.drone}'s vehicle is on the ground "
+                    f"({'failed' if truth.failed else 'disarmed'}) and its service still runs: stopped"
+                )
+                self._stopped.add(s.drone)
+                await s.stop()
+
+    async def _abort_the_survivor_of_a_failed_service(self) -> None:
+        """A service that exits with an error (not stopped by us) while its peer runs: abort the peer."""
+        for gone in self.services:
+            if gone.running() or gone.returncode in (0, None) or gone.drone in self._stopped:
+                continue
+            if gone.drone in self._exit_handled:
+                continue
+            self._exit_handled.add(gone.drone)
+            for survivor in self.services:
+                if survivor.running():
+                    self.notes.append(
+                        f"{self._elapsed():.1f} s: guardian {gone.drone}'s service exited with status "
+                        f"{gone.returncode} ({gone.last_output_line()}); aborting guardian {survivor.drone}"
+                    )
+                    await self._abort(survivor.drone)
+
     async def _abort(self, drone: int) -> None:
-        if drone in self._aborted and any(n.endswith(f"abort` to guardian {drone}") for n in self.notes):
+        """Send `abort` once per guardian."""
+        if drone in self._abort_sent:
             return
-        self._aborted.add(drone)
+        self._abort_sent.add(drone)
         await self._command(drone, "abort")
 
     # --- faults and the operator's rules ------------------------------------------------------------
@@ -334,7 +351,7 @@ class DryRun:
                 self._hold_since[i] = None
                 continue
             since = self._hold_since[i] = self._hold_since[i] or now
-            if now - since >= HOLD_ABORT_AFTER_S and (i + 1) not in self._aborted:
+            if now - since >= HOLD_ABORT_AFTER_S and (i + 1) not in self._abort_sent:
                 self.notes.append(
                     f"{self._elapsed():.1f} s: guardian {i + 1} holds in FAILSAFE for "
                     f"{HOLD_ABORT_AFTER_S:.0f} s: the operator aborts it (ABORT -> RTL)"
