@@ -22,7 +22,7 @@ import pytest
 from sitl.dryrun.faults import FAULTS
 from sitl.dryrun.supervisor import live_group_members
 
-PARALLEL_RUNS = 3
+PARALLEL_RUNS = 2
 RUN_TIMEOUT_S = 240.0
 RUNS = ("default", *FAULTS)
 

@@ -172,3 +172,37 @@ def test_fault_outcomes_are_checked_against_the_documented_safe_state() -> None:
     assert not met and "never injected" in why
     assert all(plan.safe_state for plan in FAULTS.values())
     assert len(FAULTS) >= 8
+
+
+def _facts(hit, plans=(), injected=()):
+    from types import SimpleNamespace
+
+    from sitl.dryrun.analysis import RunFacts
+
+    down = SimpleNamespace(landed=True, armed=False, failed=False, mode=SimpleNamespace(name="HOLD"))
+    return RunFacts(
+        mission=load_mission("dryrun"), mission_name="dryrun", seed=0, out_dir=None, plans=list(plans),
+        t0_wall_s=T0, wall_s=1.0, hit=hit, story_start_wall_s=None, final_truth=[down, down],
+        exit_statuses=[0, 0], stop_signals=[[], []], service_last_lines=["", ""], statuses=[None, None],
+        world_links={}, notes=[], end_reason="", injected=list(injected), service_pids=[], ports=[],
+    )
+
+
+def test_exit_status_needs_a_hit_outside_z1_and_the_mission_ending_in_landed() -> None:
+    from sitl.dryrun.analysis import decide
+
+    hit = {"guardian": 1, "target2_to_target1_m": 10.0, "inside_z1": False}
+    status, text, _ = decide(_facts(hit), ["LANDED", "LANDED"], ["landed", "landed"])
+    assert status == 0 and text.startswith("ok: Target 2 intercepted by guardian 1")
+    # A hit while returning in a failsafe is not a completed mission.
+    status, text, _ = decide(_facts(hit), ["FAILSAFE", "LANDED"], ["failsafe: peer lost -> rtl", "landed"])
+    assert status == 1 and "did not end in LANDED" in text and "peer lost" in text
+    inside = {**hit, "inside_z1": True, "target2_to_target1_m": 4.0}
+    status, text, _ = decide(_facts(inside), ["LANDED", "LANDED"], ["", ""])
+    assert status == 1 and "inside z1 (4.0 m)" in text
+    plan = FAULTS["operator-abort"]
+    reasons = ["operator abort -> rtl", "peer aborted -> rtl"]
+    status, text, fields = decide(_facts(None, [plan], [plan.name]), ["ABORT", "ABORT"], reasons)
+    assert status == 3 and fields["fault_outcome_met"] and "documented safe state" in text
+    status, text, fields = decide(_facts(None, [plan], []), ["ABORT", "ABORT"], ["x", "y"])
+    assert status == 1 and not fields["fault_outcome_met"] and "never injected" in text

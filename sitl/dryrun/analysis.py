@@ -80,7 +80,8 @@ def decide(facts: RunFacts, final_states: list[str | None], reasons: list[str]) 
             ),
         )
         fault_fields = {"fault_outcome_met": met, "fault_outcome_why": why}
-    if intercepted and not hit["inside_z1"] and all(landed):
+    completed = all(state == "LANDED" for state in final_states)  # the mission's own end, no failsafe
+    if intercepted and not hit["inside_z1"] and all(landed) and completed:
         return EXIT_SUCCESS, (
             f"ok: Target 2 intercepted by guardian {hit['guardian']} {hit['target2_to_target1_m']:.1f} m "
             f"from Target 1 (outside z1), both guardians landed"
@@ -90,6 +91,8 @@ def decide(facts: RunFacts, final_states: list[str | None], reasons: list[str]) 
         problems.append("Target 2 not intercepted")
     elif hit["inside_z1"]:
         problems.append(f"Target 2 intercepted inside z1 ({hit['target2_to_target1_m']:.1f} m)")
+    if intercepted and not completed:
+        problems.append("the mission did not end in LANDED (a failsafe or an abort)")
     for i in range(2):
         if not landed[i]:
             what = "failed" if truths[i].failed else truths[i].mode.name
