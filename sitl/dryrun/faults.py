@@ -15,7 +15,8 @@ guardian-failure    guardian 1's motors stop (the mock: it falls, its link goes 
 operator-abort      the operator sends `abort` to guardian 1 when it enters TAKEDOWN
 =================== ========================================================================================
 
-Timed faults start ``trigger_delay_s`` after the first guardian is seen in ``trigger_state`` (its log).
+Timed faults start ``trigger_delay_s`` after the first guardian is seen in ``trigger_state`` (its log):
+by default 6 s into Ω1 (PROTECT).
 A guardian left in a HOLD failsafe in the air (the autopilot-link-lost action) is brought down by the
 dry run acting as the operator: `abort` after ``HOLD_ABORT_AFTER_S`` (ABORT -> RTL), as the table's
 "ABORT ... left only by the operator" intends; the report says so.
@@ -34,8 +35,8 @@ class FaultPlan:
     name: str
     summary: str
     safe_state: str  # the documented end state, for the report
-    trigger_state: str = "MONITOR"
-    trigger_delay_s: float = 1.0
+    trigger_state: str = "PROTECT"
+    trigger_delay_s: float = 6.0
     link_loss_fraction: float = 0.0
     peer_cut_s: float = 0.0
     range_silence_drone: int | None = None
@@ -69,7 +70,7 @@ FAULTS: dict[str, FaultPlan] = {
     for plan in (
         FaultPlan(
             "peer-loss",
-            "peer link cut for 2 s, 1 s after Ω2 starts",
+            "peer link cut for 2 s, 6 s into Ω1",
             "both guardians: FAILSAFE (peer lost) -> RTL -> landed and disarmed at home",
             peer_cut_s=2.0,
             expect_intercepted=False,
@@ -88,7 +89,7 @@ FAULTS: dict[str, FaultPlan] = {
         ),
         FaultPlan(
             "range-dropout",
-            "guardian 1's range sensor silent for 2 s, 1 s after Ω2 starts",
+            "guardian 1's range sensor silent for 2 s, 6 s into Ω1",
             "guardian 1: FAILSAFE (range feed lost) -> RTL; guardian 2: FAILSAFE (peer in failsafe) "
             "-> RTL; both landed and disarmed",
             range_silence_drone=1,
@@ -109,7 +110,7 @@ FAULTS: dict[str, FaultPlan] = {
         ),
         FaultPlan(
             "autopilot-blackout",
-            "guardian 1's MAVLink link silent for 3 s, 1 s after Ω2 starts",
+            "guardian 1's MAVLink link silent for 3 s, 6 s into Ω1",
             "guardian 1: FAILSAFE on the first input that goes stale: estimator diverged (its own "
             "position stops) -> RTL, or autopilot link lost -> HOLD then the operator's abort -> RTL; "
             "PX4's offboard-loss failsafe holds it while nothing gets through; guardian 2: FAILSAFE "
@@ -126,7 +127,7 @@ FAULTS: dict[str, FaultPlan] = {
         ),
         FaultPlan(
             "pilot-takeover",
-            "guardian 2's pilot takes over (POSCTL) 1 s after Ω2 starts and lands it 4 s later",
+            "guardian 2's pilot takes over (POSCTL) 6 s into Ω1 and lands it 4 s later",
             "guardian 2: FAILSAFE (pilot takeover) -> released to the pilot (never re-enters OFFBOARD); "
             "guardian 1: FAILSAFE (peer in failsafe) -> RTL; both landed and disarmed",
             takeover_drone=2,
@@ -136,7 +137,7 @@ FAULTS: dict[str, FaultPlan] = {
         ),
         FaultPlan(
             "guardian-failure",
-            "guardian 1's motors stop 1 s after Ω2 starts",
+            "guardian 1's motors stop 6 s into Ω1",
             "guardian 1: falls; its service FAILSAFE on the first input that goes wrong (estimator "
             "diverged as it falls, or autopilot link lost once it is silent on the ground), stopped by "
             "the dry run; guardian 2: FAILSAFE (peer in failsafe, or its own estimator) -> RTL -> "
