@@ -195,117 +195,165 @@ def _tpe_step(
 
 
 # --------------------------------------------------------------------------- constant-velocity filters
+# Written for a batch of one as much as for thousands: whole-array operations, no einsum/stack/concatenate,
+# and sums over the three axes added left to right (bit-identical to the explicit x0*y0 + x1*y1 + x2*y2).
 
 
-def _cv_predict(params: EstimatorParams, state: EstimatorState, live: Array) -> tuple[Array, Array]:
-    """x(k|k-1) = F x, P(k|k-1) = F P F^T + Q for a constant-velocity target with white acceleration."""
+def _cv_predict(
+    params: EstimatorParams, state: EstimatorState, live: Array
+) -> tuple[Array, Array, Array]:
+    """x(k|k-1) = F x, P(k|k-1) = F P F^T + Q for a constant-velocity target; returns (s, v, P)."""
     dt = params.dt_s
-    x = np.concatenate([state.position_ned_m, state.velocity_ned_m_s], axis=1)
-    x_pred = x.copy()
-    x_pred[:, :3] += dt * x[:, 3:]
+    velocity = state.velocity_ned_m_s
+    position = state.position_ned_m + dt * velocity
     p = state.covariance
     p_pred = p.copy()
     p_pred[:, :3, :] += dt * p[:, 3:, :]  # F P
     p_pred[:, :, :3] += dt * p_pred[:, :, 3:]  # (F P) F^T
     p_pred += params.cv_process_noise
     if not live.all():
-        x_pred = np.where(live[:, None], x_pred, x)
+        position = np.where(live[:, None], position, state.position_ned_m)
         p_pred = np.where(live[:, None, None], p_pred, p)
-    return x_pred, p_pred
+    return position, velocity, p_pred
 
 
 def _finish_cv(
-    params: EstimatorParams, state: EstimatorState, x: Array, p: Array, rejected: Array, symmetrise: bool
+    params: EstimatorParams,
+    state: EstimatorState,
+    position: Array,
+    velocity: Array,
+    p: Array,
+    rejected: Array | None,
+    symmetrise: bool,
 ) -> tuple[EstimatorState, Estimate]:
     if symmetrise:
         p = 0.5 * (p + np.swapaxes(p, 1, 2))
-    velocity = x[:, 3:]
     disp = clamp_norm(velocity * params.dt_s, params.v_check_m_s * params.dt_s)
-    state = replace(
-        state,
-        position_ned_m=x[:, :3],
+    if not state.initialised.all():
+        disp = np.where(state.initialised[:, None], disp, 0.0)
+    state = EstimatorState(
+        initialised=state.initialised,
+        position_ned_m=position,
         velocity_ned_m_s=velocity,
         covariance=p,
-        displacement_m=np.where(state.initialised[:, None], disp, 0.0),
-        rejected_count=state.rejected_count + rejected,
+        rls_info=state.rls_info,
+        centre_prev_ned_m=state.centre_prev_ned_m,
+        centre_gap_steps=state.centre_gap_steps,
+        displacement_m=disp,
+        rejected_count=state.rejected_count if rejected is None else state.rejected_count + rejected,
     )
-    return state, _estimate(params, state, p)
+    return state, Estimate(state.initialised, position, velocity, p, disp)
 
 
 def _varpi_update(
-    params: EstimatorParams, x: Array, cov: Array, p: Array, d1: Array, d2: Array, upd: Array
-) -> tuple[Array, Array, Array]:
-    """Kalman update on varpi = q12^T (p2 - s) + noise (linear: H = [-q12^T, 0]); returns (x, P, rejected)."""
-    p1, p2 = p[:, 0], p[:, 1]
-    q12 = p1 - p2
-    innovation = varpi(d1, d2, q12) - dot3(q12, p2 - x[:, :3])
-    # P H^T with H = [-q12^T, 0]: three column multiply-adds instead of a batched matmul
-    ph = -(cov[:, :, 0] * q12[:, 0:1] + cov[:, :, 1] * q12[:, 1:2] + cov[:, :, 2] * q12[:, 2:3])
-    s = -dot3(q12, ph[:, :3]) + varpi_variance(d1, d2, params.range_sigma_m)
-    rejected = np.zeros(p.shape[0], dtype=np.int64)
+    params: EstimatorParams,
+    position: Array,
+    velocity: Array,
+    cov: Array,
+    p: Array,
+    range_m: Array,
+    upd: Array,
+) -> tuple[Array, Array, Array, Array | None]:
+    """Kalman update on varpi = q12^T (p2 - s) + noise (linear: H = [-q12^T, 0]).
+
+    ``range_m`` (B,2) holds both ranges (any finite value where ``upd`` is false). Returns
+    (position, velocity, P, rejected or None when the gate is off).
+    """
+    q12 = p[:, 0] - p[:, 1]
+    range_sq = range_m * range_m
+    d1_sq, d2_sq = range_sq[:, 0], range_sq[:, 1]
+    # varpi (eq. (4), notes item 2) minus its prediction q12^T (p2 - s)
+    innovation = 0.5 * (d1_sq - d2_sq - sq_norm(q12)) - dot3(q12, p[:, 1] - position)
+    # P H^T with H = [-q12^T, 0]: the three column products summed left to right
+    cq = cov[:, :, :3] * q12[:, None, :]
+    ph = -(cq[..., 0] + cq[..., 1] + cq[..., 2])
+    s2 = params.range_sigma_m * params.range_sigma_m
+    # S = H P H^T + var(varpi), var(varpi) = sigma^2 (d1^2 + d2^2) + sigma^4 / 2 (paper-notes)
+    s = -dot3(q12, ph[:, :3]) + (s2 * (d1_sq + d2_sq) + 0.5 * s2 * s2)
+    rejected = None
     if params.gate_sigma > 0.0:
         bad = upd & (innovation * innovation > (params.gate_sigma**2) * s)
         rejected = bad.astype(np.int64)
         upd = upd & ~bad
     gain = ph / s[:, None]
-    x_new = x + gain * innovation[:, None]
+    step = gain * innovation[:, None]
+    position_new = position + step[:, :3]
+    velocity_new = velocity + step[:, 3:]
     # P - K S K^T = P - (P H^T)(P H^T)^T / S, formed symmetrically so P stays exactly symmetric
     cov_new = cov - (ph[:, :, None] * ph[:, None, :]) / s[:, None, None]
     if upd.all():
-        return x_new, cov_new, rejected
-    return np.where(upd[:, None], x_new, x), np.where(upd[:, None, None], cov_new, cov), rejected
+        return position_new, velocity_new, cov_new, rejected
+    u3 = upd[:, None]
+    return (
+        np.where(u3, position_new, position),
+        np.where(u3, velocity_new, velocity),
+        np.where(upd[:, None, None], cov_new, cov),
+        rejected,
+    )
+
+
+_SIGN_2X2 = np.array([[1.0, -1.0], [-1.0, 1.0]])
 
 
 def _range_update(
-    params: EstimatorParams, x: Array, cov: Array, p: Array, rng: Array, use: Array
-) -> tuple[Array, Array, Array]:
-    """EKF update on the two raw ranges d_i = |p_i - s|; returns (x, P, rejected)."""
-    rel = x[:, None, :3] - p  # (B,2,3) target minus guardian
+    params: EstimatorParams,
+    position: Array,
+    velocity: Array,
+    cov: Array,
+    rel: Array,
+    range_m: Array,
+    use: Array,
+) -> tuple[Array, Array, Array, Array | None]:
+    """EKF update on the two raw ranges d_i = |p_i - s| (``rel`` = s - p_i, (B,2,3)).
+
+    Returns (position, velocity, P, rejected per row or None when the gate is off).
+    """
     pred_range = np.sqrt(sq_norm(rel))
-    h = np.zeros((p.shape[0], 2, 6))
-    h[:, :, :3] = rel / np.maximum(pred_range, 1e-6)[..., None]  # d|p_i - s| / ds
-    innovation = rng - pred_range
+    h_pos = rel / np.maximum(pred_range, 1e-6)[..., None]  # d|p_i - s| / ds; H = [h_pos, 0] (B,2,6)
+    innovation = range_m - pred_range
     r = params.range_sigma_m**2
-    ph = np.einsum("bij,bkj->bik", cov, h)  # P H^T (B,6,2)
-    s_diag = np.einsum("bki,bik->bk", h, ph) + r
-    rejected = np.zeros(p.shape[0], dtype=np.int64)
+    ph = cov[:, :, :3] @ np.swapaxes(h_pos, 1, 2)  # P H^T (B,6,2)
+    hph = h_pos @ ph[:, :3, :]  # H P H^T (B,2,2)
+    rejected = None
     if params.gate_sigma > 0.0:
+        s_diag = hph[:, [0, 1], [0, 1]] + r
         bad = use & (innovation * innovation > (params.gate_sigma**2) * s_diag)
         rejected = np.sum(bad, axis=1)
         use = use & ~bad
-    h = h * use[..., None]
-    innovation = innovation * use
-    ph = np.einsum("bij,bkj->bik", cov, h)
-    s = np.einsum("bki,bil->bkl", h, ph) + r * np.eye(2)
+    if not use.all():  # an unused range: its row of H is zero
+        m = use.astype(float)
+        ph = ph * m[:, None, :]
+        hph = hph * (m[:, :, None] * m[:, None, :])
+        innovation = innovation * m
+    s = hph + r * np.eye(2)
+    # closed-form 2x2 inverse: adj(S) / det(S)
     det = s[:, 0, 0] * s[:, 1, 1] - s[:, 0, 1] * s[:, 1, 0]
-    s_inv = np.empty_like(s)
-    s_inv[:, 0, 0] = s[:, 1, 1]
-    s_inv[:, 1, 1] = s[:, 0, 0]
-    s_inv[:, 0, 1] = -s[:, 0, 1]
-    s_inv[:, 1, 0] = -s[:, 1, 0]
-    s_inv /= det[:, None, None]
+    s_inv = np.swapaxes(s[:, ::-1, ::-1], 1, 2) * _SIGN_2X2 / det[:, None, None]
     gain = ph @ s_inv  # (B,6,2)
-    x = x + np.einsum("bik,bk->bi", gain, innovation)
+    step = np.matvec(gain, innovation)
     cov = cov - gain @ s @ np.swapaxes(gain, 1, 2)
-    return x, cov, rejected
+    return position + step[:, :3], velocity + step[:, 3:], cov, rejected
 
 
 def _kf_step(
     params: EstimatorParams, state: EstimatorState, obs: Observation
 ) -> tuple[EstimatorState, Estimate]:
     p = obs.guardian_position_ned_m
-    both = obs.range_valid[:, 0] & obs.range_valid[:, 1]
-    d1 = np.where(both, obs.range_m[:, 0], 0.0)
-    d2 = np.where(both, obs.range_m[:, 1], 0.0)
+    valid = obs.range_valid
+    both = valid[:, 0] & valid[:, 1]
+    rng = np.where(valid, obs.range_m, 0.0)
     if state.initialised.all():
         live = state.initialised
     else:
-        centre, _, _ = intersection_circle(p[:, 0], p[:, 1], d1, d2)
+        centre, _, _ = intersection_circle(p[:, 0], p[:, 1], rng[:, 0], rng[:, 1])
         state, fresh = _initialise(params, state, centre, both)
         live = state.initialised & ~fresh
-    x, cov = _cv_predict(params, state, live)
-    x, cov, rejected = _varpi_update(params, x, cov, p, d1, d2, live & both)
-    return _finish_cv(params, state, x, cov, rejected, symmetrise=False)
+    position, velocity, cov = _cv_predict(params, state, live)
+    position, velocity, cov, rejected = _varpi_update(params, position, velocity, cov, p, rng, live & both)
+    return _finish_cv(params, state, position, velocity, cov, rejected, symmetrise=False)
+
+
+_DIAG3 = ([0, 1, 2], [0, 1, 2])
 
 
 def _ekf_step(
@@ -328,19 +376,30 @@ def _ekf_step(
         centre, _, _ = intersection_circle(p[:, 0], p[:, 1], rng[:, 0], rng[:, 1])
         state, fresh = _initialise(params, state, centre, both)
         live = state.initialised & ~fresh
-    x, cov = _cv_predict(params, state, live)
-    pos_var = cov[:, 0, 0] + cov[:, 1, 1] + cov[:, 2, 2]
-    rel = x[:, None, :3] - p
-    far = (rel[..., 0] ** 2 + rel[..., 1] ** 2 + rel[..., 2] ** 2) >= 9.0 * pos_var[:, None]  # (B,2)
+    position, velocity, cov = _cv_predict(params, state, live)
+    diag = cov[:, _DIAG3[0], _DIAG3[1]]
+    pos_var = diag[:, 0] + diag[:, 1] + diag[:, 2]
+    rel = position[:, None, :] - p
+    far = sq_norm(rel) >= 9.0 * pos_var[:, None]  # (B,2)
     usable = valid & far & ((pos_var <= params.ekf_switch_sigma_m**2) & live)[:, None]
     settled = usable.any(axis=1)
-    x_r, cov_r, rej_r = _range_update(params, x, cov, p, rng, usable)
+    r_pos, r_vel, r_cov, r_rej = _range_update(params, position, velocity, cov, rel, rng, usable)
     if settled.all():
-        return _finish_cv(params, state, x_r, cov_r, rej_r, symmetrise=True)
-    x_w, cov_w, rej_w = _varpi_update(params, x, cov, p, rng[:, 0], rng[:, 1], live & both & ~settled)
-    x = np.where(settled[:, None], x_r, x_w)
-    cov = np.where(settled[:, None, None], cov_r, cov_w)
-    return _finish_cv(params, state, x, cov, np.where(settled, rej_r, rej_w), symmetrise=True)
+        return _finish_cv(params, state, r_pos, r_vel, r_cov, r_rej, symmetrise=True)
+    w_pos, w_vel, w_cov, w_rej = _varpi_update(
+        params, position, velocity, cov, p, rng, live & both & ~settled
+    )
+    s3 = settled[:, None]
+    rejected = None if r_rej is None else np.where(settled, r_rej, w_rej)
+    return _finish_cv(
+        params,
+        state,
+        np.where(s3, r_pos, w_pos),
+        np.where(s3, r_vel, w_vel),
+        np.where(settled[:, None, None], r_cov, w_cov),
+        rejected,
+        symmetrise=True,
+    )
 
 
 _STEPS = {"tpe": _tpe_step, "kf": _kf_step, "ekf": _ekf_step}

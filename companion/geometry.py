@@ -19,13 +19,16 @@ _EPS = 1e-12
 
 
 def sq_norm(vector: Array) -> Array:
-    """|v|^2 over the last axis of (...,3) vectors (explicit: faster than a reduction on tiny axes)."""
-    return vector[..., 0] * vector[..., 0] + vector[..., 1] * vector[..., 1] + vector[..., 2] * vector[..., 2]
+    """|v|^2 over the last axis of (...,3) vectors: x*x + y*y + z*z summed left to right (4 numpy calls,
+    cheaper than a reduction on a tiny axis and bit-identical to the explicit sum)."""
+    sq = vector * vector
+    return sq[..., 0] + sq[..., 1] + sq[..., 2]
 
 
 def dot3(a: Array, b: Array) -> Array:
-    """a . b over the last axis of (...,3) vectors."""
-    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
+    """a . b over the last axis of (...,3) vectors (summed left to right, like :func:`sq_norm`)."""
+    ab = a * b
+    return ab[..., 0] + ab[..., 1] + ab[..., 2]
 
 
 def varpi(range1_m: Array, range2_m: Array, q12_m: Array) -> Array:

@@ -19,6 +19,7 @@ limit had to give way.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -49,10 +50,10 @@ class SafetyLimits:
     separation_recovery_m_s: float
 
 
-def _limit_horizontal(vx: Array, vy: Array, limit: float) -> tuple[Array, Array, Array]:
-    """Scale horizontal components to a norm <= limit; returns (vx, vy, was_limited)."""
-    scale = np.minimum(1.0, limit / np.maximum(np.sqrt(vx * vx + vy * vy), 1e-300))
-    return vx * scale, vy * scale, scale < 1.0
+def _horizontal_scale(horizontal: Array, limit: float) -> Array:
+    """Factor in (0, 1] that scales (...,2) horizontal vectors to a norm <= limit."""
+    sq = horizontal * horizontal
+    return np.minimum(1.0, limit / np.maximum(np.sqrt(sq[..., 0] + sq[..., 1]), 1e-300))
 
 
 def safety_filter(
@@ -62,22 +63,30 @@ def safety_filter(
     velocity_prev_ned_m_s: Array,
     position_ned_m: Array,
 ) -> tuple[Array, Array]:
-    """Filter both guardians' velocity commands; returns (velocity (B,2,3), flags (B,2) int)."""
+    """Filter both guardians' velocity commands; returns (velocity (B,2,3), flags (B,2) int).
+
+    Written on whole (B,2,2) horizontal / (B,2) vertical arrays: a batch of one costs about 40 numpy
+    calls (the flight loop runs this every tick).
+    """
     raw, prev = velocity_raw_ned_m_s, velocity_prev_ned_m_s
     up, down = limits.max_speed_up_m_s, limits.max_speed_down_m_s
+    change = raw - prev
     # 1. acceleration
-    dx, dy, lim_a = _limit_horizontal(
-        raw[..., 0] - prev[..., 0], raw[..., 1] - prev[..., 1], limits.max_accel_xy_m_s2 * dt_s
-    )
+    change_xy = change[..., :2]
+    scale_a = _horizontal_scale(change_xy, limits.max_accel_xy_m_s2 * dt_s)
     dz_max = limits.max_accel_z_m_s2 * dt_s
-    dz = raw[..., 2] - prev[..., 2]
+    dz = change[..., 2]
     dz_lim = np.minimum(np.maximum(dz, -dz_max), dz_max)
-    flags = FLAG_ACCEL * (lim_a | (dz_lim != dz))
+    flags = FLAG_ACCEL * ((scale_a < 1.0) | (dz_lim != dz))
     # 2. speed (NED: negative vz climbs)
-    vx, vy, lim_s = _limit_horizontal(prev[..., 0] + dx, prev[..., 1] + dy, limits.max_speed_xy_m_s)
+    v = np.empty_like(raw)
+    v_xy = v[..., :2]
+    np.add(prev[..., :2], change_xy * scale_a[..., None], out=v_xy)
+    scale_s = _horizontal_scale(v_xy, limits.max_speed_xy_m_s)
+    v_xy *= scale_s[..., None]
     vz_acc = prev[..., 2] + dz_lim
     vz = np.minimum(np.maximum(vz_acc, -up), down)
-    flags |= FLAG_SPEED * (lim_s | (vz != vz_acc))
+    flags |= FLAG_SPEED * ((scale_s < 1.0) | (vz != vz_acc))
     # 3. altitude envelope: -ceiling <= z + vz dt <= -floor
     z = position_ned_m[..., 2]
     lo = np.maximum((-limits.altitude_ceiling_m - z) / dt_s, -up)
@@ -88,14 +97,16 @@ def safety_filter(
     else:  # outside the envelope: head back at the fastest allowed vertical speed
         outside_fix = np.where(z > -limits.altitude_floor_m, -up, down)
         vz_new = np.where(inside, np.minimum(np.maximum(vz, lo), hi), outside_fix)
+    v[..., 2] = vz_new
     altitude_acted = np.abs(vz_new - vz) > _TOL
-    flags |= FLAG_ALTITUDE * altitude_acted
-    v = np.stack([vx, vy, vz_new], axis=-1)
+    any_altitude = altitude_acted.any()
+    if any_altitude:
+        flags |= FLAG_ALTITUDE * altitude_acted
     # 4. separation between the two guardians (linear prediction over one step)
     separation_acted = False
     if limits.min_separation_m > 0.0:
         v, separation_acted = _separation(limits, dt_s, v, position_ned_m, flags)
-    if not (separation_acted or altitude_acted.any()):
+    if not (separation_acted or any_altitude):
         return v, flags  # step 2 alone cannot undo step 1 (projections), so nothing was overridden
     change = v - prev
     over_xy = (
@@ -111,14 +122,21 @@ def _separation(
     limits: SafetyLimits, dt_s: float, v: Array, position_ned_m: Array, flags: Array
 ) -> tuple[Array, bool]:
     delta = position_ned_m[:, 0] - position_ned_m[:, 1]  # (B,3) guardian 1 minus guardian 2
-    dist = np.sqrt(sq_norm(delta))
+    dist_sq = sq_norm(delta)
+    # Steps 2-3 bound each speed by |v|max, so the baseline cannot shrink faster than 2 |v|max: guardians
+    # farther apart than d_min + 2 |v|max dt (plus a rounding margin) need nothing (the common case).
+    v_max = math.hypot(limits.max_speed_xy_m_s, max(limits.max_speed_up_m_s, limits.max_speed_down_m_s))
+    clear = limits.min_separation_m + 2.0 * v_max * dt_s + 1e-6
+    if (dist_sq > clear * clear).all():
+        return v, False
+    dist = np.sqrt(dist_sq)
     n = delta / np.maximum(dist, 1e-9)[:, None]
     dv = v[:, 0] - v[:, 1]
     rate = n[:, 0] * dv[:, 0] + n[:, 1] * dv[:, 1] + n[:, 2] * dv[:, 2]  # d(dist)/dt along the baseline
     needed = (limits.min_separation_m - dist) / dt_s  # rate needed to end the step at d_min
     safe_now = dist >= limits.min_separation_m
     brake = safe_now & (rate < needed)
-    if not brake.any() and safe_now.all():  # the common case: nothing to do
+    if not brake.any() and safe_now.all():  # nothing to do
         return v, False
     mu = np.ones_like(rate)
     np.divide(needed, rate, out=mu, where=brake)  # rate < needed <= 0, so mu in [0, 1)

@@ -34,27 +34,23 @@ class ZoneParams:
 
 
 def raw_zone(distance_m: Array, params: ZoneParams) -> Array:
-    """The paper's zone of a distance, without memory."""
-    return np.where(
-        distance_m >= params.z3_m, PROTECT, np.where(distance_m >= params.z2_m, MONITOR, TAKEDOWN)
-    )
+    """The paper's zone of a distance, without memory: 1 + [d < z3] + [d < z2] (int64)."""
+    return PROTECT + (distance_m < params.z3_m) + (distance_m < params.z2_m).astype(np.int64)
 
 
 def decide_zone(
     params: ZoneParams, previous_zone: Array, steps_in_zone: Array, distance_m: Array, estimate_valid: Array
 ) -> tuple[Array, Array]:
-    """Return (zone, steps_in_zone) for this step, both (B,)."""
-    d = np.where(estimate_valid, distance_m, np.inf)
+    """Return (zone, steps_in_zone) for this step, both (B,) int64."""
+    d = distance_m if estimate_valid.all() else np.where(estimate_valid, distance_m, np.inf)
     escalated = raw_zone(d, params)  # where d alone puts us
     # De-escalation target: the zone of d measured against boundaries pushed out by the hysteresis.
+    # It is never below ``escalated``, so the rule "escalate at once, else leave for ``relaxed`` only
+    # after the dwell" is max(escalated, min(previous, relaxed) where the dwell allows it else previous).
     relaxed = raw_zone(d - params.hysteresis_m, params)
     may_leave = steps_in_zone >= params.min_dwell_steps
-    zone = np.where(
-        escalated > previous_zone,
-        escalated,
-        np.where(may_leave & (relaxed < previous_zone), relaxed, previous_zone),
-    )
     if params.latch_takedown:
-        zone = np.where(previous_zone == TAKEDOWN, TAKEDOWN, zone)
+        may_leave &= previous_zone != TAKEDOWN  # Omega3 is final
+    zone = np.maximum(escalated, np.where(may_leave, np.minimum(relaxed, previous_zone), previous_zone))
     steps = np.where(zone == previous_zone, steps_in_zone + 1, 0)
-    return zone.astype(np.int64), steps.astype(np.int64)
+    return zone, steps
