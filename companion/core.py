@@ -20,7 +20,7 @@ authorisation arrives.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -28,7 +28,7 @@ from companion.encirclement import (
     OrbitParams,
     as_velocity_ned_m_s,
     braking_limited_velocity_ned_m_s,
-    guardian_offsets_ned_m,
+    guardian_unit_offsets_ned_m,
     r3_decrement_m,
     r3_next_m,
 )
@@ -63,6 +63,19 @@ class CoreParams:
     face_target: bool
     braking_aware: bool
     striker: bool
+    # derived once (not constructor arguments)
+    height_offset_ned_m: Array = field(init=False, repr=False, compare=False)  # (3,) h as NED [0, 0, h]
+    zone_radius_m: Array = field(init=False, repr=False, compare=False)  # (4,2) [flown zone, guardian]
+    takedown_columns: Array = field(init=False, repr=False, compare=False)  # (2,) guardians closing in on r3
+
+    def __post_init__(self) -> None:
+        set_ = object.__setattr__
+        set_(self, "height_offset_ned_m", np.array([0.0, 0.0, self.height_above_target1_m]))
+        # row = flown zone (1 protect r1, 2 monitor r2; row 3 is overwritten by r3); row 0 unused
+        radii = [[np.nan, np.nan], [self.r1_m] * 2, [self.r2_m] * 2, [self.r2_m] * 2]
+        set_(self, "zone_radius_m", np.array(radii))
+        # striker: guardian 2 keeps the r2 orbit in Omega3
+        set_(self, "takedown_columns", np.array([True, not self.striker]))
 
 
 @dataclass(frozen=True)
@@ -179,7 +192,12 @@ def make_initial_state(params: CoreParams, batch: int) -> CoreState:
 
 
 def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple[CoreState, CoreOutputs]:
-    """One control tick for the whole batch: returns the next state and the outputs."""
+    """One control tick for the whole batch: returns the next state and the outputs.
+
+    A batch of one runs every tick of the flight loop, so the step is written in whole-array operations
+    with fast paths for the common case (all rows in the same situation); a batch of thousands takes the
+    same code.
+    """
     dt = params.dt_s
     p = inputs.guardian_position_ned_m
     est_state, est = estimator_step(
@@ -193,15 +211,16 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
         ),
     )
     # Target 1's virtual point h above the vehicle (paper Sec. II); NED: up is -z.
-    virtual_t1 = inputs.target1_position_ned_m.copy()
-    virtual_t1[:, 2] -= params.height_above_target1_m
-    gap = est.position_ned_m - virtual_t1
-    distance = np.sqrt(sq_norm(gap))
+    t1 = inputs.target1_position_ned_m
+    virtual_t1 = t1 - params.height_offset_ned_m
+    distance = np.sqrt(sq_norm(est.position_ned_m - virtual_t1))
     zone, steps_in_zone = decide_zone(params.zones, state.zone, state.steps_in_zone, distance, est.valid)
     authorised = np.asarray(inputs.engagement_authorised, dtype=bool)
     held = (zone == TAKEDOWN) & ~authorised
-    flown = np.where(held, MONITOR, zone)
+    flown = zone - held  # held: Omega3 decided, the Omega2 orbit flown
     in_takedown = flown == TAKEDOWN
+    # Radii per guardian (B,2) now and for o(k+1): r1 / r2 by zone, r3 for the guardians closing in.
+    r_now = params.zone_radius_m[flown]
     if in_takedown.any():
         # r3 law: r3 = r2 and the decrement fixed at the entry into Omega3.
         entering = in_takedown & (state.flown_zone != TAKEDOWN)
@@ -214,26 +233,20 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
         )
         r3_now = np.where(entering, params.r2_m, state.r3_m)
         r3_next = r3_next_m(r3_now, decrement, params.r_bar_m)
+        closing = in_takedown[:, None] & params.takedown_columns
+        r_next = np.where(closing, r3_next[:, None], r_now)
+        r_now = np.where(closing, r3_now[:, None], r_now)
+        r3_state = np.where(in_takedown, r3_next, params.r2_m)
     else:
-        decrement, r3_now = state.r3_decrement_m, state.r3_m
-        r3_next = r3_now
-    zone_index = flown - 1
-    r_now = np.choose(zone_index, (params.r1_m, params.r2_m, r3_now))
-    r_next = np.choose(zone_index, (params.r1_m, params.r2_m, r3_next))
-    if params.striker:  # guardian 2 keeps the r2 orbit in Omega3 (its radius column)
-        r2_col_now = np.where(in_takedown, params.r2_m, r_now)
-        r2_col_next = np.where(in_takedown, params.r2_m, r_next)
-        r_now = np.stack([r_now, r2_col_now], axis=-1)
-        r_next = np.stack([r_next, r2_col_next], axis=-1)
-    else:
-        r_now = np.stack([r_now, r_now], axis=-1)
-        r_next = np.stack([r_next, r_next], axis=-1)
+        decrement, r_next = state.r3_decrement_m, r_now
+        r3_state = state.r3_m  # r2 in every row outside Omega3
     # Centre and its per-step displacement: Target 1 (known) in Omega1, the estimate of Target 2 otherwise.
-    t1 = inputs.target1_position_ned_m
     if state.has_target1_prev.all():
         t1_disp = t1 - state.target1_prev_ned_m
+        has_t1_prev = state.has_target1_prev
     else:
         t1_disp = np.where(state.has_target1_prev[:, None], t1 - state.target1_prev_ned_m, 0.0)
+        has_t1_prev = np.ones_like(state.has_target1_prev)
     protect = flown == PROTECT
     if protect.all():
         centre, centre_disp = virtual_t1, t1_disp
@@ -243,10 +256,10 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
         centre = np.where(protect[:, None], virtual_t1, est.position_ned_m)
         centre_disp = np.where(protect[:, None], t1_disp, est.displacement_m)
     t_now = inputs.step * dt
-    # o_i(k) and o_i(k+1) in one call: radii (2,B,2 guardians) at times (2,1) -> (2,B,2,3)
-    offset_now, offset_next = guardian_offsets_ned_m(
-        params.orbit, np.stack([r_now, r_next]), np.array([[t_now], [t_now + dt]])
-    )
+    # o_i(k) and o_i(k+1): the unit shape vectors of both times (2,2,3) are shared by the batch.
+    unit = guardian_unit_offsets_ned_m(params.orbit, np.array([t_now, t_now + dt]))
+    offset_now = r_now[..., None] * unit[0]
+    offset_next = r_next[..., None] * unit[1]
     relative = p - centre[:, None, :]
     v_raw = as_velocity_ned_m_s(params.orbit.alpha, dt, relative, offset_now, offset_next, centre_disp)
     if params.braking_aware:
@@ -267,10 +280,10 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
         flown_zone=flown,
         steps_in_zone=steps_in_zone,
         steps_around_target2=np.where(flown >= MONITOR, state.steps_around_target2 + 1, 0),
-        r3_m=np.where(in_takedown, r3_next, params.r2_m),
+        r3_m=r3_state,
         r3_decrement_m=decrement,
         target1_prev_ned_m=t1.copy(),
-        has_target1_prev=np.ones_like(state.has_target1_prev),
+        has_target1_prev=has_t1_prev,
         velocity_cmd_ned_m_s=v_cmd,
     )
     theta = (params.orbit.orbit_rate_rad_s * t_now) % (2.0 * math.pi)

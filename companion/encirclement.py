@@ -12,7 +12,7 @@ the tracking error ``e_i = q_i - o_i`` obeys ``e_i^+ = alpha e_i + (d - d_true)`
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -28,6 +28,10 @@ class OrbitParams:
     vertical_rate_rad_s: float  # (pi / 8) / t for the paper's g(k)
     vertical_amplitude: float  # a in g(k) = a cos(...)
     formation_phase_rad: float  # phase of guardian 1 relative to guardian 2 (pi = AS)
+    phases_rad: Array = field(init=False, repr=False, compare=False)  # (2,) [guardian 1, guardian 2]
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "phases_rad", np.array([self.formation_phase_rad, 0.0]))
 
 
 def orbit_angles_rad(params: OrbitParams, time_s: Array | float) -> tuple[Array, Array]:
@@ -36,17 +40,26 @@ def orbit_angles_rad(params: OrbitParams, time_s: Array | float) -> tuple[Array,
     return params.orbit_rate_rad_s * t, params.vertical_rate_rad_s * t
 
 
+def guardian_unit_offsets_ned_m(params: OrbitParams, time_s: Array | float) -> Array:
+    """Both guardians' shape vectors for a unit radius at ``time_s`` (...), shape (..., 2, 3).
+
+    The orbit's angles do not depend on the batch: the control step computes them once per tick for its two
+    times and scales by each row's radius (:func:`guardian_offsets_ned_m`).
+    """
+    theta, psi = orbit_angles_rad(params, time_s)
+    th = np.asarray(theta)[..., None] if np.ndim(theta) else theta
+    ps = np.asarray(psi)[..., None] if np.ndim(psi) else psi
+    return shape_offset_ned_m(1.0, th, ps, params.vertical_amplitude, params.phases_rad)
+
+
 def guardian_offsets_ned_m(params: OrbitParams, radius_m: Array, time_s: Array | float) -> Array:
     """Both guardians' places on the orbit relative to its centre, (B,2,3): row 0 = guardian 1.
 
-    ``radius_m`` is (..., 2), one radius per guardian.
+    ``radius_m`` is (..., 2), one radius per guardian. ``r * zeta(1, ...)`` is bit-identical to
+    ``zeta(r, ...)``: every component of the shape vector is a product with r.
     """
-    theta, psi = orbit_angles_rad(params, time_s)
     r = np.asarray(radius_m, dtype=float)
-    phases = np.array([params.formation_phase_rad, 0.0])
-    th = np.asarray(theta)[..., None] if np.ndim(theta) else theta
-    ps = np.asarray(psi)[..., None] if np.ndim(psi) else psi
-    return shape_offset_ned_m(r, th, ps, params.vertical_amplitude, phases)
+    return r[..., None] * guardian_unit_offsets_ned_m(params, time_s)
 
 
 def as_velocity_ned_m_s(
