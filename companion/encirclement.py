@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion.geometry import shape_offset_ned_m, sq_norm
+from companion.geometry import shape_unit_ned, sq_norm
 
 Array = np.ndarray
 
@@ -47,19 +47,15 @@ def guardian_unit_offsets_ned_m(params: OrbitParams, time_s: Array | float) -> A
     times and scales by each row's radius (:func:`guardian_offsets_ned_m`).
     """
     theta, psi = orbit_angles_rad(params, time_s)
-    th = np.asarray(theta)[..., None] if np.ndim(theta) else theta
-    ps = np.asarray(psi)[..., None] if np.ndim(psi) else psi
-    return shape_offset_ned_m(1.0, th, ps, params.vertical_amplitude, params.phases_rad)
+    return shape_unit_ned(theta[..., None], psi[..., None], params.vertical_amplitude, params.phases_rad)
 
 
 def guardian_offsets_ned_m(params: OrbitParams, radius_m: Array, time_s: Array | float) -> Array:
     """Both guardians' places on the orbit relative to its centre, (B,2,3): row 0 = guardian 1.
 
-    ``radius_m`` is (..., 2), one radius per guardian. ``r * zeta(1, ...)`` is bit-identical to
-    ``zeta(r, ...)``: every component of the shape vector is a product with r.
+    ``radius_m`` is (..., 2), one radius per guardian: ``r zeta(1, ...)`` (the shape vector scales with r).
     """
-    r = np.asarray(radius_m, dtype=float)
-    return r[..., None] * guardian_unit_offsets_ned_m(params, time_s)
+    return np.asarray(radius_m, dtype=float)[..., None] * guardian_unit_offsets_ned_m(params, time_s)
 
 
 def as_velocity_ned_m_s(

@@ -67,6 +67,32 @@ def clamp_norm(vector: Array, max_norm: Array | float) -> Array:
     return vector * (max_norm / np.maximum(norm, max_norm))[..., None]
 
 
+def shape_unit_ned(
+    orbit_angle_rad: Array,
+    vertical_angle_rad: Array,
+    vertical_amplitude: float,
+    phase_rad: Array | float,
+) -> Array:
+    """The shape vector zeta(1, nu, k) / r of unit radius in NED, advanced by a formation phase (eq. (1)).
+
+    Paper: ``zeta = r [sin(nu k pi), cos(nu k pi), g(k)]`` with ``g(k) = a cos(k pi / 8)`` (up-positive).
+    Here ``orbit_angle_rad = nu k pi`` and ``vertical_angle_rad = k pi / 8`` (rate-independent angles
+    computed from time), and the phase is added to both: phase 0 gives +zeta (the paper's drone 2),
+    phase pi gives exactly -zeta (drone 1). NED down = -up, hence the minus on the last component.
+    Broadcasts: angles (...), phase (...) -> (..., 3).
+    """
+    theta = np.add(orbit_angle_rad, phase_rad)
+    angles = np.empty((2, *theta.shape))
+    angles[0] = theta
+    np.add(vertical_angle_rad, phase_rad, out=angles[1])
+    cosines = np.cos(angles)  # [cos(theta), cos(vertical angle)] in one call
+    out = np.empty((*theta.shape, 3))
+    np.sin(theta, out=out[..., 0])
+    out[..., 1] = cosines[0]
+    np.multiply(cosines[1], -vertical_amplitude, out=out[..., 2])
+    return out
+
+
 def shape_offset_ned_m(
     radius_m: Array,
     orbit_angle_rad: Array,
@@ -74,23 +100,10 @@ def shape_offset_ned_m(
     vertical_amplitude: float,
     phase_rad: Array | float,
 ) -> Array:
-    """The encirclement shape vector zeta(r, nu, k) in NED, advanced by a formation phase (paper eq. (1)).
-
-    Paper: ``zeta = r [sin(nu k pi), cos(nu k pi), g(k)]`` with ``g(k) = a cos(k pi / 8)`` (up-positive).
-    Here ``orbit_angle_rad = nu k pi`` and ``vertical_angle_rad = k pi / 8`` (rate-independent angles
-    computed from time), and the phase is added to both: phase 0 gives +zeta (the paper's drone 2),
-    phase pi gives exactly -zeta (drone 1). NED down = -up, hence the minus on the last component.
-    Broadcasts: radius/angles (...), phase (...) -> (..., 3).
-    """
-    theta = orbit_angle_rad + phase_rad
-    up = vertical_amplitude * np.cos(vertical_angle_rad + phase_rad)
-    r = np.asarray(radius_m, dtype=float)
-    north = r * np.sin(theta)
-    out = np.empty((*north.shape, 3))
-    out[..., 0] = north
-    out[..., 1] = r * np.cos(theta)
-    out[..., 2] = -r * up
-    return out
+    """zeta(r, nu, k) = r zeta(1, nu, k) (:func:`shape_unit_ned`); radius (...) broadcasts with the angles."""
+    return np.asarray(radius_m, dtype=float)[..., None] * shape_unit_ned(
+        orbit_angle_rad, vertical_angle_rad, vertical_amplitude, phase_rad
+    )
 
 
 def hat(omega: Array) -> Array:

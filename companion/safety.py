@@ -20,11 +20,11 @@ limit had to give way.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion.geometry import sq_norm
+from companion.geometry import dot3, sq_norm
 
 Array = np.ndarray
 
@@ -38,6 +38,26 @@ _TOL = 1e-9
 
 
 @dataclass(frozen=True)
+class _StepConstants:
+    """The limits of one (limits, dt) pair as 0-d arrays: a ufunc with a 0-d array operand costs about
+    half of one with a Python float, and the filter runs every tick."""
+
+    dt: Array
+    one: Array
+    tiny: Array
+    accel_xy: Array  # a_xy dt
+    dz_max: Array  # a_z dt
+    neg_dz_max: Array
+    speed_xy: Array
+    neg_up: Array  # -max climb (NED)
+    down: Array
+    envelope_ned_m: Array  # (2,) [-ceiling, -floor]: NED z bounds
+    tol: Array
+    flag_speed: Array
+    flag_altitude: Array
+
+
+@dataclass(frozen=True)
 class SafetyLimits:
     max_speed_xy_m_s: float
     max_speed_up_m_s: float
@@ -48,12 +68,36 @@ class SafetyLimits:
     altitude_ceiling_m: float
     min_separation_m: float
     separation_recovery_m_s: float
+    _constants: dict = field(default_factory=dict, init=False, repr=False, compare=False)  # dt -> constants
+
+    def step_constants(self, dt_s: float) -> _StepConstants:
+        """The 0-d array constants for a step of ``dt_s`` (computed once per dt)."""
+        found = self._constants.get(dt_s)
+        if found is None:
+            f = np.array
+            found = _StepConstants(
+                dt=f(dt_s),
+                one=f(1.0),
+                tiny=f(1e-300),
+                accel_xy=f(self.max_accel_xy_m_s2 * dt_s),
+                dz_max=f(self.max_accel_z_m_s2 * dt_s),
+                neg_dz_max=f(-(self.max_accel_z_m_s2 * dt_s)),
+                speed_xy=f(self.max_speed_xy_m_s),
+                neg_up=f(-self.max_speed_up_m_s),
+                down=f(self.max_speed_down_m_s),
+                envelope_ned_m=f([-self.altitude_ceiling_m, -self.altitude_floor_m]),
+                tol=f(_TOL),
+                flag_speed=f(FLAG_SPEED),
+                flag_altitude=f(FLAG_ALTITUDE),
+            )
+            self._constants[dt_s] = found
+        return found
 
 
-def _horizontal_scale(horizontal: Array, limit: float) -> Array:
+def _horizontal_scale(horizontal: Array, limit: Array, c: _StepConstants) -> Array:
     """Factor in (0, 1] that scales (...,2) horizontal vectors to a norm <= limit."""
     sq = horizontal * horizontal
-    return np.minimum(1.0, limit / np.maximum(np.sqrt(sq[..., 0] + sq[..., 1]), 1e-300))
+    return np.minimum(c.one, limit / np.maximum(np.sqrt(sq[..., 0] + sq[..., 1]), c.tiny))
 
 
 def safety_filter(
@@ -65,43 +109,43 @@ def safety_filter(
 ) -> tuple[Array, Array]:
     """Filter both guardians' velocity commands; returns (velocity (B,2,3), flags (B,2) int).
 
-    Written on whole (B,2,2) horizontal / (B,2) vertical arrays: a batch of one costs about 40 numpy
-    calls (the flight loop runs this every tick).
+    Written on whole (B,2,2) horizontal / (B,2) vertical arrays with 0-d array constants: a batch of one
+    costs about 45 small numpy calls (the flight loop runs this every tick).
     """
+    c = limits.step_constants(dt_s)
     raw, prev = velocity_raw_ned_m_s, velocity_prev_ned_m_s
-    up, down = limits.max_speed_up_m_s, limits.max_speed_down_m_s
     change = raw - prev
     # 1. acceleration
     change_xy = change[..., :2]
-    scale_a = _horizontal_scale(change_xy, limits.max_accel_xy_m_s2 * dt_s)
-    dz_max = limits.max_accel_z_m_s2 * dt_s
+    scale_a = _horizontal_scale(change_xy, c.accel_xy, c)
     dz = change[..., 2]
-    dz_lim = np.minimum(np.maximum(dz, -dz_max), dz_max)
-    flags = FLAG_ACCEL * ((scale_a < 1.0) | (dz_lim != dz))
+    dz_lim = np.minimum(np.maximum(dz, c.neg_dz_max), c.dz_max)
+    flags = ((scale_a < c.one) | (dz_lim != dz)).astype(np.int64)  # FLAG_ACCEL = 1
     # 2. speed (NED: negative vz climbs)
     v = np.empty_like(raw)
     v_xy = v[..., :2]
     np.add(prev[..., :2], change_xy * scale_a[..., None], out=v_xy)
-    scale_s = _horizontal_scale(v_xy, limits.max_speed_xy_m_s)
+    scale_s = _horizontal_scale(v_xy, c.speed_xy, c)
     v_xy *= scale_s[..., None]
     vz_acc = prev[..., 2] + dz_lim
-    vz = np.minimum(np.maximum(vz_acc, -up), down)
-    flags |= FLAG_SPEED * ((scale_s < 1.0) | (vz != vz_acc))
+    vz = np.minimum(np.maximum(vz_acc, c.neg_up), c.down)
+    flags |= ((scale_s < c.one) | (vz != vz_acc)).astype(np.int64) * c.flag_speed
     # 3. altitude envelope: -ceiling <= z + vz dt <= -floor
     z = position_ned_m[..., 2]
-    lo = np.maximum((-limits.altitude_ceiling_m - z) / dt_s, -up)
-    hi = np.minimum((-limits.altitude_floor_m - z) / dt_s, down)
+    bounds = (c.envelope_ned_m - position_ned_m[..., 2:]) / c.dt  # (B,2,2): [-ceiling - z, -floor - z] / dt
+    lo = np.maximum(bounds[..., 0], c.neg_up)
+    hi = np.minimum(bounds[..., 1], c.down)
     inside = lo <= hi
     if inside.all():
         vz_new = np.minimum(np.maximum(vz, lo), hi)
     else:  # outside the envelope: head back at the fastest allowed vertical speed
-        outside_fix = np.where(z > -limits.altitude_floor_m, -up, down)
+        outside_fix = np.where(z > -limits.altitude_floor_m, c.neg_up, c.down)
         vz_new = np.where(inside, np.minimum(np.maximum(vz, lo), hi), outside_fix)
     v[..., 2] = vz_new
-    altitude_acted = np.abs(vz_new - vz) > _TOL
+    altitude_acted = np.abs(vz_new - vz) > c.tol
     any_altitude = altitude_acted.any()
     if any_altitude:
-        flags |= FLAG_ALTITUDE * altitude_acted
+        flags |= altitude_acted.astype(np.int64) * c.flag_altitude
     # 4. separation between the two guardians (linear prediction over one step)
     separation_acted = False
     if limits.min_separation_m > 0.0:
@@ -113,7 +157,7 @@ def safety_filter(
         np.sqrt(change[..., 0] ** 2 + change[..., 1] ** 2)
         > limits.max_accel_xy_m_s2 * dt_s * (1 + 1e-9) + _TOL
     )
-    over_z = np.abs(change[..., 2]) > dz_max * (1 + 1e-9) + _TOL
+    over_z = np.abs(change[..., 2]) > c.dz_max * (1 + 1e-9) + _TOL
     flags |= np.where(over_xy | over_z, FLAG_ACCEL_OVERRIDDEN, 0)
     return v, flags
 
@@ -131,17 +175,20 @@ def _separation(
         return v, False
     dist = np.sqrt(dist_sq)
     n = delta / np.maximum(dist, 1e-9)[:, None]
-    dv = v[:, 0] - v[:, 1]
-    rate = n[:, 0] * dv[:, 0] + n[:, 1] * dv[:, 1] + n[:, 2] * dv[:, 2]  # d(dist)/dt along the baseline
+    rate = dot3(n, v[:, 0] - v[:, 1])  # d(dist)/dt along the baseline
     needed = (limits.min_separation_m - dist) / dt_s  # rate needed to end the step at d_min
     safe_now = dist >= limits.min_separation_m
     brake = safe_now & (rate < needed)
-    if not brake.any() and safe_now.all():  # nothing to do
+    all_safe = safe_now.all()
+    if all_safe and not brake.any():  # nothing to do
         return v, False
     mu = np.ones_like(rate)
     np.divide(needed, rate, out=mu, where=brake)  # rate < needed <= 0, so mu in [0, 1)
     mu = np.where(safe_now, np.minimum(np.maximum(mu, 0.0), 1.0), 0.0)
     v = v * mu[:, None, None]
+    if all_safe:
+        flags |= np.where(brake[:, None], FLAG_SEPARATION, 0)
+        return v, True
     # Already too close: push apart horizontally (the brake above stopped any closing motion).
     nxy = n.copy()
     nxy[:, 2] = 0.0
