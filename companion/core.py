@@ -224,14 +224,17 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
     if in_takedown.any():
         # r3 law: r3 = r2 and the decrement fixed at the entry into Omega3.
         entering = in_takedown & (state.flown_zone != TAKEDOWN)
-        entry_disp = np.sqrt(sq_norm(est.displacement_m))
-        z = params.zones
-        decrement = np.where(
-            entering,
-            r3_decrement_m(params.r2_m, params.r_bar_m, z.z1_m, z.z2_m, entry_disp, params.iota_m),
-            state.r3_decrement_m,
-        )
-        r3_now = np.where(entering, params.r2_m, state.r3_m)
+        if entering.any():
+            entry_disp = np.sqrt(sq_norm(est.displacement_m))
+            z = params.zones
+            decrement = np.where(
+                entering,
+                r3_decrement_m(params.r2_m, params.r_bar_m, z.z1_m, z.z2_m, entry_disp, params.iota_m),
+                state.r3_decrement_m,
+            )
+            r3_now = np.where(entering, params.r2_m, state.r3_m)
+        else:
+            decrement, r3_now = state.r3_decrement_m, state.r3_m
         r3_next = r3_next_m(r3_now, decrement, params.r_bar_m)
         closing = in_takedown[:, None] & params.takedown_columns
         r_next = np.where(closing, r3_next[:, None], r_now)

@@ -91,12 +91,12 @@ def braking_limited_velocity_ned_m_s(
     keeps the approach monotone. The feed-forward part (orbit motion and centre displacement) is kept.
     """
     error = relative_position_m - offset_now_m
-    feedback = (alpha - 1.0) * error / dt_s
-    fb_norm = np.sqrt(sq_norm(feedback)[..., None])
-    err_norm = np.sqrt(sq_norm(error)[..., None])
-    cap = np.sqrt(2.0 * accel_m_s2 * err_norm)
-    scale = np.minimum(1.0, cap / np.maximum(fb_norm, 1e-12))
-    return velocity_ned_m_s - feedback * (1.0 - scale)
+    err_norm = np.sqrt(sq_norm(error))
+    feedback_gain = (alpha - 1.0) / dt_s
+    feedback = error * feedback_gain
+    cap = np.sqrt((2.0 * accel_m_s2) * err_norm)
+    scale = np.minimum(1.0, cap / np.maximum(abs(feedback_gain) * err_norm, 1e-12))  # |feedback| = |gain| |e|
+    return velocity_ned_m_s - feedback * (1.0 - scale)[..., None]
 
 
 def r3_decrement_m(

@@ -51,12 +51,18 @@ class EstimatorParams:
     gate_sigma: float
     ekf_switch_sigma_m: float = 0.3  # ekf: range updates once the position sigma is below this
     cv_process_noise: Array = field(init=False, repr=False, compare=False)  # Q, derived once
+    cv_transition: Array = field(init=False, repr=False, compare=False)  # F (6,6)
+    cv_transition_t: Array = field(init=False, repr=False, compare=False)  # F^T
 
     def __post_init__(self) -> None:
         """Q of a piecewise-constant white acceleration (per axis): q [[dt^4/4, dt^3/2], [dt^3/2, dt^2]]."""
         dt, q = self.dt_s, self.process_accel_m_s2**2
         block = q * np.array([[dt**4 / 4.0, dt**3 / 2.0], [dt**3 / 2.0, dt * dt]])
         object.__setattr__(self, "cv_process_noise", np.kron(block, np.eye(3)))
+        transition = np.eye(6)
+        transition[:3, 3:] = dt * np.eye(3)  # F: s+ = s + dt v
+        object.__setattr__(self, "cv_transition", transition)
+        object.__setattr__(self, "cv_transition_t", np.ascontiguousarray(transition.T))
 
 
 @dataclass(frozen=True)
@@ -207,10 +213,7 @@ def _cv_predict(
     velocity = state.velocity_ned_m_s
     position = state.position_ned_m + dt * velocity
     p = state.covariance
-    p_pred = p.copy()
-    p_pred[:, :3, :] += dt * p[:, 3:, :]  # F P
-    p_pred[:, :, :3] += dt * p_pred[:, :, 3:]  # (F P) F^T
-    p_pred += params.cv_process_noise
+    p_pred = params.cv_transition @ p @ params.cv_transition_t + params.cv_process_noise
     if not live.all():
         position = np.where(live[:, None], position, state.position_ned_m)
         p_pred = np.where(live[:, None, None], p_pred, p)
@@ -264,12 +267,10 @@ def _varpi_update(
     d1_sq, d2_sq = range_sq[:, 0], range_sq[:, 1]
     # varpi (eq. (4), notes item 2) minus its prediction q12^T (p2 - s)
     innovation = 0.5 * (d1_sq - d2_sq - sq_norm(q12)) - dot3(q12, p[:, 1] - position)
-    # P H^T with H = [-q12^T, 0]: the three column products summed left to right
-    cq = cov[:, :, :3] * q12[:, None, :]
-    ph = -(cq[..., 0] + cq[..., 1] + cq[..., 2])
+    ph = -np.matvec(cov[:, :, :3], q12)  # P H^T with H = [-q12^T, 0]
     s2 = params.range_sigma_m * params.range_sigma_m
     # S = H P H^T + var(varpi), var(varpi) = sigma^2 (d1^2 + d2^2) + sigma^4 / 2 (paper-notes)
-    s = -dot3(q12, ph[:, :3]) + (s2 * (d1_sq + d2_sq) + 0.5 * s2 * s2)
+    s = (s2 * (d1_sq + d2_sq) + 0.5 * s2 * s2) - dot3(q12, ph[:, :3])
     rejected = None
     if params.gate_sigma > 0.0:
         bad = upd & (innovation * innovation > (params.gate_sigma**2) * s)

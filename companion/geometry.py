@@ -19,16 +19,13 @@ _EPS = 1e-12
 
 
 def sq_norm(vector: Array) -> Array:
-    """|v|^2 over the last axis of (...,3) vectors: x*x + y*y + z*z summed left to right (4 numpy calls,
-    cheaper than a reduction on a tiny axis and bit-identical to the explicit sum)."""
-    sq = vector * vector
-    return sq[..., 0] + sq[..., 1] + sq[..., 2]
+    """|v|^2 over the last axis of (...,3) vectors (one gufunc call; cheap on tiny arrays)."""
+    return np.vecdot(vector, vector)
 
 
 def dot3(a: Array, b: Array) -> Array:
-    """a . b over the last axis of (...,3) vectors (summed left to right, like :func:`sq_norm`)."""
-    ab = a * b
-    return ab[..., 0] + ab[..., 1] + ab[..., 2]
+    """a . b over the last axis of (...,3) vectors."""
+    return np.vecdot(a, b)
 
 
 def varpi(range1_m: Array, range2_m: Array, q12_m: Array) -> Array:
