@@ -11,7 +11,7 @@ Without hysteresis the estimate chatters across a boundary 7-21 times per run (p
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -31,10 +31,6 @@ class ZoneParams:
     hysteresis_m: float
     min_dwell_steps: int
     latch_takedown: bool
-    shifts_m: Array = field(init=False, repr=False, compare=False)  # (2,) [0, hysteresis]
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "shifts_m", np.array([0.0, self.hysteresis_m]))
 
 
 def raw_zone(distance_m: Array, params: ZoneParams) -> Array:
@@ -47,15 +43,19 @@ def decide_zone(
 ) -> tuple[Array, Array]:
     """Return (zone, steps_in_zone) for this step, both (B,) int64."""
     d = distance_m if estimate_valid.all() else np.where(estimate_valid, distance_m, np.inf)
-    # Column 0: where d alone puts us (escalation). Column 1: the zone of d measured against boundaries
-    # pushed out by the hysteresis (de-escalation target), never below column 0. The rule "escalate at
-    # once, else leave for the relaxed zone only after the dwell" is then
-    # max(escalated, min(previous, relaxed) where the dwell allows it else previous).
-    both = raw_zone(np.subtract.outer(d, params.shifts_m), params)
-    escalated, relaxed = both[:, 0], both[:, 1]
-    may_leave = steps_in_zone >= params.min_dwell_steps
-    if params.latch_takedown:
-        may_leave &= previous_zone != TAKEDOWN  # Omega3 is final
-    zone = np.maximum(escalated, np.where(may_leave, np.minimum(relaxed, previous_zone), previous_zone))
+    if params.latch_takedown and (previous_zone == TAKEDOWN).all():  # Omega3 is final: nothing to decide
+        return previous_zone, steps_in_zone + 1
+    escalated = raw_zone(d, params)  # where d alone puts us
+    if (escalated >= previous_zone).all():  # no row could de-escalate (the relaxed zone is >= escalated)
+        zone = escalated
+    else:
+        # The zone of d measured against boundaries pushed out by the hysteresis (de-escalation target),
+        # never below ``escalated``. "Escalate at once, else leave for the relaxed zone only after the
+        # dwell" is then max(escalated, min(previous, relaxed) where the dwell allows it else previous).
+        relaxed = raw_zone(d - params.hysteresis_m, params)
+        may_leave = steps_in_zone >= params.min_dwell_steps
+        if params.latch_takedown:
+            may_leave &= previous_zone != TAKEDOWN  # Omega3 is final
+        zone = np.maximum(escalated, np.where(may_leave, np.minimum(relaxed, previous_zone), previous_zone))
     steps = np.where(zone == previous_zone, steps_in_zone + 1, 0)
     return zone, steps
