@@ -51,8 +51,8 @@ class EstimatorParams:
     gate_sigma: float
     ekf_switch_sigma_m: float = 0.3  # ekf: range updates once the position sigma is below this
     cv_process_noise: Array = field(init=False, repr=False, compare=False)  # Q, derived once
-    cv_transition: Array = field(init=False, repr=False, compare=False)  # F (6,6)
-    cv_transition_t: Array = field(init=False, repr=False, compare=False)  # F^T
+    cv_predict_kron_t: Array = field(init=False, repr=False, compare=False)  # (F kron F)^T (36,36)
+    cv_process_noise_flat: Array = field(init=False, repr=False, compare=False)  # vec(Q) (36,)
 
     def __post_init__(self) -> None:
         """Q of a piecewise-constant white acceleration (per axis): q [[dt^4/4, dt^3/2], [dt^3/2, dt^2]]."""
@@ -61,8 +61,8 @@ class EstimatorParams:
         object.__setattr__(self, "cv_process_noise", np.kron(block, np.eye(3)))
         transition = np.eye(6)
         transition[:3, 3:] = dt * np.eye(3)  # F: s+ = s + dt v
-        object.__setattr__(self, "cv_transition", transition)
-        object.__setattr__(self, "cv_transition_t", np.ascontiguousarray(transition.T))
+        object.__setattr__(self, "cv_predict_kron_t", np.ascontiguousarray(np.kron(transition, transition).T))
+        object.__setattr__(self, "cv_process_noise_flat", self.cv_process_noise.reshape(36).copy())
 
 
 @dataclass(frozen=True)
@@ -213,7 +213,10 @@ def _cv_predict(
     velocity = state.velocity_ned_m_s
     position = state.position_ned_m + dt * velocity
     p = state.covariance
-    p_pred = params.cv_transition @ p @ params.cv_transition_t + params.cv_process_noise
+    # vec(F P F^T) = (F kron F) vec(P): one (B,36) x (36,36) product, cheap at B = 1 and at B = 1000
+    batch = p.shape[0]
+    p_pred = p.reshape(batch, 36) @ params.cv_predict_kron_t + params.cv_process_noise_flat
+    p_pred = p_pred.reshape(batch, 6, 6)
     if not live.all():
         position = np.where(live[:, None], position, state.position_ned_m)
         p_pred = np.where(live[:, None, None], p_pred, p)
