@@ -32,6 +32,11 @@ EVASIVE = [
     "estimator.v_check_m_s=6.0",
 ]
 EKF_90 = ["estimator.kind=ekf", "control.formation_phase_deg=90", "estimator.ekf_switch_sigma_m=3.0"]
+# the best evasive configuration of issue 3 (68.9 %): striker take-down, iota 1.0 m/s, q = 1.0 m/s^2
+EVASIVE_BEST = ["estimator.process_accel_m_s2=1.0", "control.takedown_mode=striker", "control.iota_m_s=1.0"]
+E_BEST = [*S05, *EVASIVE, *EKF_90, *EVASIVE_BEST]
+REALISTIC_EVASIVE_TUNED = ["estimator.process_accel_m_s2=1.0", "estimator.gate_sigma=0"]
+EVASIVE_SHAPE = ["control.vertical_amplitude=1.0", "control.r2_m=4.0", "control.r_bar_m=0.05"]
 
 CONFIGS: list[tuple[str, str, list[str]]] = [
     # reproduction (paper-notes table)
@@ -88,9 +93,35 @@ CONFIGS: list[tuple[str, str, list[str]]] = [
             "control.iota_m_s=1.0",
         ],
     ),
+    # the orbit's shape: a larger vertical term g(k) (amplitude as a fraction of r) observes the target's
+    # height far better; a wider r2 keeps guardian 2 observing; a smaller r_bar (radius schedule) closes in
+    ("evasive best + g 0.6", "paper", [*E_BEST, "control.vertical_amplitude=0.6"]),
+    ("evasive best + g 1.0", "paper", [*E_BEST, "control.vertical_amplitude=1"]),
+    (
+        "evasive best + g 1.0 r2 4",
+        "paper",
+        [*E_BEST, "control.vertical_amplitude=1.0", "control.r2_m=4.0"],
+    ),
+    (
+        "evasive best + g 1.0 r2 4 rb .05",
+        "paper",
+        [*E_BEST, *EVASIVE_SHAPE],
+    ),
+    (
+        "evasive best + g 1.0 r2 5",
+        "paper",
+        [*E_BEST, "control.vertical_amplitude=1.0", "control.r2_m=5.0"],
+    ),
+    ("evasive kf + shape", "paper", [*S05, *EVASIVE, "estimator.kind=kf", *EVASIVE_BEST, *EVASIVE_SHAPE]),
     # the shipped realistic mission (PX4 limits) and its evasive variant
     ("realistic", "realistic", []),
     ("realistic evasive", "realistic", ["target2.mode=evasive"]),
+    ("realistic evasive q1 no gate", "realistic", ["target2.mode=evasive", *REALISTIC_EVASIVE_TUNED]),
+    (
+        "realistic paper-evasive",
+        "realistic",
+        ["target2.mode=evasive", "target2.weave_amplitude_m=1.0", "target2.accel_sigma_m_s2=0.25"],
+    ),
     (
         "realistic evasive ekf 90 strk",
         "realistic",
@@ -111,7 +142,7 @@ def main() -> int:
     parser.add_argument("--only", nargs="*", default=None, help="configuration names (substring match)")
     args = parser.parse_args()
     print(
-        f"{'configuration':<26} {'success':>8} {'capture':>8} {'T2 err Om2':>11} {'T1 track':>10}  overrides"
+        f"{'configuration':<33} {'success':>8} {'capture':>8} {'T2 err Om2':>11} {'T1 track':>10}  overrides"
     )
     for name, mission_name, overrides in CONFIGS:
         if args.only and not any(o in name for o in args.only):
@@ -124,7 +155,7 @@ def main() -> int:
         t1 = s["tracking_error_rmse_m"]["t1"]
         t1 = float("nan") if t1 is None else t1
         print(
-            f"{name:<26} {100 * s['success_rate']:7.1f}% {100 * s['capture_rate']:7.1f}% "
+            f"{name:<33} {100 * s['success_rate']:7.1f}% {100 * s['capture_rate']:7.1f}% "
             f"{err:10.3f}m {t1:9.1e}m"
             f"  {mission_name} {' '.join(overrides)}",
             flush=True,
