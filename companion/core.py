@@ -144,6 +144,9 @@ def make_core_params(mission: Mission) -> CoreParams:
             vertical_rate_rad_s=2.0 * math.pi / c.vertical_period_s,
             vertical_amplitude=c.vertical_amplitude,
             formation_phase_rad=math.radians(c.formation_phase_deg),
+            vertical_amplitude_target2=(
+                None if c.vertical_amplitude_target2 < 0.0 else c.vertical_amplitude_target2
+            ),
         ),
         zones=ZoneParams(
             z1_m=z.z1_m,
@@ -260,9 +263,20 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
         centre_disp = np.where(protect[:, None], t1_disp, est.displacement_m)
     t_now = inputs.step * dt
     # o_i(k) and o_i(k+1): the unit shape vectors of both times (2,2,3) are shared by the batch.
-    unit = guardian_unit_offsets_ned_m(params.orbit, np.array([t_now, t_now + dt]))
-    offset_now = r_now[..., None] * unit[0]
-    offset_next = r_next[..., None] * unit[1]
+    times = np.array([t_now, t_now + dt])
+    if params.orbit.vertical_amplitude_target2 is None or protect.all():
+        unit = guardian_unit_offsets_ned_m(params.orbit, times)
+        unit_now, unit_next = unit[0], unit[1]
+    else:  # Omega2/Omega3 rows fly their own vertical amplitude
+        unit = guardian_unit_offsets_ned_m(params.orbit, times, around_target2=True)
+        unit_now, unit_next = unit[0], unit[1]
+        if protect.any():
+            unit_t1 = guardian_unit_offsets_ned_m(params.orbit, times)
+            rows = protect[:, None, None]
+            unit_now = np.where(rows, unit_t1[0], unit_now)
+            unit_next = np.where(rows, unit_t1[1], unit_next)
+    offset_now = r_now[..., None] * unit_now
+    offset_next = r_next[..., None] * unit_next
     relative = p - centre[:, None, :]
     v_raw = as_velocity_ned_m_s(params.orbit.alpha, dt, relative, offset_now, offset_next, centre_disp)
     if params.braking_aware:

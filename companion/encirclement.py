@@ -28,6 +28,7 @@ class OrbitParams:
     vertical_rate_rad_s: float  # (pi / 8) / t for the paper's g(k)
     vertical_amplitude: float  # a in g(k) = a cos(...)
     formation_phase_rad: float  # phase of guardian 1 relative to guardian 2 (pi = AS)
+    vertical_amplitude_target2: float | None = None  # a around Target 2 (Omega2/3); None = vertical_amplitude
     phases_rad: Array = field(init=False, repr=False, compare=False)  # (2,) [guardian 1, guardian 2]
 
     def __post_init__(self) -> None:
@@ -40,14 +41,20 @@ def orbit_angles_rad(params: OrbitParams, time_s: Array | float) -> tuple[Array,
     return params.orbit_rate_rad_s * t, params.vertical_rate_rad_s * t
 
 
-def guardian_unit_offsets_ned_m(params: OrbitParams, time_s: Array | float) -> Array:
+def guardian_unit_offsets_ned_m(
+    params: OrbitParams, time_s: Array | float, around_target2: bool = False
+) -> Array:
     """Both guardians' shape vectors for a unit radius at ``time_s`` (...), shape (..., 2, 3).
 
     The orbit's angles do not depend on the batch: the control step computes them once per tick for its two
-    times and scales by each row's radius (:func:`guardian_offsets_ned_m`).
+    times and scales by each row's radius (:func:`guardian_offsets_ned_m`). ``around_target2`` selects the
+    vertical amplitude of the Omega2/Omega3 orbit (``vertical_amplitude_target2``) when one is set.
     """
     theta, psi = orbit_angles_rad(params, time_s)
-    return shape_unit_ned(theta[..., None], psi[..., None], params.vertical_amplitude, params.phases_rad)
+    amplitude = params.vertical_amplitude
+    if around_target2 and params.vertical_amplitude_target2 is not None:
+        amplitude = params.vertical_amplitude_target2
+    return shape_unit_ned(theta[..., None], psi[..., None], amplitude, params.phases_rad)
 
 
 def guardian_offsets_ned_m(params: OrbitParams, radius_m: Array, time_s: Array | float) -> Array:

@@ -102,6 +102,9 @@ class ControlSection:
     iota_m_s: float = _f("m/s", 0.0, 100.0)
     height_above_target1_m: float = _f("m", -100.0, 1000.0)  # h: virtual point above Target 1
     formation_phase_deg: float = _f("deg", -360.0, 360.0, default=180.0)  # 180 = the paper's AS
+    # beyond the paper: a in g(k) while encircling Target 2 (Omega2/Omega3); -1 = vertical_amplitude. A larger
+    # vertical term observes Target 2's height better without shaking the orbit around Target 1.
+    vertical_amplitude_target2: float = _f("fraction of r", -1.0, 2.0, default=-1.0)
     yaw_mode: str = _choice("world", "face_target", default="world")
     braking_aware: bool = False  # beyond the paper: cap the law's feedback at sqrt(2 a |e|)
     # beyond the paper: "both" guardians close in (the paper), or "striker": guardian 1 closes in while
@@ -265,6 +268,11 @@ def _check_consistency(m: Mission) -> None:
     need(z.z2_m < z.z3_m, f"zones.z3_m = {z.z3_m}: must be greater than zones.z2_m ({z.z2_m})")
     c = m.control
     need(c.r_bar_m < c.r2_m, f"control.r_bar_m = {c.r_bar_m}: must be less than control.r2_m ({c.r2_m})")
+    need(
+        c.vertical_amplitude_target2 == -1.0 or c.vertical_amplitude_target2 >= 0.0,
+        f"control.vertical_amplitude_target2 = {c.vertical_amplitude_target2}: must be -1 (same as "
+        "control.vertical_amplitude) or in [0, 2]",
+    )
     s = m.safety
     need(
         s.altitude_floor_m < s.altitude_ceiling_m,

@@ -174,8 +174,13 @@ def _separation(
     if (dist_sq > clear * clear).all():
         return v, False
     dist = np.sqrt(dist_sq)
+    dv = v[:, 0] - v[:, 1]
+    # The baseline shrinks at most at |v1 - v2|: guardians that end the step beyond d_min even then need
+    # nothing either (close guardians that are not closing in, e.g. during a take-down).
+    if (dist - np.sqrt(sq_norm(dv)) * dt_s > limits.min_separation_m + 1e-9).all():
+        return v, False
     n = delta / np.maximum(dist, 1e-9)[:, None]
-    rate = dot3(n, v[:, 0] - v[:, 1])  # d(dist)/dt along the baseline
+    rate = dot3(n, dv)  # d(dist)/dt along the baseline
     needed = (limits.min_separation_m - dist) / dt_s  # rate needed to end the step at d_min
     safe_now = dist >= limits.min_separation_m
     brake = safe_now & (rate < needed)

@@ -100,3 +100,19 @@ def test_yaw_modes() -> None:
     _, outs = _fly(load_mission("realistic"), 2, t2_start=(60.0, 60.0, -10.0))  # protecting Target 1
     yaw = outs[-1].yaw_deg[0]
     assert abs(((yaw[0] - yaw[1] + 180) % 360) - 180) == pytest.approx(180.0, abs=5.0)  # facing the centre
+
+
+def test_vertical_amplitude_around_target2_shapes_only_the_target2_orbit() -> None:
+    base = load_mission("paper", ["estimator.kind=kf"])
+    wide = load_mission("paper", ["estimator.kind=kf", "control.vertical_amplitude_target2=1.0"])
+    far, near = (60.0, 60.0, -3.0), (0.0, 8.0, -12.0)  # protect (beyond z3) / around Target 2
+    for t2, around in ((far, False), (near, True)):
+        _, outs_base = _fly(base, 40, t2_start=t2)
+        _, outs_wide = _fly(wide, 40, t2_start=t2)
+        o_base, o_wide = outs_base[-1].offset_next_ned_m[0], outs_wide[-1].offset_next_ned_m[0]
+        assert outs_base[-1].flown_zone[0] == outs_wide[-1].flown_zone[0]
+        np.testing.assert_array_equal(o_base[:, :2], o_wide[:, :2])  # the horizontal orbit is the same
+        if around:  # g(k) = a cos(.): the vertical offsets scale by 1.0 / 0.3
+            np.testing.assert_allclose(o_wide[:, 2], o_base[:, 2] * (1.0 / 0.3), rtol=1e-12)
+        else:
+            np.testing.assert_array_equal(o_base, o_wide)

@@ -124,3 +124,11 @@ def test_missions_resolve_by_path_or_name(tmp_path) -> None:
     bad.write_text("[mission\n")
     with pytest.raises(MissionError, match="not valid TOML"):
         load_mission(str(bad))
+
+
+def test_vertical_amplitude_around_target2_defaults_to_the_orbit_amplitude() -> None:
+    assert load_mission("paper").control.vertical_amplitude_target2 == -1.0  # -1: same as vertical_amplitude
+    wide = load_mission("paper", ["control.vertical_amplitude_target2=1.0"])
+    assert wide.control.vertical_amplitude_target2 == 1.0
+    with pytest.raises(MissionError, match=r"control\.vertical_amplitude_target2 = -0\.5: must be -1"):
+        load_mission("paper", ["control.vertical_amplitude_target2=-0.5"])
