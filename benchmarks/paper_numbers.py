@@ -36,7 +36,9 @@ EKF_90 = ["estimator.kind=ekf", "control.formation_phase_deg=90", "estimator.ekf
 EVASIVE_BEST = ["estimator.process_accel_m_s2=1.0", "control.takedown_mode=striker", "control.iota_m_s=1.0"]
 E_BEST = [*S05, *EVASIVE, *EKF_90, *EVASIVE_BEST]
 REALISTIC_EVASIVE_TUNED = ["estimator.process_accel_m_s2=1.0", "estimator.gate_sigma=0"]
-EVASIVE_SHAPE = ["control.vertical_amplitude=1.0", "control.r2_m=4.0", "control.r_bar_m=0.05"]
+G2_1 = "control.vertical_amplitude_target2=1.0"
+STRIKER = "control.takedown_mode=striker"
+EVASIVE_SHAPE = [G2_1, "control.r2_m=4.0", "control.r_bar_m=0.05"]
 
 CONFIGS: list[tuple[str, str, list[str]]] = [
     # reproduction (paper-notes table)
@@ -93,26 +95,16 @@ CONFIGS: list[tuple[str, str, list[str]]] = [
             "control.iota_m_s=1.0",
         ],
     ),
-    # the orbit's shape: a larger vertical term g(k) (amplitude as a fraction of r) observes the target's
-    # height far better; a wider r2 keeps guardian 2 observing; a smaller r_bar (radius schedule) closes in
-    ("evasive best + g 0.6", "paper", [*E_BEST, "control.vertical_amplitude=0.6"]),
-    ("evasive best + g 1.0", "paper", [*E_BEST, "control.vertical_amplitude=1"]),
-    (
-        "evasive best + g 1.0 r2 4",
-        "paper",
-        [*E_BEST, "control.vertical_amplitude=1.0", "control.r2_m=4.0"],
-    ),
-    (
-        "evasive best + g 1.0 r2 4 rb .05",
-        "paper",
-        [*E_BEST, *EVASIVE_SHAPE],
-    ),
-    (
-        "evasive best + g 1.0 r2 5",
-        "paper",
-        [*E_BEST, "control.vertical_amplitude=1.0", "control.r2_m=5.0"],
-    ),
+    # the orbit's shape around Target 2: a larger vertical term g(k) (amplitude as a fraction of r) observes
+    # the target's height far better (the orbit around Target 1 keeps the paper's 0.3); a wider r2 keeps
+    # guardian 2 observing; a smaller r_bar (radius schedule) closes in
+    ("evasive best + g2 0.6", "paper", [*E_BEST, "control.vertical_amplitude_target2=0.6"]),
+    ("evasive best + g2 1.0", "paper", [*E_BEST, "control.vertical_amplitude_target2=1.0"]),
+    ("evasive best + g2 1.0 r2 4", "paper", [*E_BEST, G2_1, "control.r2_m=4.0"]),
+    ("evasive best + g2 1.0 r2 4 rb .05", "paper", [*E_BEST, *EVASIVE_SHAPE]),
+    ("evasive best + g2 1.0 r2 5", "paper", [*E_BEST, G2_1, "control.r2_m=5.0"]),
     ("evasive kf + shape", "paper", [*S05, *EVASIVE, "estimator.kind=kf", *EVASIVE_BEST, *EVASIVE_SHAPE]),
+    ("v2 ekf 90 striker + shape", "paper", [*S05, *FAST, *EKF_90, STRIKER, *EVASIVE_SHAPE]),
     # the shipped realistic mission (PX4 limits) and its evasive variant
     ("realistic", "realistic", []),
     ("realistic evasive", "realistic", ["target2.mode=evasive"]),
