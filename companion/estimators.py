@@ -51,6 +51,7 @@ class EstimatorParams:
     gate_sigma: float
     ekf_switch_sigma_m: float = 0.3  # ekf: range updates once the position sigma is below this
     cv_process_noise: Array = field(init=False, repr=False, compare=False)  # Q, derived once
+    tpe_velocity_covariance: Array = field(init=False, repr=False, compare=False)  # v_check^2 / 3 I
     cv_predict_kron_t: Array = field(init=False, repr=False, compare=False)  # (F kron F)^T (36,36)
     cv_process_noise_flat: Array = field(init=False, repr=False, compare=False)  # vec(Q) (36,)
 
@@ -59,6 +60,7 @@ class EstimatorParams:
         dt, q = self.dt_s, self.process_accel_m_s2**2
         block = q * np.array([[dt**4 / 4.0, dt**3 / 2.0], [dt**3 / 2.0, dt * dt]])
         object.__setattr__(self, "cv_process_noise", np.kron(block, np.eye(3)))
+        object.__setattr__(self, "tpe_velocity_covariance", np.eye(3) * (self.v_check_m_s**2 / 3.0))
         transition = np.eye(6)
         transition[:3, 3:] = dt * np.eye(3)  # F: s+ = s + dt v
         object.__setattr__(self, "cv_predict_kron_t", np.ascontiguousarray(np.kron(transition, transition).T))
@@ -152,6 +154,21 @@ def _estimate(params: EstimatorParams, state: EstimatorState, covariance: Array)
 
 # --------------------------------------------------------------------------- TPE (paper)
 
+# cofactor C_ij = M_(i+1)(j+1) M_(i+2)(j+2) - M_(i+1)(j+2) M_(i+2)(j+1) (indices mod 3), flattened (i, j)
+_COF = [
+    [3 * ((i + a) % 3) + (j + b) % 3 for i in range(3) for j in range(3)]
+    for a, b in ((1, 1), (2, 2), (1, 2), (2, 1))
+]
+
+
+def _inverse_3x3(matrix: Array) -> Array:
+    """Closed-form inverse of (B,3,3) matrices: adj(M) / det(M) (a batch of one costs ~8 numpy calls)."""
+    flat = matrix.reshape(matrix.shape[0], 9)
+    cof = flat[:, _COF[0]] * flat[:, _COF[1]] - flat[:, _COF[2]] * flat[:, _COF[3]]
+    det = dot3(flat[:, :3], cof[:, :3])  # expansion along row 0
+    return np.swapaxes(cof.reshape(-1, 3, 3), 1, 2) / det[:, None, None]
+
+
 
 def _tpe_step(
     params: EstimatorParams, state: EstimatorState, obs: Observation
@@ -178,25 +195,34 @@ def _tpe_step(
     # A 1e-9 floor keeps eta^-1 invertible when q12 stops turning (e.g. parked guardians); it is
     # 10 orders of magnitude below the information one step brings (|q12|^2 ~ 1-100 m^2).
     info_new = gamma * state.rls_info + q12[:, :, None] * q12[:, None, :] + _RLS_INFO_FLOOR
-    gain = np.linalg.solve(info_new, q12[:, :, None])[:, :, 0]
-    innovation = varpi(d1, d2, q12) - np.einsum("bi,bi->b", q12, p2 - s_pred)  # eq. (6a), (6d)
+    eta_new = _inverse_3x3(info_new)
+    gain = np.matvec(eta_new, q12)
+    innovation = varpi(d1, d2, q12) - dot3(q12, p2 - s_pred)  # eq. (6a), (6d)
     s_new = s_pred - gain * innovation[:, None]  # q = q(k|k-1) + K e  <=>  s = s(k|k-1) - K e
     u3 = upd[:, None]
-    state = replace(
-        state,
-        position_ned_m=np.where(u3, s_new, state.position_ned_m),
-        velocity_ned_m_s=np.where(
-            u3, disp / params.dt_s, np.where(live[:, None], 0.0, state.velocity_ned_m_s)
+    all_upd = upd.all()
+    rls_info = info_new if all_upd else np.where(upd[:, None, None], info_new, state.rls_info)
+    disp_out = disp if all_upd else np.where(u3, disp, 0.0)
+    state = EstimatorState(
+        initialised=state.initialised,
+        position_ned_m=s_new if all_upd else np.where(u3, s_new, state.position_ned_m),
+        velocity_ned_m_s=(
+            disp / params.dt_s
+            if all_upd
+            else np.where(u3, disp / params.dt_s, np.where(live[:, None], 0.0, state.velocity_ned_m_s))
         ),
-        rls_info=np.where(upd[:, None, None], info_new, state.rls_info),
-        centre_prev_ned_m=np.where(u3, centre, state.centre_prev_ned_m),
+        covariance=state.covariance,
+        rls_info=rls_info,
+        centre_prev_ned_m=centre if all_upd else np.where(u3, centre, state.centre_prev_ned_m),
         centre_gap_steps=np.where(upd | fresh, 0, state.centre_gap_steps + 1),
-        displacement_m=np.where(u3, disp, 0.0),
+        displacement_m=disp_out,
+        rejected_count=state.rejected_count,
     )
     var_w = varpi_variance(np.maximum(d1, 1.0), np.maximum(d2, 1.0), params.range_sigma_m)
+    eta = eta_new if all_upd else _inverse_3x3(rls_info)
     cov = np.zeros((p.shape[0], 6, 6))
-    cov[:, :3, :3] = var_w[:, None, None] * np.linalg.inv(state.rls_info)  # stand-in: var(varpi) eta_1
-    cov[:, 3:, 3:] = np.eye(3) * (params.v_check_m_s**2 / 3.0)
+    cov[:, :3, :3] = var_w[:, None, None] * eta  # stand-in: var(varpi) eta_1
+    cov[:, 3:, 3:] = params.tpe_velocity_covariance
     return state, _estimate(params, state, cov)
 
 
