@@ -51,7 +51,8 @@ class _StepConstants:
     speed_xy: Array
     neg_up: Array  # -max climb (NED)
     down: Array
-    envelope_ned_m: Array  # (2,) [-ceiling, -floor]: NED z bounds
+    neg_ceiling: Array  # NED z of the ceiling
+    neg_floor: Array  # NED z of the floor
     tol: Array
     flag_speed: Array
     flag_altitude: Array
@@ -85,7 +86,8 @@ class SafetyLimits:
                 speed_xy=f(self.max_speed_xy_m_s),
                 neg_up=f(-self.max_speed_up_m_s),
                 down=f(self.max_speed_down_m_s),
-                envelope_ned_m=f([-self.altitude_ceiling_m, -self.altitude_floor_m]),
+                neg_ceiling=f(-self.altitude_ceiling_m),
+                neg_floor=f(-self.altitude_floor_m),
                 tol=f(_TOL),
                 flag_speed=f(FLAG_SPEED),
                 flag_altitude=f(FLAG_ALTITUDE),
@@ -94,10 +96,9 @@ class SafetyLimits:
         return found
 
 
-def _horizontal_scale(horizontal: Array, limit: Array, c: _StepConstants) -> Array:
-    """Factor in (0, 1] that scales (...,2) horizontal vectors to a norm <= limit."""
-    sq = horizontal * horizontal
-    return np.minimum(c.one, limit / np.maximum(np.sqrt(sq[..., 0] + sq[..., 1]), c.tiny))
+def _horizontal_scale(vx: Array, vy: Array, limit: Array, c: _StepConstants) -> Array:
+    """Factor in (0, 1] that scales horizontal vectors (components (B,2) each) to a norm <= limit."""
+    return np.minimum(c.one, limit / np.maximum(np.sqrt(vx * vx + vy * vy), c.tiny))
 
 
 def safety_filter(
@@ -109,32 +110,31 @@ def safety_filter(
 ) -> tuple[Array, Array]:
     """Filter both guardians' velocity commands; returns (velocity (B,2,3), flags (B,2) int).
 
-    Written on whole (B,2,2) horizontal / (B,2) vertical arrays with 0-d array constants: a batch of one
-    costs about 45 small numpy calls (the flight loop runs this every tick).
+    Written on (B,2) component arrays (one long inner loop each at B = 1000, where (B,2,2) views of a
+    (B,2,3) array would loop over pairs) with 0-d array constants (a batch of one: ~50 small numpy calls).
     """
     c = limits.step_constants(dt_s)
     raw, prev = velocity_raw_ned_m_s, velocity_prev_ned_m_s
     change = raw - prev
     # 1. acceleration
-    change_xy = change[..., :2]
-    scale_a = _horizontal_scale(change_xy, c.accel_xy, c)
-    dz = change[..., 2]
+    dx, dy, dz = change[..., 0], change[..., 1], change[..., 2]
+    scale_a = _horizontal_scale(dx, dy, c.accel_xy, c)
     dz_lim = np.minimum(np.maximum(dz, c.neg_dz_max), c.dz_max)
     flags = ((scale_a < c.one) | (dz_lim != dz)).astype(np.int64)  # FLAG_ACCEL = 1
     # 2. speed (NED: negative vz climbs)
+    vx = prev[..., 0] + dx * scale_a
+    vy = prev[..., 1] + dy * scale_a
+    scale_s = _horizontal_scale(vx, vy, c.speed_xy, c)
     v = np.empty_like(raw)
-    v_xy = v[..., :2]
-    np.add(prev[..., :2], change_xy * scale_a[..., None], out=v_xy)
-    scale_s = _horizontal_scale(v_xy, c.speed_xy, c)
-    v_xy *= scale_s[..., None]
+    np.multiply(vx, scale_s, out=v[..., 0])
+    np.multiply(vy, scale_s, out=v[..., 1])
     vz_acc = prev[..., 2] + dz_lim
     vz = np.minimum(np.maximum(vz_acc, c.neg_up), c.down)
     flags |= ((scale_s < c.one) | (vz != vz_acc)).astype(np.int64) * c.flag_speed
     # 3. altitude envelope: -ceiling <= z + vz dt <= -floor
     z = position_ned_m[..., 2]
-    bounds = (c.envelope_ned_m - position_ned_m[..., 2:]) / c.dt  # (B,2,2): [-ceiling - z, -floor - z] / dt
-    lo = np.maximum(bounds[..., 0], c.neg_up)
-    hi = np.minimum(bounds[..., 1], c.down)
+    lo = np.maximum((c.neg_ceiling - z) / c.dt, c.neg_up)
+    hi = np.minimum((c.neg_floor - z) / c.dt, c.down)
     inside = lo <= hi
     if inside.all():
         vz_new = np.minimum(np.maximum(vz, lo), hi)
