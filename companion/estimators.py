@@ -154,22 +154,6 @@ def _estimate(params: EstimatorParams, state: EstimatorState, covariance: Array)
 
 # --------------------------------------------------------------------------- TPE (paper)
 
-# cofactor C_ij = M_(i+1)(j+1) M_(i+2)(j+2) - M_(i+1)(j+2) M_(i+2)(j+1) (indices mod 3), flattened (i, j)
-_COF = [
-    [3 * ((i + a) % 3) + (j + b) % 3 for i in range(3) for j in range(3)]
-    for a, b in ((1, 1), (2, 2), (1, 2), (2, 1))
-]
-
-
-def _inverse_3x3(matrix: Array) -> Array:
-    """Closed-form inverse of (B,3,3) matrices: adj(M) / det(M) (a batch of one costs ~8 numpy calls)."""
-    flat = matrix.reshape(matrix.shape[0], 9)
-    cof = flat[:, _COF[0]] * flat[:, _COF[1]] - flat[:, _COF[2]] * flat[:, _COF[3]]
-    det = dot3(flat[:, :3], cof[:, :3])  # expansion along row 0
-    return np.swapaxes(cof.reshape(-1, 3, 3), 1, 2) / det[:, None, None]
-
-
-
 def _tpe_step(
     params: EstimatorParams, state: EstimatorState, obs: Observation
 ) -> tuple[EstimatorState, Estimate]:
@@ -195,8 +179,9 @@ def _tpe_step(
     # A 1e-9 floor keeps eta^-1 invertible when q12 stops turning (e.g. parked guardians); it is
     # 10 orders of magnitude below the information one step brings (|q12|^2 ~ 1-100 m^2).
     info_new = gamma * state.rls_info + q12[:, :, None] * q12[:, None, :] + _RLS_INFO_FLOOR
-    eta_new = _inverse_3x3(info_new)
-    gain = np.matvec(eta_new, q12)
+    # LU with pivoting: eta^-1 is near rank-2 with gamma_1 = 0.45 (about two steps of memory), where a
+    # closed-form adjugate loses digits and the paper's unstable loop amplifies them.
+    gain = np.linalg.solve(info_new, q12[:, :, None])[:, :, 0]
     innovation = varpi(d1, d2, q12) - dot3(q12, p2 - s_pred)  # eq. (6a), (6d)
     s_new = s_pred - gain * innovation[:, None]  # q = q(k|k-1) + K e  <=>  s = s(k|k-1) - K e
     u3 = upd[:, None]
@@ -219,7 +204,7 @@ def _tpe_step(
         rejected_count=state.rejected_count,
     )
     var_w = varpi_variance(np.maximum(d1, 1.0), np.maximum(d2, 1.0), params.range_sigma_m)
-    eta = eta_new if all_upd else _inverse_3x3(rls_info)
+    eta = np.linalg.inv(rls_info)
     cov = np.zeros((p.shape[0], 6, 6))
     cov[:, :3, :3] = var_w[:, None, None] * eta  # stand-in: var(varpi) eta_1
     cov[:, 3:, 3:] = params.tpe_velocity_covariance

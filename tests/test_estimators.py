@@ -126,10 +126,3 @@ def test_tpe_compensator_moves_the_prediction_only_when_switched_on() -> None:
         _, est = estimator_step(params, state, obs)
         assert est.displacement_m[0, 0] == pytest.approx(expect, abs=1e-6)
 
-
-def test_closed_form_3x3_inverse_matches_numpy() -> None:
-    from companion.estimators import _inverse_3x3
-
-    a = np.random.default_rng(3).normal(size=(64, 3, 3))
-    spd = a @ np.swapaxes(a, 1, 2) + 0.1 * np.eye(3)  # the RLS information matrices are SPD
-    np.testing.assert_allclose(_inverse_3x3(spd), np.linalg.inv(spd), rtol=1e-9, atol=1e-12)
