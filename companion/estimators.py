@@ -52,8 +52,6 @@ class EstimatorParams:
     ekf_switch_sigma_m: float = 0.3  # ekf: range updates once the position sigma is below this
     cv_process_noise: Array = field(init=False, repr=False, compare=False)  # Q, derived once
     tpe_velocity_covariance: Array = field(init=False, repr=False, compare=False)  # v_check^2 / 3 I
-    cv_predict_kron_t: Array = field(init=False, repr=False, compare=False)  # (F kron F)^T (36,36)
-    cv_process_noise_flat: Array = field(init=False, repr=False, compare=False)  # vec(Q) (36,)
 
     def __post_init__(self) -> None:
         """Q of a piecewise-constant white acceleration (per axis): q [[dt^4/4, dt^3/2], [dt^3/2, dt^2]]."""
@@ -61,10 +59,7 @@ class EstimatorParams:
         block = q * np.array([[dt**4 / 4.0, dt**3 / 2.0], [dt**3 / 2.0, dt * dt]])
         object.__setattr__(self, "cv_process_noise", np.kron(block, np.eye(3)))
         object.__setattr__(self, "tpe_velocity_covariance", np.eye(3) * (self.v_check_m_s**2 / 3.0))
-        transition = np.eye(6)
-        transition[:3, 3:] = dt * np.eye(3)  # F: s+ = s + dt v
-        object.__setattr__(self, "cv_predict_kron_t", np.ascontiguousarray(np.kron(transition, transition).T))
-        object.__setattr__(self, "cv_process_noise_flat", self.cv_process_noise.reshape(36).copy())
+
 
 
 @dataclass(frozen=True)
@@ -224,10 +219,12 @@ def _cv_predict(
     velocity = state.velocity_ned_m_s
     position = state.position_ned_m + dt * velocity
     p = state.covariance
-    # vec(F P F^T) = (F kron F) vec(P): one (B,36) x (36,36) product, cheap at B = 1 and at B = 1000
-    batch = p.shape[0]
-    p_pred = p.reshape(batch, 36) @ params.cv_predict_kron_t + params.cv_process_noise_flat
-    p_pred = p_pred.reshape(batch, 6, 6)
+    # F P F^T on the blocks (no BLAS call: a (B,36) x (36,36) product would start OpenBLAS threads at
+    # B = 1000 and oversubscribe the Monte Carlo workers)
+    p_pred = p.copy()
+    p_pred[:, :3, :] += dt * p[:, 3:, :]  # F P
+    p_pred[:, :, :3] += dt * p_pred[:, :, 3:]  # (F P) F^T
+    p_pred += params.cv_process_noise
     if not live.all():
         position = np.where(live[:, None], position, state.position_ned_m)
         p_pred = np.where(live[:, None, None], p_pred, p)
