@@ -12,11 +12,11 @@ the tracking error ``e_i = q_i - o_i`` obeys ``e_i^+ = alpha e_i + (d - d_true)`
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion.geometry import shape_offset_ned_m, sq_norm
+from companion.geometry import shape_unit_ned, sq_norm
 
 Array = np.ndarray
 
@@ -28,6 +28,11 @@ class OrbitParams:
     vertical_rate_rad_s: float  # (pi / 8) / t for the paper's g(k)
     vertical_amplitude: float  # a in g(k) = a cos(...)
     formation_phase_rad: float  # phase of guardian 1 relative to guardian 2 (pi = AS)
+    vertical_amplitude_target2: float | None = None  # a around Target 2 (Omega2/3); None = vertical_amplitude
+    phases_rad: Array = field(init=False, repr=False, compare=False)  # (2,) [guardian 1, guardian 2]
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "phases_rad", np.array([self.formation_phase_rad, 0.0]))
 
 
 def orbit_angles_rad(params: OrbitParams, time_s: Array | float) -> tuple[Array, Array]:
@@ -36,17 +41,28 @@ def orbit_angles_rad(params: OrbitParams, time_s: Array | float) -> tuple[Array,
     return params.orbit_rate_rad_s * t, params.vertical_rate_rad_s * t
 
 
+def guardian_unit_offsets_ned_m(
+    params: OrbitParams, time_s: Array | float, around_target2: bool = False
+) -> Array:
+    """Both guardians' shape vectors for a unit radius at ``time_s`` (...), shape (..., 2, 3).
+
+    The orbit's angles do not depend on the batch: the control step computes them once per tick for its two
+    times and scales by each row's radius (:func:`guardian_offsets_ned_m`). ``around_target2`` selects the
+    vertical amplitude of the Omega2/Omega3 orbit (``vertical_amplitude_target2``) when one is set.
+    """
+    theta, psi = orbit_angles_rad(params, time_s)
+    amplitude = params.vertical_amplitude
+    if around_target2 and params.vertical_amplitude_target2 is not None:
+        amplitude = params.vertical_amplitude_target2
+    return shape_unit_ned(theta[..., None], psi[..., None], amplitude, params.phases_rad)
+
+
 def guardian_offsets_ned_m(params: OrbitParams, radius_m: Array, time_s: Array | float) -> Array:
     """Both guardians' places on the orbit relative to its centre, (B,2,3): row 0 = guardian 1.
 
-    ``radius_m`` is (..., 2), one radius per guardian.
+    ``radius_m`` is (..., 2), one radius per guardian: ``r zeta(1, ...)`` (the shape vector scales with r).
     """
-    theta, psi = orbit_angles_rad(params, time_s)
-    r = np.asarray(radius_m, dtype=float)
-    phases = np.array([params.formation_phase_rad, 0.0])
-    th = np.asarray(theta)[..., None] if np.ndim(theta) else theta
-    ps = np.asarray(psi)[..., None] if np.ndim(psi) else psi
-    return shape_offset_ned_m(r, th, ps, params.vertical_amplitude, phases)
+    return np.asarray(radius_m, dtype=float)[..., None] * guardian_unit_offsets_ned_m(params, time_s)
 
 
 def as_velocity_ned_m_s(
@@ -82,12 +98,12 @@ def braking_limited_velocity_ned_m_s(
     keeps the approach monotone. The feed-forward part (orbit motion and centre displacement) is kept.
     """
     error = relative_position_m - offset_now_m
-    feedback = (alpha - 1.0) * error / dt_s
-    fb_norm = np.sqrt(sq_norm(feedback)[..., None])
-    err_norm = np.sqrt(sq_norm(error)[..., None])
-    cap = np.sqrt(2.0 * accel_m_s2 * err_norm)
-    scale = np.minimum(1.0, cap / np.maximum(fb_norm, 1e-12))
-    return velocity_ned_m_s - feedback * (1.0 - scale)
+    err_norm = np.sqrt(sq_norm(error))
+    feedback_gain = (alpha - 1.0) / dt_s
+    feedback = error * feedback_gain
+    cap = np.sqrt((2.0 * accel_m_s2) * err_norm)
+    scale = np.minimum(1.0, cap / np.maximum(abs(feedback_gain) * err_norm, 1e-12))  # |feedback| = |gain| |e|
+    return velocity_ned_m_s - feedback * (1.0 - scale)[..., None]
 
 
 def r3_decrement_m(
