@@ -52,17 +52,24 @@ Vec3 = tuple[float, float, float]
 class Origin:
     """Geodetic origin of the mission frame (NED about this point)."""
 
+    # WGS-84 latitude of the mission frame's origin
     lat_deg: float = _f("deg", -90.0, 90.0)
+    # WGS-84 longitude of the mission frame's origin
     lon_deg: float = _f("deg", -180.0, 180.0)
+    # altitude of the origin above mean sea level (as PX4 reports it)
     alt_m: float = _f("m", -500.0, 9000.0)
 
 
 @dataclass(frozen=True)
 class MissionSection:
+    # shown in logs and reports
     name: str
     origin: Origin
+    # control-loop and estimator rate; per-second parameters are converted with it
     rate_hz: float = _f("Hz", 1.0, 200.0)
+    # simulated mission length (guardian sim; the dry run's story budget)
     duration_s: float = _f("s", 0.0, 3600.0, lo_open=True)
+    # who authorises take-down: an operator's `guardian engage`, or `auto` (dry runs only)
     engagement: str = _choice("operator", "auto", default="operator")
 
 
@@ -70,11 +77,13 @@ class MissionSection:
 class GuardiansSection:
     """Initial guardian positions (NED, m): row 0 = guardian 1, row 1 = guardian 2."""
 
+    # where guardian 1 and guardian 2 start the mission, NED about the origin
     start_ned_m: tuple[Vec3, Vec3]
 
 
 @dataclass(frozen=True)
 class EstimatorSection:
+    # Target 2 estimator: the paper's `tpe`, `kf` on varpi, or `ekf` on the raw ranges
     kind: str = _choice("tpe", "kf", "ekf")
     range_sigma_m: float = _f("m", 0.0, 10.0, lo_open=True)  # the filter's assumed range noise
     v_check_m_s: float = _f("m/s", 0.0, 100.0, lo_open=True)  # bound on T2 speed (paper v_check / t)
@@ -82,7 +91,9 @@ class EstimatorSection:
     compensator_delay_s: float = _f("s", 0.0, 600.0, default=2.0)  # TPE k~ (as time)
     rls_initial_gain: float = _f("1/m^2", 0.0, 1e6, lo_open=True, default=1.0)  # TPE eta_1(0) = g I
     process_accel_m_s2: float = _f("m/s^2", 0.0, 100.0, lo_open=True, default=1.0)  # kf/ekf white accel
+    # kf/ekf prior standard deviation of Target 2's position
     initial_position_sigma_m: float = _f("m", 0.0, 1e4, lo_open=True, default=30.0)
+    # kf/ekf prior standard deviation of Target 2's velocity
     initial_velocity_sigma_m_s: float = _f("m/s", 0.0, 1e3, lo_open=True, default=5.0)
     gate_sigma: float = _f("sigma", 0.0, 1e3, default=0.0)  # kf/ekf innovation gate; 0 = off
     ekf_switch_sigma_m: float = _f("m", 0.0, 1e4, lo_open=True, default=0.3)  # ekf: varpi until this sigma
@@ -93,18 +104,25 @@ class ControlSection:
     # Per-step contraction of the tracking error, e+ = alpha e (Appendix B). Theorem 2's sufficient bound
     # is |alpha| < 1/sqrt(3); the error dynamics are stable for |alpha| < 1, which is what is enforced.
     alpha: float = _f("per step", -0.999, 0.999)
+    # time for one orbit (paper: 2 t / nu)
     orbit_period_s: float = _f("s", 0.0, 3600.0, lo_open=True)
     vertical_amplitude: float = _f("fraction of r", 0.0, 2.0)  # a in g(k) = a cos(...)
+    # period of the vertical term g(k) (paper: 16 t)
     vertical_period_s: float = _f("s", 0.0, 3600.0, lo_open=True)
+    # orbit radius around Target 1 (protect, Omega1)
     r1_m: float = _f("m", 0.0, 500.0, lo_open=True)
+    # orbit radius around Target 2 (monitor, Omega2)
     r2_m: float = _f("m", 0.0, 500.0, lo_open=True)
+    # final radius of the take-down (Omega3): r3 shrinks from r2 to r_bar
     r_bar_m: float = _f("m", 0.0, 500.0, lo_open=True)
+    # the r3 law's margin iota (paper: per step), per second
     iota_m_s: float = _f("m/s", 0.0, 100.0)
     height_above_target1_m: float = _f("m", -100.0, 1000.0)  # h: virtual point above Target 1
     formation_phase_deg: float = _f("deg", -360.0, 360.0, default=180.0)  # 180 = the paper's AS
     # beyond the paper: a in g(k) while encircling Target 2 (Omega2/Omega3); -1 = vertical_amplitude. A larger
     # vertical term observes Target 2's height better without shaking the orbit around Target 1.
     vertical_amplitude_target2: float = _f("fraction of r", -1.0, 2.0, default=-1.0)
+    # yaw setpoint: the attitude law's `world` (north), or `face_target` (face the orbit centre)
     yaw_mode: str = _choice("world", "face_target", default="world")
     braking_aware: bool = False  # beyond the paper: cap the law's feedback at sqrt(2 a |e|)
     # beyond the paper: "both" guardians close in (the paper), or "striker": guardian 1 closes in while
@@ -114,24 +132,39 @@ class ControlSection:
 
 @dataclass(frozen=True)
 class ZonesSection:
+    # inner zone: Target 2 closer than this to Target 1's virtual point is a failed defence
     z1_m: float = _f("m", 0.0, 1e4, lo_open=True)
+    # take-down zone boundary (Omega3 below it)
     z2_m: float = _f("m", 0.0, 1e4, lo_open=True)
+    # warning zone boundary (Omega2 below it, Omega1 at or above)
     z3_m: float = _f("m", 0.0, 1e4, lo_open=True)
+    # a zone is left only this far beyond its boundary (no chatter)
     hysteresis_m: float = _f("m", 0.0, 1e3, default=1.0)
+    # least time in a zone before it may change again
     min_dwell_s: float = _f("s", 0.0, 600.0, default=0.5)
+    # once in Omega3, stay there
     latch_takedown: bool = True
 
 
 @dataclass(frozen=True)
 class SafetySection:
+    # horizontal speed limit of the filtered setpoint (PX4 MPC_XY_VEL_MAX or less)
     max_speed_xy_m_s: float = _f("m/s", 0.0, 100.0, lo_open=True)
+    # climb speed limit (PX4 MPC_Z_VEL_MAX_UP or less)
     max_speed_up_m_s: float = _f("m/s", 0.0, 100.0, lo_open=True)
+    # descent speed limit (PX4 MPC_Z_VEL_MAX_DN or less)
     max_speed_down_m_s: float = _f("m/s", 0.0, 100.0, lo_open=True)
+    # horizontal change of the setpoint per second (PX4 MPC_ACC_HOR or less)
     max_accel_xy_m_s2: float = _f("m/s^2", 0.0, 1e6, lo_open=True)
+    # vertical change of the setpoint per second
     max_accel_z_m_s2: float = _f("m/s^2", 0.0, 1e6, lo_open=True)
+    # lowest height above the origin a setpoint may lead to
     altitude_floor_m: float = _f("m", -1000.0, 10000.0)
+    # highest height above the origin a setpoint may lead to
     altitude_ceiling_m: float = _f("m", -1000.0, 10000.0)
+    # the guardians are never commanded closer than this to each other
     min_separation_m: float = _f("m", 0.0, 1000.0)
+    # speed at which guardians already too close are pushed apart
     separation_recovery_m_s: float = _f("m/s", 0.0, 100.0, default=1.0)
 
 
@@ -139,8 +172,11 @@ class SafetySection:
 class Target1Section:
     """The protected ground vehicle: constant speed on a constant-curvature path (world model)."""
 
+    # where the protected vehicle starts, NED about the origin
     start_ned_m: Vec3
+    # its ground speed
     speed_m_s: float = _f("m/s", 0.0, 100.0)
+    # its initial heading, from north
     heading_deg: float = _f("deg", -360.0, 360.0)
     turn_rate_deg_s: float = _f("deg/s", -90.0, 90.0)  # negative = left turn
 
@@ -149,15 +185,24 @@ class Target1Section:
 class Target2Section:
     """The hostile drone (world model): pursuit of a point above Target 1, optionally evasive."""
 
+    # where the hostile drone starts, NED about the origin
     start_ned_m: Vec3
+    # its approach speed
     speed_m_s: float = _f("m/s", 0.0, 100.0)
+    # it flies at a point this far above Target 1
     aim_height_m: float = _f("m", -100.0, 1000.0, default=2.0)
+    # `straight` pursuit, or `evasive` (weaving plus random acceleration)
     mode: str = _choice("straight", "evasive", default="straight")
+    # standard deviation of a random offset of its start, per axis
     start_jitter_m: float = _f("m", 0.0, 1000.0, default=0.0)
+    # evasive: amplitude of the sideways weave
     weave_amplitude_m: float = _f("m", 0.0, 1000.0, default=0.0)
+    # evasive: period of the weave
     weave_period_s: float = _f("s", 0.0, 3600.0, lo_open=True, default=6.0)
     accel_sigma_m_s2: float = _f("m/s^2", 0.0, 100.0, default=0.0)  # random acceleration per axis
+    # evasive: correlation time of the random acceleration
     accel_correlation_s: float = _f("s", 0.0, 3600.0, lo_open=True, default=3.0)
+    # evasive: speed bound
     max_speed_m_s: float = _f("m/s", 0.0, 100.0, lo_open=True, default=5.0)
 
 
@@ -165,14 +210,19 @@ class Target2Section:
 class SensorSection:
     """The range sensor (world model): Gaussian noise, dropouts and gross outliers."""
 
+    # standard deviation of the Gaussian range noise
     range_sigma_m: float = _f("m", 0.0, 100.0)
+    # chance that a range sample is missing
     dropout_probability: float = _f("", 0.0, 1.0, default=0.0)
+    # chance that a range sample is a gross outlier
     outlier_probability: float = _f("", 0.0, 1.0, default=0.0)
+    # standard deviation of an outlier's error
     outlier_sigma_m: float = _f("m", 0.0, 1e4, default=5.0)
 
 
 @dataclass(frozen=True)
 class SimSection:
+    # a guardian this close to Target 2 takes it down (the world's hit rule)
     capture_radius_m: float = _f("m", 0.0, 100.0, lo_open=True)
     settle_s: float = _f("s", 0.0, 600.0, default=3.0)  # excluded from tracking RMSE after a zone change
     operator_delay_s: float = _f("s", 0.0, 3600.0, default=0.0)  # engagement="operator": authorisation lag
@@ -186,11 +236,17 @@ def _ports(default: tuple[int, int]):
 class LinksSection:
     """Where the service's UDP endpoints bind and send (guardian N uses index N-1 of each pair)."""
 
+    # address every guardian endpoint binds
     bind_host: str = "127.0.0.1"
+    # address of the other guardian
     peer_host: str = "127.0.0.1"
+    # guardian N binds peer_ports[N-1] and sends to the other one
     peer_ports: tuple[int, int] = _ports((15601, 15602))
+    # guardian N receives its range feed on range_ports[N-1]
     range_ports: tuple[int, int] = _ports((15611, 15612))
+    # guardian N receives Target 1's broadcast on target1_ports[N-1]
     target1_ports: tuple[int, int] = _ports((15621, 15622))
+    # rate of the peer-state datagrams
     peer_rate_hz: float = _f("Hz", 1.0, 200.0, default=10.0)
     max_range_pair_skew_s: float = _f("s", 0.0, 10.0, lo_open=True, default=0.25)  # older peer range: unused
 
@@ -200,15 +256,22 @@ class FlightSection:
     """How the service flies the vehicle (take-off, abort, interception, watchdog)."""
 
     takeoff_altitude_m: float = _f("m", 0.5, 500.0, default=5.0)  # above the take-off point
+    # take-off is complete within this of takeoff_altitude_m
     takeoff_tolerance_m: float = _f("m", 0.0, 50.0, lo_open=True, default=0.5)
+    # what `guardian abort` makes the vehicle do
     abort_action: str = _choice("rtl", "land", "hold", default="rtl")
     interception_radius_m: float = _f("m", 0.0, 100.0, lo_open=True, default=1.5)  # range collapse
+    # range collapse: consecutive ticks within interception_radius_m
     interception_ticks: int = _f("ticks", 1.0, 1e4, default=5)
     loss_radius_m: float = _f("m", 0.0, 1000.0, lo_open=True, default=5.0)  # loss after take-down
+    # loss after take-down: consecutive no-return ticks
     loss_ticks: int = _f("ticks", 1.0, 1e4, default=25)
+    # hold after an interception before returning
     intercepted_hold_s: float = _f("s", 0.0, 600.0, default=3.0)
+    # PREFLIGHT gives up (back to IDLE) after this
     preflight_timeout_s: float = _f("s", 0.0, 3600.0, lo_open=True, default=60.0)
     watchdog_deadline_s: float = _f("s", 0.0, 10.0, lo_open=True, default=0.25)  # setpoint deadline
+    # how long `guardian run` waits for the autopilot
     autopilot_connect_timeout_s: float = _f("s", 0.0, 600.0, lo_open=True, default=30.0)
     command_retry_s: float = _f("s", 0.0, 60.0, lo_open=True, default=2.0)  # retry a failed mode change
 
@@ -217,16 +280,22 @@ class FlightSection:
 class FailsafeSection:
     """Input-age limits and failsafe thresholds (actions: companion.statemachine's table)."""
 
+    # peer state older than this: peer lost (RTL)
     peer_timeout_s: float = _f("s", 0.0, 60.0, lo_open=True, default=0.5)
+    # Target 1 broadcast older than this: Target 1 lost (RTL)
     target1_timeout_s: float = _f("s", 0.0, 60.0, lo_open=True, default=1.0)
+    # range feed older than this: range lost (RTL)
     range_timeout_s: float = _f("s", 0.0, 60.0, lo_open=True, default=0.5)
     autopilot_timeout_s: float = _f("s", 0.0, 60.0, lo_open=True, default=1.0)  # no position telemetry
+    # battery at or below this: RTL
     low_battery_fraction: float = _f("", 0.0, 1.0, default=0.30)
+    # battery at or below this: LAND
     critical_battery_fraction: float = _f("", 0.0, 1.0, default=0.15)
     geofence_radius_m: float = _f("m", 0.0, 1e5, lo_open=True, default=500.0)  # horizontal, about origin
     geofence_max_altitude_m: float = _f("m", 0.0, 1e4, lo_open=True, default=120.0)  # above origin
     max_range_m: float = _f("m", 0.0, 2e4, lo_open=True, default=1000.0)  # longer: implausible
     max_range_rate_m_s: float = _f("m/s", 0.0, 1e3, lo_open=True, default=20.0)  # faster jump: implausible
+    # range samples of lower quality are implausible
     min_range_quality: int = _f("percent", 0.0, 100.0, default=0)
     implausible_ticks: int = _f("ticks", 1.0, 1e4, default=10)  # consecutive implausible -> failsafe
     max_position_sigma_m: float = _f("m", 0.0, 1e5, lo_open=True, default=200.0)  # sqrt(trace P_pos)

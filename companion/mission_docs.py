@@ -28,19 +28,22 @@ DEFAULT_OUTPUT = Path(__file__).resolve().parents[1] / "docs" / "missions.md"
 def _field_comments(cls: type) -> dict[str, str]:
     """Field name -> the comment on its line, or the comment lines right above it."""
     source = inspect.getsource(cls)
-    comments: dict[int, str] = {}
+    trailing: dict[int, str] = {}  # a comment after code on its line
+    alone: dict[int, str] = {}  # a comment line of its own
     for token in tokenize.generate_tokens(io.StringIO(source).readline):
         if token.type == tokenize.COMMENT:
-            comments[token.start[0]] = token.string.lstrip("#").strip()
+            text = token.string.lstrip("#").strip()
+            own_line = token.line.strip().startswith("#")
+            (alone if own_line else trailing)[token.start[0]] = text
     out: dict[str, str] = {}
     for node in ast.parse(source).body[0].body:
         if isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name):
             line = node.lineno
-            text = comments.get(node.end_lineno or line, "")
+            text = trailing.get(node.end_lineno or line, "")
             above: list[str] = []
             probe = line - 1
-            while probe in comments and not text:
-                above.insert(0, comments[probe])
+            while probe in alone and not text:
+                above.insert(0, alone[probe])
                 probe -= 1
             out[node.target.id] = text or " ".join(above)
     return out
