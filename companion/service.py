@@ -52,7 +52,6 @@ from companion.links import (
     PeriodicSender,
     Signer,
     open_endpoint,
-    pair_ranges,
     peer_link_config,
     range_feed_config,
     target1_config,
@@ -61,6 +60,7 @@ from companion.links.endpoint import LinkEndpoint, Received
 from companion.mission import Mission
 from companion.operator import LatchedCommands, OperatorError, OperatorServer
 from companion.orbit_clock import SharedStepClock
+from companion.range_history import OwnRangeHistory, RangeSample, position_at
 from companion.statemachine import (
     MISSION_INPUT_STATES,
     SAFETY_STATES,
@@ -184,6 +184,9 @@ class GuardianService:
         self._last_range_seq = -1
         self._own_range_ok = False
         self._position_ned_m = np.full(3, np.nan)
+        self._position_wall_s = -math.inf  # local wall time of that telemetry sample
+        self._own_ranges = OwnRangeHistory()
+        self._fresh_own_range = False  # this tick consumed a new own range: tell the peer at once
         self._velocity_ned_m_s = np.zeros(3)
         self._peer_position_ned_m: np.ndarray | None = None
         self._peer_velocity_ned_m_s = np.zeros(3)
@@ -337,6 +340,10 @@ class GuardianService:
             "target1": self.target1_link.age_s(Kind.TARGET1, now) if self.target1_link else math.inf,
         }
 
+    def _own_position_at(self, wall_time_s: float) -> np.ndarray:
+        """Our position (mission frame) extrapolated from the latest telemetry to ``wall_time_s``."""
+        return position_at(self._position_ned_m, self._velocity_ned_m_s, self._position_wall_s, wall_time_s)
+
     def _peer_state_payload(self) -> PeerState | None:
         """PEER_STATE from this tick's decision; k is computed now so the peer can recover our epoch."""
         if not np.all(np.isfinite(self._position_ned_m)):
@@ -348,14 +355,17 @@ class GuardianService:
         own = self.range_link.latest(Kind.RANGE) if self.range_link else None
         valid = own is not None and own.payload.valid and self._own_range_ok
         attitude = self.adapter.telemetry.value("attitude")
+        range_time_s = float(own.payload.measured_time_s) if own is not None else 0.0
+        # our position when that range was measured, so the peer pairs range and position consistently
+        position_ned_m = self._own_position_at(range_time_s) if valid else self._position_ned_m
         return PeerState(
-            position_ned_m=tuple(_vec(self._position_ned_m)),
+            position_ned_m=tuple(_vec(position_ned_m)),
             velocity_ned_m_s=tuple(_vec(self._velocity_ned_m_s)),
             attitude_deg=(attitude.roll_deg, attitude.pitch_deg, attitude.yaw_deg)
             if attitude
             else (0.0, 0.0, 0.0),
             range_m=float(own.payload.range_m) if valid else math.nan,
-            range_time_s=float(own.payload.measured_time_s) if own is not None else 0.0,
+            range_time_s=range_time_s,
             orbit_phase_rad=float(self.last_tick.get("orbit_phase_rad") or 0.0),
             orbit_step=self.step_clock.step(self.config.clocks.wall_s()),
             mission_state=int(state),
@@ -418,19 +428,27 @@ class GuardianService:
             self._position_ned_m = self.frame.to_ned_m(
                 position.latitude_deg, position.longitude_deg, position.absolute_altitude_m
             )
+            self._position_wall_s = now_wall - ages["position"]
         velocity = tel.value("velocity_ned")
         if velocity is not None:
             self._velocity_ned_m_s = np.array([velocity.north_m_s, velocity.east_m_s, velocity.down_m_s])
-        # own range: check each new datagram once
+        # own range: check each new datagram once; keep it with where we were when it was measured
         own = self.range_link.latest(Kind.RANGE) if self.range_link else None
+        self._fresh_own_range = False
         if own is not None and own.datagram.header.sequence != self._last_range_seq:
             self._last_range_seq = own.datagram.header.sequence
+            self._fresh_own_range = True
             r = own.payload
             self._own_range_ok = bool(r.valid) and self.range_check.check(
                 r.range_m, r.measured_time_s, r.quality
             )
+            if self._own_range_ok:
+                self._own_ranges.add(
+                    RangeSample(r.measured_time_s, float(r.range_m), self._own_position_at(r.measured_time_s))
+                )
         own_fresh = own is not None and ages["range"] <= self.mission.failsafe.range_timeout_s
         own_valid = own_fresh and own.payload.valid and self._own_range_ok
+        own_sample = self._own_ranges.latest() if own_valid else None
         # peer
         peer_rec = self.peer_link.latest(Kind.PEER_STATE) if self.peer_link else None
         peer: PeerState | None = peer_rec.payload if peer_rec is not None else None
@@ -442,17 +460,16 @@ class GuardianService:
             self._peer_velocity_ned_m_s = np.array(peer.velocity_ned_m_s)
             if MissionState(peer.mission_state) in PEER_HAS_EPOCH:
                 self.step_clock.observe_peer(peer_rec.datagram.header.timestamp_s, peer.orbit_step)
-            if own is not None and peer.range_valid and peer_fresh:
-                pair = pair_ranges(
-                    own.payload.range_m,
-                    own.payload.measured_time_s,
-                    peer.range_m,
-                    peer.range_time_s,
-                    self.peer_link.clock_offset(self.config.peer_id),
-                    now_wall,
-                )
-                skew_s = pair.skew_s
-                peer_range_ok = abs(skew_s) <= self.mission.links.max_range_pair_skew_s
+            if own_valid and peer.range_valid and peer_fresh:
+                # pair the peer's range with our range measured nearest to it (both with their positions)
+                offset = self.peer_link.clock_offset(self.config.peer_id)
+                peer_time_s = offset.peer_to_local_s(peer.range_time_s, now_wall)
+                max_skew_s = self.mission.links.max_range_pair_skew_s
+                paired = self._own_ranges.nearest(peer_time_s, max_skew_s)
+                if paired is not None:
+                    own_sample = paired
+                    skew_s = paired.measured_time_s - peer_time_s
+                    peer_range_ok = True
         # Target 1, extrapolated to now
         t1_rec = self.target1_link.latest(Kind.TARGET1) if self.target1_link else None
         target1 = None
@@ -462,7 +479,8 @@ class GuardianService:
             target1 = np.array(t1.position_ned_m) + lead_s * np.array(t1.velocity_ned_m_s)
         return {
             "ages": ages,
-            "own_range_m": float(own.payload.range_m) if own_valid else math.nan,
+            "own_range_m": own_sample.range_m if own_sample is not None else math.nan,
+            "own_position_ned_m": self._position_ned_m if own_sample is None else own_sample.position_ned_m,
             "peer_range_m": float(peer.range_m) if peer_range_ok and peer is not None else math.nan,
             "range_skew_s": skew_s,
             "peer": peer,
@@ -477,8 +495,8 @@ class GuardianService:
             return None
         row = self.config.row
         positions = np.zeros((1, 2, 3))
-        positions[0, row] = self._position_ned_m
-        positions[0, 1 - row] = self._peer_position_ned_m
+        positions[0, row] = inp["own_position_ned_m"]  # where we were when our range was measured
+        positions[0, 1 - row] = self._peer_position_ned_m  # the peer sends its own, likewise
         ranges = np.zeros((1, 2))
         ranges[0, row] = inp["own_range_m"]
         ranges[0, 1 - row] = inp["peer_range_m"]
@@ -602,6 +620,8 @@ class GuardianService:
             timing["range_to_setpoint_ms"] = (
                 self.commander.last_setpoint_sent_monotonic_s - own.received_monotonic_s
             ) * 1e3
+        if self._fresh_own_range and self.peer_sender is not None:
+            self.peer_sender.send_now()  # the peer gets this range now, not at the next link period
         self._write_tick(now_wall, decision, zone, out, inp, step, sent, estimator_ok, timing)
         for hook in self.tick_hooks:
             hook(self)

@@ -26,11 +26,14 @@ Agreement between the two guardians (each shares ``state``, ``desired_state`` an
   agreement by as much as they keep changing (the core's zone hysteresis prevents that). Touch-down
   (RETURN -> LANDED) is each vehicle's own physical event and is not compared.
 
-Interception (decided here, in TAKEDOWN only): either of
+Interception (decided here, in MONITOR and TAKEDOWN): either of
   (a) range collapse: the closest fresh valid range of the two guardians to Target 2 stays at or below
       ``capture_radius_m`` for ``capture_ticks`` consecutive ticks; or
   (b) loss after take-down: the target was last seen within ``loss_radius_m`` and then neither sensor
       reports a return (the feed is alive but says "no return") for ``loss_ticks`` consecutive ticks.
+      In MONITOR the guardians orbit at r2, often inside ``loss_radius_m``, so there only a target last
+      seen within ``capture_radius_m`` counts (contact while moving onto its orbit); the evidence carries
+      over between MONITOR and TAKEDOWN.
 A dead range feed is not interception: it is the ``RANGE_LOST`` failsafe, checked first.
 INTERCEPTED holds position for ``intercepted_hold_s``, then RETURN (RTL) until landed and disarmed.
 
@@ -168,6 +171,7 @@ FLYING_STATES = frozenset(
     {MissionState.TAKEOFF, *MISSION_LADDER, MissionState.INTERCEPTED, MissionState.RETURN}
 )
 SAFETY_STATES = frozenset({MissionState.ABORT, MissionState.FAILSAFE})
+TRACKING_STATES = frozenset({MissionState.MONITOR, MissionState.TAKEDOWN})  # Target 2 is being tracked
 ZONE_OF_STATE = {
     MissionState.PROTECT: Zone.PROTECT,
     MissionState.MONITOR: Zone.MONITOR,
@@ -316,7 +320,7 @@ class MissionStateMachine:
     def _enter(self, state: MissionState, f: Facts, reason: str) -> None:
         if state != self.state:
             self.mem.entered_s = f.now_s
-            if state is not MissionState.TAKEDOWN:
+            if state not in TRACKING_STATES:  # the interception evidence carries over MONITOR <-> TAKEDOWN
                 self.mem.capture_count = self.mem.loss_count = 0
                 self.mem.seen_close = False
         self.state = state
@@ -534,7 +538,7 @@ class MissionStateMachine:
         if f.peer.state in (MissionState.INTERCEPTED, MissionState.RETURN):
             self._enter(MissionState.INTERCEPTED, f, "peer reports interception")
             return
-        if self.state is MissionState.TAKEDOWN and self._intercepted(f):
+        if self.state in TRACKING_STATES and self._intercepted(f):
             return
         want, why = self._own_desire(f)
         peer_want = min(max(self._peer_desired(f), MissionState.PROTECT), MissionState.TAKEDOWN)
@@ -554,9 +558,13 @@ class MissionStateMachine:
     def _intercepted(self, f: Facts) -> bool:
         cfg, mem = self.config, self.mem
         r = f.closest_range_m
+        # In TAKEDOWN a target last seen within loss_radius_m and then gone was intercepted. In MONITOR the
+        # guardians orbit at r2, often inside loss_radius_m, so only contact (capture_radius_m) counts there:
+        # a guardian that touched Target 2 while moving onto its orbit took it down too.
+        close_m = cfg.loss_radius_m if self.state is MissionState.TAKEDOWN else cfg.capture_radius_m
         if math.isfinite(r):
             mem.loss_count = 0
-            mem.seen_close = r <= cfg.loss_radius_m
+            mem.seen_close = r <= close_m
             mem.capture_count = mem.capture_count + 1 if r <= cfg.capture_radius_m else 0
             if mem.capture_count >= cfg.capture_ticks:
                 self._enter(

@@ -225,6 +225,29 @@ def test_interception_by_loss_after_takedown() -> None:
     assert ticks + 1 == StateMachineConfig().loss_ticks
 
 
+def test_contact_while_moving_onto_the_monitor_orbit_is_an_interception() -> None:
+    h = reach(S.MONITOR)
+    cfg = StateMachineConfig()
+    h.set(closest_range_m=0.4 * cfg.capture_radius_m)  # a guardian touched Target 2 in transit
+    assert h.tick().state is S.MONITOR
+    h.set(closest_range_m=math.nan)  # and it is gone
+    ticks = 0
+    while h.tick().state is S.MONITOR:
+        ticks += 1
+        assert ticks < 100
+    assert h.m.state is S.INTERCEPTED and "target lost" in h.m.reason
+
+
+def test_losing_the_target_from_the_monitor_orbit_is_not_an_interception() -> None:
+    h = reach(S.MONITOR)
+    cfg = StateMachineConfig()
+    h.set(closest_range_m=0.8 * cfg.loss_radius_m)  # on the r2 orbit: close, but no contact
+    assert h.tick().state is S.MONITOR
+    h.set(closest_range_m=math.nan)  # e.g. both sensors drop out
+    for _ in range(3 * cfg.loss_ticks):
+        assert h.tick().state is S.MONITOR
+
+
 def test_no_interception_from_a_brief_dip_or_a_far_loss() -> None:
     h = reach(S.TAKEDOWN)
     cfg = StateMachineConfig()

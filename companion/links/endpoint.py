@@ -252,13 +252,7 @@ class PeriodicSender:
         next_s = loop.time()
         next_ping_s = next_s
         while True:
-            try:
-                payload = self.provider()
-            except Exception:  # the provider is the service's; keep the link alive and count it
-                self.provider_errors += 1
-                payload = None
-            if payload is not None:
-                self.endpoint.send(payload, self.remote)
+            self.send_now()
             now = loop.time()
             if self.ping_period_s is not None and now >= next_ping_s:
                 self.endpoint.send_ping(self.remote)
@@ -267,6 +261,16 @@ class PeriodicSender:
             if next_s < now:  # fell behind (loop was blocked): do not burst to catch up
                 next_s = now
             await asyncio.sleep(next_s - now)
+
+    def send_now(self) -> None:
+        """Send ``provider()`` at once, e.g. right after a fresh measurement (the timer keeps its pace)."""
+        try:
+            payload = self.provider()
+        except Exception:  # the provider is the service's; keep the link alive and count it
+            self.provider_errors += 1
+            return
+        if payload is not None:
+            self.endpoint.send(payload, self.remote)
 
     def start(self) -> asyncio.Task[None]:
         self._task = asyncio.get_running_loop().create_task(self.run())

@@ -1,0 +1,58 @@
+"""Time alignment of the two guardians' range samples with their positions (pure, no I/O).
+
+The estimator's observation (paper eq. for varpi) combines both guardians' positions and both ranges as if
+they were taken at one instant. In flight they are not: each range has its own measurement time, our
+position comes from telemetry at ~30 Hz, and the peer's range and position arrive over the link tens of
+milliseconds later. At orbit speeds of a few m/s that mismatch is decimetres, against a range noise of
+centimetres. So:
+
+- each own range is stored with our position extrapolated (by our velocity) to that range's measurement
+  time (:meth:`OwnRangeHistory.add`);
+- the peer sends its position at its range's measurement time (:func:`position_at`, on the sender side);
+- a peer range is paired with the own sample measured nearest to it (:meth:`OwnRangeHistory.nearest`),
+  on the local clock (the peer's time converted with the estimated clock offset).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+MAX_EXTRAPOLATION_S = 0.2  # never extrapolate a position further than this (stale telemetry stays stale)
+
+
+def position_at(
+    position_ned_m: np.ndarray, velocity_ned_m_s: np.ndarray, position_time_s: float, wanted_time_s: float
+) -> np.ndarray:
+    """Position extrapolated at constant velocity from ``position_time_s`` to ``wanted_time_s`` (clamped)."""
+    lead_s = float(np.clip(wanted_time_s - position_time_s, -MAX_EXTRAPOLATION_S, MAX_EXTRAPOLATION_S))
+    return position_ned_m + lead_s * velocity_ned_m_s
+
+
+@dataclass(frozen=True)
+class RangeSample:
+    measured_time_s: float  # local wall clock
+    range_m: float
+    position_ned_m: np.ndarray  # where we were at measured_time_s, mission frame
+
+
+class OwnRangeHistory:
+    """The last few own range samples, each with our position at its measurement time."""
+
+    def __init__(self, length: int = 16) -> None:
+        self._samples: deque[RangeSample] = deque(maxlen=length)
+
+    def add(self, sample: RangeSample) -> None:
+        self._samples.append(sample)
+
+    def latest(self) -> RangeSample | None:
+        return self._samples[-1] if self._samples else None
+
+    def nearest(self, time_s: float, max_skew_s: float) -> RangeSample | None:
+        """The sample measured nearest ``time_s``, if within ``max_skew_s`` of it."""
+        if not self._samples:
+            return None
+        best = min(self._samples, key=lambda s: abs(s.measured_time_s - time_s))
+        return best if abs(best.measured_time_s - time_s) <= max_skew_s else None
