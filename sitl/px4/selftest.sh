@@ -220,7 +220,7 @@ echo "== dry-run.sh, then guardian 2 dies =="
 reset_state
 start_script "$here/dry-run.sh" --mission "$work/mission.toml" --run-dir "$work/run-b"
 wait_for_output "dry run up"
-wait_for_line "$state/started" "world_feed --mission $work/mission.toml" "world feed not started as agreed"
+wait_for_line "$state/started" "world_feed --mission $work/mission.toml --key $work/run-b/key" "world feed not started as agreed"
 for d in 1 2; do
 	wait_for_line "$state/started" \
 		"guardian run --mission $work/mission.toml --drone $d --autopilot udpin://0.0.0.0:$((14539 + d)) --key $work/run-b/key" \
@@ -243,7 +243,7 @@ for d in 1 2; do
 		"guardian run --mission $work/mission.toml --drone $d --autopilot udpin://0.0.0.0:$((14539 + d)) --key $work/run-c/key" \
 		"guardian $d not started as expected"
 done
-wait_for_line "$state/started" "world_feed --mission $work/mission.toml" "world feed not started as agreed"
+wait_for_line "$state/started" "world_feed --mission $work/mission.toml --key $work/run-c/key" "world feed not started as agreed"
 kill -INT -- "-$script_pid"
 wait_for_exit 130
 expect_events "guardian 2 TERM" "guardian 1 TERM" "world_feed TERM" "px4 1 TERM" "px4 0 TERM"
