@@ -347,19 +347,28 @@ def _range_update(
     return position + step[:, :3], velocity + step[:, 3:], cov, rejected
 
 
-def _kf_step(
+def _start_cv_step(
     params: EstimatorParams, state: EstimatorState, obs: Observation
-) -> tuple[EstimatorState, Estimate]:
+) -> tuple[Array, Array, EstimatorState, Array]:
+    """Shared start of a kf/ekf step: which rows have both ranges, the ranges with invalid ones zeroed,
+    rows initialised from the intersection circle's centre on their first pair, and the rows that were
+    already live (they predict and update this step)."""
     p = obs.guardian_position_ned_m
     valid = obs.range_valid
     both = valid[:, 0] & valid[:, 1]
     rng = np.where(valid, obs.range_m, 0.0)
     if state.initialised.all():
-        live = state.initialised
-    else:
-        centre, _, _ = intersection_circle(p[:, 0], p[:, 1], rng[:, 0], rng[:, 1])
-        state, fresh = _initialise(params, state, centre, both)
-        live = state.initialised & ~fresh
+        return both, rng, state, state.initialised
+    centre, _, _ = intersection_circle(p[:, 0], p[:, 1], rng[:, 0], rng[:, 1])
+    state, fresh = _initialise(params, state, centre, both)
+    return both, rng, state, state.initialised & ~fresh
+
+
+def _kf_step(
+    params: EstimatorParams, state: EstimatorState, obs: Observation
+) -> tuple[EstimatorState, Estimate]:
+    p = obs.guardian_position_ned_m
+    both, rng, state, live = _start_cv_step(params, state, obs)
     position, velocity, cov = _cv_predict(params, state, live)
     position, velocity, cov, rejected = _varpi_update(params, position, velocity, cov, p, rng, live & both)
     return _finish_cv(params, state, position, velocity, cov, rejected, symmetrise=False)
@@ -380,14 +389,7 @@ def _ekf_step(
     """
     p = obs.guardian_position_ned_m
     valid = obs.range_valid
-    both = valid[:, 0] & valid[:, 1]
-    rng = np.where(valid, obs.range_m, 0.0)
-    if state.initialised.all():
-        live = state.initialised
-    else:
-        centre, _, _ = intersection_circle(p[:, 0], p[:, 1], rng[:, 0], rng[:, 1])
-        state, fresh = _initialise(params, state, centre, both)
-        live = state.initialised & ~fresh
+    both, rng, state, live = _start_cv_step(params, state, obs)
     position, velocity, cov = _cv_predict(params, state, live)
     diag = cov[:, _DIAG3[0], _DIAG3[1]]
     pos_var = diag[:, 0] + diag[:, 1] + diag[:, 2]

@@ -5,7 +5,8 @@ Frame: the mission frame is NED (x north, y east, z DOWN). The paper's world fra
 vector's vertical term (`g(k)`, up-positive in the paper) needs converting, and it is
 converted here, in :func:`shape_offset_ned_m`.
 
-Sign conventions follow docs/paper-notes.md: relative positions are drone minus target,
+Sign conventions follow the project's paper notes (shared/docs/paper-notes.md): relative positions are
+drone minus target,
 ``q_i = p_i - s``; the observation is ``varpi = q12^T q_2`` with ``q12 = p1 - p2``.
 """
 

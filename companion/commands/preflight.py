@@ -10,10 +10,14 @@ import argparse
 import json
 import math
 import sys
-from pathlib import Path
 from typing import Any
 
-from companion.commands.run import _drone, check_url, default_autopilot_url, default_key_path
+from companion.commands.drone_args import (
+    add_drone_arguments,
+    check_url,
+    default_autopilot_url,
+    default_key_path,
+)
 
 EXIT_ALL_PASSED = 0
 EXIT_CHECK_FAILED = 1
@@ -40,22 +44,7 @@ def register(subparsers: Any) -> None:
         "print a pass/fail table. Never arms, changes a mode or writes a parameter. Stop this drone's "
         "`guardian run` first: it uses the same autopilot link and ports. Exit 0 only if every check passed.",
     )
-    parser.add_argument(
-        "--mission", required=True, metavar="FILE_OR_NAME", help="mission file or shipped name"
-    )
-    parser.add_argument("--drone", required=True, type=_drone, metavar="1|2", help="which guardian this is")
-    parser.add_argument("--autopilot", metavar="URL", help="MAVSDK URL (default udpin://0.0.0.0:14540+N-1)")
-    parser.add_argument(
-        "--key", type=Path, metavar="FILE", help="link key file (default ~/.config/guardian/link.key)"
-    )
-    parser.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="dotted.key=value",
-        help="override a mission key (repeatable)",
-    )
+    add_drone_arguments(parser)
     parser.add_argument(
         "--listen-s",
         type=_seconds("--listen-s", 0.5, 60.0),

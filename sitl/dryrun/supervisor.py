@@ -36,7 +36,7 @@ def run_argv(
     log_path: Path,
     overrides: Sequence[str] = (),
 ) -> list[str]:
-    """The ``guardian run`` command line of the contract (CONTRACT.md)."""
+    """The ``guardian run`` command line (companion.commands.run) for one dry-run service."""
     argv = [
         *base,
         "--mission", mission,
