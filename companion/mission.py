@@ -217,7 +217,10 @@ def _convert(tp: Any, value: Any, path: str, meta: Mapping[str, Any]) -> Any:
         if isinstance(value, bool) or not isinstance(value, int | float):
             unit = meta.get("unit")
             raise MissionError(f"{path} = {_fmt(value)}: expected a number" + (f" in {unit}" if unit else ""))
-        number = float(value)
+        try:
+            number = float(value)
+        except OverflowError:  # an integer beyond the float range
+            raise MissionError(f"{path} = {_fmt(value)}: too large for a number") from None
         if not math.isfinite(number):
             raise MissionError(f"{path} = {_fmt(value)}: must be finite")
         lo, hi, unit = meta.get("min"), meta.get("max"), meta.get("unit", "")
@@ -289,7 +292,7 @@ def parse_override(text: str) -> tuple[str, Any]:
         raise MissionError(f"--set {text!r}: expected dotted.key=value")
     try:
         value = tomllib.loads(f"v = {raw.strip()}")["v"]
-    except tomllib.TOMLDecodeError:
+    except (ValueError, RecursionError):  # not TOML (or nested/too long for tomllib): a string
         value = raw.strip()
     return key, value
 
@@ -333,6 +336,9 @@ def read_mission_text(name_or_path: str) -> tuple[str, str]:
             return str(path), path.read_text(encoding="utf-8")
         except OSError as exc:
             raise MissionError(f"mission file {name_or_path!r}: {exc.strerror or exc}") from None
+        except UnicodeDecodeError as exc:
+            where = f"{exc.reason} at byte {exc.start}"
+            raise MissionError(f"mission file {name_or_path!r}: not UTF-8 text ({where})") from None
     resource = resources.files("companion.missions").joinpath(f"{name_or_path}.toml")
     if not resource.is_file():
         known = ", ".join(shipped_missions())
@@ -345,8 +351,10 @@ def load_mission(name_or_path: str, overrides: Iterable[str] = ()) -> Mission:
     label, text = read_mission_text(name_or_path)
     try:
         raw = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
+    except ValueError as exc:  # TOMLDecodeError, or an integer too long for int()
         raise MissionError(f"{label}: not valid TOML: {exc}") from None
+    except RecursionError:
+        raise MissionError(f"{label}: not valid TOML: arrays or tables nested too deeply") from None
     raw = apply_overrides(raw, [parse_override(o) for o in overrides])
     try:
         return mission_from_dict(raw)
