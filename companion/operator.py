@@ -8,6 +8,11 @@ Protocol: one JSON object per line each way. Request ``{"command": "abort", "id"
 echoed). Response ``{"ok": true, "command": "abort", "id": 7, "result": {...}}`` or
 ``{"ok": false, "error": "..."}``. A malformed or oversized request gets an error response, never a
 crash. ``abort`` is always delivered to the service, from any state; it is idempotent there.
+
+Limits: a connection that sends no complete line within ``request_timeout_s`` (or does not read its
+replies for that long) gets an error and is closed; beyond ``max_clients`` connections at once, a new
+connection is still read for one request, served only if it is ``abort``, and otherwise told the service
+is busy — so neither a stuck script nor a pile of idle connections can keep an abort out.
 """
 
 from __future__ import annotations
@@ -16,6 +21,7 @@ import asyncio
 import contextlib
 import inspect
 import json
+import math
 import os
 import re
 import socket
@@ -28,6 +34,8 @@ from typing import Any, Protocol
 
 COMMANDS = ("start", "abort", "engage", "status")
 MAX_REQUEST_BYTES = 4096
+REQUEST_TIMEOUT_S = 10.0
+MAX_CLIENTS = 16
 SOCKET_NAME = re.compile(r"^guardian-(\d+)\.sock$")
 
 
@@ -119,6 +127,8 @@ def parse_request(line: bytes) -> tuple[str, object] | dict[str, Any]:
         request = json.loads(line)
     except (ValueError, UnicodeDecodeError) as err:
         return _error(f"request is not JSON: {err}")
+    except RecursionError:
+        return _error("request is not JSON we accept: nested too deeply")
     if not isinstance(request, dict):
         return _error(f"request must be a JSON object, got {type(request).__name__}")
     request_id = request.get("id")
@@ -140,14 +150,20 @@ class OperatorServer:
         socket_dir: Path | None = None,
         *,
         allowed_uid: int | None = None,
+        request_timeout_s: float = REQUEST_TIMEOUT_S,
+        max_clients: int = MAX_CLIENTS,
     ) -> None:
         self.control = control
         self.drone_id = drone_id
         self.socket_dir = socket_dir
         self.allowed_uid = os.geteuid() if allowed_uid is None else allowed_uid
+        self.request_timeout_s = request_timeout_s
+        self.max_clients = max_clients
         self.path: Path | None = None
         self.refused_peers = 0
         self.bad_requests = 0
+        self.timed_out = 0  # connections closed for not completing a line (or not reading) in time
+        self.busy_refusals = 0  # requests refused because max_clients were connected
         self._server: asyncio.base_events.Server | None = None
         self._clients: set[asyncio.Task[None]] = set()
 
@@ -192,21 +208,31 @@ class OperatorServer:
                 uid = -1
             if uid != self.allowed_uid:
                 self.refused_peers += 1
-                await _send(writer, _error(f"refused: peer uid {uid} is not the service's uid"))
+                await self._send(writer, _error(f"refused: peer uid {uid} is not the service's uid"))
                 return
+            busy = len(self._clients) > self.max_clients
             while True:
                 try:
-                    line = await reader.readuntil(b"\n")
+                    line = await asyncio.wait_for(reader.readuntil(b"\n"), self.request_timeout_s)
                 except asyncio.IncompleteReadError as err:
                     if err.partial.strip():
-                        await self._answer(writer, err.partial)
+                        await self._answer(writer, err.partial, busy)
                     return
                 except asyncio.LimitOverrunError:
                     self.bad_requests += 1
-                    await _send(writer, _error(f"request longer than {MAX_REQUEST_BYTES} bytes"))
+                    await self._send(writer, _error(f"request longer than {MAX_REQUEST_BYTES} bytes"))
                     return  # the rest of the line cannot be trusted: hang up
+                except TimeoutError:
+                    self.timed_out += 1
+                    message = f"no complete request line within {self.request_timeout_s:g} s"
+                    await self._send(writer, _error(message))
+                    return
                 if line.strip():
-                    await self._answer(writer, line)
+                    await self._answer(writer, line, busy)
+                    if busy:
+                        return  # one request only while over the limit
+        except TimeoutError:  # the client does not read its replies
+            self.timed_out += 1
         except (ConnectionError, OSError):
             pass
         finally:
@@ -215,17 +241,26 @@ class OperatorServer:
             with contextlib.suppress(Exception):
                 await writer.wait_closed()
 
-    async def _answer(self, writer: asyncio.StreamWriter, line: bytes) -> None:
+    async def _answer(self, writer: asyncio.StreamWriter, line: bytes, busy: bool = False) -> None:
         parsed = parse_request(line)
         if isinstance(parsed, dict):
             self.bad_requests += 1
-            await _send(writer, parsed)
+            await self._send(writer, parsed)
             return
         command, request_id = parsed
+        if busy and command != "abort":
+            self.busy_refusals += 1
+            message = f"busy: more than {self.max_clients} connections; only abort is served"
+            await self._send(writer, _error(message, request_id))
+            return
         reply = await self.dispatch(command)
         if request_id is not None:
             reply["id"] = request_id
-        await _send(writer, reply)
+        await self._send(writer, reply)
+
+    async def _send(self, writer: asyncio.StreamWriter, reply: dict[str, Any]) -> None:
+        writer.write(_json_line(reply))
+        await asyncio.wait_for(writer.drain(), self.request_timeout_s)
 
     async def dispatch(self, command: str) -> dict[str, Any]:
         """Call the service's handler; its failure becomes an error reply, never an exception here."""
@@ -235,15 +270,26 @@ class OperatorServer:
                 result = await result
             if not isinstance(result, dict):
                 raise TypeError(f"{command}() returned {type(result).__name__}, not a dict")
-            json.dumps(result)  # fail here, not half-way through a write
+            result = _json_ready(result)
+            _json_line(result)  # fail here, not half-way through a write
         except Exception as err:
             return _error(f"{command} failed in the service: {type(err).__name__}: {err}")
         return {"ok": True, "command": command, "drone": self.drone_id, "result": result}
 
 
-async def _send(writer: asyncio.StreamWriter, reply: dict[str, Any]) -> None:
-    writer.write(json.dumps(reply, allow_nan=False, default=str).encode() + b"\n")
-    await writer.drain()
+def _json_line(reply: dict[str, Any]) -> bytes:
+    return json.dumps(reply, allow_nan=False, default=str).encode() + b"\n"
+
+
+def _json_ready(value: Any) -> Any:
+    """``value`` with every non-finite float (NaN, inf: not JSON) replaced by None, recursively."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _json_ready(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_ready(v) for v in value]
+    return value
 
 
 def _is_listening(path: Path) -> bool:
