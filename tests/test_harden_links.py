@@ -186,3 +186,22 @@ async def test_attacks_from_another_process_do_not_stop_the_good_traffic() -> No
     assert v.rejected[Rejection.BAD_MAC] >= sent_a["wrong_key"] + sent_a["spoof"]
     assert v.rejected[Rejection.INTERNAL_ERROR] == 0
     assert good_sent > len(sock_good)
+
+
+async def test_regression_a_delayed_older_datagram_does_not_replace_the_latest_value() -> None:
+    """Reordering (or an attacker delaying authentic datagrams within the age bound) cannot roll back."""
+    link = LINKS["range"]
+    endpoint = await open_endpoint(("127.0.0.1", 0), link.config(KEYS))
+    fuzzer = LinkFuzzer(link, random.Random(9))
+    older, newer = fuzzer.legit(), fuzzer.legit()
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.sendto(newer.data, local_address(endpoint))
+        sock.sendto(older.data, local_address(endpoint))  # arrives late, still inside window and age
+        await _until(lambda: endpoint.validator.accepted[Kind.RANGE] == 2)
+        latest = endpoint.latest(Kind.RANGE)
+        assert latest is not None and latest.datagram.header.sequence == newer.sequence
+        assert endpoint.reordered == 1 and endpoint.counters()["reordered"] == 1
+    finally:
+        sock.close()
+        endpoint.close()

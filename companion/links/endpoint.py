@@ -2,6 +2,9 @@
 
 An endpoint answers PINGs with PONGs and feeds PONGs to a per-sender ``ClockOffsetEstimator``. Consumers
 read ``latest(kind)`` (the payload with its receive time on the monotonic clock) and ``age_s(kind)``.
+``latest`` never goes back in time: an accepted datagram older (by sequence number) than the latest one of
+its kind — reordered or delayed on the way, which the replay window allows — is counted as ``reordered``
+and passed to ``on_datagram`` but does not replace the newer value.
 """
 
 from __future__ import annotations
@@ -92,6 +95,7 @@ class LinkEndpoint(asyncio.DatagramProtocol):
         self.on_datagram = on_datagram
         self.transport: asyncio.DatagramTransport | None = None
         self.send_counters = SendCounters()
+        self.reordered = 0  # accepted, but older than the latest value of its kind: not made latest
         self.clock_offsets: dict[int, ClockOffsetEstimator] = {}
         self._latest: dict[Kind, Received] = {}
         self._ping_nonces = itertools.count(1)
@@ -111,7 +115,15 @@ class LinkEndpoint(asyncio.DatagramProtocol):
             return
         received = Received(datagram, mono_s, wall_s, addr)
         kind = Kind(datagram.header.kind)
-        self._latest[kind] = received
+        current = self._latest.get(kind)
+        if (
+            current is None
+            or current.datagram.header.sender_id != datagram.header.sender_id
+            or datagram.header.sequence > current.datagram.header.sequence
+        ):
+            self._latest[kind] = received
+        else:
+            self.reordered += 1
         try:
             if kind is Kind.PING:
                 self._answer_ping(received)
@@ -139,10 +151,11 @@ class LinkEndpoint(asyncio.DatagramProtocol):
         return self.clock_offsets.setdefault(sender_id, ClockOffsetEstimator())
 
     def counters(self) -> dict[str, object]:
-        """JSON-ready: accepted per kind, rejected per reason, sent per kind, send errors."""
+        """JSON-ready: accepted per kind, rejected per reason, sent per kind, send errors, reordered."""
         out: dict[str, object] = dict(self.validator.counters())
         out["sent"] = dict(self.send_counters.sent)
         out["send_errors"] = self.send_counters.errors
+        out["reordered"] = self.reordered
         return out
 
     # --- sending ----------------------------------------------------------------------------------
