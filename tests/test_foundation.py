@@ -66,3 +66,13 @@ def test_mission_files_ship_with_the_package() -> None:
     from importlib.resources import files
 
     assert files("companion.missions").is_dir()
+
+
+def test_every_package_directory_is_shipped() -> None:
+    import tomllib
+
+    shipped = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    for top in ("companion", "sitl"):
+        for init in (ROOT / top).rglob("__init__.py"):
+            package = ".".join(init.parent.relative_to(ROOT).parts)
+            assert package in shipped, f"{package} is not in pyproject's [tool.setuptools] packages"
