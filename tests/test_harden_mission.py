@@ -25,40 +25,12 @@ from companion.mission import (
     parse_override,
     shipped_missions,
 )
+from sitl.inputfuzz import CONSISTENCY_MARKERS, fuzz_missions, key_paths, path_text
 
 SHIPPED = {
     name: resources.files("companion.missions").joinpath(f"{name}.toml").read_text()
     for name in shipped_missions()
 }
-CONSISTENCY = (
-    "must be greater than",
-    "must be less than",
-    "must be above",
-    "shorter than one step",
-    "must not exceed",
-    "different ports",
-)
-
-
-def _paths(node: Any, prefix: tuple = ()) -> list[tuple]:
-    """Every key path (dict keys and list indices) in a raw mission table."""
-    out = []
-    if isinstance(node, dict):
-        for key, value in node.items():
-            out.append((*prefix, key))
-            out += _paths(value, (*prefix, key))
-    elif isinstance(node, list):
-        for i, value in enumerate(node):
-            out.append((*prefix, i))
-            out += _paths(value, (*prefix, i))
-    return out
-
-
-def _text(path: tuple) -> str:
-    out = ""
-    for part in path:
-        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else part)
-    return out
 
 
 def _parent(raw: dict, path: tuple) -> Any:
@@ -83,7 +55,7 @@ ODD_VALUES = st.one_of(
 
 def _check_error(err: MissionError, path: str) -> None:
     message = str(err)
-    if any(marker in message for marker in CONSISTENCY):
+    if any(marker in message for marker in CONSISTENCY_MARKERS):
         return  # a cross-key rule: it names the other key of the pair (checked in test_mission.py)
     assert path in message, (path, message)
 
@@ -100,7 +72,7 @@ def test_random_edits_of_shipped_missions_load_or_name_the_key(
     name: str, op: str, pick: int, new_name: str, value: Any
 ) -> None:
     raw = tomllib.loads(SHIPPED[name])
-    paths = _paths(raw)
+    paths = key_paths(raw)
     path = paths[pick % len(paths)]
     parent = _parent(raw, path)
     key = path[-1]
@@ -108,13 +80,13 @@ def test_random_edits_of_shipped_missions_load_or_name_the_key(
     target = _parent(edited, path)
     if op == "delete" and isinstance(parent, dict):
         del target[key]
-        shown = _text(path)
+        shown = path_text(path)
     elif op == "rename" and isinstance(parent, dict) and new_name not in parent:
         target[new_name] = target.pop(key)
-        shown = _text((*path[:-1], new_name))
+        shown = path_text((*path[:-1], new_name))
     else:
         target[key] = value
-        shown = _text(path)
+        shown = path_text(path)
     try:
         mission = mission_from_dict(edited)
     except MissionError as err:
@@ -198,3 +170,9 @@ def test_regression_huge_integer_in_a_dict_is_refused_with_its_key() -> None:
     with pytest.raises(MissionError, match=r"control\.alpha = 1000+: too large"):
         mission_from_dict(raw)
     assert math.isfinite(load_mission("paper").control.alpha)
+
+
+def test_seeded_random_edits_and_garbled_files_never_raise_anything_else() -> None:
+    report = fuzz_missions(400, seed=5)
+    assert report.violations == []
+    assert report.refused > 0 and report.loaded + report.refused == report.edits + report.garbled

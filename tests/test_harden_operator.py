@@ -21,6 +21,7 @@ from hypothesis import strategies as st
 
 from companion.operator import COMMANDS, MAX_REQUEST_BYTES, LatchedCommands, OperatorServer, parse_request
 from companion.statemachine import Facts, MissionState, MissionStateMachine
+from sitl.inputfuzz import fuzz_operator, junk_request_lines
 
 
 @pytest.fixture
@@ -77,28 +78,6 @@ def test_regression_deeply_nested_json_is_an_error_reply() -> None:
     assert isinstance(reply, dict) and "nested too deeply" in reply["error"]
 
 
-def _junk_lines(rng: random.Random, count: int) -> list[bytes]:
-    makers = [
-        lambda: rng.randbytes(rng.randint(1, 200)).replace(b"\n", b""),
-        lambda: b"[" * rng.randint(1000, MAX_REQUEST_BYTES - 2),
-        lambda: b'{"command": "abort"' * rng.randint(1, 3),  # truncated JSON that names a command
-        lambda: b'{"command": "ABORT"}',
-        lambda: b'{"command": ["abort"]}',
-        lambda: b'{"command": "abort", "id": {"x": 1}}',
-        lambda: b'{"command": "start", "id": NaN, "x": 1}',
-        lambda: b'{"command": "status", "id": ' + b"9" * 5000 + b"}",  # > limit: hang-up case excluded
-        lambda: b'"abort"',
-        lambda: b"\x00\x00\x00",
-        lambda: b'{"command": "engage"\x00}',
-    ]
-    lines = []
-    while len(lines) < count:
-        line = rng.choice(makers)()
-        if len(line) < MAX_REQUEST_BYTES and line.strip():
-            lines.append(line + b"\n")
-    return lines
-
-
 async def _exchange(path: Path, payload: bytes) -> list[dict[str, Any]]:
     reader, writer = await asyncio.open_unix_connection(str(path))
     writer.write(payload)
@@ -114,7 +93,7 @@ async def test_junk_requests_get_json_errors_and_change_nothing(sock_dir: Path) 
     svc = Service()
     server = OperatorServer(svc.control, 1, sock_dir)
     path = await server.start()
-    lines = _junk_lines(random.Random(3), 300)
+    lines = junk_request_lines(random.Random(3), 300)
     try:
         replies = await _exchange(path, b"".join(lines) + b'{"command": "status", "id": "end"}\n')
         assert len(replies) == len(lines) + 1
@@ -219,3 +198,11 @@ async def test_many_clients_at_once_and_abort_gets_through_when_busy(sock_dir: P
         for _reader, writer in idle:
             writer.close()
         await server.close()
+
+
+async def test_seeded_junk_over_many_connections_plus_oversized_and_slow_ones() -> None:
+    report = await fuzz_operator(600, seed=2, connections=10)
+    assert report.violations == [] and report.state_changes == 0 and report.served_after
+    assert report.error_replies == report.junk_lines == 600
+    assert report.cut_off == report.oversized + report.slowloris == 10
+    assert report.ok
