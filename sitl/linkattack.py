@@ -8,8 +8,10 @@ Run it as a separate process against a link port on this machine (loopback only)
 ``--modes`` are drawn round-robin: ``replay`` (datagrams recorded from the legitimate sender, one hex
 string per line in ``--replay-file``), ``wrong_key`` (well-formed, signed with a key of the attacker's
 own), ``spoof`` (another sender id; signed with ``--key-file`` if given — a key holder on the wrong port —
-else with the attacker's key), ``garbage`` (random bytes). ``--rate 0`` sends as fast as it can. On exit it
-prints one JSON line: datagrams sent per mode and the achieved rate.
+else with the attacker's key), ``garbage`` (random bytes), ``fuzz`` (every bad category of
+``sitl.linkfuzz`` but replays: mutations, and out-of-range values re-signed with ``--key-file``).
+``--rate 0`` sends as fast as it can. On exit it prints one JSON line: datagrams sent per mode and the
+achieved rate.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ import time
 from companion.links.keys import load_keys
 from sitl.linkfuzz import LINKS, LinkFuzzer
 
-MODES = ("replay", "wrong_key", "spoof", "garbage")
+MODES = ("replay", "wrong_key", "spoof", "garbage", "fuzz")
 
 
 def _address(text: str) -> tuple[str, int]:
@@ -62,11 +64,13 @@ def main(argv: list[str] | None = None) -> int:
     own_key = os.urandom(32)
     key = load_keys(args.key_file).signing_key if args.key_file else own_key
     fuzzer = LinkFuzzer(LINKS[args.link], rng, key=key, wrong_key=own_key)
+    fuzz_cases = [make for name, make in fuzzer.categories.items() if name != "replay"]
     makers = {
         "replay": lambda i: recorded[i % len(recorded)],
         "wrong_key": lambda i: fuzzer.wrong_key_case().data,
         "spoof": lambda i: fuzzer.spoofed_sender().data,
         "garbage": lambda i: fuzzer.random_bytes().data,
+        "fuzz": lambda i: fuzz_cases[i % len(fuzz_cases)]().data,
     }
     sent = dict.fromkeys(modes, 0)
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

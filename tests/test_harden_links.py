@@ -205,3 +205,28 @@ async def test_regression_a_delayed_older_datagram_does_not_replace_the_latest_v
     finally:
         sock.close()
         endpoint.close()
+
+
+async def test_fuzz_mode_attacker_with_the_key_gets_nothing_accepted() -> None:
+    """Every bad category from another process, the re-signed ones with the real key: all rejected."""
+    link = LINKS["peer"]
+    endpoint = await open_endpoint(("127.0.0.1", 0), link.config(KEYS), Signer(link.own_id, KEYS))
+    workdir = Path(tempfile.mkdtemp(prefix="gfz"))
+    key_file = workdir / "key"
+    key_file.write_text(FUZZ_KEY.hex() + "\n")
+    os.chmod(key_file, 0o600)
+    try:
+        attacker = _attacker(local_address(endpoint)[1], "peer", "fuzz", 2000.0, 0.5, key_file=str(key_file))
+        while attacker.poll() is None:
+            await asyncio.sleep(0.01)
+        out, err = attacker.communicate()
+        assert attacker.returncode == 0, err
+        sent = json.loads(out)["total"]
+        v = endpoint.validator
+        await _until(lambda: sum(v.rejected.values()) == sent)
+    finally:
+        endpoint.close()
+        key_file.unlink()
+        workdir.rmdir()
+    assert sent > 100 and not v.accepted and v.rejected[Rejection.INTERNAL_ERROR] == 0
+    assert v.rejected[Rejection.OUT_OF_RANGE] + v.rejected[Rejection.NON_FINITE] > 0  # re-signed bad values
