@@ -95,11 +95,13 @@ def flood_rows(seconds: float) -> list[Row]:
 def matrix_rows(path: Path) -> list[Row]:
     rows = json.loads(path.read_text())
     faults = sorted({r["fault"] for r in rows})
+    timed = sorted({r["fault"] for r in rows if r["moment"] != "whole run"})
+    whole = sorted(set(faults) - set(timed))
     passed = sum(bool(r.get("passed")) for r in rows)
     out: list[Row] = [(
         "fault matrix over the dry run",
-        f"{len(rows)} cells ({len(faults)} faults x 2 severities x 3 moments; whole-run faults x 2 "
-        f"severities): **{passed}/{len(rows)} passed** every check (no crash, safe state in time, "
+        f"{len(rows)} cells ({len(timed)} timed faults x 2 severities x 3 moments, {len(whole)} whole-run "
+        f"faults x 2 severities): **{passed}/{len(rows)} passed** every check (no crash, safe state in time, "
         f"separation, altitude floor, setpoint age)",
         passed == len(rows),
     )]  # fmt: skip
@@ -117,7 +119,7 @@ def matrix_rows(path: Path) -> list[Row]:
         seps = [r["separation_min_m"] for r in mine if r.get("separation_min_m") is not None]
         text = f"{ok}/{len(mine)} passed"
         if safe:
-            text += f"; safe state {min(safe):.2f}-{max(safe):.2f} s after injection"
+            text += f"; safe state {min(safe):.2f} to {max(safe):.2f} s after injection"
         if seps:
             text += f"; min separation {min(seps):.2f} m"
         if failed:

@@ -10,7 +10,9 @@ estimators follow it: an interception ends a service's mission (INTERCEPTED -> R
 soak of one flight cannot include one, and with this scripted world a closest approach inside z3 (22 m:
 MONITOR) ended in an "estimator diverged" failsafe ~8 s into MONITOR (reported to the service's owner).
 Every other window an attacker process per service floods its range
-and peer ports at ``--flood-factor`` times the mission rate (wrong key, spoofed sender, garbage).
+and peer ports at ``--flood-factor`` times the mission rate (wrong key, spoofed sender, garbage), without
+the key: with it, a spoofed sender id can be the peer's own and is then accepted — a key holder can forge
+peer state (SECURITY.md); a first soak that gave the attackers the key ended in "peer aborted" on both.
 
 Printed per window (``--window-s``): each service's memory (RSS of its process tree) and growth since the
 first window, loop deadline misses (tick intervals over 1.5 periods, the service's own overrun rule),
@@ -207,7 +209,7 @@ async def run(
                                               (ports[0], "peer", 1), (ports[1], "peer", 2)):  # fmt: skip
                         rate = str(flood_factor * rate_hz)
                         cmd = [sys.executable, "-m", "sitl.linkattack", "--to", f"127.0.0.1:{port}",
-                               "--link", link, "--modes", modes, "--key-file", str(key_file),
+                               "--link", link, "--modes", modes,
                                "--rate", rate, "--duration", str(window_s)]  # fmt: skip
                         attackers.append((drone, subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)))
                 start_wall, start_mono = time.time(), time.monotonic()
