@@ -19,11 +19,12 @@ limit had to give way.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion.geometry import sq_norm
+from companion.geometry import dot3, sq_norm
 
 Array = np.ndarray
 
@@ -37,6 +38,27 @@ _TOL = 1e-9
 
 
 @dataclass(frozen=True)
+class _StepConstants:
+    """The limits of one (limits, dt) pair as 0-d arrays: a ufunc with a 0-d array operand costs about
+    half of one with a Python float, and the filter runs every tick."""
+
+    dt: Array
+    one: Array
+    tiny: Array
+    accel_xy: Array  # a_xy dt
+    dz_max: Array  # a_z dt
+    neg_dz_max: Array
+    speed_xy: Array
+    neg_up: Array  # -max climb (NED)
+    down: Array
+    neg_ceiling: Array  # NED z of the ceiling
+    neg_floor: Array  # NED z of the floor
+    tol: Array
+    flag_speed: Array
+    flag_altitude: Array
+
+
+@dataclass(frozen=True)
 class SafetyLimits:
     max_speed_xy_m_s: float
     max_speed_up_m_s: float
@@ -47,12 +69,36 @@ class SafetyLimits:
     altitude_ceiling_m: float
     min_separation_m: float
     separation_recovery_m_s: float
+    _constants: dict = field(default_factory=dict, init=False, repr=False, compare=False)  # dt -> constants
+
+    def step_constants(self, dt_s: float) -> _StepConstants:
+        """The 0-d array constants for a step of ``dt_s`` (computed once per dt)."""
+        found = self._constants.get(dt_s)
+        if found is None:
+            f = np.array
+            found = _StepConstants(
+                dt=f(dt_s),
+                one=f(1.0),
+                tiny=f(1e-300),
+                accel_xy=f(self.max_accel_xy_m_s2 * dt_s),
+                dz_max=f(self.max_accel_z_m_s2 * dt_s),
+                neg_dz_max=f(-(self.max_accel_z_m_s2 * dt_s)),
+                speed_xy=f(self.max_speed_xy_m_s),
+                neg_up=f(-self.max_speed_up_m_s),
+                down=f(self.max_speed_down_m_s),
+                neg_ceiling=f(-self.altitude_ceiling_m),
+                neg_floor=f(-self.altitude_floor_m),
+                tol=f(_TOL),
+                flag_speed=f(FLAG_SPEED),
+                flag_altitude=f(FLAG_ALTITUDE),
+            )
+            self._constants[dt_s] = found
+        return found
 
 
-def _limit_horizontal(vx: Array, vy: Array, limit: float) -> tuple[Array, Array, Array]:
-    """Scale horizontal components to a norm <= limit; returns (vx, vy, was_limited)."""
-    scale = np.minimum(1.0, limit / np.maximum(np.sqrt(vx * vx + vy * vy), 1e-300))
-    return vx * scale, vy * scale, scale < 1.0
+def _horizontal_scale(vx: Array, vy: Array, limit: Array, c: _StepConstants) -> Array:
+    """Factor in (0, 1] that scales horizontal vectors (components (B,2) each) to a norm <= limit."""
+    return np.minimum(c.one, limit / np.maximum(np.sqrt(vx * vx + vy * vy), c.tiny))
 
 
 def safety_filter(
@@ -62,47 +108,56 @@ def safety_filter(
     velocity_prev_ned_m_s: Array,
     position_ned_m: Array,
 ) -> tuple[Array, Array]:
-    """Filter both guardians' velocity commands; returns (velocity (B,2,3), flags (B,2) int)."""
+    """Filter both guardians' velocity commands; returns (velocity (B,2,3), flags (B,2) int).
+
+    Written on (B,2) component arrays (one long inner loop each at B = 1000, where (B,2,2) views of a
+    (B,2,3) array would loop over pairs) with 0-d array constants (a batch of one: ~50 small numpy calls).
+    """
+    c = limits.step_constants(dt_s)
     raw, prev = velocity_raw_ned_m_s, velocity_prev_ned_m_s
-    up, down = limits.max_speed_up_m_s, limits.max_speed_down_m_s
+    change = raw - prev
     # 1. acceleration
-    dx, dy, lim_a = _limit_horizontal(
-        raw[..., 0] - prev[..., 0], raw[..., 1] - prev[..., 1], limits.max_accel_xy_m_s2 * dt_s
-    )
-    dz_max = limits.max_accel_z_m_s2 * dt_s
-    dz = raw[..., 2] - prev[..., 2]
-    dz_lim = np.minimum(np.maximum(dz, -dz_max), dz_max)
-    flags = FLAG_ACCEL * (lim_a | (dz_lim != dz))
+    dx, dy, dz = change[..., 0], change[..., 1], change[..., 2]
+    scale_a = _horizontal_scale(dx, dy, c.accel_xy, c)
+    dz_lim = np.minimum(np.maximum(dz, c.neg_dz_max), c.dz_max)
+    flags = ((scale_a < c.one) | (dz_lim != dz)).astype(np.int64)  # FLAG_ACCEL = 1
     # 2. speed (NED: negative vz climbs)
-    vx, vy, lim_s = _limit_horizontal(prev[..., 0] + dx, prev[..., 1] + dy, limits.max_speed_xy_m_s)
+    vx = prev[..., 0] + dx * scale_a
+    vy = prev[..., 1] + dy * scale_a
+    scale_s = _horizontal_scale(vx, vy, c.speed_xy, c)
+    v = np.empty_like(raw)
+    np.multiply(vx, scale_s, out=v[..., 0])
+    np.multiply(vy, scale_s, out=v[..., 1])
     vz_acc = prev[..., 2] + dz_lim
-    vz = np.minimum(np.maximum(vz_acc, -up), down)
-    flags |= FLAG_SPEED * (lim_s | (vz != vz_acc))
+    vz = np.minimum(np.maximum(vz_acc, c.neg_up), c.down)
+    flags |= ((scale_s < c.one) | (vz != vz_acc)).astype(np.int64) * c.flag_speed
     # 3. altitude envelope: -ceiling <= z + vz dt <= -floor
     z = position_ned_m[..., 2]
-    lo = np.maximum((-limits.altitude_ceiling_m - z) / dt_s, -up)
-    hi = np.minimum((-limits.altitude_floor_m - z) / dt_s, down)
+    lo = np.maximum((c.neg_ceiling - z) / c.dt, c.neg_up)
+    hi = np.minimum((c.neg_floor - z) / c.dt, c.down)
     inside = lo <= hi
     if inside.all():
         vz_new = np.minimum(np.maximum(vz, lo), hi)
     else:  # outside the envelope: head back at the fastest allowed vertical speed
-        outside_fix = np.where(z > -limits.altitude_floor_m, -up, down)
+        outside_fix = np.where(z > -limits.altitude_floor_m, c.neg_up, c.down)
         vz_new = np.where(inside, np.minimum(np.maximum(vz, lo), hi), outside_fix)
-    altitude_acted = np.abs(vz_new - vz) > _TOL
-    flags |= FLAG_ALTITUDE * altitude_acted
-    v = np.stack([vx, vy, vz_new], axis=-1)
+    v[..., 2] = vz_new
+    altitude_acted = np.abs(vz_new - vz) > c.tol
+    any_altitude = altitude_acted.any()
+    if any_altitude:
+        flags |= altitude_acted.astype(np.int64) * c.flag_altitude
     # 4. separation between the two guardians (linear prediction over one step)
     separation_acted = False
     if limits.min_separation_m > 0.0:
         v, separation_acted = _separation(limits, dt_s, v, position_ned_m, flags)
-    if not (separation_acted or altitude_acted.any()):
+    if not (separation_acted or any_altitude):
         return v, flags  # step 2 alone cannot undo step 1 (projections), so nothing was overridden
     change = v - prev
     over_xy = (
         np.sqrt(change[..., 0] ** 2 + change[..., 1] ** 2)
         > limits.max_accel_xy_m_s2 * dt_s * (1 + 1e-9) + _TOL
     )
-    over_z = np.abs(change[..., 2]) > dz_max * (1 + 1e-9) + _TOL
+    over_z = np.abs(change[..., 2]) > c.dz_max * (1 + 1e-9) + _TOL
     flags |= np.where(over_xy | over_z, FLAG_ACCEL_OVERRIDDEN, 0)
     return v, flags
 
@@ -111,19 +166,34 @@ def _separation(
     limits: SafetyLimits, dt_s: float, v: Array, position_ned_m: Array, flags: Array
 ) -> tuple[Array, bool]:
     delta = position_ned_m[:, 0] - position_ned_m[:, 1]  # (B,3) guardian 1 minus guardian 2
-    dist = np.sqrt(sq_norm(delta))
-    n = delta / np.maximum(dist, 1e-9)[:, None]
+    dist_sq = sq_norm(delta)
+    # Steps 2-3 bound each speed by |v|max, so the baseline cannot shrink faster than 2 |v|max: guardians
+    # farther apart than d_min + 2 |v|max dt (plus a rounding margin) need nothing (the common case).
+    v_max = math.hypot(limits.max_speed_xy_m_s, max(limits.max_speed_up_m_s, limits.max_speed_down_m_s))
+    clear = limits.min_separation_m + 2.0 * v_max * dt_s + 1e-6
+    if (dist_sq > clear * clear).all():
+        return v, False
+    dist = np.sqrt(dist_sq)
     dv = v[:, 0] - v[:, 1]
-    rate = n[:, 0] * dv[:, 0] + n[:, 1] * dv[:, 1] + n[:, 2] * dv[:, 2]  # d(dist)/dt along the baseline
+    # The baseline shrinks at most at |v1 - v2|: guardians that end the step beyond d_min even then need
+    # nothing either (close guardians that are not closing in, e.g. during a take-down).
+    if (dist - np.sqrt(sq_norm(dv)) * dt_s > limits.min_separation_m + 1e-9).all():
+        return v, False
+    n = delta / np.maximum(dist, 1e-9)[:, None]
+    rate = dot3(n, dv)  # d(dist)/dt along the baseline
     needed = (limits.min_separation_m - dist) / dt_s  # rate needed to end the step at d_min
     safe_now = dist >= limits.min_separation_m
     brake = safe_now & (rate < needed)
-    if not brake.any() and safe_now.all():  # the common case: nothing to do
+    all_safe = safe_now.all()
+    if all_safe and not brake.any():  # nothing to do
         return v, False
     mu = np.ones_like(rate)
     np.divide(needed, rate, out=mu, where=brake)  # rate < needed <= 0, so mu in [0, 1)
     mu = np.where(safe_now, np.minimum(np.maximum(mu, 0.0), 1.0), 0.0)
     v = v * mu[:, None, None]
+    if all_safe:
+        flags |= np.where(brake[:, None], FLAG_SEPARATION, 0)
+        return v, True
     # Already too close: push apart horizontally (the brake above stopped any closing motion).
     nxy = n.copy()
     nxy[:, 2] = 0.0

@@ -125,3 +125,4 @@ def test_tpe_compensator_moves_the_prediction_only_when_switched_on() -> None:
         obs = Observation(p, ranges, np.ones((1, 2), bool), np.array([on]))
         _, est = estimator_step(params, state, obs)
         assert est.displacement_m[0, 0] == pytest.approx(expect, abs=1e-6)
+
