@@ -131,7 +131,8 @@ def matrix_rows(path: Path) -> list[Row]:
 def soak_rows(path: Path) -> list[Row]:
     soak = json.loads(path.read_text())
     windows = soak["windows"]
-    minutes = windows[-1]["t_min"] if windows else 0.0
+    alive_windows = [w for w in windows if all("exited" not in s for s in w["services"].values())]
+    minutes = alive_windows[-1]["t_min"] if alive_windows else 0.0  # while both services flew
     out: list[Row] = []
     for drone in ("1", "2"):
         alive = [

@@ -166,6 +166,7 @@ async def run(
     result: dict[str, Any] = {"rate_hz": rate_hz, "window_s": window_s, "flood_factor": flood_factor,
                               "closest_m": closest_m, "overrides": extra,
                               "windows": [], "exit_codes": []}  # fmt: skip
+    prev_links: dict[int, Any] = {1: None, 2: None}
     async with MockFleet(configs) as fleet:
         for sid, r in receipts.items():
             fleet.vehicle(sid).setpoint_receipt_hook = r.hook
@@ -199,7 +200,6 @@ async def run(
                     await asyncio.sleep(0.05)
 
             mover = asyncio.create_task(move_target2())
-            prev_links: dict[int, Any] = {1: None, 2: None}
             rss0: dict[int, int] = {}
             n_windows = max(1, round(minutes * 60.0 / window_s))
             for w in range(n_windows):
@@ -222,6 +222,9 @@ async def run(
                     out, _ = await asyncio.to_thread(a.communicate)
                     attack_sent[drone_attacked] += int(json.loads(out)["total"]) if out.strip() else 0
                 attackers.clear()
+                # Only cheap bookkeeping here: the scripted world runs on this event loop, and reading
+                # the flight logs now would stall its range feeds (an earlier version failed both
+                # services with "range feed lost" exactly so). The logs are read after the soak.
                 row: dict[str, Any] = {"window": w, "t_min": round((end_mono - t_attack0) / 60.0, 2),
                                        "flood": flood, "services": {}}  # fmt: skip
                 for drone in (1, 2):
@@ -231,24 +234,20 @@ async def run(
                         continue
                     rss = rss_tree_kib(proc.pid)
                     rss0.setdefault(drone, rss)
-                    figures, prev_links[drone] = window_figures(
-                        tmp / f"g{drone}.jsonl", start_wall, end_wall, 1.0 / rate_hz, prev_links[drone]
-                    )
                     sent = [t for t in range_sent[drone] if start_mono <= t < end_mono]
                     lat = latencies_ms(sent, receipts[drone].times)
-                    figures.update(
-                        attack_sent=attack_sent[drone],
-                        rss_mib=rss / 1024.0,
-                        rss_growth_mib=(rss - rss0[drone]) / 1024.0,
-                        ranges_sent=len(sent),
-                        latency_ms_p50=pct(lat, 50),
-                        latency_ms_p99=pct(lat, 99),
-                        latency_n=len(lat),
-                    )
-                    row["services"][drone] = figures
+                    row["services"][drone] = {
+                        "span_wall": (start_wall, end_wall),
+                        "attack_sent": attack_sent[drone],
+                        "rss_mib": rss / 1024.0,
+                        "rss_growth_mib": (rss - rss0[drone]) / 1024.0,
+                        "ranges_sent": len(sent),
+                        "latency_ms_p50": pct(lat, 50),
+                        "latency_ms_p99": pct(lat, 99),
+                        "latency_n": len(lat),
+                    }
                 result["windows"].append(row)
-                print_window(row)
-                sys.stdout.flush()
+                print(f"window {w} done ({row['t_min']:.1f} min)", flush=True)
                 if all(p.returncode is not None for p in procs):
                     break  # both services have ended (a failsafe landed them): nothing left to soak
             mover.cancel()
@@ -267,6 +266,16 @@ async def run(
                     await p.wait()
             await world.stop()
     result["exit_codes"] = [p.returncode for p in procs]
+    for row in result["windows"]:  # the flight logs, now that nothing runs on the loop
+        for drone, figures in row["services"].items():
+            if "exited" in figures:
+                continue
+            start_wall, end_wall = figures.pop("span_wall")
+            log_figures, prev_links[drone] = window_figures(
+                tmp / f"g{drone}.jsonl", start_wall, end_wall, 1.0 / rate_hz, prev_links[drone]
+            )
+            figures.update(log_figures)
+        print_window(row)
     return result
 
 
