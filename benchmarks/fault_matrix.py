@@ -130,9 +130,8 @@ def variant_plan(variant: Variant, moment: str) -> Any:
 
 def run_cell(variant: Variant, moment: str, out_dir: Path, seed: int) -> int:
     """One dry run (in this process); returns its exit status."""
-    from sitl.dryrun.run import DryRunConfig, run_dry_run
-
     from companion.mission import load_mission
+    from sitl.dryrun.run import DryRunConfig, run_dry_run
 
     plan = variant_plan(variant, moment)
     cfg = DryRunConfig(
