@@ -31,9 +31,10 @@ Interception (decided here, in MONITOR and TAKEDOWN): either of
       ``capture_radius_m`` for ``capture_ticks`` consecutive ticks; or
   (b) loss after take-down: the target was last seen within ``loss_radius_m`` and then neither sensor
       reports a return (the feed is alive but says "no return") for ``loss_ticks`` consecutive ticks.
-      In MONITOR the guardians orbit at r2, often inside ``loss_radius_m``, so there only a target last
-      seen within ``capture_radius_m`` counts (contact while moving onto its orbit); the evidence carries
-      over between MONITOR and TAKEDOWN.
+      This holds in MONITOR too (a guardian may hit Target 2 while moving onto the Ω2 orbit); the
+      evidence carries over between MONITOR and TAKEDOWN. Both sensors silent for ``loss_ticks`` while
+      the target was that close means it is down (or both sensors failed: either way the guardians
+      return, the same action as the failsafe would take).
 A dead range feed is not interception: it is the ``RANGE_LOST`` failsafe, checked first.
 INTERCEPTED holds position for ``intercepted_hold_s``, then RETURN (RTL) until landed and disarmed.
 
@@ -558,13 +559,12 @@ class MissionStateMachine:
     def _intercepted(self, f: Facts) -> bool:
         cfg, mem = self.config, self.mem
         r = f.closest_range_m
-        # In TAKEDOWN a target last seen within loss_radius_m and then gone was intercepted. In MONITOR the
-        # guardians orbit at r2, often inside loss_radius_m, so only contact (capture_radius_m) counts there:
-        # a guardian that touched Target 2 while moving onto its orbit took it down too.
-        close_m = cfg.loss_radius_m if self.state is MissionState.TAKEDOWN else cfg.capture_radius_m
+        # A target last seen within loss_radius_m and then gone was taken down, in TAKEDOWN or in MONITOR
+        # (a guardian can touch it while moving onto the Omega2 orbit at several m/s; the last range seen
+        # before the hit is then up to a tick's travel, ~0.5 m, above the capture radius).
         if math.isfinite(r):
             mem.loss_count = 0
-            mem.seen_close = r <= close_m
+            mem.seen_close = r <= cfg.loss_radius_m
             mem.capture_count = mem.capture_count + 1 if r <= cfg.capture_radius_m else 0
             if mem.capture_count >= cfg.capture_ticks:
                 self._enter(
