@@ -235,7 +235,8 @@ class OperatorFuzzReport:
         )
 
 
-async def _exchange(path: Path, payload: bytes) -> list[dict[str, Any]]:
+async def exchange_raw(path: Path, payload: bytes) -> list[dict[str, Any]]:
+    """Send raw bytes to an operator socket, close our side, return every JSON reply line."""
     reader, writer = await asyncio.open_unix_connection(str(path))
     writer.write(payload)
     await writer.drain()
@@ -258,7 +259,7 @@ async def fuzz_operator(count: int, seed: int = 0, connections: int = 20) -> Ope
     try:
         lines = junk_request_lines(rng, count)
         chunks = [lines[i::connections] for i in range(connections)]
-        results = await asyncio.gather(*(_exchange(path, b"".join(chunk)) for chunk in chunks))
+        results = await asyncio.gather(*(exchange_raw(path, b"".join(chunk)) for chunk in chunks))
         report.junk_lines, report.connections = len(lines), connections
         for chunk, replies in zip(chunks, results, strict=True):
             if len(replies) != len(chunk):
@@ -266,7 +267,7 @@ async def fuzz_operator(count: int, seed: int = 0, connections: int = 20) -> Ope
             report.error_replies += sum(1 for r in replies if r.get("ok") is False and r.get("error"))
         oversized = [b'{"command": "' + b"a" * (2 * MAX_REQUEST_BYTES) + b'"}\n' for _ in range(5)]
         for payload in oversized:
-            replies = await _exchange(path, payload)
+            replies = await exchange_raw(path, payload)
             report.oversized += 1
             report.cut_off += bool(replies) and "longer than" in replies[0].get("error", "")
         slow = []
@@ -285,7 +286,7 @@ async def fuzz_operator(count: int, seed: int = 0, connections: int = 20) -> Ope
         machine.step(Facts(now_s=1.0, start=pending.start, abort=pending.abort, engage=pending.engage))
         if machine.state is not MissionState.IDLE:
             report.state_changes += 1
-        (status,) = await _exchange(path, b'{"command": "status"}\n')
+        (status,) = await exchange_raw(path, b'{"command": "status"}\n')
         report.served_after = status.get("ok") is True
     finally:
         await server.close()

@@ -21,7 +21,7 @@ from hypothesis import strategies as st
 
 from companion.operator import COMMANDS, MAX_REQUEST_BYTES, LatchedCommands, OperatorServer, parse_request
 from companion.statemachine import Facts, MissionState, MissionStateMachine
-from sitl.inputfuzz import fuzz_operator, junk_request_lines
+from sitl.inputfuzz import exchange_raw, fuzz_operator, junk_request_lines
 
 
 @pytest.fixture
@@ -78,24 +78,13 @@ def test_regression_deeply_nested_json_is_an_error_reply() -> None:
     assert isinstance(reply, dict) and "nested too deeply" in reply["error"]
 
 
-async def _exchange(path: Path, payload: bytes) -> list[dict[str, Any]]:
-    reader, writer = await asyncio.open_unix_connection(str(path))
-    writer.write(payload)
-    await writer.drain()
-    writer.write_eof()
-    data = await reader.read()
-    writer.close()
-    await writer.wait_closed()
-    return [json.loads(line) for line in data.splitlines() if line.strip()]
-
-
 async def test_junk_requests_get_json_errors_and_change_nothing(sock_dir: Path) -> None:
     svc = Service()
     server = OperatorServer(svc.control, 1, sock_dir)
     path = await server.start()
     lines = junk_request_lines(random.Random(3), 300)
     try:
-        replies = await _exchange(path, b"".join(lines) + b'{"command": "status", "id": "end"}\n')
+        replies = await exchange_raw(path, b"".join(lines) + b'{"command": "status", "id": "end"}\n')
         assert len(replies) == len(lines) + 1
         assert all(r["ok"] is False and r["error"] for r in replies[:-1])
         assert replies[-1]["ok"] is True and replies[-1]["id"] == "end"
@@ -112,7 +101,7 @@ async def test_regression_a_status_with_nan_is_answered_with_null(sock_dir: Path
     server = OperatorServer(svc.control, 1, sock_dir)
     path = await server.start()
     try:
-        (reply,) = await _exchange(path, b'{"command": "status"}\n')
+        (reply,) = await exchange_raw(path, b'{"command": "status"}\n')
         assert reply["ok"] is True and reply["result"]["range_m"] is None
         assert reply["result"]["ages_s"] == [1.0, None]
     finally:
@@ -130,7 +119,7 @@ async def test_regression_slowloris_clients_are_cut_off_and_others_served(sock_d
             writer.write(b'{"command": "abo')
             await writer.drain()
             slow.append((reader, writer))
-        (reply,) = await _exchange(path, b'{"command": "status"}\n')  # served while they hang
+        (reply,) = await exchange_raw(path, b'{"command": "status"}\n')  # served while they hang
         assert reply["ok"] is True
         for reader, _writer in slow:
             line = await asyncio.wait_for(reader.readline(), 10.0)  # liveness bound
@@ -167,7 +156,7 @@ async def test_regression_a_client_that_never_reads_is_dropped(sock_dir: Path) -
         while not server.timed_out and asyncio.get_running_loop().time() < deadline:
             await asyncio.sleep(0.02)
         assert server.timed_out == 1
-        (reply,) = await _exchange(path, b'{"command": "status"}\n')
+        (reply,) = await exchange_raw(path, b'{"command": "status"}\n')
         assert reply["ok"] is True
     finally:
         client.close()
@@ -180,7 +169,7 @@ async def test_many_clients_at_once_and_abort_gets_through_when_busy(sock_dir: P
     path = await server.start()
     idle = []
     try:
-        results = await asyncio.gather(*[_exchange(path, b'{"command": "status"}\n') for _ in range(40)])
+        results = await asyncio.gather(*[exchange_raw(path, b'{"command": "status"}\n') for _ in range(40)])
         flat = [r for replies in results for r in replies]
         assert len(flat) == 40
         assert all(r["ok"] or "busy" in r["error"] for r in flat)
@@ -188,9 +177,9 @@ async def test_many_clients_at_once_and_abort_gets_through_when_busy(sock_dir: P
         for _ in range(10):  # connections that say nothing
             idle.append(await asyncio.open_unix_connection(str(path)))
         await asyncio.sleep(0.05)
-        (refused,) = await _exchange(path, b'{"command": "start"}\n')
+        (refused,) = await exchange_raw(path, b'{"command": "start"}\n')
         assert refused["ok"] is False and "busy" in refused["error"]
-        (abort,) = await _exchange(path, b'{"command": "abort", "id": 1}\n')
+        (abort,) = await exchange_raw(path, b'{"command": "abort", "id": 1}\n')
         assert abort["ok"] is True and abort["id"] == 1
         pending = svc.control.take()
         assert pending.abort and not pending.start

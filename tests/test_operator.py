@@ -25,6 +25,7 @@ from companion.operator import (
     send_command,
 )
 from companion.statemachine import Facts, MissionState, MissionStateMachine
+from sitl.inputfuzz import exchange_raw
 
 
 @pytest.fixture
@@ -61,17 +62,6 @@ class FakeService:
 
 async def call(path: Path, command: str) -> dict[str, Any]:
     return await asyncio.to_thread(send_command, path, command, 1)
-
-
-async def raw_exchange(path: Path, payload: bytes) -> list[dict[str, Any]]:
-    reader, writer = await asyncio.open_unix_connection(str(path))
-    writer.write(payload)
-    await writer.drain()
-    writer.write_eof()
-    data = await reader.read()
-    writer.close()
-    await writer.wait_closed()
-    return [json.loads(line) for line in data.splitlines() if line.strip()]
 
 
 async def test_commands_over_the_socket_drive_the_state_machine(sock_dir: Path) -> None:
@@ -133,7 +123,7 @@ async def test_malformed_requests_get_a_json_error(sock_dir: Path, line: bytes, 
     server = OperatorServer(FakeService().control, 1, sock_dir)
     path = await server.start()
     try:
-        replies = await raw_exchange(path, line + b'{"command": "status", "id": "after"}\n')
+        replies = await exchange_raw(path, line + b'{"command": "status", "id": "after"}\n')
         assert replies[0]["ok"] is False and match in replies[0]["error"]
         assert replies[1]["ok"] is True and replies[1]["id"] == "after"  # the connection keeps serving
         assert server.bad_requests == 1
@@ -145,7 +135,7 @@ async def test_oversized_request_is_refused_and_the_server_lives_on(sock_dir: Pa
     server = OperatorServer(FakeService().control, 1, sock_dir)
     path = await server.start()
     try:
-        replies = await raw_exchange(path, b'{"command": "' + b"a" * (4 * MAX_REQUEST_BYTES) + b'"}\n')
+        replies = await exchange_raw(path, b'{"command": "' + b"a" * (4 * MAX_REQUEST_BYTES) + b'"}\n')
         assert replies[0]["ok"] is False and "longer than" in replies[0]["error"]
         assert (await call(path, "status"))["ok"] is True
     finally:
