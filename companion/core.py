@@ -42,7 +42,12 @@ from companion.estimators import (
 )
 from companion.geometry import sq_norm
 from companion.mission import Mission
-from companion.safety import SafetyLimits, safety_filter
+from companion.safety import (
+    FLAG_TARGET2_CLEARANCE,
+    SafetyLimits,
+    safety_filter,
+    target2_clearance_velocity_ned_m_s,
+)
 from companion.zones import MONITOR, PROTECT, TAKEDOWN, ZoneParams, decide_zone
 
 Array = np.ndarray
@@ -63,6 +68,8 @@ class CoreParams:
     face_target: bool
     braking_aware: bool
     striker: bool
+    target2_clearance_m: float  # 0 = off
+    velocity_lag_s: float  # the vehicle's velocity lag the clearance allows for
     # derived once (not constructor arguments)
     height_offset_ned_m: Array = field(init=False, repr=False, compare=False)  # (3,) h as NED [0, 0, h]
     zone_radius_m: Array = field(init=False, repr=False, compare=False)  # (4,2) [flown zone, guardian]
@@ -105,7 +112,7 @@ class CoreInputs:
 @dataclass(frozen=True)
 class CoreOutputs:
     velocity_setpoint_ned_m_s: Array  # (B,2,3) after the safety filter: what to send
-    velocity_raw_ned_m_s: Array  # (B,2,3) the paper's law before the filter
+    velocity_raw_ned_m_s: Array  # (B,2,3) the law (with braking and the Target-2 clearance) before the filter
     safety_flags: Array  # (B,2) companion.safety FLAG_* bits
     yaw_deg: Array  # (B,2) yaw setpoint, degrees from north
     zone: Array  # (B,) decided zone 1 protect / 2 monitor / 3 takedown
@@ -175,6 +182,8 @@ def make_core_params(mission: Mission) -> CoreParams:
         face_target=c.yaw_mode == "face_target",
         braking_aware=c.braking_aware,
         striker=c.takedown_mode == "striker",
+        target2_clearance_m=s.target2_clearance_m,
+        velocity_lag_s=s.velocity_lag_s,
     )
 
 
@@ -283,7 +292,26 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
         v_raw = braking_limited_velocity_ned_m_s(
             v_raw, relative, offset_now, params.orbit.alpha, dt, params.safety.max_accel_xy_m_s2
         )
+    clear_of_target2 = None
+    if params.target2_clearance_m > 0.0:
+        monitoring = (flown == MONITOR) & est.valid  # in Omega1 Target 2 is beyond z3; Omega3 closes in
+        if monitoring.any():
+            v_raw, clear_of_target2 = target2_clearance_velocity_ned_m_s(
+                v_raw,
+                state.velocity_cmd_ned_m_s,
+                p,
+                est.position_ned_m,
+                est.velocity_ned_m_s,
+                monitoring,
+                params.target2_clearance_m,
+                params.safety.max_accel_xy_m_s2,
+                params.safety.separation_recovery_m_s,
+                dt,
+                params.velocity_lag_s,
+            )
     v_cmd, flags = safety_filter(params.safety, dt, v_raw, state.velocity_cmd_ned_m_s, p)
+    if clear_of_target2 is not None:
+        flags |= np.where(clear_of_target2, FLAG_TARGET2_CLEARANCE, 0)
     if params.face_target:
         to_centre = centre[:, None, :] - p
         yaw = np.degrees(np.arctan2(to_centre[..., 1], to_centre[..., 0]))

@@ -166,6 +166,12 @@ class SafetySection:
     min_separation_m: float = _f("m", 0.0, 1000.0)
     # speed at which guardians already too close are pushed apart
     separation_recovery_m_s: float = _f("m/s", 0.0, 100.0, default=1.0)
+    # beyond the paper: outside the take-down no guardian is commanded closer than this to the estimate
+    # of Target 2 (its approach is braked, it slides round); 0 = off (the paper)
+    target2_clearance_m: float = _f("m", 0.0, 500.0, default=2.0)
+    # how late the vehicle's velocity follows a setpoint (PX4's velocity loop; the mock's lag is 0.25 s): the
+    # Target-2 clearance starts braking this much earlier
+    velocity_lag_s: float = _f("s", 0.0, 10.0, default=0.3)
 
 
 @dataclass(frozen=True)
@@ -411,6 +417,11 @@ def _check_consistency(m: Mission) -> None:
         "control.vertical_amplitude) or in [0, 2]",
     )
     s = m.safety
+    need(
+        s.target2_clearance_m < c.r2_m,
+        f"safety.target2_clearance_m = {s.target2_clearance_m}: must be less than control.r2_m ({c.r2_m}), "
+        "the monitor orbit's radius",
+    )
     need(
         s.altitude_floor_m < s.altitude_ceiling_m,
         f"safety.altitude_ceiling_m = {s.altitude_ceiling_m}: must be above safety.altitude_floor_m "

@@ -33,6 +33,7 @@ FLAG_SPEED = 2
 FLAG_ALTITUDE = 4
 FLAG_SEPARATION = 8
 FLAG_ACCEL_OVERRIDDEN = 16
+FLAG_TARGET2_CLEARANCE = 32  # target2_clearance_velocity_ned_m_s capped the approach to Target 2
 
 _TOL = 1e-9
 
@@ -205,3 +206,71 @@ def _separation(
     acted = brake | ~safe_now
     flags |= np.where(acted[:, None], FLAG_SEPARATION, 0)
     return v, True
+
+
+def target2_clearance_velocity_ned_m_s(
+    velocity_ned_m_s: Array,
+    velocity_prev_ned_m_s: Array,
+    guardian_position_ned_m: Array,
+    target2_position_ned_m: Array,
+    target2_velocity_ned_m_s: Array,
+    active: Array,
+    clearance_m: float,
+    accel_m_s2: float,
+    recovery_m_s: float,
+    dt_s: float,
+    lag_s: float = 0.0,
+) -> tuple[Array, Array]:
+    """Beyond the paper (``safety.target2_clearance_m``): no guardian closes on Target 2 unless it is taking
+    it down. Returns (velocity (B,2,3), acted (B,2) bool).
+
+    The clearance is a vertical cylinder about the estimate of Target 2 (horizontal distance): the
+    horizontal speed limit is the large one, so the guardian can always honour it (a sphere would ask for
+    vertical escapes beyond the climb and descent limits). For the rows where ``active`` (B,) holds (the
+    guardians are not in the take-down), each guardian's horizontal speed towards Target 2, relative to
+    Target 2's estimated velocity, is capped at the speed from which steps of ``a dt_s`` stop it at the
+    clearance by a vehicle that follows its setpoint ``lag_s`` late (``v`` with ``v^2 / 2a + v (lag_s +
+    dt_s / 2) = d - clearance``; ``sqrt(2 a (d - clearance))`` for small steps and no lag), so the
+    acceleration limit that follows can honour it, and a guardian already inside recedes at ``recovery_m_s``. The part of the command across the
+    line of sight is kept, so a guardian in transit to its Omega2 slot on the far side of Target 2 slides
+    round it instead of flying through it; where the change from ``velocity_prev_ned_m_s`` (the previous
+    filtered command) exceeds the acceleration step ``a dt_s``, the braking part gets the step first and
+    the part across the line of sight what is left (the filter's acceleration limit scales the whole change,
+    which would starve the brake). Applied before :func:`safety_filter`; the clearance is about the
+    estimate, so it holds about the true Target 2 up to the estimation error.
+    """
+    outward = guardian_position_ned_m[..., :2] - target2_position_ned_m[:, None, :2]  # (B,2,2) T2 -> guardian
+    distance = np.sqrt(outward[..., 0] ** 2 + outward[..., 1] ** 2)
+    unit = outward / np.maximum(distance, 1e-9)[..., None]
+    target2_xy = target2_velocity_ned_m_s[:, None, :2]
+
+    def closing_m_s(velocity_xy: Array) -> Array:  # > 0: approaching Target 2
+        relative = velocity_xy - target2_xy
+        return -(relative[..., 0] * unit[..., 0] + relative[..., 1] * unit[..., 1])
+
+    closing = closing_m_s(velocity_ned_m_s[..., :2])
+    room = distance - clearance_m
+    late = accel_m_s2 * (lag_s + 0.5 * dt_s)  # v^2 / 2a + v (lag + dt / 2) = room, solved for v
+    stop_speed = np.sqrt(late * late + (2.0 * accel_m_s2) * np.maximum(room, 0.0)) - late
+    allowed = np.where(room >= 0.0, stop_speed, -recovery_m_s)
+    excess = np.maximum(closing - allowed, 0.0)
+    # Also when the command itself is calm but the previous one still closes too fast: the acceleration
+    # limit would take the change at a slant and brake too late.
+    acted = active[:, None] & ((excess > 0.0) | (closing_m_s(velocity_prev_ned_m_s[..., :2]) > allowed))
+    velocity = velocity_ned_m_s.copy()
+    if not acted.any():
+        return velocity, acted
+    wanted_xy = velocity[..., :2] + unit * excess[..., None]
+    # The brake first: the change's component along the line of sight takes the acceleration step.
+    step = accel_m_s2 * dt_s
+    change = wanted_xy - velocity_prev_ned_m_s[..., :2]
+    change_radial = change[..., 0] * unit[..., 0] + change[..., 1] * unit[..., 1]
+    change_across = change - unit * change_radial[..., None]
+    radial = np.clip(change_radial, -step, step)
+    across_room = np.sqrt(np.maximum(step * step - radial * radial, 0.0))
+    across_norm = np.sqrt(change_across[..., 0] ** 2 + change_across[..., 1] ** 2)
+    across_scale = np.minimum(1.0, across_room / np.maximum(across_norm, 1e-12))
+    over = acted & (change[..., 0] ** 2 + change[..., 1] ** 2 > step * step)
+    limited_xy = velocity_prev_ned_m_s[..., :2] + unit * radial[..., None] + change_across * across_scale[..., None]
+    velocity[..., :2] = np.where(over[..., None], limited_xy, wanted_xy)
+    return velocity, acted

@@ -116,3 +116,36 @@ def test_vertical_amplitude_around_target2_shapes_only_the_target2_orbit() -> No
             np.testing.assert_allclose(o_wide[:, 2], o_base[:, 2] * (1.0 / 0.3), rtol=1e-12)
         else:
             np.testing.assert_array_equal(o_base, o_wide)
+
+
+def _closest_horizontal_approach_m(mission, t2_start, steps=600, lag_s=0.25, accel_m_s2=3.0):
+    """Both guardians' smallest horizontal distance to a parked Target 2 while they only monitor it (no
+    authorisation), flown by a vehicle that follows the setpoint with a first-order lag and an
+    acceleration limit (as the mock PX4 does)."""
+    params = make_core_params(mission)
+    state = make_initial_state(params, 1)
+    p = np.array([mission.guardians.start_ned_m], float)
+    t1, t2 = np.zeros((1, 3)), np.array([t2_start], float)
+    v = np.zeros((1, 2, 3))
+    closest = np.full(2, np.inf)
+    for k in range(steps):
+        state, out = core_step(params, state, _inputs(k, p, t2, t1, False))
+        accel = (out.velocity_setpoint_ned_m_s - v) / lag_s
+        norm_xy = np.linalg.norm(accel[..., :2], axis=-1, keepdims=True)
+        accel[..., :2] *= np.minimum(1.0, accel_m_s2 / np.maximum(norm_xy, 1e-9))
+        v = v + params.dt_s * accel
+        p = p + params.dt_s * v
+        closest = np.minimum(closest, np.linalg.norm(p[0, :, :2] - t2[0, :2], axis=-1))
+    return closest
+
+
+MONITORED_TARGET2 = [(20.0, 0.0, -12.0), (15.0, 15.0, -14.0), (-20.0, 5.0, -10.0), (17.0, -17.0, -10.0)]
+
+
+def test_monitoring_guardians_in_transit_keep_clear_of_target2() -> None:
+    # Target 2 parked between z2 and z3: the guardians fly from the protect orbit to the monitor orbit,
+    # some of them past Target 2. With the clearance none comes within it; without, some pass ~1 m away.
+    for clearance_m, far_enough in ((2.0, True), (0.0, False)):
+        m = load_mission("dryrun", [f"safety.target2_clearance_m={clearance_m}"])
+        closest = min(_closest_horizontal_approach_m(m, t2).min() for t2 in MONITORED_TARGET2)
+        assert bool(closest >= 2.0 - 0.1) is far_enough, (clearance_m, closest)

@@ -12,6 +12,7 @@ from companion.safety import (
     FLAG_SEPARATION,
     SafetyLimits,
     safety_filter,
+    target2_clearance_velocity_ned_m_s,
 )
 
 LIMITS = SafetyLimits(
@@ -116,3 +117,62 @@ def test_a_calm_command_passes_unchanged() -> None:
     v, flags = _filter(raw, raw, [[0.0, -5.0, -10.0], [0.0, 5.0, -10.0]])
     np.testing.assert_allclose(v[0], raw)
     assert np.all(flags == 0)
+
+
+CLEARANCE_M = 2.0
+
+
+def _fly_towards_target2(start_ned_m, raw_ned_m_s, target2_velocity_ned_m_s, steps=200):
+    """Guardian 1 flies a constant raw command through the clearance and the filter (guardian 2 parked far
+    away); returns the smallest horizontal distance to Target 2, whether the clearance ever acted, and
+    guardian 1's last position."""
+    p = np.array([[start_ned_m, [500.0, 500.0, -20.0]]], float)
+    t2 = np.array([[0.0, 0.0, -20.0]])
+    t2_vel = np.array([target2_velocity_ned_m_s], float)
+    raw = np.array([[raw_ned_m_s, [0.0, 0.0, 0.0]]], float)
+    prev = np.zeros((1, 2, 3))
+    closest, acted_ever = np.inf, False
+    for _ in range(steps):
+        v, acted = target2_clearance_velocity_ned_m_s(
+            raw, prev, p, t2, t2_vel, np.ones(1, bool), CLEARANCE_M, LIMITS.max_accel_xy_m_s2, 1.0, DT
+        )
+        prev, _ = safety_filter(LIMITS, DT, v, prev, p)
+        p = p + DT * prev
+        t2 = t2 + DT * t2_vel
+        closest = min(closest, float(np.linalg.norm(p[0, 0, :2] - t2[0, :2])))  # the clearance is a cylinder
+        acted_ever |= bool(acted[0, 0])
+    return closest, acted_ever, p[0, 0]
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    start=st.tuples(st.floats(-40.0, 40.0), st.floats(-40.0, 40.0), st.floats(-5.0, 5.0)),
+    aim=st.tuples(st.floats(-1.0, 1.0), st.floats(-1.0, 1.0), st.floats(-0.5, 0.5)),
+    t2_vel=st.tuples(st.floats(-1.5, 1.5), st.floats(-1.5, 1.5), st.just(0.0)),
+)
+def test_a_guardian_starting_at_rest_never_enters_the_target2_clearance(start, aim, t2_vel) -> None:
+    start_ned_m = np.array(start) + [0.0, 0.0, -20.0]
+    if np.linalg.norm(np.array(start)[:2]) < CLEARANCE_M + 0.5:
+        return
+    # A command at full horizontal speed at (near) Target 2, relative to its motion.
+    towards = -np.array(start) + np.array(aim)
+    raw = 10.0 * towards / max(np.linalg.norm(towards), 1e-9) + np.array(t2_vel)
+    closest, _, _ = _fly_towards_target2(start_ned_m, raw, t2_vel)
+    assert closest >= CLEARANCE_M - 0.05  # one step of discretisation of the braking curve
+
+
+def test_the_clearance_keeps_the_motion_across_the_line_of_sight() -> None:
+    # Aimed 1 m beside Target 2 from 30 m: braked, then slides past instead of stopping dead.
+    closest, acted, last = _fly_towards_target2([-30.0, 1.0, -20.0], [8.0, 0.0, 0.0], [0.0, 0.0, 0.0], steps=400)
+    assert acted and closest >= CLEARANCE_M - 0.05
+    assert last[0] > 5.0  # past Target 2 (x = 0), not parked in front of it
+
+
+def test_the_clearance_leaves_inactive_rows_alone() -> None:
+    raw = np.array([[[5.0, 0.0, 0.0], [0.0, 0.0, 0.0]]])
+    p = np.array([[[-3.0, 0.0, -20.0], [50.0, 0.0, -20.0]]])
+    v, acted = target2_clearance_velocity_ned_m_s(
+        raw, raw, p, np.array([[0.0, 0.0, -20.0]]), np.zeros((1, 3)), np.zeros(1, bool), CLEARANCE_M, 3.0, 1.0, DT
+    )
+    np.testing.assert_array_equal(v, raw)
+    assert not acted.any()
