@@ -231,12 +231,13 @@ def target2_clearance_velocity_ned_m_s(
     Target 2's estimated velocity, is capped at the speed from which steps of ``a dt_s`` stop it at the
     clearance by a vehicle that follows its setpoint ``lag_s`` late (``v`` with ``v^2 / 2a + v (lag_s +
     dt_s / 2) = d - clearance``; ``sqrt(2 a (d - clearance))`` for small steps and no lag), so the
-    acceleration limit that follows can honour it, and a guardian already inside recedes at ``recovery_m_s``. The part of the command across the
-    line of sight is kept, so a guardian in transit to its Omega2 slot on the far side of Target 2 slides
-    round it instead of flying through it; where the change from ``velocity_prev_ned_m_s`` (the previous
-    filtered command) exceeds the acceleration step ``a dt_s``, the braking part gets the step first and
-    the part across the line of sight what is left (the filter's acceleration limit scales the whole change,
-    which would starve the brake). Applied before :func:`safety_filter`; the clearance is about the
+    acceleration limit that follows can honour it, and a guardian already inside recedes at
+    ``recovery_m_s``. The part of the command across the line of sight is kept, so a guardian in transit
+    to its Omega2 slot on the far side of Target 2 slides round it instead of flying through it. Where the
+    change from ``velocity_prev_ned_m_s`` (the previous filtered command) exceeds the acceleration step
+    ``a dt_s``, the brake gets the step first and the part across the line of sight what is left (the
+    filter's acceleration limit scales the whole change, which would starve the brake). Applied before
+    :func:`safety_filter`; the clearance is about the
     estimate, so it holds about the true Target 2 up to the estimation error.
     """
     outward = guardian_position_ned_m[..., :2] - target2_position_ned_m[:, None, :2]  # (B,2,2) T2 -> guardian
@@ -271,6 +272,8 @@ def target2_clearance_velocity_ned_m_s(
     across_norm = np.sqrt(change_across[..., 0] ** 2 + change_across[..., 1] ** 2)
     across_scale = np.minimum(1.0, across_room / np.maximum(across_norm, 1e-12))
     over = acted & (change[..., 0] ** 2 + change[..., 1] ** 2 > step * step)
-    limited_xy = velocity_prev_ned_m_s[..., :2] + unit * radial[..., None] + change_across * across_scale[..., None]
+    limited_xy = (
+        velocity_prev_ned_m_s[..., :2] + unit * radial[..., None] + change_across * across_scale[..., None]
+    )
     velocity[..., :2] = np.where(over[..., None], limited_xy, wanted_xy)
     return velocity, acted

@@ -151,7 +151,7 @@ def _fly_towards_target2(start_ned_m, raw_ned_m_s, target2_velocity_ned_m_s, ste
     t2_vel=st.tuples(st.floats(-1.5, 1.5), st.floats(-1.5, 1.5), st.just(0.0)),
 )
 def test_a_guardian_starting_at_rest_never_enters_the_target2_clearance(start, aim, t2_vel) -> None:
-    start_ned_m = np.array(start) + [0.0, 0.0, -20.0]
+    start_ned_m = np.array(start) + np.array([0.0, 0.0, -20.0])
     if np.linalg.norm(np.array(start)[:2]) < CLEARANCE_M + 0.5:
         return
     # A command at full horizontal speed at (near) Target 2, relative to its motion.
@@ -163,7 +163,8 @@ def test_a_guardian_starting_at_rest_never_enters_the_target2_clearance(start, a
 
 def test_the_clearance_keeps_the_motion_across_the_line_of_sight() -> None:
     # Aimed 1 m beside Target 2 from 30 m: braked, then slides past instead of stopping dead.
-    closest, acted, last = _fly_towards_target2([-30.0, 1.0, -20.0], [8.0, 0.0, 0.0], [0.0, 0.0, 0.0], steps=400)
+    start, raw, still = [-30.0, 1.0, -20.0], [8.0, 0.0, 0.0], [0.0, 0.0, 0.0]
+    closest, acted, last = _fly_towards_target2(start, raw, still, steps=400)
     assert acted and closest >= CLEARANCE_M - 0.05
     assert last[0] > 5.0  # past Target 2 (x = 0), not parked in front of it
 
@@ -171,8 +172,9 @@ def test_the_clearance_keeps_the_motion_across_the_line_of_sight() -> None:
 def test_the_clearance_leaves_inactive_rows_alone() -> None:
     raw = np.array([[[5.0, 0.0, 0.0], [0.0, 0.0, 0.0]]])
     p = np.array([[[-3.0, 0.0, -20.0], [50.0, 0.0, -20.0]]])
+    t2, t2_vel, inactive = np.array([[0.0, 0.0, -20.0]]), np.zeros((1, 3)), np.zeros(1, bool)
     v, acted = target2_clearance_velocity_ned_m_s(
-        raw, raw, p, np.array([[0.0, 0.0, -20.0]]), np.zeros((1, 3)), np.zeros(1, bool), CLEARANCE_M, 3.0, 1.0, DT
+        raw, raw, p, t2, t2_vel, inactive, CLEARANCE_M, 3.0, 1.0, DT
     )
     np.testing.assert_array_equal(v, raw)
     assert not acted.any()
