@@ -69,7 +69,6 @@ class CoreParams:
     braking_aware: bool
     striker: bool
     target2_clearance_m: float  # 0 = off
-    velocity_lag_s: float  # the vehicle's velocity lag the clearance allows for
     # derived once (not constructor arguments)
     height_offset_ned_m: Array = field(init=False, repr=False, compare=False)  # (3,) h as NED [0, 0, h]
     zone_radius_m: Array = field(init=False, repr=False, compare=False)  # (4,2) [flown zone, guardian]
@@ -173,6 +172,7 @@ def make_core_params(mission: Mission) -> CoreParams:
             altitude_ceiling_m=s.altitude_ceiling_m,
             min_separation_m=s.min_separation_m,
             separation_recovery_m_s=s.separation_recovery_m_s,
+            velocity_lag_s=s.velocity_lag_s,
         ),
         r1_m=c.r1_m,
         r2_m=c.r2_m,
@@ -183,7 +183,6 @@ def make_core_params(mission: Mission) -> CoreParams:
         braking_aware=c.braking_aware,
         striker=c.takedown_mode == "striker",
         target2_clearance_m=s.target2_clearance_m,
-        velocity_lag_s=s.velocity_lag_s,
     )
 
 
@@ -307,7 +306,7 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
                 params.safety.max_accel_xy_m_s2,
                 params.safety.separation_recovery_m_s,
                 dt,
-                params.velocity_lag_s,
+                params.safety.velocity_lag_s,
             )
     v_cmd, flags = safety_filter(params.safety, dt, v_raw, state.velocity_cmd_ned_m_s, p)
     if clear_of_target2 is not None:

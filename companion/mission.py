@@ -170,7 +170,7 @@ class SafetySection:
     # of Target 2 (its approach is braked, it slides round); 0 = off (the paper)
     target2_clearance_m: float = _f("m", 0.0, 500.0, default=2.0)
     # how late the vehicle's velocity follows a setpoint (PX4's velocity loop; the mock's lag is 0.25 s): the
-    # Target-2 clearance starts braking this much earlier
+    # separation guard and the Target-2 clearance look (brake) this much further ahead
     velocity_lag_s: float = _f("s", 0.0, 10.0, default=0.3)
 
 

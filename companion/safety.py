@@ -70,6 +70,7 @@ class SafetyLimits:
     altitude_ceiling_m: float
     min_separation_m: float
     separation_recovery_m_s: float
+    velocity_lag_s: float = 0.0  # how late the vehicle follows a setpoint: guard 4 looks this much further
     _constants: dict = field(default_factory=dict, init=False, repr=False, compare=False)  # dt -> constants
 
     def step_constants(self, dt_s: float) -> _StepConstants:
@@ -171,18 +172,20 @@ def _separation(
     # Steps 2-3 bound each speed by |v|max, so the baseline cannot shrink faster than 2 |v|max: guardians
     # farther apart than d_min + 2 |v|max dt (plus a rounding margin) need nothing (the common case).
     v_max = math.hypot(limits.max_speed_xy_m_s, max(limits.max_speed_up_m_s, limits.max_speed_down_m_s))
-    clear = limits.min_separation_m + 2.0 * v_max * dt_s + 1e-6
+    # The vehicles follow a setpoint velocity_lag_s late: the prediction looks over the step plus the lag.
+    horizon_s = dt_s + limits.velocity_lag_s
+    clear = limits.min_separation_m + 2.0 * v_max * horizon_s + 1e-6
     if (dist_sq > clear * clear).all():
         return v, False
     dist = np.sqrt(dist_sq)
     dv = v[:, 0] - v[:, 1]
     # The baseline shrinks at most at |v1 - v2|: guardians that end the step beyond d_min even then need
     # nothing either (close guardians that are not closing in, e.g. during a take-down).
-    if (dist - np.sqrt(sq_norm(dv)) * dt_s > limits.min_separation_m + 1e-9).all():
+    if (dist - np.sqrt(sq_norm(dv)) * horizon_s > limits.min_separation_m + 1e-9).all():
         return v, False
     n = delta / np.maximum(dist, 1e-9)[:, None]
     rate = dot3(n, dv)  # d(dist)/dt along the baseline
-    needed = (limits.min_separation_m - dist) / dt_s  # rate needed to end the step at d_min
+    needed = (limits.min_separation_m - dist) / horizon_s  # rate needed to end the horizon at d_min
     safe_now = dist >= limits.min_separation_m
     brake = safe_now & (rate < needed)
     all_safe = safe_now.all()

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -178,3 +180,18 @@ def test_the_clearance_leaves_inactive_rows_alone() -> None:
     )
     np.testing.assert_array_equal(v, raw)
     assert not acted.any()
+
+
+def test_the_separation_guard_looks_ahead_by_the_vehicle_lag() -> None:
+    # 1.5 m apart, closing at 4 m/s: one 50 ms step alone ends at 1.3 m (> 0.9 m, nothing to do); a vehicle
+    # that follows 0.3 s late would end at 0.1 m, so the lag-aware guard brakes now.
+    raw = [[2.0, 0.0, 0.0], [-2.0, 0.0, 0.0]]
+    p = [[-0.75, 0.0, -10.0], [0.75, 0.0, -10.0]]
+    _, flags = _filter(raw, raw, p)
+    assert not np.any(flags & FLAG_SEPARATION)
+    lagging = dataclasses.replace(LIMITS, velocity_lag_s=0.3)
+    raw_b, p_b = np.array([raw], float), np.array([p], float)
+    v, flags = safety_filter(lagging, DT, raw_b, raw_b, p_b)
+    assert np.all(flags & FLAG_SEPARATION)
+    closing_m_s = v[0, 0, 0] - v[0, 1, 0]
+    assert 1.5 - closing_m_s * (DT + 0.3) >= LIMITS.min_separation_m - 1e-9
