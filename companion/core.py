@@ -45,8 +45,8 @@ from companion.mission import Mission
 from companion.safety import (
     FLAG_TARGET2_CLEARANCE,
     SafetyLimits,
+    braked_approach_velocity_ned_m_s,
     safety_filter,
-    target2_clearance_velocity_ned_m_s,
 )
 from companion.zones import MONITOR, PROTECT, TAKEDOWN, ZoneParams, decide_zone
 
@@ -295,13 +295,13 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
     if params.target2_clearance_m > 0.0:
         monitoring = (flown == MONITOR) & est.valid  # in Omega1 Target 2 is beyond z3; Omega3 closes in
         if monitoring.any():
-            v_raw, clear_of_target2 = target2_clearance_velocity_ned_m_s(
+            v_raw, clear_of_target2 = braked_approach_velocity_ned_m_s(
                 v_raw,
                 state.velocity_cmd_ned_m_s,
                 p,
-                est.position_ned_m,
-                est.velocity_ned_m_s,
-                monitoring,
+                est.position_ned_m[:, None, :],
+                est.velocity_ned_m_s[:, None, :],
+                monitoring[:, None],
                 params.target2_clearance_m,
                 params.safety.max_accel_xy_m_s2,
                 params.safety.separation_recovery_m_s,

@@ -1,6 +1,9 @@
 """Safety filter applied after the paper's law (pure, batched over (B, 2 guardians, 3)).
 
 Order and guarantees (NED, z down; altitudes are heights, positive up):
+0. separation braking: each guardian's approach to the other is braked in time (the stopping distance,
+   with the acceleration limit and the vehicle's lag) so they stop ``min_separation_m`` apart
+   (:func:`braked_approach_velocity_ned_m_s`); guard 4 below is the one-step backstop;
 1. acceleration: the change from the previous filtered command is limited to ``a_xy dt`` (horizontal norm)
    and ``a_z dt`` (vertical);
 2. speed: horizontal norm <= ``max_speed_xy``, climb <= ``max_speed_up``, descent <= ``max_speed_down``
@@ -33,7 +36,7 @@ FLAG_SPEED = 2
 FLAG_ALTITUDE = 4
 FLAG_SEPARATION = 8
 FLAG_ACCEL_OVERRIDDEN = 16
-FLAG_TARGET2_CLEARANCE = 32  # target2_clearance_velocity_ned_m_s capped the approach to Target 2
+FLAG_TARGET2_CLEARANCE = 32  # braked_approach_velocity_ned_m_s capped the approach to Target 2
 
 _TOL = 1e-9
 
@@ -117,6 +120,9 @@ def safety_filter(
     """
     c = limits.step_constants(dt_s)
     raw, prev = velocity_raw_ned_m_s, velocity_prev_ned_m_s
+    separation_braked = None
+    if limits.min_separation_m > 0.0:
+        raw, separation_braked = _separation_braking(limits, dt_s, raw, prev, position_ned_m)
     change = raw - prev
     # 1. acceleration
     dx, dy, dz = change[..., 0], change[..., 1], change[..., 2]
@@ -152,6 +158,8 @@ def safety_filter(
     separation_acted = False
     if limits.min_separation_m > 0.0:
         v, separation_acted = _separation(limits, dt_s, v, position_ned_m, flags)
+    if separation_braked is not None:
+        flags |= np.where(separation_braked, FLAG_SEPARATION, 0)
     if not (separation_acted or any_altitude):
         return v, flags  # step 2 alone cannot undo step 1 (projections), so nothing was overridden
     change = v - prev
@@ -162,6 +170,42 @@ def safety_filter(
     over_z = np.abs(change[..., 2]) > c.dz_max * (1 + 1e-9) + _TOL
     flags |= np.where(over_xy | over_z, FLAG_ACCEL_OVERRIDDEN, 0)
     return v, flags
+
+
+def _separation_braking(
+    limits: SafetyLimits, dt_s: float, raw: Array, prev: Array, position_ned_m: Array
+) -> tuple[Array, Array | None]:
+    """Guard 0: each guardian brakes its approach to the other (at the other's previous command) in time
+    to stop ``min_separation_m`` apart (horizontally), with the acceleration limit and the vehicle lag.
+
+    Guard 4 alone looks one step (plus the lag) ahead with the command, which a vehicle closing fast
+    cannot follow: in a take-down the guardians crossed at 6 m/s and came within 0.5 m (mock lag 0.25 s,
+    3 m/s^2). Returns (raw command, acted (B,2) or None when the guardians are too far apart to matter).
+    """
+    delta = position_ned_m[:, 0, :2] - position_ned_m[:, 1, :2]
+    dist_sq = delta[:, 0] ** 2 + delta[:, 1] ** 2
+    # Farther apart than the stopping distance at the fastest closing the previous commands allow: nothing.
+    closing_bound = 2.0 * math.sqrt(float(sq_norm(prev).max()))
+    accel = limits.max_accel_xy_m_s2
+    reach = closing_bound * closing_bound / (2.0 * accel) + closing_bound * (limits.velocity_lag_s + dt_s)
+    clear = limits.min_separation_m + reach + 1e-6
+    if (dist_sq > clear * clear).all():
+        return raw, None
+    other = slice(None, None, -1)
+    v, acted = braked_approach_velocity_ned_m_s(
+        raw,
+        prev,
+        position_ned_m,
+        position_ned_m[:, other],
+        prev[:, other],
+        np.ones((1, 1), dtype=bool),
+        limits.min_separation_m,
+        accel,
+        limits.separation_recovery_m_s,
+        dt_s,
+        limits.velocity_lag_s,
+    )
+    return v, acted
 
 
 def _separation(
@@ -211,12 +255,12 @@ def _separation(
     return v, True
 
 
-def target2_clearance_velocity_ned_m_s(
+def braked_approach_velocity_ned_m_s(
     velocity_ned_m_s: Array,
     velocity_prev_ned_m_s: Array,
-    guardian_position_ned_m: Array,
-    target2_position_ned_m: Array,
-    target2_velocity_ned_m_s: Array,
+    position_ned_m: Array,
+    obstacle_position_ned_m: Array,
+    obstacle_velocity_ned_m_s: Array,
     active: Array,
     clearance_m: float,
     accel_m_s2: float,
@@ -224,32 +268,35 @@ def target2_clearance_velocity_ned_m_s(
     dt_s: float,
     lag_s: float = 0.0,
 ) -> tuple[Array, Array]:
-    """Beyond the paper (``safety.target2_clearance_m``): no guardian closes on Target 2 unless it is taking
-    it down. Returns (velocity (B,2,3), acted (B,2) bool).
+    """Beyond the paper: keep each guardian ``clearance_m`` (horizontally) from an obstacle by braking its
+    approach in time. Returns (velocity (B,2,3), acted (B,2) bool).
 
-    The clearance is a vertical cylinder about the estimate of Target 2 (horizontal distance): the
-    horizontal speed limit is the large one, so the guardian can always honour it (a sphere would ask for
-    vertical escapes beyond the climb and descent limits). For the rows where ``active`` (B,) holds (the
-    guardians are not in the take-down), each guardian's horizontal speed towards Target 2, relative to
-    Target 2's estimated velocity, is capped at the speed from which steps of ``a dt_s`` stop it at the
-    clearance by a vehicle that follows its setpoint ``lag_s`` late (``v`` with ``v^2 / 2a + v (lag_s +
-    dt_s / 2) = d - clearance``; ``sqrt(2 a (d - clearance))`` for small steps and no lag), so the
-    acceleration limit that follows can honour it, and a guardian already inside recedes at
-    ``recovery_m_s``. The part of the command across the line of sight is kept, so a guardian in transit
-    to its Omega2 slot on the far side of Target 2 slides round it instead of flying through it. Where the
-    change from ``velocity_prev_ned_m_s`` (the previous filtered command) exceeds the acceleration step
-    ``a dt_s``, the brake gets the step first and the part across the line of sight what is left (the
-    filter's acceleration limit scales the whole change, which would starve the brake). Applied before
-    :func:`safety_filter`; the clearance is about the
-    estimate, so it holds about the true Target 2 up to the estimation error.
+    Used for the clearance from Target 2 outside the take-down (``safety.target2_clearance_m``; the obstacle
+    is the estimate of Target 2) and for the guardian separation (:func:`safety_filter`, guard 0; each
+    guardian's obstacle is the other guardian at its previous command). ``obstacle_*`` broadcast against
+    ``position_ned_m`` (B,2,3); ``active`` against (B,2).
+
+    The clearance is a vertical cylinder (horizontal distance): the horizontal speed limit is the large
+    one, so a guardian can always honour it (a sphere would ask for vertical escapes beyond the climb and
+    descent limits). Where active, each guardian's horizontal speed towards the obstacle, relative to the
+    obstacle's velocity, is capped at the speed from which steps of ``a dt_s`` stop it at the clearance
+    when the vehicle follows its setpoint ``lag_s`` late (``v`` with ``v^2 / 2a + v (lag_s + dt_s / 2) =
+    d - clearance``; ``sqrt(2 a (d - clearance))`` for small steps and no lag), so the acceleration limit
+    that follows can honour it, and a guardian already inside recedes at ``recovery_m_s``. The part of the
+    command across the line of sight is kept, so a guardian slides round the obstacle instead of stopping
+    in front of it or flying through it. Where the change from ``velocity_prev_ned_m_s`` (the previous
+    filtered command) exceeds the acceleration step ``a dt_s``, the brake gets the step first and the part
+    across the line of sight what is left (the filter's acceleration limit scales the whole change, which
+    would starve the brake). The guarantee is about the obstacle's given position: for Target 2 it holds
+    about the true Target 2 up to the estimation error.
     """
-    outward = guardian_position_ned_m[..., :2] - target2_position_ned_m[:, None, :2]  # (B,2,2) T2 -> guardian
+    outward = position_ned_m[..., :2] - obstacle_position_ned_m[..., :2]  # (B,2,2) obstacle -> guardian
     distance = np.sqrt(outward[..., 0] ** 2 + outward[..., 1] ** 2)
     unit = outward / np.maximum(distance, 1e-9)[..., None]
-    target2_xy = target2_velocity_ned_m_s[:, None, :2]
+    obstacle_xy = obstacle_velocity_ned_m_s[..., :2]
 
-    def closing_m_s(velocity_xy: Array) -> Array:  # > 0: approaching Target 2
-        relative = velocity_xy - target2_xy
+    def closing_m_s(velocity_xy: Array) -> Array:  # > 0: approaching the obstacle
+        relative = velocity_xy - obstacle_xy
         return -(relative[..., 0] * unit[..., 0] + relative[..., 1] * unit[..., 1])
 
     closing = closing_m_s(velocity_ned_m_s[..., :2])
@@ -260,7 +307,7 @@ def target2_clearance_velocity_ned_m_s(
     excess = np.maximum(closing - allowed, 0.0)
     # Also when the command itself is calm but the previous one still closes too fast: the acceleration
     # limit would take the change at a slant and brake too late.
-    acted = active[:, None] & ((excess > 0.0) | (closing_m_s(velocity_prev_ned_m_s[..., :2]) > allowed))
+    acted = active & ((excess > 0.0) | (closing_m_s(velocity_prev_ned_m_s[..., :2]) > allowed))
     velocity = velocity_ned_m_s.copy()
     if not acted.any():
         return velocity, acted

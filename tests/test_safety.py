@@ -13,8 +13,8 @@ from companion.safety import (
     FLAG_ALTITUDE,
     FLAG_SEPARATION,
     SafetyLimits,
+    braked_approach_velocity_ned_m_s,
     safety_filter,
-    target2_clearance_velocity_ned_m_s,
 )
 
 LIMITS = SafetyLimits(
@@ -135,8 +135,9 @@ def _fly_towards_target2(start_ned_m, raw_ned_m_s, target2_velocity_ned_m_s, ste
     prev = np.zeros((1, 2, 3))
     closest, acted_ever = np.inf, False
     for _ in range(steps):
-        v, acted = target2_clearance_velocity_ned_m_s(
-            raw, prev, p, t2, t2_vel, np.ones(1, bool), CLEARANCE_M, LIMITS.max_accel_xy_m_s2, 1.0, DT
+        v, acted = braked_approach_velocity_ned_m_s(
+            raw, prev, p, t2[:, None, :], t2_vel[:, None, :], np.ones((1, 1), bool),
+            CLEARANCE_M, LIMITS.max_accel_xy_m_s2, 1.0, DT,
         )
         prev, _ = safety_filter(LIMITS, DT, v, prev, p)
         p = p + DT * prev
@@ -175,23 +176,44 @@ def test_the_clearance_leaves_inactive_rows_alone() -> None:
     raw = np.array([[[5.0, 0.0, 0.0], [0.0, 0.0, 0.0]]])
     p = np.array([[[-3.0, 0.0, -20.0], [50.0, 0.0, -20.0]]])
     t2, t2_vel, inactive = np.array([[0.0, 0.0, -20.0]]), np.zeros((1, 3)), np.zeros(1, bool)
-    v, acted = target2_clearance_velocity_ned_m_s(
-        raw, raw, p, t2, t2_vel, inactive, CLEARANCE_M, 3.0, 1.0, DT
+    v, acted = braked_approach_velocity_ned_m_s(
+        raw, raw, p, t2[:, None, :], t2_vel[:, None, :], inactive[:, None], CLEARANCE_M, 3.0, 1.0, DT
     )
     np.testing.assert_array_equal(v, raw)
     assert not acted.any()
 
 
-def test_the_separation_guard_looks_ahead_by_the_vehicle_lag() -> None:
-    # 1.5 m apart, closing at 4 m/s: one 50 ms step alone ends at 1.3 m (> 0.9 m, nothing to do); a vehicle
-    # that follows 0.3 s late would end at 0.1 m, so the lag-aware guard brakes now.
-    raw = [[2.0, 0.0, 0.0], [-2.0, 0.0, 0.0]]
-    p = [[-0.75, 0.0, -10.0], [0.75, 0.0, -10.0]]
-    _, flags = _filter(raw, raw, p)
-    assert not np.any(flags & FLAG_SEPARATION)
+def _closest_guardians_m(limits, raw_ned_m_s, start_ned_m, lag_s=0.25, steps=300):
+    """Two guardians flying constant raw commands through the filter on vehicles that follow the setpoint
+    ``lag_s`` late with the filter's horizontal acceleration limit (as the mock PX4 does): the smallest
+    distance between them."""
+    raw = np.array([raw_ned_m_s], float)
+    p = np.array([start_ned_m], float)
+    prev = np.zeros((1, 2, 3))
+    v = np.zeros((1, 2, 3))
+    closest = np.inf
+    for _ in range(steps):
+        prev, _ = safety_filter(limits, DT, raw, prev, p)
+        accel = (prev - v) / lag_s
+        norm_xy = np.linalg.norm(accel[..., :2], axis=-1, keepdims=True)
+        accel[..., :2] *= np.minimum(1.0, limits.max_accel_xy_m_s2 / np.maximum(norm_xy, 1e-9))
+        v = v + DT * accel
+        p = p + DT * v
+        closest = min(closest, float(np.linalg.norm(p[0, 0] - p[0, 1])))
+    return closest
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    speed_m_s=st.floats(1.0, 10.0),
+    offset_m=st.floats(-1.5, 1.5),
+    gap_m=st.floats(3.0, 40.0),
+)
+def test_lagging_guardians_flying_at_each_other_stop_apart(speed_m_s, offset_m, gap_m) -> None:
+    # Head-on (or nearly: ``offset_m`` to the side), both at full command: guard 0 brakes in time for a
+    # vehicle with the lag the limits allow for; guard 4 alone (one step ahead) let them cross 0.5 m apart
+    # in a take-down.
     lagging = dataclasses.replace(LIMITS, velocity_lag_s=0.3)
-    raw_b, p_b = np.array([raw], float), np.array([p], float)
-    v, flags = safety_filter(lagging, DT, raw_b, raw_b, p_b)
-    assert np.all(flags & FLAG_SEPARATION)
-    closing_m_s = v[0, 0, 0] - v[0, 1, 0]
-    assert 1.5 - closing_m_s * (DT + 0.3) >= LIMITS.min_separation_m - 1e-9
+    raw = [[speed_m_s, 0.0, 0.0], [-speed_m_s, 0.0, 0.0]]
+    start = [[-gap_m / 2, 0.0, -10.0], [gap_m / 2, offset_m, -10.0]]
+    assert _closest_guardians_m(lagging, raw, start) >= LIMITS.min_separation_m - 0.05
