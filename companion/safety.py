@@ -216,8 +216,7 @@ def _separation(
     # Steps 2-3 bound each speed by |v|max, so the baseline cannot shrink faster than 2 |v|max: guardians
     # farther apart than d_min + 2 |v|max dt (plus a rounding margin) need nothing (the common case).
     v_max = math.hypot(limits.max_speed_xy_m_s, max(limits.max_speed_up_m_s, limits.max_speed_down_m_s))
-    # The vehicles follow a setpoint velocity_lag_s late: the prediction looks over the step plus the lag.
-    horizon_s = dt_s + limits.velocity_lag_s
+    horizon_s = dt_s  # the one-step backstop; guard 0 allows for the vehicle's lag
     clear = limits.min_separation_m + 2.0 * v_max * horizon_s + 1e-6
     if (dist_sq > clear * clear).all():
         return v, False
