@@ -156,3 +156,50 @@ def _children_of_run(out_dir: Path) -> list[str]:
         ):
             pids.append(entry)
     return pids
+
+
+@pytest.mark.slow
+def test_sigterm_to_guardian_dry_run_stops_its_services_too(tmp_path) -> None:
+    # `kill`, `timeout` and CI runners send SIGTERM: the run must stop its services as on Ctrl-C.
+    import signal
+    import subprocess
+    import time
+
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "companion", "dry-run", "--out", str(out)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline and not _service_pids(out):
+            time.sleep(0.2)
+        services = _service_pids(out)
+        assert services, "the dry run never started its services"
+        time.sleep(2.0)  # let them take `start`
+        proc.send_signal(signal.SIGTERM)
+        _, stderr = proc.communicate(timeout=60.0)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, stderr[-2000:]
+    assert "interrupted" in stderr
+    for pid in services:
+        assert not _pid_alive(pid), f"service {pid} outlived the dry run"
+
+
+def _service_pids(out_dir: Path) -> list[int]:
+    """The `guardian run` processes of the dry run writing to ``out_dir``, from the process table."""
+    pids = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            cmdline = Path(f"/proc/{entry}/cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if b"run" in cmdline and any(str(out_dir).encode() in part for part in cmdline):
+            pids.append(int(entry))
+    return pids

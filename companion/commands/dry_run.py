@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import signal
 import sys
 from pathlib import Path
 from typing import Any
@@ -20,6 +21,10 @@ def _speed(text: str) -> float:
     if not (math.isfinite(value) and value > 0):
         raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
     return value
+
+
+def _terminate_like_ctrl_c(signum: int, _frame: object) -> None:
+    signal.raise_signal(signal.SIGINT)  # asyncio.run's SIGINT handler cancels the run, which cleans up
 
 
 def register(subparsers: Any) -> None:
@@ -101,6 +106,9 @@ def run(args: argparse.Namespace) -> int:
         faults=tuple(dict.fromkeys(args.faults)),
         engage=args.engage,
     )
+    # SIGTERM (`kill`, `timeout`, a CI runner) stops the run like Ctrl-C: the services are stopped and
+    # waited for; without this the services, in their own process groups, outlived it.
+    signal.signal(signal.SIGTERM, _terminate_like_ctrl_c)
     try:
         result = asyncio.run(run_dry_run(cfg))
     except FileExistsError as exc:
