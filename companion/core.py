@@ -40,8 +40,9 @@ from companion.estimators import (
     estimator_step,
     make_estimator_state,
 )
-from companion.geometry import sq_norm
+from companion.geometry import all_true, any_true, sq_norm
 from companion.mission import Mission
+from companion.records import build
 from companion.safety import (
     FLAG_TARGET2_CLEARANCE,
     SafetyLimits,
@@ -215,7 +216,8 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
     est_state, est = estimator_step(
         params.estimator,
         state.estimator,
-        Observation(
+        build(
+            Observation,
             guardian_position_ned_m=p,
             range_m=inputs.range_m,
             range_valid=inputs.range_valid,
@@ -233,10 +235,10 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
     in_takedown = flown == TAKEDOWN
     # Radii per guardian (B,2) now and for o(k+1): r1 / r2 by zone, r3 for the guardians closing in.
     r_now = params.zone_radius_m[flown]
-    if in_takedown.any():
+    if any_true(in_takedown):
         # r3 law: r3 = r2 and the decrement fixed at the entry into Omega3.
         entering = in_takedown & (state.flown_zone != TAKEDOWN)
-        if entering.any():
+        if any_true(entering):
             entry_disp = np.sqrt(sq_norm(est.displacement_m))
             z = params.zones
             decrement = np.where(
@@ -256,16 +258,16 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
         decrement, r_next = state.r3_decrement_m, r_now
         r3_state = state.r3_m  # r2 in every row outside Omega3
     # Centre and its per-step displacement: Target 1 (known) in Omega1, the estimate of Target 2 otherwise.
-    if state.has_target1_prev.all():
+    if all_true(state.has_target1_prev):
         t1_disp = t1 - state.target1_prev_ned_m
         has_t1_prev = state.has_target1_prev
     else:
         t1_disp = np.where(state.has_target1_prev[:, None], t1 - state.target1_prev_ned_m, 0.0)
         has_t1_prev = np.ones_like(state.has_target1_prev)
     protect = flown == PROTECT
-    if protect.all():
+    if all_true(protect):
         centre, centre_disp = virtual_t1, t1_disp
-    elif not protect.any():
+    elif not any_true(protect):
         centre, centre_disp = est.position_ned_m, est.displacement_m
     else:
         centre = np.where(protect[:, None], virtual_t1, est.position_ned_m)
@@ -273,13 +275,13 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
     t_now = inputs.step * dt
     # o_i(k) and o_i(k+1): the unit shape vectors of both times (2,2,3) are shared by the batch.
     times = np.array([t_now, t_now + dt])
-    if params.orbit.vertical_amplitude_target2 is None or protect.all():
+    if params.orbit.vertical_amplitude_target2 is None or all_true(protect):
         unit = guardian_unit_offsets_ned_m(params.orbit, times)
         unit_now, unit_next = unit[0], unit[1]
     else:  # Omega2/Omega3 rows fly their own vertical amplitude
         unit = guardian_unit_offsets_ned_m(params.orbit, times, around_target2=True)
         unit_now, unit_next = unit[0], unit[1]
-        if protect.any():
+        if any_true(protect):
             unit_t1 = guardian_unit_offsets_ned_m(params.orbit, times)
             rows = protect[:, None, None]
             unit_now = np.where(rows, unit_t1[0], unit_now)
@@ -295,7 +297,7 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
     clear_of_target2 = None
     if params.target2_clearance_m > 0.0:
         monitoring = (flown == MONITOR) & est.valid  # in Omega1 Target 2 is beyond z3; Omega3 closes in
-        if monitoring.any():
+        if any_true(monitoring):
             v_raw, clear_of_target2 = target2_clearance_velocity_ned_m_s(
                 v_raw,
                 state.velocity_cmd_ned_m_s,
@@ -319,7 +321,8 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
         # The attitude law u_bar = -Log(R)/t (geometry.attitude_rate_command_rad_s) drives R to I:
         # body axes aligned with the mission frame, i.e. yaw 0 (north). PX4 flies roll and pitch itself.
         yaw = np.zeros(p.shape[:2])
-    new_state = CoreState(
+    new_state = build(
+        CoreState,
         estimator=est_state,
         zone=zone,
         flown_zone=flown,
@@ -332,7 +335,8 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
         velocity_cmd_ned_m_s=v_cmd,
     )
     theta = (params.orbit.orbit_rate_rad_s * t_now) % (2.0 * math.pi)
-    return new_state, CoreOutputs(
+    return new_state, build(
+        CoreOutputs,
         velocity_setpoint_ned_m_s=v_cmd,
         velocity_raw_ned_m_s=v_raw,
         safety_flags=flags,

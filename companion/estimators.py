@@ -28,7 +28,17 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from companion.geometry import clamp_norm, dot3, intersection_circle, sq_norm, varpi, varpi_variance
+from companion.geometry import (
+    all_true,
+    any_true,
+    clamp_norm,
+    dot3,
+    intersection_circle,
+    sq_norm,
+    varpi,
+    varpi_variance,
+)
+from companion.records import build
 
 Array = np.ndarray
 
@@ -119,7 +129,7 @@ def _initialise(
 ) -> tuple[EstimatorState, Array]:
     """Start uninitialised rows at the circle centre of their first valid pair; returns (state, fresh)."""
     fresh = both_valid & ~state.initialised
-    if not fresh.any():
+    if not any_true(fresh):
         return state, fresh
     b = fresh.shape[0]
     f3 = fresh[:, None]
@@ -138,7 +148,8 @@ def _initialise(
 
 
 def _estimate(params: EstimatorParams, state: EstimatorState, covariance: Array) -> Estimate:
-    return Estimate(
+    return build(
+        Estimate,
         valid=state.initialised,
         position_ned_m=state.position_ned_m,
         velocity_ned_m_s=state.velocity_ned_m_s,
@@ -180,10 +191,11 @@ def _tpe_step(
     innovation = varpi(d1, d2, q12) - dot3(q12, p2 - s_pred)  # eq. (6a), (6d)
     s_new = s_pred - gain * innovation[:, None]  # q = q(k|k-1) + K e  <=>  s = s(k|k-1) - K e
     u3 = upd[:, None]
-    all_upd = upd.all()
+    all_upd = all_true(upd)
     rls_info = info_new if all_upd else np.where(upd[:, None, None], info_new, state.rls_info)
     disp_out = disp if all_upd else np.where(u3, disp, 0.0)
-    state = EstimatorState(
+    state = build(
+        EstimatorState,
         initialised=state.initialised,
         position_ned_m=s_new if all_upd else np.where(u3, s_new, state.position_ned_m),
         velocity_ned_m_s=(
@@ -225,7 +237,7 @@ def _cv_predict(
     p_pred[:, :3, :] += dt * p[:, 3:, :]  # F P
     p_pred[:, :, :3] += dt * p_pred[:, :, 3:]  # (F P) F^T
     p_pred += params.cv_process_noise
-    if not live.all():
+    if not all_true(live):
         position = np.where(live[:, None], position, state.position_ned_m)
         p_pred = np.where(live[:, None, None], p_pred, p)
     return position, velocity, p_pred
@@ -243,9 +255,10 @@ def _finish_cv(
     if symmetrise:
         p = 0.5 * (p + np.swapaxes(p, 1, 2))
     disp = clamp_norm(velocity * params.dt_s, params.v_check_m_s * params.dt_s)
-    if not state.initialised.all():
+    if not all_true(state.initialised):
         disp = np.where(state.initialised[:, None], disp, 0.0)
-    state = EstimatorState(
+    state = build(
+        EstimatorState,
         initialised=state.initialised,
         position_ned_m=position,
         velocity_ned_m_s=velocity,
@@ -256,7 +269,14 @@ def _finish_cv(
         displacement_m=disp,
         rejected_count=state.rejected_count if rejected is None else state.rejected_count + rejected,
     )
-    return state, Estimate(state.initialised, position, velocity, p, disp)
+    return state, build(
+        Estimate,
+        valid=state.initialised,
+        position_ned_m=position,
+        velocity_ned_m_s=velocity,
+        covariance=p,
+        displacement_m=disp,
+    )
 
 
 def _varpi_update(
@@ -291,9 +311,12 @@ def _varpi_update(
     step = gain * innovation[:, None]
     position_new = position + step[:, :3]
     velocity_new = velocity + step[:, 3:]
-    # P - K S K^T = P - (P H^T)(P H^T)^T / S, formed symmetrically so P stays exactly symmetric
-    cov_new = cov - (ph[:, :, None] * ph[:, None, :]) / s[:, None, None]
-    if upd.all():
+    # P - K S K^T = P - (P H^T)(P H^T)^T / S, formed symmetrically so P stays exactly symmetric (in one
+    # buffer: at B = 1000 three (B,6,6) temporaries cost more than the arithmetic)
+    cov_new = ph[:, :, None] * ph[:, None, :]
+    cov_new /= s[:, None, None]
+    np.subtract(cov, cov_new, out=cov_new)
+    if all_true(upd):
         return position_new, velocity_new, cov_new, rejected
     u3 = upd[:, None]
     return (
@@ -332,7 +355,7 @@ def _range_update(
         bad = use & (innovation * innovation > (params.gate_sigma**2) * s_diag)
         rejected = np.sum(bad, axis=1)
         use = use & ~bad
-    if not use.all():  # an unused range: its row of H is zero
+    if not all_true(use):  # an unused range: its row of H is zero
         m = use.astype(float)
         ph = ph * m[:, None, :]
         hph = hph * (m[:, :, None] * m[:, None, :])
@@ -357,7 +380,7 @@ def _start_cv_step(
     valid = obs.range_valid
     both = valid[:, 0] & valid[:, 1]
     rng = np.where(valid, obs.range_m, 0.0)
-    if state.initialised.all():
+    if all_true(state.initialised):
         return both, rng, state, state.initialised
     centre, _, _ = intersection_circle(p[:, 0], p[:, 1], rng[:, 0], rng[:, 1])
     state, fresh = _initialise(params, state, centre, both)
@@ -398,7 +421,7 @@ def _ekf_step(
     usable = valid & far & ((pos_var <= params.ekf_switch_sigma_m**2) & live)[:, None]
     settled = usable.any(axis=1)
     r_pos, r_vel, r_cov, r_rej = _range_update(params, position, velocity, cov, rel, rng, usable)
-    if settled.all():
+    if all_true(settled):
         return _finish_cv(params, state, r_pos, r_vel, r_cov, r_rej, symmetrise=True)
     w_pos, w_vel, w_cov, w_rej = _varpi_update(
         params, position, velocity, cov, p, rng, live & both & ~settled

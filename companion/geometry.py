@@ -19,6 +19,16 @@ Array = np.ndarray
 _EPS = 1e-12
 
 
+def all_true(mask: Array) -> bool:
+    """mask.all() for a boolean array, in one C call (``ndarray.all`` runs through Python: ~2.5x slower)."""
+    return np.count_nonzero(mask) == mask.size
+
+
+def any_true(mask: Array) -> bool:
+    """mask.any() for a boolean array, in one C call (the control step's fast-path tests use it)."""
+    return np.count_nonzero(mask) != 0
+
+
 def sq_norm(vector: Array) -> Array:
     """|v|^2 over the last axis of (...,3) vectors (one gufunc call; cheap on tiny arrays)."""
     return np.vecdot(vector, vector)

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion.geometry import dot3, sq_norm
+from companion.geometry import all_true, any_true, dot3, sq_norm
 
 Array = np.ndarray
 
@@ -137,14 +137,14 @@ def safety_filter(
     lo = np.maximum((c.neg_ceiling - z) / c.dt, c.neg_up)
     hi = np.minimum((c.neg_floor - z) / c.dt, c.down)
     inside = lo <= hi
-    if inside.all():
+    if all_true(inside):
         vz_new = np.minimum(np.maximum(vz, lo), hi)
     else:  # outside the envelope: head back at the fastest allowed vertical speed
         outside_fix = np.where(z > -limits.altitude_floor_m, c.neg_up, c.down)
         vz_new = np.where(inside, np.minimum(np.maximum(vz, lo), hi), outside_fix)
     v[..., 2] = vz_new
     altitude_acted = np.abs(vz_new - vz) > c.tol
-    any_altitude = altitude_acted.any()
+    any_altitude = any_true(altitude_acted)
     if any_altitude:
         flags |= altitude_acted.astype(np.int64) * c.flag_altitude
     # 4. separation between the two guardians (linear prediction over one step)
@@ -172,21 +172,21 @@ def _separation(
     # farther apart than d_min + 2 |v|max dt (plus a rounding margin) need nothing (the common case).
     v_max = math.hypot(limits.max_speed_xy_m_s, max(limits.max_speed_up_m_s, limits.max_speed_down_m_s))
     clear = limits.min_separation_m + 2.0 * v_max * dt_s + 1e-6
-    if (dist_sq > clear * clear).all():
+    if all_true(dist_sq > clear * clear):
         return v, False
     dist = np.sqrt(dist_sq)
     dv = v[:, 0] - v[:, 1]
     # The baseline shrinks at most at |v1 - v2|: guardians that end the step beyond d_min even then need
     # nothing either (close guardians that are not closing in, e.g. during a take-down).
-    if (dist - np.sqrt(sq_norm(dv)) * dt_s > limits.min_separation_m + 1e-9).all():
+    if all_true(dist - np.sqrt(sq_norm(dv)) * dt_s > limits.min_separation_m + 1e-9):
         return v, False
     n = delta / np.maximum(dist, 1e-9)[:, None]
     rate = dot3(n, dv)  # d(dist)/dt along the baseline
     needed = (limits.min_separation_m - dist) / dt_s  # rate needed to end the step at d_min
     safe_now = dist >= limits.min_separation_m
     brake = safe_now & (rate < needed)
-    all_safe = safe_now.all()
-    if all_safe and not brake.any():  # nothing to do
+    all_safe = all_true(safe_now)
+    if all_safe and not any_true(brake):  # nothing to do
         return v, False
     mu = np.ones_like(rate)
     np.divide(needed, rate, out=mu, where=brake)  # rate < needed <= 0, so mu in [0, 1)
@@ -259,7 +259,7 @@ def target2_clearance_velocity_ned_m_s(
     # limit would take the change at a slant and brake too late.
     acted = active[:, None] & ((excess > 0.0) | (closing_m_s(velocity_prev_ned_m_s[..., :2]) > allowed))
     velocity = velocity_ned_m_s.copy()
-    if not acted.any():
+    if not any_true(acted):
         return velocity, acted
     wanted_xy = velocity[..., :2] + unit * excess[..., None]
     # The brake first: the change's component along the line of sight takes the acceleration step.

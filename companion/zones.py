@@ -15,6 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from companion.geometry import all_true
+
 Array = np.ndarray
 
 PROTECT = 1  # Omega1
@@ -42,11 +44,11 @@ def decide_zone(
     params: ZoneParams, previous_zone: Array, steps_in_zone: Array, distance_m: Array, estimate_valid: Array
 ) -> tuple[Array, Array]:
     """Return (zone, steps_in_zone) for this step, both (B,) int64."""
-    d = distance_m if estimate_valid.all() else np.where(estimate_valid, distance_m, np.inf)
-    if params.latch_takedown and (previous_zone == TAKEDOWN).all():  # Omega3 is final: nothing to decide
+    d = distance_m if all_true(estimate_valid) else np.where(estimate_valid, distance_m, np.inf)
+    if params.latch_takedown and all_true(previous_zone == TAKEDOWN):  # Omega3 is final: nothing to decide
         return previous_zone, steps_in_zone + 1
     escalated = raw_zone(d, params)  # where d alone puts us
-    if (escalated >= previous_zone).all():  # no row could de-escalate (the relaxed zone is >= escalated)
+    if all_true(escalated >= previous_zone):  # no row could de-escalate (the relaxed zone is >= escalated)
         zone = escalated
     else:
         # The zone of d measured against boundaries pushed out by the hysteresis (de-escalation target),

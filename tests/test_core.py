@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -48,6 +50,21 @@ def test_outputs_have_the_documented_shapes() -> None:
     assert out.target2.position_ned_m.shape == out.target2.velocity_ned_m_s.shape == (4, 3)
     assert out.target2.covariance.shape == (4, 6, 6)
     assert isinstance(out.orbit_phase_rad, float)
+
+
+@pytest.mark.parametrize("kind", ["tpe", "kf", "ekf"])
+def test_step_records_are_whole_frozen_dataclasses(kind: str) -> None:
+    """core_step builds its records without __init__ (companion.records.build): every field, still frozen,
+    equal to the same record built by __init__."""
+    m = load_mission("realistic", [f"estimator.kind={kind}"])
+    state, outs = _fly(m, 3, batch=2)
+    for record in (state, state.estimator, outs[-1], outs[-1].target2):
+        names = [f.name for f in dataclasses.fields(record)]
+        assert sorted(vars(record)) == sorted(names)
+        copy = type(record)(**{name: getattr(record, name) for name in names})
+        assert all(getattr(copy, name) is getattr(record, name) for name in names)
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            record.__setattr__(names[0], None)
 
 
 def test_a_batch_row_does_not_depend_on_the_others() -> None:
