@@ -47,6 +47,19 @@ _RLS_INFO_FLOOR = 1e-9 * np.eye(3)
 
 
 @dataclass(frozen=True)
+class _FilterConstants:
+    """The per-step numbers as 0-d arrays: a ufunc with a 0-d array operand costs about half of one with a
+    Python float, and the filters run every tick (the values are the same float64s)."""
+
+    dt: Array  # t
+    half: Array  # 0.5
+    sigma_sq: Array  # sigma^2
+    sigma_fourth_half: Array  # sigma^4 / 2, as (0.5 sigma^2) sigma^2
+    gate_sq: Array  # gate_sigma^2
+    step_limit: Array  # v_check t
+
+
+@dataclass(frozen=True)
 class EstimatorParams:
     kind: str
     dt_s: float
@@ -62,12 +75,26 @@ class EstimatorParams:
     ekf_switch_sigma_m: float = 0.3  # ekf: range updates once the position sigma is below this
     cv_process_noise: Array = field(init=False, repr=False, compare=False)  # Q, derived once
     tpe_velocity_covariance: Array = field(init=False, repr=False, compare=False)  # v_check^2 / 3 I
+    constants: _FilterConstants = field(init=False, repr=False, compare=False)  # 0-d arrays, derived once
 
     def __post_init__(self) -> None:
         """Q of a piecewise-constant white acceleration (per axis): q [[dt^4/4, dt^3/2], [dt^3/2, dt^2]]."""
         dt, q = self.dt_s, self.process_accel_m_s2**2
         block = q * np.array([[dt**4 / 4.0, dt**3 / 2.0], [dt**3 / 2.0, dt * dt]])
         object.__setattr__(self, "cv_process_noise", np.kron(block, np.eye(3)))
+        s2 = self.range_sigma_m * self.range_sigma_m
+        object.__setattr__(
+            self,
+            "constants",
+            _FilterConstants(
+                dt=np.array(dt),
+                half=np.array(0.5),
+                sigma_sq=np.array(s2),
+                sigma_fourth_half=np.array(0.5 * s2 * s2),
+                gate_sq=np.array(self.gate_sigma**2),
+                step_limit=np.array(self.v_check_m_s * dt),
+            ),
+        )
         object.__setattr__(self, "tpe_velocity_covariance", np.eye(3) * (self.v_check_m_s**2 / 3.0))
 
 
@@ -227,15 +254,17 @@ def _cv_predict(
     params: EstimatorParams, state: EstimatorState, live: Array
 ) -> tuple[Array, Array, Array]:
     """x(k|k-1) = F x, P(k|k-1) = F P F^T + Q for a constant-velocity target; returns (s, v, P)."""
-    dt = params.dt_s
+    dt = params.constants.dt
     velocity = state.velocity_ned_m_s
     position = state.position_ned_m + dt * velocity
     p = state.covariance
     # F P F^T on the blocks (no BLAS call: a (B,36) x (36,36) product would start OpenBLAS threads at
-    # B = 1000 and oversubscribe the Monte Carlo workers)
+    # B = 1000 and oversubscribe the Monte Carlo workers), in place on views of one copy
     p_pred = p.copy()
-    p_pred[:, :3, :] += dt * p[:, 3:, :]  # F P
-    p_pred[:, :, :3] += dt * p_pred[:, :, 3:]  # (F P) F^T
+    rows = p_pred[:, :3, :]
+    np.add(rows, dt * p[:, 3:, :], out=rows)  # F P
+    columns = p_pred[:, :, :3]
+    np.add(columns, dt * p_pred[:, :, 3:], out=columns)  # (F P) F^T
     p_pred += params.cv_process_noise
     if not all_true(live):
         position = np.where(live[:, None], position, state.position_ned_m)
@@ -254,7 +283,8 @@ def _finish_cv(
 ) -> tuple[EstimatorState, Estimate]:
     if symmetrise:
         p = 0.5 * (p + np.swapaxes(p, 1, 2))
-    disp = clamp_norm(velocity * params.dt_s, params.v_check_m_s * params.dt_s)
+    c = params.constants
+    disp = clamp_norm(velocity * c.dt, c.step_limit)
     if not all_true(state.initialised):
         disp = np.where(state.initialised[:, None], disp, 0.0)
     state = build(
@@ -291,22 +321,24 @@ def _varpi_update(
     """Kalman update on varpi = q12^T (p2 - s) + noise (linear: H = [-q12^T, 0]).
 
     ``range_m`` (B,2) holds both ranges (any finite value where ``upd`` is false). Returns
-    (position, velocity, P, rejected or None when the gate is off).
+    (position, velocity, P, rejected (B,) bool or None when the gate is off).
     """
-    q12 = p[:, 0] - p[:, 1]
+    c = params.constants
+    p2 = p[:, 1]
+    # q21 = p2 - p1 = -q12 exactly, so H^T = -[q12, 0] = [q21, 0] and every "- q12 . x" below is the same
+    # float as "+ q21 . x" (IEEE negation is exact): one numpy call fewer than negating P H^T.
+    q21 = p2 - p[:, 0]
     range_sq = range_m * range_m
     d1_sq, d2_sq = range_sq[:, 0], range_sq[:, 1]
     # varpi (eq. (4), notes item 2) minus its prediction q12^T (p2 - s)
-    innovation = 0.5 * (d1_sq - d2_sq - sq_norm(q12)) - dot3(q12, p[:, 1] - position)
-    ph = -np.matvec(cov[:, :, :3], q12)  # P H^T with H = [-q12^T, 0]
-    s2 = params.range_sigma_m * params.range_sigma_m
+    innovation = c.half * (d1_sq - d2_sq - sq_norm(q21)) + dot3(q21, p2 - position)
+    ph = np.matvec(cov[:, :, :3], q21)  # P H^T with H = [-q12^T, 0]
     # S = H P H^T + var(varpi), var(varpi) = sigma^2 (d1^2 + d2^2) + sigma^4 / 2 (paper-notes)
-    s = (s2 * (d1_sq + d2_sq) + 0.5 * s2 * s2) - dot3(q12, ph[:, :3])
+    s = (c.sigma_sq * (d1_sq + d2_sq) + c.sigma_fourth_half) + dot3(q21, ph[:, :3])
     rejected = None
     if params.gate_sigma > 0.0:
-        bad = upd & (innovation * innovation > (params.gate_sigma**2) * s)
-        rejected = bad.astype(np.int64)
-        upd = upd & ~bad
+        rejected = upd & (innovation * innovation > c.gate_sq * s)  # bool per row (counts add as 0/1)
+        upd = upd ^ rejected  # upd & ~rejected: rejected rows are a subset of upd
     gain = ph / s[:, None]
     step = gain * innovation[:, None]
     position_new = position + step[:, :3]
@@ -378,8 +410,11 @@ def _start_cv_step(
     already live (they predict and update this step)."""
     p = obs.guardian_position_ned_m
     valid = obs.range_valid
-    both = valid[:, 0] & valid[:, 1]
-    rng = np.where(valid, obs.range_m, 0.0)
+    if all_true(valid):  # the common case: both ranges in every row
+        both, rng = valid[:, 0], obs.range_m
+    else:
+        both = valid[:, 0] & valid[:, 1]
+        rng = np.where(valid, obs.range_m, 0.0)
     if all_true(state.initialised):
         return both, rng, state, state.initialised
     centre, _, _ = intersection_circle(p[:, 0], p[:, 1], rng[:, 0], rng[:, 1])
