@@ -274,7 +274,7 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
         centre_disp = np.where(protect[:, None], t1_disp, est.displacement_m)
     t_now = inputs.step * dt
     # o_i(k) and o_i(k+1): the unit shape vectors of both times (2,2,3) are shared by the batch.
-    times = np.array([t_now, t_now + dt])
+    times = [t_now, t_now + dt]
     if params.orbit.vertical_amplitude_target2 is None or all_true(protect):
         unit = guardian_unit_offsets_ned_m(params.orbit, times)
         unit_now, unit_next = unit[0], unit[1]

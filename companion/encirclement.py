@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion.geometry import shape_unit_ned, sq_norm
+from companion.geometry import shape_unit_from_angles_ned, sq_norm
 
 Array = np.ndarray
 
@@ -30,15 +30,18 @@ class OrbitParams:
     formation_phase_rad: float  # phase of guardian 1 relative to guardian 2 (pi = AS)
     vertical_amplitude_target2: float | None = None  # a around Target 2 (Omega2/3); None = vertical_amplitude
     phases_rad: Array = field(init=False, repr=False, compare=False)  # (2,) [guardian 1, guardian 2]
+    angle_rates_rad_s: Array = field(init=False, repr=False, compare=False)  # (2,) [orbit, vertical]
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "phases_rad", np.array([self.formation_phase_rad, 0.0]))
+        rates = np.array([self.orbit_rate_rad_s, self.vertical_rate_rad_s])
+        object.__setattr__(self, "angle_rates_rad_s", rates)
 
 
-def orbit_angles_rad(params: OrbitParams, time_s: Array | float) -> tuple[Array, Array]:
-    """(orbit angle nu k pi, vertical angle k pi / 8) at a time, from the per-second rates."""
-    t = np.asarray(time_s, dtype=float)
-    return params.orbit_rate_rad_s * t, params.vertical_rate_rad_s * t
+def orbit_angles_rad(params: OrbitParams, time_s: Array | float) -> Array:
+    """[orbit angle nu k pi, vertical angle k pi / 8] at ``time_s`` (...), shape (2, ...), from the
+    per-second rates (one numpy call)."""
+    return np.multiply.outer(params.angle_rates_rad_s, np.asarray(time_s, dtype=float))
 
 
 def guardian_unit_offsets_ned_m(
@@ -50,11 +53,12 @@ def guardian_unit_offsets_ned_m(
     times and scales by each row's radius (:func:`guardian_offsets_ned_m`). ``around_target2`` selects the
     vertical amplitude of the Omega2/Omega3 orbit (``vertical_amplitude_target2``) when one is set.
     """
-    theta, psi = orbit_angles_rad(params, time_s)
     amplitude = params.vertical_amplitude
     if around_target2 and params.vertical_amplitude_target2 is not None:
         amplitude = params.vertical_amplitude_target2
-    return shape_unit_ned(theta[..., None], psi[..., None], amplitude, params.phases_rad)
+    # both angles of both times advanced by both guardians' phases, (2, ..., 2), in one call
+    angles = np.add.outer(orbit_angles_rad(params, time_s), params.phases_rad)
+    return shape_unit_from_angles_ned(angles, amplitude)
 
 
 def guardian_offsets_ned_m(params: OrbitParams, radius_m: Array, time_s: Array | float) -> Array:

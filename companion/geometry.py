@@ -93,9 +93,15 @@ def shape_unit_ned(
     angles = np.empty((2, *theta.shape))
     angles[0] = theta
     np.add(vertical_angle_rad, phase_rad, out=angles[1])
-    cosines = np.cos(angles)  # [cos(theta), cos(vertical angle)] in one call
-    out = np.empty((*theta.shape, 3))
-    np.sin(theta, out=out[..., 0])
+    return shape_unit_from_angles_ned(angles, vertical_amplitude)
+
+
+def shape_unit_from_angles_ned(angles_rad: Array, vertical_amplitude: float) -> Array:
+    """:func:`shape_unit_ned` from its two angles already advanced by the phase, stacked (2, ...)
+    [orbit angle + phase, vertical angle + phase] -> (..., 3) (eq. (1); the control step's form)."""
+    cosines = np.cos(angles_rad)  # [cos(theta), cos(vertical angle)] in one call
+    out = np.empty((*angles_rad.shape[1:], 3))
+    np.sin(angles_rad[0], out=out[..., 0])
     out[..., 1] = cosines[0]
     np.multiply(cosines[1], -vertical_amplitude, out=out[..., 2])
     return out
