@@ -1,15 +1,17 @@
 """Count the numpy calls and the Python function calls one control step makes (a deterministic cost figure).
 
-    python benchmarks/numpy_calls.py [--steps 200]
+    python benchmarks/numpy_calls.py [--steps 200] [--by-line]
 
 Timings on a shared 2-core machine scatter; the number of numpy calls per step does not, and at a batch of
-one each costs ~0.3-1 us of fixed overhead, so it is the figure to drive the step's latency down with.
+one each costs ~0.1-1 us of fixed overhead, so it is the figure to drive the step's latency down with.
 ``sys.setprofile`` does not see ufuncs (they are not builtin functions), so the step runs on arrays of an
 ``ndarray`` subclass that counts every ufunc call (operators included), every ``__array_function__`` call
-(np.where, np.linalg.solve, ...), indexing, item assignment, ``copy``/``astype`` and the array constructors
-the core calls (np.array, np.zeros, ...), and passes plain arrays on, so the maths is unchanged. Operations
-on the precomputed constants alone (none per step) and on Python floats are not numpy calls and are not
-counted. Python function calls are counted with ``sys.setprofile``.
+(np.where, np.linalg.solve, ...), indexing, item assignment, ``copy``/``astype``, the array constructors
+the core calls (np.array, np.zeros, ...) and ``companion.geometry``'s direct count_nonzero, and passes
+plain arrays on, so the maths is unchanged. Operations on the precomputed constants alone (none per step)
+and on Python floats are not numpy calls and are not counted. Python function calls (numpy's own Python
+layers included) are counted with ``sys.setprofile`` on a plain step. ``--by-line`` lists where the
+numpy calls are made.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from companion import geometry
 from companion.core import CoreInputs, core_step, make_core_params, make_initial_state
 from companion.mission import load_mission
 
@@ -151,17 +154,20 @@ def count_calls(kind: str, steps: int, mission_name: str = "realistic") -> tuple
         if event == "call":
             python_count[0] += 1
 
+    count_nonzero = geometry._count_nonzero  # the C function (no __array_function__ dispatch to count)
     for k in range(500, 500 + steps):
         counted_state = _wrap_tree(state)
         counted_inputs = _wrap_tree(inputs(k))
         for name in _CONSTRUCTORS:
             setattr(np, name, _counting_constructor(saved[name]))
+        geometry._count_nonzero = _counting_constructor(count_nonzero)
         _Counted.calls = 0
         try:
             new_state, out = core_step(params, counted_state, counted_inputs)
         finally:
             for name, make in saved.items():
                 setattr(np, name, make)
+            geometry._count_nonzero = count_nonzero
         numpy_calls += _Counted.calls
         python_count[0] = 0
         sys.setprofile(profiler)

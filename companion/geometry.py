@@ -19,14 +19,21 @@ Array = np.ndarray
 _EPS = 1e-12
 
 
+try:  # the C function behind np.count_nonzero (numpy 2), without its two Python dispatch layers
+    from numpy._core.multiarray import count_nonzero as _count_nonzero
+except ImportError:  # pragma: no cover - another numpy layout: the public function, same result
+    _count_nonzero = np.count_nonzero
+
+
 def all_true(mask: Array) -> bool:
-    """mask.all() for a boolean array, in one C call (``ndarray.all`` runs through Python: ~2.5x slower)."""
-    return np.count_nonzero(mask) == mask.size
+    """mask.all() for a boolean array in one C call (~0.1 us; ``ndarray.all`` runs through Python, ~0.7 us):
+    the control step's fast-path tests."""
+    return _count_nonzero(mask) == mask.size
 
 
 def any_true(mask: Array) -> bool:
-    """mask.any() for a boolean array, in one C call (the control step's fast-path tests use it)."""
-    return np.count_nonzero(mask) != 0
+    """mask.any() for a boolean array in one C call (see :func:`all_true`)."""
+    return _count_nonzero(mask) != 0
 
 
 def sq_norm(vector: Array) -> Array:
