@@ -36,6 +36,7 @@ from sitl.world import make_target2, measure_ranges, step_target2, target1_posit
 CHUNK_RUNS = 1000
 PHASES = ("protect", "monitor", "takedown")
 _ZONE_COLUMNS = np.array([1, 2, 3])
+_AROUND_T1_T2 = np.array([True, False])  # tracking-error columns: around Target 1, around Target 2
 
 
 @dataclass
@@ -147,7 +148,8 @@ def simulate_batch(
         m.zone_switches += active & (zone != prev_zone)
         prev_zone = zone
         v = out.velocity_setpoint_ned_m_s
-        speed = np.sqrt(np.max(sq_norm(v), axis=-1))
+        speed_sq = sq_norm(v)
+        speed = np.sqrt(np.maximum(speed_sq[:, 0], speed_sq[:, 1]))  # the faster guardian
         m.max_speed_m_s = np.where(active, np.maximum(m.max_speed_m_s, speed), m.max_speed_m_s)
         # The world moves one step.
         p = np.where(active[:, None, None], p + dt * v, p)
@@ -160,14 +162,16 @@ def simulate_batch(
         virtual_t1[:, 2] -= h
         true_centre = np.where((flown == 1)[:, None], virtual_t1, t2.position_ned_m)
         trk = p - true_centre[:, None, :] - out.offset_next_ned_m
-        trk_sq = np.mean(sq_norm(trk), axis=-1)
+        trk_sq = sq_norm(trk)
+        trk_sq = (trk_sq[:, 0] + trk_sq[:, 1]) / 2.0  # mean over the guardians (as np.mean adds and divides)
         counted = active & (since_flown_change >= settle_steps)
-        around = np.stack([counted & (flown == 1), counted & (flown != 1)], axis=1)  # (B,2): t1, t2
+        around = ((flown == 1)[:, None] == _AROUND_T1_T2) & counted[:, None]  # (B,2) one-hot: t1, t2
         m.trk_sq_sum += around * trk_sq[:, None]
         m.trk_count += around
         # Capture: a guardian within the capture radius of Target 2.
         rel = p - t2.position_ned_m[:, None, :]
-        miss = np.sqrt(np.min(sq_norm(rel), axis=-1))
+        miss_sq = sq_norm(rel)
+        miss = np.sqrt(np.minimum(miss_sq[:, 0], miss_sq[:, 1]))
         caught = active & (miss <= mission.sim.capture_radius_m)
         if np.any(caught):
             gap = t2.position_ned_m - virtual_t1
