@@ -55,6 +55,20 @@ Array = np.ndarray
 
 
 @dataclass(frozen=True)
+class _CoreConstants:
+    """Numbers the step compares and combines with arrays, as 0-d arrays: a ufunc with a 0-d array operand
+    costs about half of one with a Python scalar (same values, same dtypes)."""
+
+    protect: Array
+    monitor: Array
+    takedown: Array
+    one_step: Array
+    compensator_delay_steps: Array
+    r2_m: Array
+    r_bar_m: Array
+
+
+@dataclass(frozen=True)
 class CoreParams:
     dt_s: float
     estimator: EstimatorParams
@@ -75,6 +89,7 @@ class CoreParams:
     height_offset_ned_m: Array = field(init=False, repr=False, compare=False)  # (3,) h as NED [0, 0, h]
     zone_radius_m: Array = field(init=False, repr=False, compare=False)  # (4,2) [flown zone, guardian]
     takedown_columns: Array = field(init=False, repr=False, compare=False)  # (2,) guardians closing in on r3
+    constants: _CoreConstants = field(init=False, repr=False, compare=False)  # 0-d arrays of the step
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
@@ -84,6 +99,22 @@ class CoreParams:
         set_(self, "zone_radius_m", np.array(radii))
         # striker: guardian 2 keeps the r2 orbit in Omega3
         set_(self, "takedown_columns", np.array([True, not self.striker]))
+        def zone(value: int) -> Array:
+            return np.array(value, dtype=np.int64)
+
+        set_(
+            self,
+            "constants",
+            _CoreConstants(
+                protect=zone(PROTECT),
+                monitor=zone(MONITOR),
+                takedown=zone(TAKEDOWN),
+                one_step=zone(1),
+                compensator_delay_steps=zone(self.estimator.compensator_delay_steps),
+                r2_m=np.array(self.r2_m),
+                r_bar_m=np.array(self.r_bar_m),
+            ),
+        )
 
 
 @dataclass(frozen=True)
@@ -212,6 +243,7 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
     same code.
     """
     dt = params.dt_s
+    c = params.constants
     p = inputs.guardian_position_ned_m
     est_state, est = estimator_step(
         params.estimator,
@@ -221,7 +253,7 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
             guardian_position_ned_m=p,
             range_m=inputs.range_m,
             range_valid=inputs.range_valid,
-            compensator_on=state.steps_around_target2 >= params.estimator.compensator_delay_steps,
+            compensator_on=state.steps_around_target2 >= c.compensator_delay_steps,
         ),
     )
     # Target 1's virtual point h above the vehicle (paper Sec. II); NED: up is -z.
@@ -230,14 +262,14 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
     distance = np.sqrt(sq_norm(est.position_ned_m - virtual_t1))
     zone, steps_in_zone = decide_zone(params.zones, state.zone, state.steps_in_zone, distance, est.valid)
     authorised = np.asarray(inputs.engagement_authorised, dtype=bool)
-    held = (zone == TAKEDOWN) & ~authorised
+    held = (zone == c.takedown) & ~authorised
     flown = zone - held  # held: Omega3 decided, the Omega2 orbit flown
-    in_takedown = flown == TAKEDOWN
+    in_takedown = flown == c.takedown
     # Radii per guardian (B,2) now and for o(k+1): r1 / r2 by zone, r3 for the guardians closing in.
-    r_now = params.zone_radius_m[flown]
+    r_now = params.zone_radius_m.take(flown, axis=0)
     if any_true(in_takedown):
         # r3 law: r3 = r2 and the decrement fixed at the entry into Omega3.
-        entering = in_takedown & (state.flown_zone != TAKEDOWN)
+        entering = in_takedown & (state.flown_zone != c.takedown)
         if any_true(entering):
             entry_disp = np.sqrt(sq_norm(est.displacement_m))
             z = params.zones
@@ -249,11 +281,11 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
             r3_now = np.where(entering, params.r2_m, state.r3_m)
         else:
             decrement, r3_now = state.r3_decrement_m, state.r3_m
-        r3_next = r3_next_m(r3_now, decrement, params.r_bar_m)
+        r3_next = r3_next_m(r3_now, decrement, c.r_bar_m)
         closing = in_takedown[:, None] & params.takedown_columns
         r_next = np.where(closing, r3_next[:, None], r_now)
         r_now = np.where(closing, r3_now[:, None], r_now)
-        r3_state = np.where(in_takedown, r3_next, params.r2_m)
+        r3_state = np.where(in_takedown, r3_next, c.r2_m)
     else:
         decrement, r_next = state.r3_decrement_m, r_now
         r3_state = state.r3_m  # r2 in every row outside Omega3
@@ -264,7 +296,7 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
     else:
         t1_disp = np.where(state.has_target1_prev[:, None], t1 - state.target1_prev_ned_m, 0.0)
         has_t1_prev = np.ones_like(state.has_target1_prev)
-    protect = flown == PROTECT
+    protect = flown == c.protect
     if all_true(protect):
         centre, centre_disp = virtual_t1, t1_disp
     elif not any_true(protect):
@@ -274,7 +306,7 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
         centre_disp = np.where(protect[:, None], t1_disp, est.displacement_m)
     t_now = inputs.step * dt
     # o_i(k) and o_i(k+1): the unit shape vectors of both times (2,2,3) are shared by the batch.
-    times = [t_now, t_now + dt]
+    times = np.array([t_now, t_now + dt])
     if params.orbit.vertical_amplitude_target2 is None or all_true(protect):
         unit = guardian_unit_offsets_ned_m(params.orbit, times)
         unit_now, unit_next = unit[0], unit[1]
@@ -296,7 +328,7 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
         )
     clear_of_target2 = None
     if params.target2_clearance_m > 0.0:
-        monitoring = (flown == MONITOR) & est.valid  # in Omega1 Target 2 is beyond z3; Omega3 closes in
+        monitoring = (flown == c.monitor) & est.valid  # in Omega1 Target 2 is beyond z3; Omega3 closes in
         if any_true(monitoring):
             v_raw, clear_of_target2 = target2_clearance_velocity_ned_m_s(
                 v_raw,
@@ -327,7 +359,7 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
         zone=zone,
         flown_zone=flown,
         steps_in_zone=steps_in_zone,
-        steps_around_target2=np.where(flown >= MONITOR, state.steps_around_target2 + 1, 0),
+        steps_around_target2=(state.steps_around_target2 + c.one_step) * (flown >= c.monitor),  # +1, or 0
         r3_m=r3_state,
         r3_decrement_m=decrement,
         target1_prev_ned_m=t1.copy(),

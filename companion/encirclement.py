@@ -40,8 +40,9 @@ class OrbitParams:
 
 def orbit_angles_rad(params: OrbitParams, time_s: Array | float) -> Array:
     """[orbit angle nu k pi, vertical angle k pi / 8] at ``time_s`` (...), shape (2, ...), from the
-    per-second rates (one numpy call)."""
-    return np.multiply.outer(params.angle_rates_rad_s, np.asarray(time_s, dtype=float))
+    per-second rates."""
+    t = np.asarray(time_s, dtype=float)
+    return params.angle_rates_rad_s.reshape((2,) + (1,) * t.ndim) * t
 
 
 def guardian_unit_offsets_ned_m(
@@ -56,8 +57,8 @@ def guardian_unit_offsets_ned_m(
     amplitude = params.vertical_amplitude
     if around_target2 and params.vertical_amplitude_target2 is not None:
         amplitude = params.vertical_amplitude_target2
-    # both angles of both times advanced by both guardians' phases, (2, ..., 2), in one call
-    angles = np.add.outer(orbit_angles_rad(params, time_s), params.phases_rad)
+    # both angles at every time advanced by both guardians' phases, (2, ..., 2)
+    angles = orbit_angles_rad(params, np.asarray(time_s, dtype=float)[..., None]) + params.phases_rad
     return shape_unit_from_angles_ned(angles, amplitude)
 
 

@@ -11,7 +11,7 @@ Without hysteresis the estimate chatters across a boundary 7-21 times per run (p
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -33,11 +33,25 @@ class ZoneParams:
     hysteresis_m: float
     min_dwell_steps: int
     latch_takedown: bool
+    # the numbers above as 0-d arrays (a ufunc with a 0-d array operand costs about half of one with a
+    # Python scalar; the zone is decided every tick): [z2, z3], 1 (a step), Omega1, Omega3
+    boundaries_m: Array = field(init=False, repr=False, compare=False)
+    one_step: Array = field(init=False, repr=False, compare=False)
+    protect: Array = field(init=False, repr=False, compare=False)
+    takedown: Array = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        set_ = object.__setattr__
+        set_(self, "boundaries_m", (np.array(self.z2_m), np.array(self.z3_m)))
+        set_(self, "one_step", np.array(1, dtype=np.int64))
+        set_(self, "protect", np.array(PROTECT, dtype=np.int64))
+        set_(self, "takedown", np.array(TAKEDOWN, dtype=np.int64))
 
 
 def raw_zone(distance_m: Array, params: ZoneParams) -> Array:
     """The paper's zone of a distance, without memory: 1 + [d < z3] + [d < z2] (int64)."""
-    return PROTECT + (distance_m < params.z3_m) + (distance_m < params.z2_m).astype(np.int64)
+    z2, z3 = params.boundaries_m
+    return params.protect + (distance_m < z3) + (distance_m < z2)
 
 
 def decide_zone(
@@ -45,8 +59,8 @@ def decide_zone(
 ) -> tuple[Array, Array]:
     """Return (zone, steps_in_zone) for this step, both (B,) int64."""
     d = distance_m if all_true(estimate_valid) else np.where(estimate_valid, distance_m, np.inf)
-    if params.latch_takedown and all_true(previous_zone == TAKEDOWN):  # Omega3 is final: nothing to decide
-        return previous_zone, steps_in_zone + 1
+    if params.latch_takedown and all_true(previous_zone == params.takedown):  # Omega3 is final
+        return previous_zone, steps_in_zone + params.one_step
     escalated = raw_zone(d, params)  # where d alone puts us
     if all_true(escalated >= previous_zone):  # no row could de-escalate (the relaxed zone is >= escalated)
         zone = escalated
@@ -59,5 +73,5 @@ def decide_zone(
         if params.latch_takedown:
             may_leave &= previous_zone != TAKEDOWN  # Omega3 is final
         zone = np.maximum(escalated, np.where(may_leave, np.minimum(relaxed, previous_zone), previous_zone))
-    steps = np.where(zone == previous_zone, steps_in_zone + 1, 0)
+    steps = (steps_in_zone + params.one_step) * (zone == previous_zone)  # +1, or 0 on a change
     return zone, steps
