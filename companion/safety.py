@@ -57,6 +57,13 @@ class _StepConstants:
     tol: Array
     flag_speed: Array
     flag_altitude: Array
+    # NED z band (a 1 um margin inside) from which no vertical speed allowed by step 2 can leave the
+    # envelope in one step: there step 3 cannot act (lo = -max climb, hi = max descent exactly)
+    z_free_top: Array
+    z_free_bottom: Array
+    # separation (step 4): guardians farther apart than sqrt(clear_sq) need nothing, see _separation
+    clear_sq: Array
+    min_separation_margin: Array  # d_min + 1e-9
 
 
 @dataclass(frozen=True)
@@ -71,6 +78,12 @@ class SafetyLimits:
     min_separation_m: float
     separation_recovery_m_s: float
     _constants: dict = field(default_factory=dict, init=False, repr=False, compare=False)  # dt -> constants
+
+    def _separation_clear_m(self, dt_s: float) -> float:
+        """Steps 2-3 bound each speed by |v|max, so the baseline cannot shrink faster than 2 |v|max:
+        guardians farther apart than d_min + 2 |v|max dt (plus a rounding margin) need no step 4."""
+        v_max = math.hypot(self.max_speed_xy_m_s, max(self.max_speed_up_m_s, self.max_speed_down_m_s))
+        return self.min_separation_m + 2.0 * v_max * dt_s + 1e-6
 
     def step_constants(self, dt_s: float) -> _StepConstants:
         """The 0-d array constants for a step of ``dt_s`` (computed once per dt)."""
@@ -92,6 +105,10 @@ class SafetyLimits:
                 tol=f(_TOL),
                 flag_speed=f(FLAG_SPEED),
                 flag_altitude=f(FLAG_ALTITUDE),
+                z_free_top=f(-self.altitude_ceiling_m + self.max_speed_up_m_s * dt_s + 1e-6),
+                z_free_bottom=f(-self.altitude_floor_m - self.max_speed_down_m_s * dt_s - 1e-6),
+                clear_sq=f(self._separation_clear_m(dt_s) * self._separation_clear_m(dt_s)),
+                min_separation_margin=f(self.min_separation_m + 1e-9),
             )
             self._constants[dt_s] = found
         return found
@@ -121,36 +138,40 @@ def safety_filter(
     dx, dy, dz = change[..., 0], change[..., 1], change[..., 2]
     scale_a = _horizontal_scale(dx, dy, c.accel_xy, c)
     dz_lim = np.minimum(np.maximum(dz, c.neg_dz_max), c.dz_max)
-    flags = ((scale_a < c.one) | (dz_lim != dz)).astype(np.int64)  # FLAG_ACCEL = 1
+    accel_acted = (scale_a < c.one) | (dz_lim != dz)
     # 2. speed (NED: negative vz climbs)
     vx = prev[..., 0] + dx * scale_a
     vy = prev[..., 1] + dy * scale_a
     scale_s = _horizontal_scale(vx, vy, c.speed_xy, c)
-    v = np.empty_like(raw)
+    v = np.empty(raw.shape)
     np.multiply(vx, scale_s, out=v[..., 0])
     np.multiply(vy, scale_s, out=v[..., 1])
     vz_acc = prev[..., 2] + dz_lim
     vz = np.minimum(np.maximum(vz_acc, c.neg_up), c.down)
-    flags |= ((scale_s < c.one) | (vz != vz_acc)).astype(np.int64) * c.flag_speed
+    flags = ((scale_s < c.one) | (vz != vz_acc)) * c.flag_speed + accel_acted  # int64; FLAG_ACCEL = 1
     # 3. altitude envelope: -ceiling <= z + vz dt <= -floor
     z = position_ned_m[..., 2]
-    lo = np.maximum((c.neg_ceiling - z) / c.dt, c.neg_up)
-    hi = np.minimum((c.neg_floor - z) / c.dt, c.down)
-    inside = lo <= hi
-    if all_true(inside):
-        vz_new = np.minimum(np.maximum(vz, lo), hi)
-    else:  # outside the envelope: head back at the fastest allowed vertical speed
-        outside_fix = np.where(z > -limits.altitude_floor_m, c.neg_up, c.down)
-        vz_new = np.where(inside, np.minimum(np.maximum(vz, lo), hi), outside_fix)
-    v[..., 2] = vz_new
-    altitude_acted = np.abs(vz_new - vz) > c.tol
-    any_altitude = any_true(altitude_acted)
-    if any_altitude:
-        flags |= altitude_acted.astype(np.int64) * c.flag_altitude
+    if all_true((z >= c.z_free_top) & (z <= c.z_free_bottom)):  # the common case: nothing to do
+        v[..., 2] = vz
+        any_altitude = False
+    else:
+        lo = np.maximum((c.neg_ceiling - z) / c.dt, c.neg_up)
+        hi = np.minimum((c.neg_floor - z) / c.dt, c.down)
+        inside = lo <= hi
+        if all_true(inside):
+            vz_new = np.minimum(np.maximum(vz, lo), hi)
+        else:  # outside the envelope: head back at the fastest allowed vertical speed
+            outside_fix = np.where(z > -limits.altitude_floor_m, c.neg_up, c.down)
+            vz_new = np.where(inside, np.minimum(np.maximum(vz, lo), hi), outside_fix)
+        v[..., 2] = vz_new
+        altitude_acted = np.abs(vz_new - vz) > c.tol
+        any_altitude = any_true(altitude_acted)
+        if any_altitude:
+            flags |= altitude_acted * c.flag_altitude
     # 4. separation between the two guardians (linear prediction over one step)
     separation_acted = False
     if limits.min_separation_m > 0.0:
-        v, separation_acted = _separation(limits, dt_s, v, position_ned_m, flags)
+        v, separation_acted = _separation(limits, dt_s, c, v, position_ned_m, flags)
     if not (separation_acted or any_altitude):
         return v, flags  # step 2 alone cannot undo step 1 (projections), so nothing was overridden
     change = v - prev
@@ -164,21 +185,18 @@ def safety_filter(
 
 
 def _separation(
-    limits: SafetyLimits, dt_s: float, v: Array, position_ned_m: Array, flags: Array
+    limits: SafetyLimits, dt_s: float, c: _StepConstants, v: Array, position_ned_m: Array, flags: Array
 ) -> tuple[Array, bool]:
     delta = position_ned_m[:, 0] - position_ned_m[:, 1]  # (B,3) guardian 1 minus guardian 2
     dist_sq = sq_norm(delta)
-    # Steps 2-3 bound each speed by |v|max, so the baseline cannot shrink faster than 2 |v|max: guardians
-    # farther apart than d_min + 2 |v|max dt (plus a rounding margin) need nothing (the common case).
-    v_max = math.hypot(limits.max_speed_xy_m_s, max(limits.max_speed_up_m_s, limits.max_speed_down_m_s))
-    clear = limits.min_separation_m + 2.0 * v_max * dt_s + 1e-6
-    if all_true(dist_sq > clear * clear):
+    # Guardians farther apart than SafetyLimits._separation_clear_m need nothing (the common case).
+    if all_true(dist_sq > c.clear_sq):
         return v, False
     dist = np.sqrt(dist_sq)
     dv = v[:, 0] - v[:, 1]
     # The baseline shrinks at most at |v1 - v2|: guardians that end the step beyond d_min even then need
     # nothing either (close guardians that are not closing in, e.g. during a take-down).
-    if all_true(dist - np.sqrt(sq_norm(dv)) * dt_s > limits.min_separation_m + 1e-9):
+    if all_true(dist - np.sqrt(sq_norm(dv)) * c.dt > c.min_separation_margin):
         return v, False
     n = delta / np.maximum(dist, 1e-9)[:, None]
     rate = dot3(n, dv)  # d(dist)/dt along the baseline
