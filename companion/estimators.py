@@ -57,6 +57,8 @@ class _FilterConstants:
     sigma_fourth_half: Array  # sigma^4 / 2, as (0.5 sigma^2) sigma^2
     gate_sq: Array  # gate_sigma^2
     step_limit: Array  # v_check t
+    range_noise: Array  # sigma^2 I (2x2), the EKF's measurement covariance R
+    forgetting_factor: Array  # gamma_1 (TPE)
 
 
 @dataclass(frozen=True)
@@ -93,6 +95,8 @@ class EstimatorParams:
                 sigma_fourth_half=np.array(0.5 * s2 * s2),
                 gate_sq=np.array(self.gate_sigma**2),
                 step_limit=np.array(self.v_check_m_s * dt),
+                range_noise=self.range_sigma_m**2 * np.eye(2),
+                forgetting_factor=np.array(self.forgetting_factor),
             ),
         )
         object.__setattr__(self, "tpe_velocity_covariance", np.eye(3) * (self.v_check_m_s**2 / 3.0))
@@ -190,28 +194,31 @@ def _estimate(params: EstimatorParams, state: EstimatorState, covariance: Array)
 def _tpe_step(
     params: EstimatorParams, state: EstimatorState, obs: Observation
 ) -> tuple[EstimatorState, Estimate]:
+    c = params.constants
     p = obs.guardian_position_ned_m
     p1, p2 = p[:, 0], p[:, 1]
-    both = obs.range_valid[:, 0] & obs.range_valid[:, 1]
-    d1 = np.where(both, obs.range_m[:, 0], 0.0)
-    d2 = np.where(both, obs.range_m[:, 1], 0.0)
+    if all_true(obs.range_valid):  # the common case: both ranges in every row
+        both, d1, d2 = obs.range_valid[:, 0], obs.range_m[:, 0], obs.range_m[:, 1]
+    else:
+        both = obs.range_valid[:, 0] & obs.range_valid[:, 1]
+        d1 = np.where(both, obs.range_m[:, 0], 0.0)
+        d2 = np.where(both, obs.range_m[:, 1], 0.0)
     centre, _, _ = intersection_circle(p1, p2, d1, d2)
     state, fresh = _initialise(params, state, centre, both)
     live = state.initialised & ~fresh
     upd = live & both
     # Displacement compensator (eq. (6c), notes item 4): clamp(c - c_prev, v_check t) once k~ has elapsed.
     gap = state.centre_gap_steps + 1
-    limit = params.v_check_m_s * params.dt_s * gap
+    limit = c.step_limit * gap
     comp = clamp_norm(centre - state.centre_prev_ned_m, limit)
     disp = np.where((upd & obs.compensator_on)[:, None], comp, 0.0)
     s_pred = state.position_ned_m + disp  # eq. (6b) in absolute form: s(k|k-1) = s(k-1) + d
     q12 = p1 - p2
-    gamma = params.forgetting_factor
     # eq. (8) as printed, in information form (numerically stable): eta^-1 = gamma eta^-1(-) + q12 q12^T;
     # eq. (7) K = eta(-) q12 / (gamma + q12^T eta(-) q12) equals eta q12 by the inversion lemma.
     # A 1e-9 floor keeps eta^-1 invertible when q12 stops turning (e.g. parked guardians); it is
     # 10 orders of magnitude below the information one step brings (|q12|^2 ~ 1-100 m^2).
-    info_new = gamma * state.rls_info + q12[:, :, None] * q12[:, None, :] + _RLS_INFO_FLOOR
+    info_new = c.forgetting_factor * state.rls_info + q12[:, :, None] * q12[:, None, :] + _RLS_INFO_FLOOR
     # LU with pivoting: eta^-1 is near rank-2 with gamma_1 = 0.45 (about two steps of memory), where a
     # closed-form adjugate loses digits and the paper's unstable loop amplifies them.
     gain = np.linalg.solve(info_new, q12[:, :, None])[:, :, 0]
@@ -226,14 +233,14 @@ def _tpe_step(
         initialised=state.initialised,
         position_ned_m=s_new if all_upd else np.where(u3, s_new, state.position_ned_m),
         velocity_ned_m_s=(
-            disp / params.dt_s
+            disp / c.dt
             if all_upd
-            else np.where(u3, disp / params.dt_s, np.where(live[:, None], 0.0, state.velocity_ned_m_s))
+            else np.where(u3, disp / c.dt, np.where(live[:, None], 0.0, state.velocity_ned_m_s))
         ),
         covariance=state.covariance,
         rls_info=rls_info,
         centre_prev_ned_m=centre if all_upd else np.where(u3, centre, state.centre_prev_ned_m),
-        centre_gap_steps=np.where(upd | fresh, 0, state.centre_gap_steps + 1),
+        centre_gap_steps=gap * ~(upd | fresh),  # 0 where measured (or started), else one more
         displacement_m=disp_out,
         rejected_count=state.rejected_count,
     )
@@ -282,7 +289,7 @@ def _finish_cv(
     symmetrise: bool,
 ) -> tuple[EstimatorState, Estimate]:
     if symmetrise:
-        p = 0.5 * (p + np.swapaxes(p, 1, 2))
+        p = params.constants.half * (p + p.swapaxes(1, 2))
     c = params.constants
     disp = clamp_norm(velocity * c.dt, c.step_limit)
     if not all_true(state.initialised):
@@ -379,26 +386,26 @@ def _range_update(
     h_pos = rel / np.maximum(pred_range, 1e-6)[..., None]  # d|p_i - s| / ds; H = [h_pos, 0] (B,2,6)
     innovation = range_m - pred_range
     r = params.range_sigma_m**2
-    ph = cov[:, :, :3] @ np.swapaxes(h_pos, 1, 2)  # P H^T (B,6,2)
+    ph = cov[:, :, :3] @ h_pos.swapaxes(1, 2)  # P H^T (B,6,2)
     hph = h_pos @ ph[:, :3, :]  # H P H^T (B,2,2)
     rejected = None
     if params.gate_sigma > 0.0:
-        s_diag = hph[:, [0, 1], [0, 1]] + r
-        bad = use & (innovation * innovation > (params.gate_sigma**2) * s_diag)
-        rejected = np.sum(bad, axis=1)
-        use = use & ~bad
+        s_diag = hph.diagonal(0, 1, 2) + r
+        bad = use & (innovation * innovation > params.constants.gate_sq * s_diag)
+        rejected = np.add(bad[:, 0], bad[:, 1], dtype=np.int64)  # ranges refused per row
+        use = use ^ bad  # use & ~bad
     if not all_true(use):  # an unused range: its row of H is zero
         m = use.astype(float)
         ph = ph * m[:, None, :]
         hph = hph * (m[:, :, None] * m[:, None, :])
         innovation = innovation * m
-    s = hph + r * np.eye(2)
+    s = hph + params.constants.range_noise
     # closed-form 2x2 inverse: adj(S) / det(S)
     det = s[:, 0, 0] * s[:, 1, 1] - s[:, 0, 1] * s[:, 1, 0]
-    s_inv = np.swapaxes(s[:, ::-1, ::-1], 1, 2) * _SIGN_2X2 / det[:, None, None]
+    s_inv = s[:, ::-1, ::-1].swapaxes(1, 2) * _SIGN_2X2 / det[:, None, None]
     gain = ph @ s_inv  # (B,6,2)
     step = np.matvec(gain, innovation)
-    cov = cov - gain @ s @ np.swapaxes(gain, 1, 2)
+    cov = cov - gain @ s @ gain.swapaxes(1, 2)
     return position + step[:, :3], velocity + step[:, 3:], cov, rejected
 
 
@@ -432,9 +439,6 @@ def _kf_step(
     return _finish_cv(params, state, position, velocity, cov, rejected, symmetrise=False)
 
 
-_DIAG3 = ([0, 1, 2], [0, 1, 2])
-
-
 def _ekf_step(
     params: EstimatorParams, state: EstimatorState, obs: Observation
 ) -> tuple[EstimatorState, Estimate]:
@@ -449,12 +453,12 @@ def _ekf_step(
     valid = obs.range_valid
     both, rng, state, live = _start_cv_step(params, state, obs)
     position, velocity, cov = _cv_predict(params, state, live)
-    diag = cov[:, _DIAG3[0], _DIAG3[1]]
+    diag = cov.diagonal(0, 1, 2)
     pos_var = diag[:, 0] + diag[:, 1] + diag[:, 2]
     rel = position[:, None, :] - p
     far = sq_norm(rel) >= 9.0 * pos_var[:, None]  # (B,2)
     usable = valid & far & ((pos_var <= params.ekf_switch_sigma_m**2) & live)[:, None]
-    settled = usable.any(axis=1)
+    settled = usable[:, 0] | usable[:, 1]
     r_pos, r_vel, r_cov, r_rej = _range_update(params, position, velocity, cov, rel, rng, usable)
     if all_true(settled):
         return _finish_cv(params, state, r_pos, r_vel, r_cov, r_rej, symmetrise=True)
