@@ -1,34 +1,50 @@
 """Benchmark the control step and the Monte Carlo simulator; prints what it measured.
 
-    python benchmarks/bench_core.py [--steps 5000] [--runs 2000] [--workers 2]
+    python benchmarks/bench_core.py [--steps 5000] [--runs 2000] [--workers 2] [--repeat 3]
+                                    [--reference DIR]
 
 1. One control step (estimator + zone + AS law + safety filter = ``companion.core.core_step``) for a
-   batch of one, per estimator: p50/p99 in microseconds over ``--steps`` ticks of a closed loop.
+   batch of one, per estimator: p50/p99 in microseconds over ``--steps`` ticks of a closed loop, each
+   figure the median over ``--repeat`` repetitions (interleaved). Wall-clock p99 is the figure the target
+   is judged on; the on-CPU p99 beside it (``time.thread_time_ns``) leaves out the time the scheduler gave
+   to other processes, i.e. what the code itself costs in its slow ticks on this shared machine.
+   Garbage collection stays on, as in the flight service (which does not freeze or disable it); no
+   collection happens inside a step (the step's records are freed by reference counting).
+   Also the numpy calls per step (``benchmarks/numpy_calls.py``; deterministic).
    Baseline, measured in the same run: a plain-numpy step with the same arithmetic core for one
    scenario (a 6-state Kalman update on varpi, the AS law for two guardians, a speed clip) written
    inline without dataclasses, zones, hysteresis or the full safety filter: a floor for numpy at B = 1.
 2. Monte Carlo: full runs of 1000 steps each (``paper`` mission, kf, 100 s at 10 Hz, never stopping
-   early), batched and spread over ``--workers`` processes: runs per second. Baseline, same run: the same
-   simulator driven one scenario at a time (batch of one, plain numpy loop per run).
+   early), batched and spread over ``--workers`` processes: runs per second (median of ``--repeat``).
+   Baseline, same run: the same simulator driven one scenario at a time (batch of one, plain numpy loop
+   per run).
+``--reference DIR``: a checkout of another commit (e.g. ``git worktree add /tmp/old <commit>``); its
+``core_step`` and simulator are measured the same way in subprocesses, alternating with this tree's.
 Targets from the issue: p99 <= 200 us; >= 1000 full runs per second on 2 cores.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
+import subprocess
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+HERE = Path(__file__).resolve()
+_CODE_DIR = sys.argv[sys.argv.index("--code-dir") + 1] if "--code-dir" in sys.argv else str(HERE.parents[1])
+sys.path.insert(0, _CODE_DIR)
 
-from companion.core import CoreInputs, core_step, make_core_params, make_initial_state
-from companion.mission import load_mission
-from sitl.montecarlo import run_montecarlo, simulate_batch
+from companion.core import CoreInputs, core_step, make_core_params, make_initial_state  # noqa: E402
+from companion.mission import load_mission  # noqa: E402
+from sitl.montecarlo import run_montecarlo, simulate_batch  # noqa: E402
+
+KINDS = ("kf", "tpe", "ekf")
 
 
 def _percentiles_us(samples_ns: list[int]) -> tuple[float, float]:
@@ -36,7 +52,8 @@ def _percentiles_us(samples_ns: list[int]) -> tuple[float, float]:
     return float(np.percentile(arr, 50)), float(np.percentile(arr, 99))
 
 
-def bench_core_step(kind: str, steps: int) -> tuple[float, float]:
+def bench_core_step(kind: str, steps: int) -> tuple[float, float, float]:
+    """(p50, p99 wall, p99 on-CPU) in microseconds of core_step over ``steps`` closed-loop ticks."""
     mission = load_mission("realistic", [f"estimator.kind={kind}"])
     params = make_core_params(mission)
     state = make_initial_state(params, 1)
@@ -45,15 +62,20 @@ def bench_core_step(kind: str, steps: int) -> tuple[float, float]:
     t2 = np.array([[20.0, 10.0, -8.0]])  # inside z3: exercises the Omega2/Omega3 path
     valid = np.ones((1, 2), dtype=bool)
     authorised = np.ones(1, dtype=bool)
-    samples = []
+    wall, cpu = [], []
+    clock, cpu_clock = time.perf_counter_ns, time.thread_time_ns
     for k in range(steps + 500):
         ranges = np.linalg.norm(p - t2[:, None, :], axis=-1)
         inputs = CoreInputs(k, p, ranges, valid, t1, authorised)
-        start = time.perf_counter_ns()
+        cpu_start = cpu_clock()
+        start = clock()
         state, out = core_step(params, state, inputs)
-        samples.append(time.perf_counter_ns() - start)
+        end = clock()
+        cpu.append(cpu_clock() - cpu_start)
+        wall.append(end - start)
         p = p + params.dt_s * out.velocity_setpoint_ned_m_s
-    return _percentiles_us(samples[500:])
+    p50, p99 = _percentiles_us(wall[500:])
+    return p50, p99, _percentiles_us(cpu[500:])[1]
 
 
 def bench_plain_numpy_step(steps: int) -> tuple[float, float]:
@@ -105,37 +127,100 @@ def bench_montecarlo_one_at_a_time(runs: int) -> float:
     return runs / (time.perf_counter() - start)
 
 
+def _numpy_calls(kind: str) -> float | None:
+    """numpy calls per step of this tree's core_step (benchmarks/numpy_calls.py), None if not available."""
+    sys.path.insert(0, str(HERE.parent))
+    try:
+        from numpy_calls import count_calls
+    except ImportError:  # pragma: no cover
+        return None
+    return count_calls(kind, 100)[0]
+
+
+def _reference(directory: str, what: str, args: argparse.Namespace) -> list[float]:
+    """Run one measurement of ``what`` ('step:KIND' or 'mc') on the tree at ``directory`` in a subprocess."""
+    command = [sys.executable, str(HERE), "--code-dir", directory, "--only", what, "--steps", str(args.steps)]
+    command += ["--runs", str(args.runs), "--workers", str(args.workers)]
+    done = subprocess.run(command, capture_output=True, text=True, check=True, cwd=directory)
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def _only(what: str, args: argparse.Namespace) -> int:
+    """Subprocess mode for --reference: one measurement, printed as a JSON list."""
+    if what == "mc":
+        print(json.dumps([bench_montecarlo(args.runs, args.workers)]))
+    else:
+        print(json.dumps(list(bench_core_step(what.split(":", 1)[1], args.steps))))
+    return 0
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--steps", type=int, default=5000)
     parser.add_argument("--runs", type=int, default=2000)
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    parser.add_argument("--repeat", type=int, default=3, help="repetitions; medians are printed")
+    parser.add_argument("--reference", metavar="DIR", help="also measure the code of another checkout")
+    parser.add_argument("--code-dir", help=argparse.SUPPRESS)  # read before the imports above
+    parser.add_argument("--only", help=argparse.SUPPRESS)  # subprocess mode for --reference
     args = parser.parse_args()
+    if args.only:
+        return _only(args.only, args)
+    reps = max(1, args.repeat)
     print(
         f"machine: {os.cpu_count()} cores, numpy {np.__version__}, python {sys.version.split()[0]}, "
         f"load average {os.getloadavg()[0]:.2f} (other processes share these cores)"
     )
-    print("\n1. control step, batch of one (realistic mission, closed loop), microseconds")
-    base50, base99 = bench_plain_numpy_step(args.steps)
+    print(
+        f"\n1. control step, batch of one (realistic mission, closed loop, {args.steps} steps), microseconds;"
+        f" medians of {reps} repetitions"
+    )
+    base = [bench_plain_numpy_step(args.steps) for _ in range(reps)]
+    base50, base99 = (float(np.median(col)) for col in zip(*base, strict=True))
     print(f"   plain-numpy baseline (KF + AS law + clip, inline)   p50 {base50:7.1f}   p99 {base99:7.1f}")
-    for kind in ("kf", "tpe", "ekf"):
-        p50, p99 = bench_core_step(kind, args.steps)
+    step: dict[str, list[tuple[float, float, float]]] = {kind: [] for kind in KINDS}
+    ref_step: dict[str, list[list[float]]] = {kind: [] for kind in KINDS}
+    for _ in range(reps):  # interleaved, so a burst of load hits every estimator (and the reference) alike
+        for kind in KINDS:
+            step[kind].append(bench_core_step(kind, args.steps))
+            if args.reference:
+                ref_step[kind].append(_reference(args.reference, f"step:{kind}", args))
+    for kind in KINDS:
+        p50, p99, cpu99 = (float(np.median(col)) for col in zip(*step[kind], strict=True))
         flag = "meets" if p99 <= 200.0 else "MISSES"
+        calls = _numpy_calls(kind)
+        calls_text = "" if calls is None else f"   {calls:5.1f} numpy calls"
         print(
             f"   core_step estimator={kind:<4}                        p50 {p50:7.1f}   p99 {p99:7.1f}"
-            f"   ({p50 / base50:.1f}x baseline p50; {flag} p99 <= 200 us)"
+            f"   (on-CPU p99 {cpu99:6.1f}; {p50 / base50:.1f}x baseline p50; {flag} p99 <= 200 us)"
+            f"{calls_text}"
         )
+        if args.reference:
+            r50, r99, rcpu99 = (float(np.median(col)) for col in zip(*ref_step[kind], strict=True))
+            print(
+                f"     reference {args.reference}: p50 {r50:7.1f}   p99 {r99:7.1f}"
+                f"   (on-CPU p99 {rcpu99:6.1f})"
+            )
     print("\n2. Monte Carlo, full runs of 1000 steps (paper mission, kf, never stopping early)")
     single = bench_montecarlo_one_at_a_time(20)
     print(f"   baseline: one scenario at a time (batch of one)      {single:8.1f} runs/s")
     one = bench_montecarlo(min(args.runs, 1000), 1)
     print(f"   batched, 1 process                                   {one:8.1f} runs/s")
-    many = bench_montecarlo(args.runs, args.workers)
+    many_all, ref_all = [], []
+    for _ in range(reps):
+        many_all.append(bench_montecarlo(args.runs, args.workers))
+        if args.reference:
+            ref_all.append(_reference(args.reference, "mc", args)[0])
+    many = float(np.median(many_all))
     flag = "meets" if many >= 1000.0 else "MISSES"
+    runs_text = " ".join(f"{v:.0f}" for v in many_all)
     print(
         f"   batched, {args.workers} processes, {args.runs} runs                     {many:8.1f} runs/s"
-        f"   ({many / single:.0f}x baseline; {flag} >= 1000 runs/s)"
+        f"   ({many / single:.0f}x baseline; {flag} >= 1000 runs/s; each: {runs_text})"
     )
+    if args.reference:
+        ref_text = " ".join(f"{v:.0f}" for v in ref_all)
+        print(f"     reference {args.reference}: {float(np.median(ref_all)):8.1f} runs/s (each: {ref_text})")
     print(f"\nload average at the end: {os.getloadavg()[0]:.2f}")
     return 0
 
