@@ -154,20 +154,22 @@ def count_calls(kind: str, steps: int, mission_name: str = "realistic") -> tuple
         if event == "call":
             python_count[0] += 1
 
-    count_nonzero = geometry._count_nonzero  # the C function (no __array_function__ dispatch to count)
+    count_nonzero = getattr(geometry, "_count_nonzero", None)  # the C function: no dispatch to count
     for k in range(500, 500 + steps):
         counted_state = _wrap_tree(state)
         counted_inputs = _wrap_tree(inputs(k))
         for name in _CONSTRUCTORS:
             setattr(np, name, _counting_constructor(saved[name]))
-        geometry._count_nonzero = _counting_constructor(count_nonzero)
+        if count_nonzero is not None:
+            geometry._count_nonzero = _counting_constructor(count_nonzero)
         _Counted.calls = 0
         try:
             new_state, out = core_step(params, counted_state, counted_inputs)
         finally:
             for name, make in saved.items():
                 setattr(np, name, make)
-            geometry._count_nonzero = count_nonzero
+            if count_nonzero is not None:
+                geometry._count_nonzero = count_nonzero
         numpy_calls += _Counted.calls
         python_count[0] = 0
         sys.setprofile(profiler)
