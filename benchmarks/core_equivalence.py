@@ -1,0 +1,128 @@
+"""Bitwise comparison of this tree's core_step with another checkout's (proof that a refactor kept the maths).
+
+    python benchmarks/core_equivalence.py DIR [--seed 0] [--steps 600]
+
+DIR is a checkout of another commit (e.g. ``git worktree add /tmp/old <commit>``). Its ``companion``
+package is copied to a temporary directory as ``companion_ref`` (imports rewritten) so both run in this
+process on the same inputs: 3 missions x 3 estimators x batches of 1 and 7, closed loops with range noise,
+dropouts, outliers, late engagement and guardian pairs close enough for the separation limit. Every field
+of every state and output record (arrays: shape, dtype and values, NaN equal to NaN) must be identical.
+Prints the count of fields compared and of fields that differ, and which zones and safety flags were seen.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import re
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from companion import core
+from companion.mission import load_mission
+
+
+def _import_reference(directory: Path, into: Path):
+    target = into / "companion_ref"
+    shutil.copytree(directory / "companion", target)
+    if (directory / "missions").is_dir() and not (target / "missions").exists():
+        shutil.copytree(directory / "missions", target / "missions")
+    for path in target.rglob("*.py"):
+        text = path.read_text()
+        text = re.sub(r"\bcompanion\.", "companion_ref.", text)
+        text = re.sub(r"\bfrom companion import\b", "from companion_ref import", text)
+        path.write_text(text)
+    sys.path.insert(0, str(into))
+    import companion_ref.core as ref_core
+    import companion_ref.mission as ref_mission
+
+    return ref_core, ref_mission
+
+
+def _fields(obj, prefix=""):
+    if dataclasses.is_dataclass(obj):
+        for f in dataclasses.fields(obj):
+            yield from _fields(getattr(obj, f.name), prefix + f.name + ".")
+    else:
+        yield prefix, obj
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        a, b = np.asarray(a), np.asarray(b)
+        return a.shape == b.shape and a.dtype == b.dtype and np.array_equal(a, b, equal_nan=True)
+    return a == b or (a != a and b != b)
+
+
+def compare(ref_core, ref_mission, seed: int, steps: int) -> tuple[int, int, set, set]:
+    rng = np.random.default_rng(seed)
+    checked = differ = 0
+    zones: set[int] = set()
+    flags: set[int] = set()
+    for mission_name in ("realistic", "paper", "dryrun"):
+        for kind in ("kf", "tpe", "ekf"):
+            for batch in (1, 7):
+                sets = [f"estimator.kind={kind}"]
+                m_new, m_ref = load_mission(mission_name, sets), ref_mission.load_mission(mission_name, sets)
+                p_new, p_ref = core.make_core_params(m_new), ref_core.make_core_params(m_ref)
+                s_new = core.make_initial_state(p_new, batch)
+                s_ref = ref_core.make_initial_state(p_ref, batch)
+                p = np.broadcast_to(np.asarray(m_new.guardians.start_ned_m, float), (batch, 2, 3)).copy()
+                p += rng.normal(0.0, 0.5, p.shape)
+                if batch > 1:  # close pairs: the separation limit acts
+                    p[::2, 1] = p[::2, 0] + rng.normal(0.0, 0.4, (len(p[::2]), 3))
+                t2 = np.array([30.0, 20.0, -10.0]) + rng.normal(0.0, 5.0, (batch, 3))
+                v2 = rng.normal(0.0, 1.0, (batch, 3))
+                v2[:, 2] = 0.0
+                t1 = np.zeros((batch, 3))
+                for k in range(steps):
+                    ranges = np.linalg.norm(p - t2[:, None, :], axis=-1) + rng.normal(0.0, 0.05, (batch, 2))
+                    valid = rng.random((batch, 2)) > 0.05
+                    if k % 97 == 5:
+                        valid[:] = False
+                    if k % 131 == 7:
+                        ranges[0, 0] += 20.0  # an outlier for the gate
+                    authorised = rng.random(batch) > 0.3 if k > 200 else np.zeros(batch, bool)
+                    t1 = t1 + np.array([0.1, 0.05, 0.0])
+                    args = (k, p.copy(), ranges.copy(), valid.copy(), t1.copy(), authorised.copy())
+                    s_new, o_new = core.core_step(p_new, s_new, core.CoreInputs(*args))
+                    s_ref, o_ref = ref_core.core_step(p_ref, s_ref, ref_core.CoreInputs(*args))
+                    new_fields = list(_fields(s_new)) + list(_fields(o_new))
+                    ref_fields = list(_fields(s_ref)) + list(_fields(o_ref))
+                    for (name_new, a), (name_ref, b) in zip(new_fields, ref_fields, strict=True):
+                        checked += 1
+                        if name_new != name_ref or not _same(a, b):
+                            differ += 1
+                            if differ <= 10:
+                                print(f"differs: {mission_name} {kind} B={batch} step {k}: {name_new}")
+                    zones |= set(o_new.zone.tolist())
+                    flags |= set(o_new.safety_flags.ravel().tolist())
+                    p = p + p_new.dt_s * o_new.velocity_setpoint_ned_m_s
+                    t2 = t2 + p_new.dt_s * v2
+    return checked, differ, zones, flags
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("reference", type=Path, help="checkout of the other commit")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--steps", type=int, default=600)
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        ref_core, ref_mission = _import_reference(args.reference.resolve(), Path(tmp))
+        checked, differ, zones, flags = compare(ref_core, ref_mission, args.seed, args.steps)
+    print(
+        f"{checked} fields compared (3 missions x 3 estimators x B in (1, 7) x {args.steps} steps, seed "
+        f"{args.seed}): {differ} differ; zones seen {sorted(zones)}, safety flag values {sorted(flags)}"
+    )
+    return 1 if differ else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
