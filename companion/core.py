@@ -40,8 +40,9 @@ from companion.estimators import (
     estimator_step,
     make_estimator_state,
 )
-from companion.geometry import sq_norm
+from companion.geometry import all_true, any_true, sq_norm
 from companion.mission import Mission
+from companion.records import build
 from companion.safety import (
     FLAG_TARGET2_CLEARANCE,
     SafetyLimits,
@@ -51,6 +52,20 @@ from companion.safety import (
 from companion.zones import MONITOR, PROTECT, TAKEDOWN, ZoneParams, decide_zone
 
 Array = np.ndarray
+
+
+@dataclass(frozen=True)
+class _CoreConstants:
+    """Numbers the step compares and combines with arrays, as 0-d arrays: a ufunc with a 0-d array operand
+    costs about half of one with a Python scalar (same values, same dtypes)."""
+
+    protect: Array
+    monitor: Array
+    takedown: Array
+    one_step: Array
+    compensator_delay_steps: Array
+    r2_m: Array
+    r_bar_m: Array
 
 
 @dataclass(frozen=True)
@@ -73,6 +88,7 @@ class CoreParams:
     height_offset_ned_m: Array = field(init=False, repr=False, compare=False)  # (3,) h as NED [0, 0, h]
     zone_radius_m: Array = field(init=False, repr=False, compare=False)  # (4,2) [flown zone, guardian]
     takedown_columns: Array = field(init=False, repr=False, compare=False)  # (2,) guardians closing in on r3
+    constants: _CoreConstants = field(init=False, repr=False, compare=False)  # 0-d arrays of the step
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
@@ -82,6 +98,22 @@ class CoreParams:
         set_(self, "zone_radius_m", np.array(radii))
         # striker: guardian 2 keeps the r2 orbit in Omega3
         set_(self, "takedown_columns", np.array([True, not self.striker]))
+        def zone(value: int) -> Array:
+            return np.array(value, dtype=np.int64)
+
+        set_(
+            self,
+            "constants",
+            _CoreConstants(
+                protect=zone(PROTECT),
+                monitor=zone(MONITOR),
+                takedown=zone(TAKEDOWN),
+                one_step=zone(1),
+                compensator_delay_steps=zone(self.estimator.compensator_delay_steps),
+                r2_m=np.array(self.r2_m),
+                r_bar_m=np.array(self.r_bar_m),
+            ),
+        )
 
 
 @dataclass(frozen=True)
@@ -210,15 +242,17 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
     same code.
     """
     dt = params.dt_s
+    c = params.constants
     p = inputs.guardian_position_ned_m
     est_state, est = estimator_step(
         params.estimator,
         state.estimator,
-        Observation(
+        build(
+            Observation,
             guardian_position_ned_m=p,
             range_m=inputs.range_m,
             range_valid=inputs.range_valid,
-            compensator_on=state.steps_around_target2 >= params.estimator.compensator_delay_steps,
+            compensator_on=state.steps_around_target2 >= c.compensator_delay_steps,
         ),
     )
     # Target 1's virtual point h above the vehicle (paper Sec. II); NED: up is -z.
@@ -227,15 +261,15 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
     distance = np.sqrt(sq_norm(est.position_ned_m - virtual_t1))
     zone, steps_in_zone = decide_zone(params.zones, state.zone, state.steps_in_zone, distance, est.valid)
     authorised = np.asarray(inputs.engagement_authorised, dtype=bool)
-    held = (zone == TAKEDOWN) & ~authorised
+    held = (zone == c.takedown) & ~authorised
     flown = zone - held  # held: Omega3 decided, the Omega2 orbit flown
-    in_takedown = flown == TAKEDOWN
+    in_takedown = flown == c.takedown
     # Radii per guardian (B,2) now and for o(k+1): r1 / r2 by zone, r3 for the guardians closing in.
-    r_now = params.zone_radius_m[flown]
-    if in_takedown.any():
+    r_now = params.zone_radius_m.take(flown, axis=0)
+    if any_true(in_takedown):
         # r3 law: r3 = r2 and the decrement fixed at the entry into Omega3.
-        entering = in_takedown & (state.flown_zone != TAKEDOWN)
-        if entering.any():
+        entering = in_takedown & (state.flown_zone != c.takedown)
+        if any_true(entering):
             entry_disp = np.sqrt(sq_norm(est.displacement_m))
             z = params.zones
             decrement = np.where(
@@ -246,25 +280,25 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
             r3_now = np.where(entering, params.r2_m, state.r3_m)
         else:
             decrement, r3_now = state.r3_decrement_m, state.r3_m
-        r3_next = r3_next_m(r3_now, decrement, params.r_bar_m)
+        r3_next = r3_next_m(r3_now, decrement, c.r_bar_m)
         closing = in_takedown[:, None] & params.takedown_columns
         r_next = np.where(closing, r3_next[:, None], r_now)
         r_now = np.where(closing, r3_now[:, None], r_now)
-        r3_state = np.where(in_takedown, r3_next, params.r2_m)
+        r3_state = np.where(in_takedown, r3_next, c.r2_m)
     else:
         decrement, r_next = state.r3_decrement_m, r_now
         r3_state = state.r3_m  # r2 in every row outside Omega3
     # Centre and its per-step displacement: Target 1 (known) in Omega1, the estimate of Target 2 otherwise.
-    if state.has_target1_prev.all():
+    if all_true(state.has_target1_prev):
         t1_disp = t1 - state.target1_prev_ned_m
         has_t1_prev = state.has_target1_prev
     else:
         t1_disp = np.where(state.has_target1_prev[:, None], t1 - state.target1_prev_ned_m, 0.0)
         has_t1_prev = np.ones_like(state.has_target1_prev)
-    protect = flown == PROTECT
-    if protect.all():
+    protect = flown == c.protect
+    if all_true(protect):
         centre, centre_disp = virtual_t1, t1_disp
-    elif not protect.any():
+    elif not any_true(protect):
         centre, centre_disp = est.position_ned_m, est.displacement_m
     else:
         centre = np.where(protect[:, None], virtual_t1, est.position_ned_m)
@@ -272,13 +306,13 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
     t_now = inputs.step * dt
     # o_i(k) and o_i(k+1): the unit shape vectors of both times (2,2,3) are shared by the batch.
     times = np.array([t_now, t_now + dt])
-    if params.orbit.vertical_amplitude_target2 is None or protect.all():
+    if params.orbit.vertical_amplitude_target2 is None or all_true(protect):
         unit = guardian_unit_offsets_ned_m(params.orbit, times)
         unit_now, unit_next = unit[0], unit[1]
     else:  # Omega2/Omega3 rows fly their own vertical amplitude
         unit = guardian_unit_offsets_ned_m(params.orbit, times, around_target2=True)
         unit_now, unit_next = unit[0], unit[1]
-        if protect.any():
+        if any_true(protect):
             unit_t1 = guardian_unit_offsets_ned_m(params.orbit, times)
             rows = protect[:, None, None]
             unit_now = np.where(rows, unit_t1[0], unit_now)
@@ -293,8 +327,8 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
         )
     clear_of_target2 = None
     if params.target2_clearance_m > 0.0:
-        monitoring = (flown == MONITOR) & est.valid  # in Omega1 Target 2 is beyond z3; Omega3 closes in
-        if monitoring.any():
+        monitoring = (flown == c.monitor) & est.valid  # in Omega1 Target 2 is beyond z3; Omega3 closes in
+        if any_true(monitoring):
             v_raw, clear_of_target2 = braked_approach_velocity_ned_m_s(
                 v_raw,
                 state.velocity_cmd_ned_m_s,
@@ -318,12 +352,13 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
         # The attitude law u_bar = -Log(R)/t (geometry.attitude_rate_command_rad_s) drives R to I:
         # body axes aligned with the mission frame, i.e. yaw 0 (north). PX4 flies roll and pitch itself.
         yaw = np.zeros(p.shape[:2])
-    new_state = CoreState(
+    new_state = build(
+        CoreState,
         estimator=est_state,
         zone=zone,
         flown_zone=flown,
         steps_in_zone=steps_in_zone,
-        steps_around_target2=np.where(flown >= MONITOR, state.steps_around_target2 + 1, 0),
+        steps_around_target2=(state.steps_around_target2 + c.one_step) * (flown >= c.monitor),  # +1, or 0
         r3_m=r3_state,
         r3_decrement_m=decrement,
         target1_prev_ned_m=t1.copy(),
@@ -331,7 +366,8 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
         velocity_cmd_ned_m_s=v_cmd,
     )
     theta = (params.orbit.orbit_rate_rad_s * t_now) % (2.0 * math.pi)
-    return new_state, CoreOutputs(
+    return new_state, build(
+        CoreOutputs,
         velocity_setpoint_ned_m_s=v_cmd,
         velocity_raw_ned_m_s=v_raw,
         safety_flags=flags,

@@ -28,12 +28,37 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from companion.geometry import clamp_norm, dot3, intersection_circle, sq_norm, varpi, varpi_variance
+from companion.geometry import (
+    all_true,
+    any_true,
+    clamp_norm,
+    dot3,
+    intersection_circle,
+    sq_norm,
+    varpi,
+    varpi_variance,
+)
+from companion.records import build
 
 Array = np.ndarray
 
 ESTIMATOR_KINDS: tuple[str, ...] = ("tpe", "kf", "ekf")
 _RLS_INFO_FLOOR = 1e-9 * np.eye(3)
+
+
+@dataclass(frozen=True)
+class _FilterConstants:
+    """The per-step numbers as 0-d arrays: a ufunc with a 0-d array operand costs about half of one with a
+    Python float, and the filters run every tick (the values are the same float64s)."""
+
+    dt: Array  # t
+    half: Array  # 0.5
+    sigma_sq: Array  # sigma^2
+    sigma_fourth_half: Array  # sigma^4 / 2, as (0.5 sigma^2) sigma^2
+    gate_sq: Array  # gate_sigma^2
+    step_limit: Array  # v_check t
+    range_noise: Array  # sigma^2 I (2x2), the EKF's measurement covariance R
+    forgetting_factor: Array  # gamma_1 (TPE)
 
 
 @dataclass(frozen=True)
@@ -52,12 +77,28 @@ class EstimatorParams:
     ekf_switch_sigma_m: float = 0.3  # ekf: range updates once the position sigma is below this
     cv_process_noise: Array = field(init=False, repr=False, compare=False)  # Q, derived once
     tpe_velocity_covariance: Array = field(init=False, repr=False, compare=False)  # v_check^2 / 3 I
+    constants: _FilterConstants = field(init=False, repr=False, compare=False)  # 0-d arrays, derived once
 
     def __post_init__(self) -> None:
         """Q of a piecewise-constant white acceleration (per axis): q [[dt^4/4, dt^3/2], [dt^3/2, dt^2]]."""
         dt, q = self.dt_s, self.process_accel_m_s2**2
         block = q * np.array([[dt**4 / 4.0, dt**3 / 2.0], [dt**3 / 2.0, dt * dt]])
         object.__setattr__(self, "cv_process_noise", np.kron(block, np.eye(3)))
+        s2 = self.range_sigma_m * self.range_sigma_m
+        object.__setattr__(
+            self,
+            "constants",
+            _FilterConstants(
+                dt=np.array(dt),
+                half=np.array(0.5),
+                sigma_sq=np.array(s2),
+                sigma_fourth_half=np.array(0.5 * s2 * s2),
+                gate_sq=np.array(self.gate_sigma**2),
+                step_limit=np.array(self.v_check_m_s * dt),
+                range_noise=self.range_sigma_m**2 * np.eye(2),
+                forgetting_factor=np.array(self.forgetting_factor),
+            ),
+        )
         object.__setattr__(self, "tpe_velocity_covariance", np.eye(3) * (self.v_check_m_s**2 / 3.0))
 
 
@@ -119,7 +160,7 @@ def _initialise(
 ) -> tuple[EstimatorState, Array]:
     """Start uninitialised rows at the circle centre of their first valid pair; returns (state, fresh)."""
     fresh = both_valid & ~state.initialised
-    if not fresh.any():
+    if not any_true(fresh):
         return state, fresh
     b = fresh.shape[0]
     f3 = fresh[:, None]
@@ -138,7 +179,8 @@ def _initialise(
 
 
 def _estimate(params: EstimatorParams, state: EstimatorState, covariance: Array) -> Estimate:
-    return Estimate(
+    return build(
+        Estimate,
         valid=state.initialised,
         position_ned_m=state.position_ned_m,
         velocity_ned_m_s=state.velocity_ned_m_s,
@@ -152,49 +194,53 @@ def _estimate(params: EstimatorParams, state: EstimatorState, covariance: Array)
 def _tpe_step(
     params: EstimatorParams, state: EstimatorState, obs: Observation
 ) -> tuple[EstimatorState, Estimate]:
+    c = params.constants
     p = obs.guardian_position_ned_m
     p1, p2 = p[:, 0], p[:, 1]
-    both = obs.range_valid[:, 0] & obs.range_valid[:, 1]
-    d1 = np.where(both, obs.range_m[:, 0], 0.0)
-    d2 = np.where(both, obs.range_m[:, 1], 0.0)
+    if all_true(obs.range_valid):  # the common case: both ranges in every row
+        both, d1, d2 = obs.range_valid[:, 0], obs.range_m[:, 0], obs.range_m[:, 1]
+    else:
+        both = obs.range_valid[:, 0] & obs.range_valid[:, 1]
+        d1 = np.where(both, obs.range_m[:, 0], 0.0)
+        d2 = np.where(both, obs.range_m[:, 1], 0.0)
     centre, _, _ = intersection_circle(p1, p2, d1, d2)
     state, fresh = _initialise(params, state, centre, both)
     live = state.initialised & ~fresh
     upd = live & both
     # Displacement compensator (eq. (6c), notes item 4): clamp(c - c_prev, v_check t) once k~ has elapsed.
     gap = state.centre_gap_steps + 1
-    limit = params.v_check_m_s * params.dt_s * gap
+    limit = c.step_limit * gap
     comp = clamp_norm(centre - state.centre_prev_ned_m, limit)
     disp = np.where((upd & obs.compensator_on)[:, None], comp, 0.0)
     s_pred = state.position_ned_m + disp  # eq. (6b) in absolute form: s(k|k-1) = s(k-1) + d
     q12 = p1 - p2
-    gamma = params.forgetting_factor
     # eq. (8) as printed, in information form (numerically stable): eta^-1 = gamma eta^-1(-) + q12 q12^T;
     # eq. (7) K = eta(-) q12 / (gamma + q12^T eta(-) q12) equals eta q12 by the inversion lemma.
     # A 1e-9 floor keeps eta^-1 invertible when q12 stops turning (e.g. parked guardians); it is
     # 10 orders of magnitude below the information one step brings (|q12|^2 ~ 1-100 m^2).
-    info_new = gamma * state.rls_info + q12[:, :, None] * q12[:, None, :] + _RLS_INFO_FLOOR
+    info_new = c.forgetting_factor * state.rls_info + q12[:, :, None] * q12[:, None, :] + _RLS_INFO_FLOOR
     # LU with pivoting: eta^-1 is near rank-2 with gamma_1 = 0.45 (about two steps of memory), where a
     # closed-form adjugate loses digits and the paper's unstable loop amplifies them.
     gain = np.linalg.solve(info_new, q12[:, :, None])[:, :, 0]
     innovation = varpi(d1, d2, q12) - dot3(q12, p2 - s_pred)  # eq. (6a), (6d)
     s_new = s_pred - gain * innovation[:, None]  # q = q(k|k-1) + K e  <=>  s = s(k|k-1) - K e
     u3 = upd[:, None]
-    all_upd = upd.all()
+    all_upd = all_true(upd)
     rls_info = info_new if all_upd else np.where(upd[:, None, None], info_new, state.rls_info)
     disp_out = disp if all_upd else np.where(u3, disp, 0.0)
-    state = EstimatorState(
+    state = build(
+        EstimatorState,
         initialised=state.initialised,
         position_ned_m=s_new if all_upd else np.where(u3, s_new, state.position_ned_m),
         velocity_ned_m_s=(
-            disp / params.dt_s
+            disp / c.dt
             if all_upd
-            else np.where(u3, disp / params.dt_s, np.where(live[:, None], 0.0, state.velocity_ned_m_s))
+            else np.where(u3, disp / c.dt, np.where(live[:, None], 0.0, state.velocity_ned_m_s))
         ),
         covariance=state.covariance,
         rls_info=rls_info,
         centre_prev_ned_m=centre if all_upd else np.where(u3, centre, state.centre_prev_ned_m),
-        centre_gap_steps=np.where(upd | fresh, 0, state.centre_gap_steps + 1),
+        centre_gap_steps=gap * ~(upd | fresh),  # 0 where measured (or started), else one more
         displacement_m=disp_out,
         rejected_count=state.rejected_count,
     )
@@ -215,17 +261,19 @@ def _cv_predict(
     params: EstimatorParams, state: EstimatorState, live: Array
 ) -> tuple[Array, Array, Array]:
     """x(k|k-1) = F x, P(k|k-1) = F P F^T + Q for a constant-velocity target; returns (s, v, P)."""
-    dt = params.dt_s
+    dt = params.constants.dt
     velocity = state.velocity_ned_m_s
     position = state.position_ned_m + dt * velocity
     p = state.covariance
     # F P F^T on the blocks (no BLAS call: a (B,36) x (36,36) product would start OpenBLAS threads at
-    # B = 1000 and oversubscribe the Monte Carlo workers)
+    # B = 1000 and oversubscribe the Monte Carlo workers), in place on views of one copy
     p_pred = p.copy()
-    p_pred[:, :3, :] += dt * p[:, 3:, :]  # F P
-    p_pred[:, :, :3] += dt * p_pred[:, :, 3:]  # (F P) F^T
+    rows = p_pred[:, :3, :]
+    np.add(rows, dt * p[:, 3:, :], out=rows)  # F P
+    columns = p_pred[:, :, :3]
+    np.add(columns, dt * p_pred[:, :, 3:], out=columns)  # (F P) F^T
     p_pred += params.cv_process_noise
-    if not live.all():
+    if not all_true(live):
         position = np.where(live[:, None], position, state.position_ned_m)
         p_pred = np.where(live[:, None, None], p_pred, p)
     return position, velocity, p_pred
@@ -241,11 +289,13 @@ def _finish_cv(
     symmetrise: bool,
 ) -> tuple[EstimatorState, Estimate]:
     if symmetrise:
-        p = 0.5 * (p + np.swapaxes(p, 1, 2))
-    disp = clamp_norm(velocity * params.dt_s, params.v_check_m_s * params.dt_s)
-    if not state.initialised.all():
+        p = params.constants.half * (p + p.swapaxes(1, 2))
+    c = params.constants
+    disp = clamp_norm(velocity * c.dt, c.step_limit)
+    if not all_true(state.initialised):
         disp = np.where(state.initialised[:, None], disp, 0.0)
-    state = EstimatorState(
+    state = build(
+        EstimatorState,
         initialised=state.initialised,
         position_ned_m=position,
         velocity_ned_m_s=velocity,
@@ -256,7 +306,14 @@ def _finish_cv(
         displacement_m=disp,
         rejected_count=state.rejected_count if rejected is None else state.rejected_count + rejected,
     )
-    return state, Estimate(state.initialised, position, velocity, p, disp)
+    return state, build(
+        Estimate,
+        valid=state.initialised,
+        position_ned_m=position,
+        velocity_ned_m_s=velocity,
+        covariance=p,
+        displacement_m=disp,
+    )
 
 
 def _varpi_update(
@@ -271,29 +328,34 @@ def _varpi_update(
     """Kalman update on varpi = q12^T (p2 - s) + noise (linear: H = [-q12^T, 0]).
 
     ``range_m`` (B,2) holds both ranges (any finite value where ``upd`` is false). Returns
-    (position, velocity, P, rejected or None when the gate is off).
+    (position, velocity, P, rejected (B,) bool or None when the gate is off).
     """
-    q12 = p[:, 0] - p[:, 1]
+    c = params.constants
+    p2 = p[:, 1]
+    # q21 = p2 - p1 = -q12 exactly, so H^T = -[q12, 0] = [q21, 0] and every "- q12 . x" below is the same
+    # float as "+ q21 . x" (IEEE negation is exact): one numpy call fewer than negating P H^T.
+    q21 = p2 - p[:, 0]
     range_sq = range_m * range_m
     d1_sq, d2_sq = range_sq[:, 0], range_sq[:, 1]
     # varpi (eq. (4), notes item 2) minus its prediction q12^T (p2 - s)
-    innovation = 0.5 * (d1_sq - d2_sq - sq_norm(q12)) - dot3(q12, p[:, 1] - position)
-    ph = -np.matvec(cov[:, :, :3], q12)  # P H^T with H = [-q12^T, 0]
-    s2 = params.range_sigma_m * params.range_sigma_m
+    innovation = c.half * (d1_sq - d2_sq - sq_norm(q21)) + dot3(q21, p2 - position)
+    ph = np.matvec(cov[:, :, :3], q21)  # P H^T with H = [-q12^T, 0]
     # S = H P H^T + var(varpi), var(varpi) = sigma^2 (d1^2 + d2^2) + sigma^4 / 2 (paper-notes)
-    s = (s2 * (d1_sq + d2_sq) + 0.5 * s2 * s2) - dot3(q12, ph[:, :3])
+    s = (c.sigma_sq * (d1_sq + d2_sq) + c.sigma_fourth_half) + dot3(q21, ph[:, :3])
     rejected = None
     if params.gate_sigma > 0.0:
-        bad = upd & (innovation * innovation > (params.gate_sigma**2) * s)
-        rejected = bad.astype(np.int64)
-        upd = upd & ~bad
+        rejected = upd & (innovation * innovation > c.gate_sq * s)  # bool per row (counts add as 0/1)
+        upd = upd ^ rejected  # upd & ~rejected: rejected rows are a subset of upd
     gain = ph / s[:, None]
     step = gain * innovation[:, None]
     position_new = position + step[:, :3]
     velocity_new = velocity + step[:, 3:]
-    # P - K S K^T = P - (P H^T)(P H^T)^T / S, formed symmetrically so P stays exactly symmetric
-    cov_new = cov - (ph[:, :, None] * ph[:, None, :]) / s[:, None, None]
-    if upd.all():
+    # P - K S K^T = P - (P H^T)(P H^T)^T / S, formed symmetrically so P stays exactly symmetric (in one
+    # buffer: at B = 1000 three (B,6,6) temporaries cost more than the arithmetic)
+    cov_new = ph[:, :, None] * ph[:, None, :]
+    cov_new /= s[:, None, None]
+    np.subtract(cov, cov_new, out=cov_new)
+    if all_true(upd):
         return position_new, velocity_new, cov_new, rejected
     u3 = upd[:, None]
     return (
@@ -324,26 +386,26 @@ def _range_update(
     h_pos = rel / np.maximum(pred_range, 1e-6)[..., None]  # d|p_i - s| / ds; H = [h_pos, 0] (B,2,6)
     innovation = range_m - pred_range
     r = params.range_sigma_m**2
-    ph = cov[:, :, :3] @ np.swapaxes(h_pos, 1, 2)  # P H^T (B,6,2)
+    ph = cov[:, :, :3] @ h_pos.swapaxes(1, 2)  # P H^T (B,6,2)
     hph = h_pos @ ph[:, :3, :]  # H P H^T (B,2,2)
     rejected = None
     if params.gate_sigma > 0.0:
-        s_diag = hph[:, [0, 1], [0, 1]] + r
-        bad = use & (innovation * innovation > (params.gate_sigma**2) * s_diag)
-        rejected = np.sum(bad, axis=1)
-        use = use & ~bad
-    if not use.all():  # an unused range: its row of H is zero
+        s_diag = hph.diagonal(0, 1, 2) + r
+        bad = use & (innovation * innovation > params.constants.gate_sq * s_diag)
+        rejected = np.add(bad[:, 0], bad[:, 1], dtype=np.int64)  # ranges refused per row
+        use = use ^ bad  # use & ~bad
+    if not all_true(use):  # an unused range: its row of H is zero
         m = use.astype(float)
         ph = ph * m[:, None, :]
         hph = hph * (m[:, :, None] * m[:, None, :])
         innovation = innovation * m
-    s = hph + r * np.eye(2)
+    s = hph + params.constants.range_noise
     # closed-form 2x2 inverse: adj(S) / det(S)
     det = s[:, 0, 0] * s[:, 1, 1] - s[:, 0, 1] * s[:, 1, 0]
-    s_inv = np.swapaxes(s[:, ::-1, ::-1], 1, 2) * _SIGN_2X2 / det[:, None, None]
+    s_inv = s[:, ::-1, ::-1].swapaxes(1, 2) * _SIGN_2X2 / det[:, None, None]
     gain = ph @ s_inv  # (B,6,2)
     step = np.matvec(gain, innovation)
-    cov = cov - gain @ s @ np.swapaxes(gain, 1, 2)
+    cov = cov - gain @ s @ gain.swapaxes(1, 2)
     return position + step[:, :3], velocity + step[:, 3:], cov, rejected
 
 
@@ -355,9 +417,12 @@ def _start_cv_step(
     already live (they predict and update this step)."""
     p = obs.guardian_position_ned_m
     valid = obs.range_valid
-    both = valid[:, 0] & valid[:, 1]
-    rng = np.where(valid, obs.range_m, 0.0)
-    if state.initialised.all():
+    if all_true(valid):  # the common case: both ranges in every row
+        both, rng = valid[:, 0], obs.range_m
+    else:
+        both = valid[:, 0] & valid[:, 1]
+        rng = np.where(valid, obs.range_m, 0.0)
+    if all_true(state.initialised):
         return both, rng, state, state.initialised
     centre, _, _ = intersection_circle(p[:, 0], p[:, 1], rng[:, 0], rng[:, 1])
     state, fresh = _initialise(params, state, centre, both)
@@ -374,9 +439,6 @@ def _kf_step(
     return _finish_cv(params, state, position, velocity, cov, rejected, symmetrise=False)
 
 
-_DIAG3 = ([0, 1, 2], [0, 1, 2])
-
-
 def _ekf_step(
     params: EstimatorParams, state: EstimatorState, obs: Observation
 ) -> tuple[EstimatorState, Estimate]:
@@ -391,14 +453,14 @@ def _ekf_step(
     valid = obs.range_valid
     both, rng, state, live = _start_cv_step(params, state, obs)
     position, velocity, cov = _cv_predict(params, state, live)
-    diag = cov[:, _DIAG3[0], _DIAG3[1]]
+    diag = cov.diagonal(0, 1, 2)
     pos_var = diag[:, 0] + diag[:, 1] + diag[:, 2]
     rel = position[:, None, :] - p
     far = sq_norm(rel) >= 9.0 * pos_var[:, None]  # (B,2)
     usable = valid & far & ((pos_var <= params.ekf_switch_sigma_m**2) & live)[:, None]
-    settled = usable.any(axis=1)
+    settled = usable[:, 0] | usable[:, 1]
     r_pos, r_vel, r_cov, r_rej = _range_update(params, position, velocity, cov, rel, rng, usable)
-    if settled.all():
+    if all_true(settled):
         return _finish_cv(params, state, r_pos, r_vel, r_cov, r_rej, symmetrise=True)
     w_pos, w_vel, w_cov, w_rej = _varpi_update(
         params, position, velocity, cov, p, rng, live & both & ~settled

@@ -19,6 +19,23 @@ Array = np.ndarray
 _EPS = 1e-12
 
 
+try:  # the C function behind np.count_nonzero (numpy 2), without its two Python dispatch layers
+    from numpy._core.multiarray import count_nonzero as _count_nonzero
+except ImportError:  # pragma: no cover - another numpy layout: the public function, same result
+    _count_nonzero = np.count_nonzero
+
+
+def all_true(mask: Array) -> bool:
+    """mask.all() for a boolean array in one C call (~0.1 us; ``ndarray.all`` runs through Python, ~0.7 us):
+    the control step's fast-path tests."""
+    return _count_nonzero(mask) == mask.size
+
+
+def any_true(mask: Array) -> bool:
+    """mask.any() for a boolean array in one C call (see :func:`all_true`)."""
+    return _count_nonzero(mask) != 0
+
+
 def sq_norm(vector: Array) -> Array:
     """|v|^2 over the last axis of (...,3) vectors (one gufunc call; cheap on tiny arrays)."""
     return np.vecdot(vector, vector)
@@ -83,9 +100,15 @@ def shape_unit_ned(
     angles = np.empty((2, *theta.shape))
     angles[0] = theta
     np.add(vertical_angle_rad, phase_rad, out=angles[1])
-    cosines = np.cos(angles)  # [cos(theta), cos(vertical angle)] in one call
-    out = np.empty((*theta.shape, 3))
-    np.sin(theta, out=out[..., 0])
+    return shape_unit_from_angles_ned(angles, vertical_amplitude)
+
+
+def shape_unit_from_angles_ned(angles_rad: Array, vertical_amplitude: float) -> Array:
+    """:func:`shape_unit_ned` from its two angles already advanced by the phase, stacked (2, ...)
+    [orbit angle + phase, vertical angle + phase] -> (..., 3) (eq. (1); the control step's form)."""
+    cosines = np.cos(angles_rad)  # [cos(theta), cos(vertical angle)] in one call
+    out = np.empty((*angles_rad.shape[1:], 3))
+    np.sin(angles_rad[0], out=out[..., 0])
     out[..., 1] = cosines[0]
     np.multiply(cosines[1], -vertical_amplitude, out=out[..., 2])
     return out

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion.geometry import dot3, sq_norm
+from companion.geometry import all_true, any_true, dot3, sq_norm
 
 Array = np.ndarray
 
@@ -60,6 +60,13 @@ class _StepConstants:
     tol: Array
     flag_speed: Array
     flag_altitude: Array
+    # NED z band (a 1 um margin inside) from which no vertical speed allowed by step 2 can leave the
+    # envelope in one step: there step 3 cannot act (lo = -max climb, hi = max descent exactly)
+    z_free_top: Array
+    z_free_bottom: Array
+    # separation (step 4): guardians farther apart than sqrt(clear_sq) need nothing, see _separation
+    clear_sq: Array
+    min_separation_margin: Array  # d_min + 1e-9
 
 
 @dataclass(frozen=True)
@@ -73,8 +80,14 @@ class SafetyLimits:
     altitude_ceiling_m: float
     min_separation_m: float
     separation_recovery_m_s: float
-    velocity_lag_s: float = 0.0  # how late the vehicle follows a setpoint: guard 4 looks this much further
+    velocity_lag_s: float = 0.0  # how late the vehicle follows a setpoint: guard 0 brakes this much earlier
     _constants: dict = field(default_factory=dict, init=False, repr=False, compare=False)  # dt -> constants
+
+    def _separation_clear_m(self, dt_s: float) -> float:
+        """Steps 2-3 bound each speed by |v|max, so the baseline cannot shrink faster than 2 |v|max:
+        guardians farther apart than d_min + 2 |v|max dt (plus a rounding margin) need no step 4."""
+        v_max = math.hypot(self.max_speed_xy_m_s, max(self.max_speed_up_m_s, self.max_speed_down_m_s))
+        return self.min_separation_m + 2.0 * v_max * dt_s + 1e-6
 
     def step_constants(self, dt_s: float) -> _StepConstants:
         """The 0-d array constants for a step of ``dt_s`` (computed once per dt)."""
@@ -96,6 +109,10 @@ class SafetyLimits:
                 tol=f(_TOL),
                 flag_speed=f(FLAG_SPEED),
                 flag_altitude=f(FLAG_ALTITUDE),
+                z_free_top=f(-self.altitude_ceiling_m + self.max_speed_up_m_s * dt_s + 1e-6),
+                z_free_bottom=f(-self.altitude_floor_m - self.max_speed_down_m_s * dt_s - 1e-6),
+                clear_sq=f(self._separation_clear_m(dt_s) * self._separation_clear_m(dt_s)),
+                min_separation_margin=f(self.min_separation_m + 1e-9),
             )
             self._constants[dt_s] = found
         return found
@@ -128,36 +145,40 @@ def safety_filter(
     dx, dy, dz = change[..., 0], change[..., 1], change[..., 2]
     scale_a = _horizontal_scale(dx, dy, c.accel_xy, c)
     dz_lim = np.minimum(np.maximum(dz, c.neg_dz_max), c.dz_max)
-    flags = ((scale_a < c.one) | (dz_lim != dz)).astype(np.int64)  # FLAG_ACCEL = 1
+    accel_acted = (scale_a < c.one) | (dz_lim != dz)
     # 2. speed (NED: negative vz climbs)
     vx = prev[..., 0] + dx * scale_a
     vy = prev[..., 1] + dy * scale_a
     scale_s = _horizontal_scale(vx, vy, c.speed_xy, c)
-    v = np.empty_like(raw)
+    v = np.empty(raw.shape)
     np.multiply(vx, scale_s, out=v[..., 0])
     np.multiply(vy, scale_s, out=v[..., 1])
     vz_acc = prev[..., 2] + dz_lim
     vz = np.minimum(np.maximum(vz_acc, c.neg_up), c.down)
-    flags |= ((scale_s < c.one) | (vz != vz_acc)).astype(np.int64) * c.flag_speed
+    flags = ((scale_s < c.one) | (vz != vz_acc)) * c.flag_speed + accel_acted  # int64; FLAG_ACCEL = 1
     # 3. altitude envelope: -ceiling <= z + vz dt <= -floor
     z = position_ned_m[..., 2]
-    lo = np.maximum((c.neg_ceiling - z) / c.dt, c.neg_up)
-    hi = np.minimum((c.neg_floor - z) / c.dt, c.down)
-    inside = lo <= hi
-    if inside.all():
-        vz_new = np.minimum(np.maximum(vz, lo), hi)
-    else:  # outside the envelope: head back at the fastest allowed vertical speed
-        outside_fix = np.where(z > -limits.altitude_floor_m, c.neg_up, c.down)
-        vz_new = np.where(inside, np.minimum(np.maximum(vz, lo), hi), outside_fix)
-    v[..., 2] = vz_new
-    altitude_acted = np.abs(vz_new - vz) > c.tol
-    any_altitude = altitude_acted.any()
-    if any_altitude:
-        flags |= altitude_acted.astype(np.int64) * c.flag_altitude
+    if all_true((z >= c.z_free_top) & (z <= c.z_free_bottom)):  # the common case: nothing to do
+        v[..., 2] = vz
+        any_altitude = False
+    else:
+        lo = np.maximum((c.neg_ceiling - z) / c.dt, c.neg_up)
+        hi = np.minimum((c.neg_floor - z) / c.dt, c.down)
+        inside = lo <= hi
+        if all_true(inside):
+            vz_new = np.minimum(np.maximum(vz, lo), hi)
+        else:  # outside the envelope: head back at the fastest allowed vertical speed
+            outside_fix = np.where(z > -limits.altitude_floor_m, c.neg_up, c.down)
+            vz_new = np.where(inside, np.minimum(np.maximum(vz, lo), hi), outside_fix)
+        v[..., 2] = vz_new
+        altitude_acted = np.abs(vz_new - vz) > c.tol
+        any_altitude = any_true(altitude_acted)
+        if any_altitude:
+            flags |= altitude_acted * c.flag_altitude
     # 4. separation between the two guardians (linear prediction over one step)
     separation_acted = False
     if limits.min_separation_m > 0.0:
-        v, separation_acted = _separation(limits, dt_s, v, position_ned_m, flags)
+        v, separation_acted = _separation(limits, dt_s, c, v, position_ned_m, flags)
     if separation_braked is not None:
         flags |= np.where(separation_braked, FLAG_SEPARATION, 0)
     if not (separation_acted or any_altitude):
@@ -178,7 +199,7 @@ def _separation_braking(
     """Guard 0: each guardian brakes its approach to the other (at the other's previous command) in time
     to stop ``min_separation_m`` apart (horizontally), with the acceleration limit and the vehicle lag.
 
-    Guard 4 alone looks one step (plus the lag) ahead with the command, which a vehicle closing fast
+    Guard 4 alone looks one step ahead with the command, which a vehicle closing fast
     cannot follow: in a take-down the guardians crossed at 6 m/s and came within 0.5 m (mock lag 0.25 s,
     3 m/s^2). Returns (raw command, acted (B,2) or None when the guardians are too far apart to matter).
     """
@@ -189,7 +210,7 @@ def _separation_braking(
     accel = limits.max_accel_xy_m_s2
     reach = closing_bound * closing_bound / (2.0 * accel) + closing_bound * (limits.velocity_lag_s + dt_s)
     clear = limits.min_separation_m + reach + 1e-6
-    if (dist_sq > clear * clear).all():
+    if all_true(dist_sq > clear * clear):
         return raw, None
     other = slice(None, None, -1)
     v, acted = braked_approach_velocity_ned_m_s(
@@ -209,30 +230,26 @@ def _separation_braking(
 
 
 def _separation(
-    limits: SafetyLimits, dt_s: float, v: Array, position_ned_m: Array, flags: Array
+    limits: SafetyLimits, dt_s: float, c: _StepConstants, v: Array, position_ned_m: Array, flags: Array
 ) -> tuple[Array, bool]:
     delta = position_ned_m[:, 0] - position_ned_m[:, 1]  # (B,3) guardian 1 minus guardian 2
     dist_sq = sq_norm(delta)
-    # Steps 2-3 bound each speed by |v|max, so the baseline cannot shrink faster than 2 |v|max: guardians
-    # farther apart than d_min + 2 |v|max dt (plus a rounding margin) need nothing (the common case).
-    v_max = math.hypot(limits.max_speed_xy_m_s, max(limits.max_speed_up_m_s, limits.max_speed_down_m_s))
-    horizon_s = dt_s  # the one-step backstop; guard 0 allows for the vehicle's lag
-    clear = limits.min_separation_m + 2.0 * v_max * horizon_s + 1e-6
-    if (dist_sq > clear * clear).all():
+    # Guardians farther apart than SafetyLimits._separation_clear_m need nothing (the common case).
+    if all_true(dist_sq > c.clear_sq):
         return v, False
     dist = np.sqrt(dist_sq)
     dv = v[:, 0] - v[:, 1]
     # The baseline shrinks at most at |v1 - v2|: guardians that end the step beyond d_min even then need
     # nothing either (close guardians that are not closing in, e.g. during a take-down).
-    if (dist - np.sqrt(sq_norm(dv)) * horizon_s > limits.min_separation_m + 1e-9).all():
+    if all_true(dist - np.sqrt(sq_norm(dv)) * c.dt > c.min_separation_margin):
         return v, False
     n = delta / np.maximum(dist, 1e-9)[:, None]
     rate = dot3(n, dv)  # d(dist)/dt along the baseline
-    needed = (limits.min_separation_m - dist) / horizon_s  # rate needed to end the horizon at d_min
+    needed = (limits.min_separation_m - dist) / dt_s  # rate needed to end the step at d_min
     safe_now = dist >= limits.min_separation_m
     brake = safe_now & (rate < needed)
-    all_safe = safe_now.all()
-    if all_safe and not brake.any():  # nothing to do
+    all_safe = all_true(safe_now)
+    if all_safe and not any_true(brake):  # nothing to do
         return v, False
     mu = np.ones_like(rate)
     np.divide(needed, rate, out=mu, where=brake)  # rate < needed <= 0, so mu in [0, 1)
@@ -308,7 +325,7 @@ def braked_approach_velocity_ned_m_s(
     # limit would take the change at a slant and brake too late.
     acted = active & ((excess > 0.0) | (closing_m_s(velocity_prev_ned_m_s[..., :2]) > allowed))
     velocity = velocity_ned_m_s.copy()
-    if not acted.any():
+    if not any_true(acted):
         return velocity, acted
     wanted_xy = velocity[..., :2] + unit * excess[..., None]
     # The brake first: the change's component along the line of sight takes the acceleration step.
