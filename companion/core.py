@@ -205,6 +205,7 @@ def make_core_params(mission: Mission) -> CoreParams:
             min_separation_m=s.min_separation_m,
             separation_recovery_m_s=s.separation_recovery_m_s,
             velocity_lag_s=s.velocity_lag_s,
+            separation_braking=s.separation_braking,
         ),
         r1_m=c.r1_m,
         r2_m=c.r2_m,

@@ -170,8 +170,11 @@ class SafetySection:
     # of Target 2 (its approach is braked, it slides round); 0 = off (the paper)
     target2_clearance_m: float = _f("m", 0.0, 500.0, default=2.0)
     # how late the vehicle's velocity follows a setpoint (PX4's velocity loop; the mock's lag is 0.25 s): the
-    # separation guard and the Target-2 clearance look (brake) this much further ahead
+    # Target-2 clearance and the separation braking start braking this much earlier
     velocity_lag_s: float = _f("s", 0.0, 10.0, default=0.3)
+    # beyond the paper: brake the guardians' approach to each other in time for velocity_lag_s, so lagging
+    # vehicles stay min_separation_m apart; with takedown_mode "both" the take-down then misses more often
+    separation_braking: bool = False
 
 
 @dataclass(frozen=True)

@@ -1,9 +1,15 @@
 """Safety filter applied after the paper's law (pure, batched over (B, 2 guardians, 3)).
 
 Order and guarantees (NED, z down; altitudes are heights, positive up):
-0. separation braking: each guardian's approach to the other is braked in time (the stopping distance,
-   with the acceleration limit and the vehicle's lag) so they stop ``min_separation_m`` apart
-   (:func:`braked_approach_velocity_ned_m_s`); guard 4 below is the one-step backstop;
+0. separation braking (``separation_braking``, off by default): each guardian's approach to the other is
+   braked in time (the stopping distance, with the acceleration limit and the vehicle's lag) so they stop
+   ``min_separation_m`` apart (:func:`braked_approach_velocity_ned_m_s`); guard 4 is the one-step backstop.
+   Guard 4 alone holds on the commands, not on lagging vehicles: in dry runs (mock lag 0.25 s, 3 m/s^2)
+   the guardians came within 0.47-0.85 m of each other (minimum 0.9 m) where both close in on Target 2.
+   Guard 0 kept them >= 0.85-0.93 m apart, but the take-down then missed more often (`guardian sim
+   dryrun --runs 400`: 92.8 % -> 87.3 %; one of three CI dry runs circled Target 2 for 120 s): the two
+   guardians end r_bar on either side of the estimate, and the two-range ambiguity (the circle of the two
+   range spheres) lies across the baseline, so held apart neither comes within the capture radius;
 1. acceleration: the change from the previous filtered command is limited to ``a_xy dt`` (horizontal norm)
    and ``a_z dt`` (vertical);
 2. speed: horizontal norm <= ``max_speed_xy``, climb <= ``max_speed_up``, descent <= ``max_speed_down``
@@ -81,6 +87,7 @@ class SafetyLimits:
     min_separation_m: float
     separation_recovery_m_s: float
     velocity_lag_s: float = 0.0  # how late the vehicle follows a setpoint: guard 0 brakes this much earlier
+    separation_braking: bool = False  # guard 0
     _constants: dict = field(default_factory=dict, init=False, repr=False, compare=False)  # dt -> constants
 
     def _separation_clear_m(self, dt_s: float) -> float:
@@ -138,7 +145,7 @@ def safety_filter(
     c = limits.step_constants(dt_s)
     raw, prev = velocity_raw_ned_m_s, velocity_prev_ned_m_s
     separation_braked = None
-    if limits.min_separation_m > 0.0:
+    if limits.separation_braking and limits.min_separation_m > 0.0:
         raw, separation_braked = _separation_braking(limits, dt_s, raw, prev, position_ned_m)
     change = raw - prev
     # 1. acceleration

@@ -213,7 +213,7 @@ def test_lagging_guardians_flying_at_each_other_stop_apart(speed_m_s, offset_m, 
     # Head-on (or nearly: ``offset_m`` to the side), both at full command: guard 0 brakes in time for a
     # vehicle with the lag the limits allow for; guard 4 alone (one step ahead) let them cross 0.5 m apart
     # in a take-down.
-    lagging = dataclasses.replace(LIMITS, velocity_lag_s=0.3)
+    lagging = dataclasses.replace(LIMITS, velocity_lag_s=0.3, separation_braking=True)
     raw = [[speed_m_s, 0.0, 0.0], [-speed_m_s, 0.0, 0.0]]
     start = [[-gap_m / 2, 0.0, -10.0], [gap_m / 2, offset_m, -10.0]]
     assert _closest_guardians_m(lagging, raw, start) >= LIMITS.min_separation_m - 0.05
