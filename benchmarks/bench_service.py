@@ -20,7 +20,9 @@ import argparse
 import asyncio
 import bisect
 import json
+import math
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -32,6 +34,7 @@ import numpy as np
 from companion.autopilot import AutopilotAdapter
 from companion.frames import MissionFrame
 from companion.links import LinkKeys
+from companion.links.kernel_time import kernel_receive_wall_s
 from companion.mission import load_mission
 from companion.operator import OperatorError, send_command, socket_path
 from sitl.mock_autopilot import GeodeticPoint, MockFleet, VehicleConfig
@@ -59,17 +62,30 @@ def _pct(values: list[float], q: float) -> float:
 
 
 class Receipts:
-    """New-setpoint receipt times per vehicle (value changed since the previous receipt)."""
+    """New-setpoint receipts per vehicle (value changed since the previous receipt): the mock's user-space
+    receipt (monotonic) and, with ``fd``, the kernel's receive timestamp of that datagram on the mock's
+    socket (wall clock): the moment the setpoint was on loopback, before any scheduling of the mock."""
 
-    def __init__(self) -> None:
+    def __init__(self, fd: int | None = None) -> None:
+        self.fd = fd
         self.times: list[float] = []
+        self.wire_wall_s: list[float] = []
         self._last: tuple[float, float, float] | None = None
+        if fd is not None:
+            kernel_receive_wall_s(fd)  # turn receive stamping on for this socket
 
     def hook(self, msg, monotonic_s: float) -> None:
         value = (round(msg.vx, 6), round(msg.vy, 6), round(msg.vz, 6))
         if value != self._last:
             self.times.append(monotonic_s)
+            if self.fd is not None:
+                # asyncio read exactly this datagram just before calling the protocol (one per read)
+                self.wire_wall_s.append(kernel_receive_wall_s(self.fd))
         self._last = value
+
+    def clear(self) -> None:
+        self.times.clear()
+        self.wire_wall_s.clear()
 
 
 def latencies_ms(sent: list[float], received: list[float]) -> list[float]:
@@ -97,7 +113,9 @@ async def wait_state(path: Path, drone: int, want: str, timeout_s: float) -> Non
     raise SystemExit(f"bench: drone {drone} did not reach {want} within {timeout_s} s (state {last})")
 
 
-async def baseline(adapter: AutopilotAdapter, rate_hz: float, stop: asyncio.Event, sent: list[float]) -> None:
+async def baseline(
+    adapter: AutopilotAdapter, rate_hz: float, stop: asyncio.Event, sent: list[float], sent_wall: list[float]
+) -> None:
     period = 1.0 / rate_hz
     k = 0
     next_s = time.monotonic()
@@ -105,6 +123,7 @@ async def baseline(adapter: AutopilotAdapter, rate_hz: float, stop: asyncio.Even
         k += 1
         t = time.monotonic()
         sent.append(t)
+        sent_wall.append(time.time())
         await adapter.set_velocity_ned((0.2 * np.sin(k / 20), 0.2 * np.cos(k / 20), 0.0), 0.0)
         next_s += period
         await asyncio.sleep(max(0.0, next_s - time.monotonic()))
@@ -140,7 +159,7 @@ async def run(seconds: float, rate_hz: float) -> dict:
     ]
     sockets = tmp / "run"
     range_sent: dict[int, list[float]] = {1: [], 2: []}
-    receipts = {1: Receipts(), 2: Receipts(), 3: Receipts()}
+    receipts: dict[int, Receipts] = {}
     window: dict[str, float] = {}
 
     def on_range(drone: int, t: float) -> None:
@@ -148,8 +167,11 @@ async def run(seconds: float, rate_hz: float) -> dict:
             range_sent[drone].append(t)
 
     async with MockFleet(configs) as fleet:
-        for sid, r in receipts.items():
-            fleet.vehicle(sid).setpoint_receipt_hook = r.hook
+        for sid in (1, 2, 3):
+            # the mock's UDP socket (bench-only reach into the endpoint): its kernel receive timestamps
+            sock = fleet.vehicle(sid).endpoint._transport.get_extra_info("socket")
+            receipts[sid] = Receipts(sock.fileno())
+            fleet.vehicle(sid).setpoint_receipt_hook = receipts[sid].hook
         slots = [GuardianSlot(i + 1, mission, fleet.vehicle(i + 1), echo_peer=False) for i in range(2)]
         world = await ScriptedWorld(slots, keys, rate_hz=rate_hz, on_range_sent=on_range).start()
         procs = []
@@ -180,6 +202,7 @@ async def run(seconds: float, rate_hz: float) -> dict:
         adapter = AutopilotAdapter(f"udpin://127.0.0.1:{client_ports[2]}")
         stop = asyncio.Event()
         base_sent: list[float] = []
+        base_sent_wall: list[float] = []
         try:
             await adapter.connect(timeout_s=15.0)
             for drone in (1, 2):
@@ -196,9 +219,9 @@ async def run(seconds: float, rate_hz: float) -> dict:
             for drone in (1, 2):
                 await wait_state(socket_path(sockets, drone), drone, "PROTECT", 60.0)
             await asyncio.sleep(2.0)  # OFFBOARD entered, orbit under way
-            base_task = asyncio.create_task(baseline(adapter, rate_hz, stop, base_sent))
+            base_task = asyncio.create_task(baseline(adapter, rate_hz, stop, base_sent, base_sent_wall))
             for r in receipts.values():
-                r.times.clear()
+                r.clear()
             window["start"] = time.monotonic()
             window["wall_start"] = time.time()
             cpu0 = [_cpu_s(p.pid) for p in procs]
@@ -219,10 +242,17 @@ async def run(seconds: float, rate_hz: float) -> dict:
             await adapter.close()
             await world.stop()
     span = window["end"] - window["start"]
+    mono_to_wall_s = time.time() - time.monotonic()  # both clocks tick alike over a run
     out: dict = {"rate_hz": rate_hz, "window_s": round(span, 2), "services": {}}
-    base_sent_in = [t for t in base_sent if t >= window["start"]]
-    base = latencies_ms(base_sent_in, receipts[3].times)
+    n_base = bisect.bisect_left(base_sent, window["start"])
+    base = latencies_ms(base_sent[n_base:], receipts[3].times)
+    base_wire = latencies_ms(base_sent_wall[n_base:], receipts[3].wire_wall_s)
     out["baseline_setpoint_to_mock_ms"] = {"p50": _pct(base, 50), "p99": _pct(base, 99), "n": len(base)}
+    out["baseline_setpoint_to_wire_ms"] = {
+        "p50": _pct(base_wire, 50),
+        "p99": _pct(base_wire, 99),
+        "n": len(base_wire),
+    }
     period = 1.0 / rate_hz
     for drone in (1, 2):
         lat = latencies_ms(range_sent[drone], receipts[drone].times)
@@ -237,6 +267,7 @@ async def run(seconds: float, rate_hz: float) -> dict:
         inside = [r["range_to_setpoint_ms"] for r in records if r.get("range_to_setpoint_ms") is not None]
         tick_ms = [r["tick_duration_ms"] for r in records]
         intervals = np.diff(ticks)
+        feed_intervals = np.diff(range_sent[drone])
         out["services"][drone] = {
             "range_to_setpoint_ms": {
                 "p50": _pct(lat, 50),
@@ -244,11 +275,28 @@ async def run(seconds: float, rate_hz: float) -> dict:
                 "n": len(lat),
                 "ranges_sent": len(range_sent[drone]),
             },
+            **wire_figures(records, receipts[drone], mono_to_wall_s),
             "loop_rate_hz": (len(ticks) - 1) / (ticks[-1] - ticks[0]) if len(ticks) > 1 else float("nan"),
             "intervals_off_by_more_than_1pct": float(np.mean(np.abs(intervals - period) > 0.01 * period))
             if len(intervals)
             else float("nan"),
             "interval_p99_ms": _pct(list(intervals * 1e3), 99),
+            "interval_abs_error_ms": {
+                "p50": _pct(list(np.abs(intervals - period) * 1e3), 50),
+                "p99": _pct(list(np.abs(intervals - period) * 1e3), 99),
+            },
+            "range_feed_rate_hz": (len(feed_intervals)) / (range_sent[drone][-1] - range_sent[drone][0])
+            if len(feed_intervals)
+            else float("nan"),
+            "range_feed_intervals_off_by_more_than_1pct": float(
+                np.mean(np.abs(feed_intervals - period) > 0.01 * period)
+            )
+            if len(feed_intervals)
+            else float("nan"),
+            "range_feed_interval_abs_error_ms": {
+                "p50": _pct(list(np.abs(feed_intervals - period) * 1e3), 50),
+                "p99": _pct(list(np.abs(feed_intervals - period) * 1e3), 99),
+            },
             "in_service_range_to_setpoint_ms": {"p50": _pct(inside, 50), "p99": _pct(inside, 99)},
             "tick_duration_ms": {"p50": _pct(tick_ms, 50), "p99": _pct(tick_ms, 99)},
             "cpu_percent_of_one_core": 100.0 * (cpu1[drone - 1] - cpu0[drone - 1]) / span,
@@ -257,47 +305,155 @@ async def run(seconds: float, rate_hz: float) -> dict:
     return out
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seconds", type=float, default=20.0)
-    parser.add_argument("--rate", type=float, default=50.0)
-    parser.add_argument("--json", action="store_true")
-    args = parser.parse_args()
-    result = asyncio.run(run(args.seconds, args.rate))
-    if args.json:
-        print(json.dumps(result, indent=2))
-        return
-    b = result["baseline_setpoint_to_mock_ms"]
+STAGES = (
+    ("kernel -> read", "the range datagram's kernel receive -> the service's datagram_received"),
+    ("wake", "datagram_received -> the tick starts"),
+    ("inputs", "telemetry, links, range check and pairing"),
+    ("core", "core_step"),
+    ("decide", "estimator health, facts, state machine"),
+    ("setpoint_call", "VehicleCommander.apply: the MAVSDK set_velocity_ned call returned"),
+    ("call -> wire", "call returned -> the datagram on loopback (MAVSDK's sender thread; < 0: sent first)"),
+    ("wire -> mock", "on loopback -> the mock's user-space receipt (the mock's scheduling, not Guardian's)"),
+)
+
+
+def wire_figures(records: list[dict], receipts: Receipts, mono_to_wall_s: float) -> dict:
+    """Range datagram in -> velocity setpoint on the wire, both ends kernel receive timestamps (wall clock):
+    the range's on the service's socket (flight log ``range_kernel_t_s``), the setpoint's on the mock's. One
+    figure per tick that consumed a fresh range and sent a setpoint: the first new setpoint on the wire after
+    that range and before the next tick's range. With it, p50/p99 (ms) of each stage of that path (the
+    service's own marks, flight log ``stages_ms``, between the two kernel stamps)."""
+    per: dict[str, list[float]] = {name: [] for name, _ in STAGES}
+    total: list[float] = []
+    mock_user_wall = [t + mono_to_wall_s for t in receipts.times]
+    stamped = [r for r in records if r.get("range_kernel_t_s") is not None and r.get("stages_ms")]
+    wire_s = receipts.wire_wall_s
+    for k, r in enumerate(stamped):
+        kernel_in = r["range_kernel_t_s"]
+        limit = stamped[k + 1]["range_kernel_t_s"] if k + 1 < len(stamped) else math.inf
+        j = bisect.bisect_right(wire_s, kernel_in)
+        if j >= len(wire_s) or wire_s[j] >= limit or r.get("setpoint_sent_t_s") is None:
+            continue
+        total.append((wire_s[j] - kernel_in) * 1e3)
+        per["kernel -> read"].append((r["range_received_t_s"] - kernel_in) * 1e3)
+        for name in ("wake", "inputs", "core", "decide", "setpoint_call"):
+            per[name].append(r["stages_ms"][name])
+        per["call -> wire"].append((wire_s[j] - r["setpoint_sent_t_s"]) * 1e3)
+        per["wire -> mock"].append((mock_user_wall[j] - wire_s[j]) * 1e3)
+    return {
+        "range_to_wire_ms": {
+            "mean": statistics.fmean(total) if total else math.nan,
+            "p50": _pct(total, 50),
+            "p99": _pct(total, 99),
+            "n": len(total),
+        },
+        "stages_ms": {
+            name: {"mean": statistics.fmean(v) if v else math.nan, "p50": _pct(v, 50), "p99": _pct(v, 99)}
+            for name, v in per.items()
+        },
+    }
+
+
+def print_run(result: dict) -> None:
+    b, bw = result["baseline_setpoint_to_mock_ms"], result["baseline_setpoint_to_wire_ms"]
     print(
         f"bench_service: {result['window_s']} s window, mission rate {result['rate_hz']:g} Hz, "
         f"2 services + 2 mocks (+1 baseline mock), {os.cpu_count()} cores"
     )
     print(
-        f"  MAVSDK-only baseline, setpoint call -> mock receipt: p50 {b['p50']:.3f} ms, "
-        f"p99 {b['p99']:.3f} ms (n={b['n']})"
+        f"  MAVSDK-only baseline, setpoint call -> on the wire: p50 {bw['p50']:.3f} ms, "
+        f"p99 {bw['p99']:.3f} ms; "
+        f"-> mock receipt: p50 {b['p50']:.3f} ms, p99 {b['p99']:.3f} ms (n={b['n']})"
     )
     for drone, s in result["services"].items():
-        r, inside, tick = (
+        r, w, inside, tick = (
             s["range_to_setpoint_ms"],
+            s["range_to_wire_ms"],
             s["in_service_range_to_setpoint_ms"],
             s["tick_duration_ms"],
         )
         rate_error_pct = 100 * (s["loop_rate_hz"] / result["rate_hz"] - 1)
         print(
-            f"  guardian {drone}: range datagram -> setpoint at the mock: p50 {r['p50']:.3f} ms, "
-            f"p99 {r['p99']:.3f} ms (n={r['n']} of {r['ranges_sent']} ranges; "
-            f"p99 / baseline p99 = {r['p99'] / b['p99']:.2f})"
+            f"  guardian {drone}: range datagram -> setpoint on the wire: p50 {w['p50']:.3f} ms, "
+            f"p99 {w['p99']:.3f} ms (n={w['n']} of {r['ranges_sent']} ranges; "
+            f"p99 / baseline wire p99 = {w['p99'] / bw['p99']:.2f})"
+        )
+        print(
+            f"    -> setpoint at the mock (user space, the earlier figure): p50 {r['p50']:.3f} ms, "
+            f"p99 {r['p99']:.3f} ms (n={r['n']}; p99 / baseline p99 = {r['p99'] / b['p99']:.2f})"
         )
         print(
             f"    inside the service (datagram received -> setpoint call returned): "
             f"p50 {inside['p50']:.3f} ms, p99 {inside['p99']:.3f} ms; "
             f"tick p50 {tick['p50']:.3f} ms, p99 {tick['p99']:.3f} ms"
         )
+        stages = "; ".join(
+            f"{name} {v['mean']:.3f}/{v['p50']:.3f}/{v['p99']:.3f}" for name, v in s["stages_ms"].items()
+        )
+        print(f"    stages mean/p50/p99 ms (the means add up to the mean {w['mean']:.3f} ms): {stages}")
         print(
             f"    loop {s['loop_rate_hz']:.2f} Hz ({rate_error_pct:+.2f} % of the mission rate); "
             f"{100 * s['intervals_off_by_more_than_1pct']:.1f} % of tick intervals > 1 % off the period "
-            f"(interval p99 {s['interval_p99_ms']:.2f} ms); "
+            f"(|interval - period| p50 {s['interval_abs_error_ms']['p50']:.2f} ms, "
+            f"p99 {s['interval_abs_error_ms']['p99']:.2f} ms; interval p99 {s['interval_p99_ms']:.2f} ms); "
             f"CPU {s['cpu_percent_of_one_core']:.1f} % of one core; exit {s['exit_code']}"
+        )
+        print(
+            f"    range feed it ticks on: {s['range_feed_rate_hz']:.2f} Hz, "
+            f"{100 * s['range_feed_intervals_off_by_more_than_1pct']:.1f} % of send intervals > 1 % off "
+            f"(|interval - period| p50 {s['range_feed_interval_abs_error_ms']['p50']:.2f} ms, "
+            f"p99 {s['range_feed_interval_abs_error_ms']['p99']:.2f} ms)"
+        )
+
+
+def summary(results: list[dict]) -> dict[str, float]:
+    """Medians over repeated runs of the headline figures (both guardians pooled per run: their mean)."""
+
+    def med(get) -> float:
+        return statistics.median(get(r) for r in results)
+
+    def both(r: dict, get) -> float:
+        return statistics.mean(get(s) for s in r["services"].values())
+
+    return {
+        "runs": len(results),
+        "range_to_wire_p50_ms": med(lambda r: both(r, lambda s: s["range_to_wire_ms"]["p50"])),
+        "range_to_wire_p99_ms": med(lambda r: both(r, lambda s: s["range_to_wire_ms"]["p99"])),
+        "range_to_mock_p50_ms": med(lambda r: both(r, lambda s: s["range_to_setpoint_ms"]["p50"])),
+        "range_to_mock_p99_ms": med(lambda r: both(r, lambda s: s["range_to_setpoint_ms"]["p99"])),
+        "baseline_wire_p50_ms": med(lambda r: r["baseline_setpoint_to_wire_ms"]["p50"]),
+        "baseline_wire_p99_ms": med(lambda r: r["baseline_setpoint_to_wire_ms"]["p99"]),
+        "baseline_mock_p50_ms": med(lambda r: r["baseline_setpoint_to_mock_ms"]["p50"]),
+        "baseline_mock_p99_ms": med(lambda r: r["baseline_setpoint_to_mock_ms"]["p99"]),
+        "loop_rate_hz": med(lambda r: both(r, lambda s: s["loop_rate_hz"])),
+        "cpu_percent_of_one_core": med(lambda r: both(r, lambda s: s["cpu_percent_of_one_core"])),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=20.0)
+    parser.add_argument("--rate", type=float, default=50.0)
+    parser.add_argument("--repeat", type=int, default=1, help="runs; with > 1 also prints the medians")
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args()
+    results = [asyncio.run(run(args.seconds, args.rate)) for _ in range(args.repeat)]
+    if args.json:
+        print(json.dumps({"runs": results, "median": summary(results)}, indent=2))
+        return
+    for result in results:
+        print_run(result)
+    if len(results) > 1:
+        m = summary(results)
+        print(
+            f"median of {m['runs']} runs (guardians averaged per run): range -> wire "
+            f"p50 {m['range_to_wire_p50_ms']:.3f} ms, p99 {m['range_to_wire_p99_ms']:.3f} ms; "
+            f"baseline call -> wire p50 {m['baseline_wire_p50_ms']:.3f} ms, "
+            f"p99 {m['baseline_wire_p99_ms']:.3f} ms; "
+            f"range -> mock p50 {m['range_to_mock_p50_ms']:.3f} ms, p99 {m['range_to_mock_p99_ms']:.3f} ms; "
+            f"baseline call -> mock p50 {m['baseline_mock_p50_ms']:.3f} ms, "
+            f"p99 {m['baseline_mock_p99_ms']:.3f} ms; loop {m['loop_rate_hz']:.2f} Hz; "
+            f"CPU {m['cpu_percent_of_one_core']:.1f} % of one core per service"
         )
 
 

@@ -285,6 +285,7 @@ class GuardianService:
             range_feed_config(cfg.keys, RANGE_SENDER_BASE + cfg.drone_id),
             clocks=cfg.clocks,
             on_datagram=self._on_range,
+            kernel_timestamps=True,  # the flight log's range_kernel_t_s: "range datagram in", exactly
         )
         self.target1_link = await open_endpoint(
             (links.bind_host, links.target1_ports[row]),
@@ -533,6 +534,7 @@ class GuardianService:
         now_mono, now_wall = clocks.monotonic_s(), clocks.wall_s()
         pending = self.commands.take()
         inp = self._inputs(now_mono, now_wall)
+        inputs_done_s = time.monotonic()
         ages = inp["ages"]
         tel = self.adapter.telemetry
         prev = self.decision
@@ -541,10 +543,13 @@ class GuardianService:
             self._new_sortie()
         step = self.step_clock.step(now_wall)
         out: CoreOutputs | None = None
+        core_s = 0.0
         estimator_ok = True
         if prev_state in MISSION_INPUT_STATES:
             engaged = prev_state is MissionState.TAKEDOWN
+            core_start_s = time.monotonic()
             out = self._run_core(step, inp, engaged)
+            core_s = time.monotonic() - core_start_s
             if out is not None:
                 est = out.target2
                 estimator_ok = self.estimator_health.update(
@@ -611,15 +616,27 @@ class GuardianService:
         elif out is not None:
             self._fly_from_measured_velocity()
         assert self.commander is not None
+        apply_start_s = time.monotonic()
         sent = await self.commander.apply(decision.command, velocity, yaw_deg)
         self.ticks += 1
-        timing = {"tick_duration_ms": (time.monotonic() - tick_start_s) * 1e3}
+        timing: dict[str, Any] = {"tick_duration_ms": (time.monotonic() - tick_start_s) * 1e3}
         own = self.range_link.latest(Kind.RANGE) if self.range_link else None
-        if sent and own is not None and self.commander.last_setpoint_sent_monotonic_s is not None:
+        sent_s = self.commander.last_setpoint_sent_monotonic_s
+        if sent and own is not None and sent_s is not None:
             # this guardian's part of "range in -> setpoint out": datagram received -> setpoint call returned
-            timing["range_to_setpoint_ms"] = (
-                self.commander.last_setpoint_sent_monotonic_s - own.received_monotonic_s
-            ) * 1e3
+            timing["range_to_setpoint_ms"] = (sent_s - own.received_monotonic_s) * 1e3
+            if self._fresh_own_range:
+                # where that time went, per stage (ms): benchmarks/bench_service.py prints them
+                timing["range_received_t_s"] = own.received_wall_s
+                if math.isfinite(own.kernel_received_wall_s):
+                    timing["range_kernel_t_s"] = own.kernel_received_wall_s
+                timing["stages_ms"] = {
+                    "wake": (tick_start_s - own.received_monotonic_s) * 1e3,
+                    "inputs": (inputs_done_s - tick_start_s) * 1e3,
+                    "core": core_s * 1e3,
+                    "decide": (apply_start_s - inputs_done_s - core_s) * 1e3,
+                    "setpoint_call": (sent_s - apply_start_s) * 1e3,
+                }
         if self._fresh_own_range and self.peer_sender is not None:
             self.peer_sender.send_now()  # the peer gets this range now, not at the next link period
         self._write_tick(now_wall, decision, zone, out, inp, step, sent, estimator_ok, timing)

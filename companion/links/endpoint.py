@@ -4,7 +4,8 @@ An endpoint answers PINGs with PONGs and feeds PONGs to a per-sender ``ClockOffs
 read ``latest(kind)`` (the payload with its receive time on the monotonic clock) and ``age_s(kind)``.
 ``latest`` never goes back in time: an accepted datagram older (by sequence number) than the latest one of
 its kind — reordered or delayed on the way, which the replay window allows — is counted as ``reordered``
-and passed to ``on_datagram`` but does not replace the newer value.
+and passed to ``on_datagram`` but does not replace the newer value. With ``kernel_timestamps`` each
+``Received`` also carries the kernel's receive time of its datagram (``links.kernel_time``).
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from dataclasses import dataclass, field
 from companion.links import codec
 from companion.links.clock import ClockOffsetEstimator
 from companion.links.codec import Datagram, Kind, Ping, Pong
+from companion.links.kernel_time import kernel_receive_wall_s
 from companion.links.keys import LinkKeys
 from companion.links.validate import DatagramValidator, Rejection, ValidatorConfig
 
@@ -41,6 +43,7 @@ class Received:
     received_monotonic_s: float
     received_wall_s: float
     source: Address
+    kernel_received_wall_s: float = math.nan  # the kernel's receive time (wall clock), if stamped
 
     @property
     def payload(self) -> codec.Payload:
@@ -87,8 +90,11 @@ class LinkEndpoint(asyncio.DatagramProtocol):
         clocks: Clocks | None = None,
         default_remote: Address | None = None,
         on_datagram: Callable[[Received], None] | None = None,
+        kernel_timestamps: bool = False,
     ) -> None:
         self.validator = validator
+        self.kernel_timestamps = kernel_timestamps
+        self._fd = -1
         self.signer = signer
         self.clocks = clocks or Clocks()
         self.default_remote = default_remote
@@ -104,16 +110,21 @@ class LinkEndpoint(asyncio.DatagramProtocol):
     # --- asyncio protocol -------------------------------------------------------------------------
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         self.transport = transport  # type: ignore[assignment]  # a _SelectorDatagramTransport
+        if self.kernel_timestamps:
+            sock = transport.get_extra_info("socket")
+            self._fd = sock.fileno() if sock is not None else -1
+            kernel_receive_wall_s(self._fd)  # the first call turns stamping on
 
     def error_received(self, exc: Exception) -> None:  # ICMP unreachable etc.: count, keep going
         self.send_counters.errors += 1
 
     def datagram_received(self, data: bytes, addr: Address) -> None:
+        kernel_s = kernel_receive_wall_s(self._fd) if self._fd >= 0 else math.nan
         wall_s, mono_s = self.clocks.wall_s(), self.clocks.monotonic_s()
         datagram = self.validator.accept(data, wall_s)
         if datagram is None:
             return
-        received = Received(datagram, mono_s, wall_s, addr)
+        received = Received(datagram, mono_s, wall_s, addr, kernel_s)
         kind = Kind(datagram.header.kind)
         current = self._latest.get(kind)
         if (
@@ -220,12 +231,18 @@ async def open_endpoint(
     remote: Address | None = None,
     clocks: Clocks | None = None,
     on_datagram: Callable[[Received], None] | None = None,
+    kernel_timestamps: bool = False,
 ) -> LinkEndpoint:
     """Bind a UDP endpoint on ``local`` (port 0 picks a free one: read ``local_address``)."""
     loop = asyncio.get_running_loop()
     _transport, endpoint = await loop.create_datagram_endpoint(
         lambda: LinkEndpoint(
-            DatagramValidator(config), signer, clocks=clocks, default_remote=remote, on_datagram=on_datagram
+            DatagramValidator(config),
+            signer,
+            clocks=clocks,
+            default_remote=remote,
+            on_datagram=on_datagram,
+            kernel_timestamps=kernel_timestamps,
         ),
         local_addr=local,
     )
