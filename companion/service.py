@@ -181,6 +181,10 @@ class GuardianService:
         self._stop = asyncio.Event()
         self._stop_reason = ""
         self._range_event = asyncio.Event()
+        self._loop_running = False  # the control loop is up: a range datagram may tick in its callback
+        self._ticking = False
+        self._last_tick_s = -math.inf  # event-loop time the last tick started
+        self._tick_error: Exception | None = None  # raised by a tick run from a datagram callback
         self._last_range_seq = -1
         self._own_range_ok = False
         self._position_ned_m = np.full(3, np.nan)
@@ -326,6 +330,19 @@ class GuardianService:
 
     # ---- inputs ------------------------------------------------------------------------------------
     def _on_range(self, received: Received) -> None:
+        """A range datagram: tick right here, in the receive callback, if the loop allows a tick now (no
+        task wake-up between the datagram and its setpoint); the loop then only does its bookkeeping."""
+        if (
+            self._loop_running
+            and not self._ticking
+            and self._tick_error is None
+            and not self._stop.is_set()
+            and time.monotonic() - self._last_tick_s >= 0.5 * self.period_s
+        ):
+            try:
+                self._tick_now()
+            except Exception as error:  # the loop raises it: internal error, vehicle left safe
+                self._tick_error = error
         self._range_event.set()
 
     def _ages(self) -> dict[str, float]:
@@ -381,29 +398,44 @@ class GuardianService:
         loop = asyncio.get_running_loop()
         self.started_monotonic_s = loop.time()
         next_deadline = loop.time()
-        last_tick_s = -math.inf
-        while not self._stop.is_set():
-            now = loop.time()
-            # A range datagram ticks at once (at most one tick per half period); the timer otherwise.
-            wait_s = max(0.0, next_deadline - now)
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._range_event.wait(), wait_s)
-            self._range_event.clear()
-            if self._stop.is_set():
-                break
-            now = loop.time()
-            if now - last_tick_s < 0.5 * self.period_s:
-                await asyncio.sleep(0.5 * self.period_s - (now - last_tick_s))
-                now = loop.time()
-            if now - last_tick_s > 1.5 * self.period_s and self.ticks > 0:
-                self.overruns += 1
-            last_tick_s = now
-            await self.tick()
-            next_deadline = now + 1.5 * self.period_s if self._range_live() else now + self.period_s
-            ended = self._mission_ended()
-            if ended:
-                return EXIT_LANDED, ended
+        self._loop_running = True
+        try:
+            while not self._stop.is_set():
+                # A range datagram ticks at once, in its receive callback (at most one tick per half
+                # period; one that comes sooner is held here until then); the timer ticks otherwise.
+                ticks_seen = self.ticks
+                wait_s = max(0.0, next_deadline - loop.time())
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(self._range_event.wait(), wait_s)
+                self._range_event.clear()
+                if self._tick_error is not None:
+                    raise self._tick_error
+                if self._stop.is_set():
+                    break
+                if self.ticks == ticks_seen:
+                    since_s = loop.time() - self._last_tick_s
+                    if since_s < 0.5 * self.period_s:
+                        await asyncio.sleep(0.5 * self.period_s - since_s)
+                    if self.ticks == ticks_seen:  # no range ticked during that sleep
+                        self._tick_now()
+                next_deadline = self._last_tick_s + (1.5 if self._range_live() else 1.0) * self.period_s
+                ended = self._mission_ended()
+                if ended:
+                    return EXIT_LANDED, ended
+        finally:
+            self._loop_running = False
         return EXIT_STOPPED, f"drone {self.config.drone_id}: {self._stop_reason or 'stopped'}"
+
+    def _tick_now(self) -> None:
+        now = time.monotonic()
+        if now - self._last_tick_s > 1.5 * self.period_s and self.ticks > 0:
+            self.overruns += 1
+        self._last_tick_s = now
+        self._ticking = True
+        try:
+            self.tick()
+        finally:
+            self._ticking = False
 
     def _range_live(self) -> bool:
         return self.range_link is not None and self.range_link.age_s(Kind.RANGE) < self.period_s
@@ -528,7 +560,8 @@ class GuardianService:
         self.watchdog.reset()
         self._watchdog_reported = False
 
-    async def tick(self) -> None:
+    def tick(self) -> None:
+        """One control step, synchronous from inputs to setpoint (nothing in it awaits)."""
         tick_start_s = time.monotonic()
         clocks = self.config.clocks
         now_mono, now_wall = clocks.monotonic_s(), clocks.wall_s()
@@ -617,7 +650,7 @@ class GuardianService:
             self._fly_from_measured_velocity()
         assert self.commander is not None
         apply_start_s = time.monotonic()
-        sent = await self.commander.apply(decision.command, velocity, yaw_deg)
+        sent = self.commander.apply_now(decision.command, velocity, yaw_deg)
         self.ticks += 1
         timing: dict[str, Any] = {"tick_duration_ms": (time.monotonic() - tick_start_s) * 1e3}
         own = self.range_link.latest(Kind.RANGE) if self.range_link else None

@@ -53,6 +53,11 @@ class VehicleCommander:
     # ---- per tick ----------------------------------------------------------------------------------
     async def apply(self, command: VehicleCommand, velocity_ned_m_s: Vector3 | None, yaw_deg: float) -> bool:
         """Apply this tick's command; returns True when a setpoint went out this tick."""
+        return self.apply_now(command, velocity_ned_m_s, yaw_deg)
+
+    def apply_now(self, command: VehicleCommand, velocity_ned_m_s: Vector3 | None, yaw_deg: float) -> bool:
+        """``apply`` without awaiting: transitions start as tasks, the setpoint goes to MAVSDK at once
+        (so a tick can run inside a datagram callback). Needs a running event loop."""
         if velocity_ned_m_s is not None:
             self._setpoint = (velocity_ned_m_s, yaw_deg)
         if command is not self.command:
