@@ -1,9 +1,13 @@
 """Autopilot adapter: PX4 through MAVSDK 4 (``mavsdk.asyncio``), as Guardian needs it.
 
-One reader task per telemetry stream keeps a timestamped latest-value cache (position, velocity, attitude,
-flight mode, armed, landed state, battery, health), converted at this edge into plain Guardian dataclasses so
-nothing above this module sees a MAVSDK type. Commands (arm, take off, offboard, hold, land, RTL) raise
-:class:`AutopilotError`, whose message names the action and MAVSDK's result.
+One reader task per telemetry stream keeps a timestamped latest-value cache (position, velocity, flight
+mode, armed, landed state, battery, health, GPS), converted at this edge into plain Guardian dataclasses so
+nothing above this module sees a MAVSDK type. The attitude is polled instead
+(:meth:`AutopilotAdapter.attitude`, MAVSDK's own latest value): PX4 streams it at 50 Hz or more, and each
+subscribed message is a callback from MAVSDK's thread into Python that takes the GIL and wakes the event
+loop, competing with the control loop (its setpoint call) for the interpreter; nothing needs its age.
+Commands (arm, take off, offboard, hold, land, RTL) raise :class:`AutopilotError`, whose message names the
+action and MAVSDK's result.
 
 The telemetry flight mode is the truth about the vehicle's mode; MAVSDK's local ``offboard.is_active()`` is
 only what MAVSDK believes it asked for. Command acks can arrive before the heartbeat that shows the new mode,
@@ -114,7 +118,6 @@ def _name(enum_value: Any) -> str:
 STREAMS: dict[str, tuple[str, Callable[[Any], Any]]] = {
     "position": ("subscribe_position", _position),
     "velocity_ned": ("subscribe_velocity_ned", _velocity),
-    "attitude": ("subscribe_attitude_euler", _attitude),
     "flight_mode": ("subscribe_flight_mode", _name),
     "armed": ("subscribe_armed", bool),
     "landed_state": ("subscribe_landed_state", _name),
@@ -332,6 +335,16 @@ class AutopilotAdapter:
         finally:
             action_blocking.hold()
 
+    def attitude(self) -> Attitude | None:
+        """The latest attitude MAVSDK has received (None before the first); any thread, no await."""
+        if self._tel is None:
+            return None
+        try:
+            euler = self._tel._plugin.attitude_euler()  # MAVSDK's cached value, no request to the vehicle
+        except Exception:  # a closed plugin
+            return None
+        return _attitude(euler) if euler.timestamp_us else None
+
     def _last_yaw_deg(self) -> float:
-        attitude: Attitude | None = self.telemetry.value("attitude")
+        attitude = self.attitude()
         return attitude.yaw_deg if attitude is not None and math.isfinite(attitude.yaw_deg) else 0.0

@@ -372,7 +372,7 @@ class GuardianService:
         zone = d.zone if d else Zone.NONE
         own = self.range_link.latest(Kind.RANGE) if self.range_link else None
         valid = own is not None and own.payload.valid and self._own_range_ok
-        attitude = self.adapter.telemetry.value("attitude")
+        attitude = self.adapter.attitude()
         range_time_s = float(own.payload.measured_time_s) if own is not None else 0.0
         # our position when that range was measured, so the peer pairs range and position consistently
         position_ned_m = self._own_position_at(range_time_s) if valid else self._position_ned_m
