@@ -30,6 +30,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import dataclasses
+import gc
 import math
 import signal
 import time
@@ -104,6 +105,9 @@ class ServiceConfig:
     socket_dir: Path | None = None
     log_path: Path | None = None
     clocks: Clocks = field(default_factory=Clocks)
+    # the process is this service's (guardian run): once started, move every object so far (modules,
+    # MAVSDK, mission) out of the collector's reach (gc.freeze), so a full collection stays short
+    freeze_gc_after_start: bool = False
 
     def __post_init__(self) -> None:
         if self.drone_id not in (1, 2):
@@ -241,6 +245,9 @@ class GuardianService:
                 await self._open()
             except (AutopilotError, OperatorError, OSError) as error:
                 return ServiceResult(EXIT_SETUP_FAILED, f"drone {self.config.drone_id}: {error}")
+            if self.config.freeze_gc_after_start:
+                gc.collect()
+                gc.freeze()
             try:
                 code, message = await self._loop()
             except Exception as error:  # a bug must still leave the vehicle safe

@@ -67,6 +67,7 @@ def run(args: argparse.Namespace) -> int:
         keys=keys,
         socket_dir=args.socket_dir,
         log_path=args.log,
+        freeze_gc_after_start=True,
     )
 
     async def main() -> int:
