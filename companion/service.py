@@ -32,6 +32,7 @@ import contextlib
 import dataclasses
 import gc
 import math
+import os
 import signal
 import time
 from dataclasses import dataclass, field
@@ -658,6 +659,10 @@ class GuardianService:
         assert self.commander is not None
         apply_start_s = time.monotonic()
         sent = self.commander.apply_now(decision.command, velocity, yaw_deg)
+        if sent:
+            # MAVSDK 4 only queues the setpoint; its sender thread puts it on the wire. On a busy machine
+            # that thread may be waiting for this core: give it the core before the post-send work.
+            os.sched_yield()
         self.ticks += 1
         timing: dict[str, Any] = {"tick_duration_ms": (time.monotonic() - tick_start_s) * 1e3}
         own = self.range_link.latest(Kind.RANGE) if self.range_link else None
