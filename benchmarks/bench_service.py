@@ -1,17 +1,37 @@
 """Service latency and loop rate: two `guardian run` processes, two mock vehicles, one scripted world.
 
 Measures, in one run:
-* range datagram in -> velocity setpoint on the wire: the world stamps each RANGE it sends (monotonic
-  clock, shared by all processes on the machine); the mock stamps each SET_POSITION_TARGET_LOCAL_NED it
-  receives. A *new* setpoint (one whose velocity differs from the previous one received; MAVSDK's own
-  20 Hz re-sends repeat the last value) after a range is the one that range produced.
+* range datagram in -> velocity setpoint on the wire (the headline figure): both ends are kernel receive
+  timestamps (SIOCGSTAMPNS, CLOCK_REALTIME; ``companion.links.kernel_time``): the RANGE's on the service's
+  range socket (flight log ``range_kernel_t_s``) and the SET_POSITION_TARGET_LOCAL_NED's on the mock's
+  socket. On loopback the kernel stamps a datagram inside the sender's ``sendto``, so the second stamp is
+  the moment the setpoint was on the wire, before the mock (a busy process here) got round to reading it.
+  One figure per tick that consumed a fresh range and sent a setpoint: the first *new* setpoint (velocity
+  differing from the previous one received; MAVSDK's own 20 Hz re-sends repeat the last value) after it.
+* where that time goes, per stage, from the service's own marks in the flight log (``stages_ms``): kernel
+  receive -> ``datagram_received``; -> the tick starts (HMAC + validation, then the tick runs in that
+  callback); inputs (telemetry, links, range check and pairing); ``core_step``; decide (estimator health,
+  facts, state machine); the MAVSDK setpoint call; call returned -> on the wire (MAVSDK 4 only queues the
+  message: its sender thread sends it); and, not Guardian's, wire -> the mock's user-space receipt. Means
+  add up to the mean total; p50/p99 per stage are printed too.
+* the earlier figure, kept alongside: the world's monotonic stamp just after its ``sendto`` -> the mock's
+  user-space receipt. It also counts the mock's own scheduling delay (the mock, the world and the baseline
+  share one busy process), and a world stamp taken late (its process preempted after ``sendto``) shifts it.
 * the loop rate each service achieved (its flight log's tick times while in PROTECT) against the mission
-  rate, and the share of tick intervals more than 1 % off the period;
+  rate, the share of tick intervals more than 1 % off the period and |interval - period| p50/p99, next to
+  the same figures for the range feed the service ticks on (the world's send times): a service that ticks
+  on range arrival cannot be steadier than its feed;
 * CPU per service process (user + system time from /proc over the window, as % of one core);
 * the MAVSDK-only baseline, in the same run and on the same loop: an adapter in this process streaming
-  setpoints at the mission rate to a third mock vehicle, setpoint call -> mock receipt.
+  setpoints at the mission rate to a third mock vehicle, setpoint call -> on the wire (kernel stamp) and
+  -> mock receipt (user space, the earlier baseline).
 
-Usage: ``python benchmarks/bench_service.py [--seconds 20] [--rate 50]``. Prints the figures.
+``--realtime-priority N`` runs the two services under SCHED_FIFO N (needs CAP_SYS_NICE; the deploy unit
+sets RestrictRealtime=yes, so this is a measurement of how much of the tail is the machine's other load,
+not the deployed configuration). ``--repeat K`` runs K times and prints the medians.
+
+Usage: ``python benchmarks/bench_service.py [--seconds 20] [--rate 50] [--repeat 1] [--realtime-priority N]
+[--json]``. Prints the figures.
 """
 
 from __future__ import annotations
@@ -50,6 +70,25 @@ OVERRIDES = [
     "safety.altitude_floor_m=2.0",
     "target1.speed_m_s=0.0",
 ]
+
+
+def fifo_scheduling(priority: int):
+    """preexec_fn: the service process (and every thread it starts, MAVSDK's too) under SCHED_FIFO."""
+
+    def apply() -> None:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+
+    return apply
+
+
+def check_realtime_allowed(priority: int) -> None:
+    try:
+        subprocess.run([sys.executable, "-c", "pass"], check=True, preexec_fn=fifo_scheduling(priority))
+    except (OSError, subprocess.SubprocessError) as error:
+        raise SystemExit(
+            f"bench: --realtime-priority {priority}: cannot run a process under SCHED_FIFO here ({error}); "
+            "it needs CAP_SYS_NICE (or an RLIMIT_RTPRIO) and a priority in 1..99"
+        ) from None
 
 
 def _cpu_s(pid: int) -> float:
@@ -129,7 +168,7 @@ async def baseline(
         await asyncio.sleep(max(0.0, next_s - time.monotonic()))
 
 
-async def run(seconds: float, rate_hz: float) -> dict:
+async def run(seconds: float, rate_hz: float, realtime_priority: int | None = None) -> dict:
     tmp = Path(tempfile.mkdtemp(prefix="gbench"))
     key = os.urandom(32)
     key_file = tmp / "link.key"
@@ -197,7 +236,12 @@ async def run(seconds: float, rate_hz: float) -> dict:
             for ov in overrides:
                 cmd += ["--set", ov]
             procs.append(
-                await asyncio.create_subprocess_exec(*cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+                await asyncio.create_subprocess_exec(
+                    *cmd,
+                    stdout=subprocess.DEVNULL,
+                    stderr=subprocess.PIPE,
+                    preexec_fn=None if realtime_priority is None else fifo_scheduling(realtime_priority),
+                )
             )
         adapter = AutopilotAdapter(f"udpin://127.0.0.1:{client_ports[2]}")
         stop = asyncio.Event()
@@ -243,7 +287,12 @@ async def run(seconds: float, rate_hz: float) -> dict:
             await world.stop()
     span = window["end"] - window["start"]
     mono_to_wall_s = time.time() - time.monotonic()  # both clocks tick alike over a run
-    out: dict = {"rate_hz": rate_hz, "window_s": round(span, 2), "services": {}}
+    out: dict = {
+        "rate_hz": rate_hz,
+        "window_s": round(span, 2),
+        "realtime_priority": realtime_priority,
+        "services": {},
+    }
     n_base = bisect.bisect_left(base_sent, window["start"])
     base = latencies_ms(base_sent[n_base:], receipts[3].times)
     base_wire = latencies_ms(base_sent_wall[n_base:], receipts[3].wire_wall_s)
@@ -356,9 +405,11 @@ def wire_figures(records: list[dict], receipts: Receipts, mono_to_wall_s: float)
 
 def print_run(result: dict) -> None:
     b, bw = result["baseline_setpoint_to_mock_ms"], result["baseline_setpoint_to_wire_ms"]
+    priority = result["realtime_priority"]
+    policy = "SCHED_OTHER (default)" if priority is None else f"SCHED_FIFO {priority}"
     print(
         f"bench_service: {result['window_s']} s window, mission rate {result['rate_hz']:g} Hz, "
-        f"2 services + 2 mocks (+1 baseline mock), {os.cpu_count()} cores"
+        f"2 services + 2 mocks (+1 baseline mock), {os.cpu_count()} cores; services scheduled {policy}"
     )
     print(
         f"  MAVSDK-only baseline, setpoint call -> on the wire: p50 {bw['p50']:.3f} ms, "
@@ -435,9 +486,18 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=20.0)
     parser.add_argument("--rate", type=float, default=50.0)
     parser.add_argument("--repeat", type=int, default=1, help="runs; with > 1 also prints the medians")
+    parser.add_argument(
+        "--realtime-priority",
+        type=int,
+        metavar="N",
+        help="run the two services under SCHED_FIFO priority N (needs CAP_SYS_NICE): how much of the tail "
+        "is other load on the machine",
+    )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
-    results = [asyncio.run(run(args.seconds, args.rate)) for _ in range(args.repeat)]
+    if args.realtime_priority is not None:
+        check_realtime_allowed(args.realtime_priority)
+    results = [asyncio.run(run(args.seconds, args.rate, args.realtime_priority)) for _ in range(args.repeat)]
     if args.json:
         print(json.dumps({"runs": results, "median": summary(results)}, indent=2))
         return
