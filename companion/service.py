@@ -339,7 +339,10 @@ class GuardianService:
     # ---- inputs ------------------------------------------------------------------------------------
     def _on_range(self, received: Received) -> None:
         """A range datagram: tick right here, in the receive callback, if the loop allows a tick now (no
-        task wake-up between the datagram and its setpoint); the loop then only does its bookkeeping."""
+        task wake-up between the datagram and its setpoint). The loop does its bookkeeping (end of the
+        mission, next deadline) when its timer next fires, half a period later, rather than waking now and
+        competing with MAVSDK's sender thread; a range it must hold (too soon after the last tick) or an
+        error wakes it at once."""
         if (
             self._loop_running
             and not self._ticking
@@ -349,6 +352,7 @@ class GuardianService:
         ):
             try:
                 self._tick_now()
+                return
             except Exception as error:  # the loop raises it: internal error, vehicle left safe
                 self._tick_error = error
         self._range_event.set()
