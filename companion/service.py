@@ -4,8 +4,9 @@
 Target-1 receiver, range feed), the operator endpoint, the setpoint watchdog and the flight log, then runs
 the control loop until the mission has ended with the vehicle landed and disarmed, or a signal stops it.
 
-One tick (at ``mission.rate_hz``; ticked by the arrival of a range datagram when the feed is live, so a
-range goes to the autopilot without waiting for a timer, and by the timer otherwise):
+One tick (at ``mission.rate_hz``; run by the arrival of a range datagram when the feed is live, inside its
+receive callback, so a range goes to the autopilot without waiting for a timer or a task wake-up, at most
+once per half period; by the loop's timer otherwise). A tick never awaits:
 
 1. inputs with their ages: own position (global position -> mission frame), velocity, mode, battery from
    the telemetry cache; the peer's PEER_STATE; own RANGE (plausibility-checked); the peer's range, paired
@@ -14,10 +15,13 @@ range goes to the autopilot without waiting for a timer, and by the timer otherw
 2. from TAKEOFF to TAKEDOWN: ``core_step`` on a batch of one with both guardians' rows; this guardian
    flies its own row (``drone_id - 1``). k comes from ``companion.orbit_clock`` (shared epoch);
 3. ``Facts`` -> ``MissionStateMachine.step`` -> ``Decision``;
-4. ``VehicleCommander.apply``: OFFBOARD streams the safety-filtered velocity setpoint + yaw and kicks the
-   watchdog; TAKEOFF/HOLD/LAND/RTL are mode changes; RELEASE (pilot takeover) commands nothing, ever;
-5. a tick line in the flight log (and an event line per state change); PEER_STATE goes out on the peer
-   link at ``links.peer_rate_hz`` from what this tick decided.
+4. ``VehicleCommander.apply_now``: OFFBOARD streams the safety-filtered velocity setpoint + yaw and kicks
+   the watchdog; TAKEOFF/HOLD/LAND/RTL are mode changes; RELEASE (pilot takeover) commands nothing, ever.
+   MAVSDK 4 only queues a setpoint (its sender thread sends it), so the tick then yields the CPU once;
+5. after the setpoint: a tick line in the flight log (and an event line per state change; with the
+   range's kernel receive time ``range_kernel_t_s`` and the per-stage times ``stages_ms`` of that range's
+   path to the setpoint call, which ``benchmarks/bench_service.py`` reads); PEER_STATE goes out on the
+   peer link at ``links.peer_rate_hz`` and at once after a fresh range, from what this tick decided.
 
 Exit status (``run``): 0 the mission ended with the vehicle landed and disarmed (LANDED after RETURN, or
 ABORT/FAILSAFE once landed); 1 stopped by SIGINT/SIGTERM (the vehicle is left holding, landing or
