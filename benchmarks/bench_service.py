@@ -8,6 +8,8 @@ Measures, in one run:
   the moment the setpoint was on the wire, before the mock (a busy process here) got round to reading it.
   One figure per tick that consumed a fresh range and sent a setpoint: the first *new* setpoint (velocity
   differing from the previous one received; MAVSDK's own 20 Hz re-sends repeat the last value) after it.
+  The match is by time: in a stall longer than a period an older tick's late setpoint can be taken for
+  this one's (rare; it shows as a negative call -> wire stage).
 * where that time goes, per stage, from the service's own marks in the flight log (``stages_ms``): kernel
   receive -> ``datagram_received``; -> the tick starts (HMAC + validation, then the tick runs in that
   callback); inputs (telemetry, links, range check and pairing); ``core_step``; decide (estimator health,
