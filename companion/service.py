@@ -4,8 +4,9 @@
 Target-1 receiver, range feed), the operator endpoint, the setpoint watchdog and the flight log, then runs
 the control loop until the mission has ended with the vehicle landed and disarmed, or a signal stops it.
 
-One tick (at ``mission.rate_hz``; ticked by the arrival of a range datagram when the feed is live, so a
-range goes to the autopilot without waiting for a timer, and by the timer otherwise):
+One tick (at ``mission.rate_hz``; run by the arrival of a range datagram when the feed is live, inside its
+receive callback, so a range goes to the autopilot without waiting for a timer or a task wake-up, at most
+once per half period; by the loop's timer otherwise). A tick never awaits:
 
 1. inputs with their ages: own position (global position -> mission frame), velocity, mode, battery from
    the telemetry cache; the peer's PEER_STATE; own RANGE (plausibility-checked); the peer's range, paired
@@ -14,10 +15,13 @@ range goes to the autopilot without waiting for a timer, and by the timer otherw
 2. from TAKEOFF to TAKEDOWN: ``core_step`` on a batch of one with both guardians' rows; this guardian
    flies its own row (``drone_id - 1``). k comes from ``companion.orbit_clock`` (shared epoch);
 3. ``Facts`` -> ``MissionStateMachine.step`` -> ``Decision``;
-4. ``VehicleCommander.apply``: OFFBOARD streams the safety-filtered velocity setpoint + yaw and kicks the
-   watchdog; TAKEOFF/HOLD/LAND/RTL are mode changes; RELEASE (pilot takeover) commands nothing, ever;
-5. a tick line in the flight log (and an event line per state change); PEER_STATE goes out on the peer
-   link at ``links.peer_rate_hz`` from what this tick decided.
+4. ``VehicleCommander.apply_now``: OFFBOARD streams the safety-filtered velocity setpoint + yaw and kicks
+   the watchdog; TAKEOFF/HOLD/LAND/RTL are mode changes; RELEASE (pilot takeover) commands nothing, ever.
+   MAVSDK 4 only queues a setpoint (its sender thread sends it), so the tick then yields the CPU once;
+5. after the setpoint: a tick line in the flight log (and an event line per state change; with the
+   range's kernel receive time ``range_kernel_t_s`` and the per-stage times ``stages_ms`` of that range's
+   path to the setpoint call, which ``benchmarks/bench_service.py`` reads); PEER_STATE goes out on the
+   peer link at ``links.peer_rate_hz`` and at once after a fresh range, from what this tick decided.
 
 Exit status (``run``): 0 the mission ended with the vehicle landed and disarmed (LANDED after RETURN, or
 ABORT/FAILSAFE once landed); 1 stopped by SIGINT/SIGTERM (the vehicle is left holding, landing or
@@ -30,7 +34,9 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import dataclasses
+import gc
 import math
+import os
 import signal
 import time
 from dataclasses import dataclass, field
@@ -104,6 +110,9 @@ class ServiceConfig:
     socket_dir: Path | None = None
     log_path: Path | None = None
     clocks: Clocks = field(default_factory=Clocks)
+    # the process is this service's (guardian run): once started, move every object so far (modules,
+    # MAVSDK, mission) out of the collector's reach (gc.freeze), so a full collection stays short
+    freeze_gc_after_start: bool = False
 
     def __post_init__(self) -> None:
         if self.drone_id not in (1, 2):
@@ -181,6 +190,10 @@ class GuardianService:
         self._stop = asyncio.Event()
         self._stop_reason = ""
         self._range_event = asyncio.Event()
+        self._loop_running = False  # the control loop is up: a range datagram may tick in its callback
+        self._ticking = False
+        self._last_tick_s = -math.inf  # event-loop time the last tick started
+        self._tick_error: Exception | None = None  # raised by a tick run from a datagram callback
         self._last_range_seq = -1
         self._own_range_ok = False
         self._position_ned_m = np.full(3, np.nan)
@@ -237,6 +250,9 @@ class GuardianService:
                 await self._open()
             except (AutopilotError, OperatorError, OSError) as error:
                 return ServiceResult(EXIT_SETUP_FAILED, f"drone {self.config.drone_id}: {error}")
+            if self.config.freeze_gc_after_start:
+                gc.collect()
+                gc.freeze()
             try:
                 code, message = await self._loop()
             except Exception as error:  # a bug must still leave the vehicle safe
@@ -285,6 +301,7 @@ class GuardianService:
             range_feed_config(cfg.keys, RANGE_SENDER_BASE + cfg.drone_id),
             clocks=cfg.clocks,
             on_datagram=self._on_range,
+            kernel_timestamps=True,  # the flight log's range_kernel_t_s: "range datagram in", exactly
         )
         self.target1_link = await open_endpoint(
             (links.bind_host, links.target1_ports[row]),
@@ -325,6 +342,23 @@ class GuardianService:
 
     # ---- inputs ------------------------------------------------------------------------------------
     def _on_range(self, received: Received) -> None:
+        """A range datagram: tick right here, in the receive callback, if the loop allows a tick now (no
+        task wake-up between the datagram and its setpoint). The loop does its bookkeeping (end of the
+        mission, next deadline) when its timer next fires, half a period later, rather than waking now and
+        competing with MAVSDK's sender thread; a range it must hold (too soon after the last tick) or an
+        error wakes it at once."""
+        if (
+            self._loop_running
+            and not self._ticking
+            and self._tick_error is None
+            and not self._stop.is_set()
+            and time.monotonic() - self._last_tick_s >= 0.5 * self.period_s
+        ):
+            try:
+                self._tick_now()
+                return
+            except Exception as error:  # the loop raises it: internal error, vehicle left safe
+                self._tick_error = error
         self._range_event.set()
 
     def _ages(self) -> dict[str, float]:
@@ -354,7 +388,7 @@ class GuardianService:
         zone = d.zone if d else Zone.NONE
         own = self.range_link.latest(Kind.RANGE) if self.range_link else None
         valid = own is not None and own.payload.valid and self._own_range_ok
-        attitude = self.adapter.telemetry.value("attitude")
+        attitude = self.adapter.attitude()
         range_time_s = float(own.payload.measured_time_s) if own is not None else 0.0
         # our position when that range was measured, so the peer pairs range and position consistently
         position_ned_m = self._own_position_at(range_time_s) if valid else self._position_ned_m
@@ -380,29 +414,44 @@ class GuardianService:
         loop = asyncio.get_running_loop()
         self.started_monotonic_s = loop.time()
         next_deadline = loop.time()
-        last_tick_s = -math.inf
-        while not self._stop.is_set():
-            now = loop.time()
-            # A range datagram ticks at once (at most one tick per half period); the timer otherwise.
-            wait_s = max(0.0, next_deadline - now)
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._range_event.wait(), wait_s)
-            self._range_event.clear()
-            if self._stop.is_set():
-                break
-            now = loop.time()
-            if now - last_tick_s < 0.5 * self.period_s:
-                await asyncio.sleep(0.5 * self.period_s - (now - last_tick_s))
-                now = loop.time()
-            if now - last_tick_s > 1.5 * self.period_s and self.ticks > 0:
-                self.overruns += 1
-            last_tick_s = now
-            await self.tick()
-            next_deadline = now + 1.5 * self.period_s if self._range_live() else now + self.period_s
-            ended = self._mission_ended()
-            if ended:
-                return EXIT_LANDED, ended
+        self._loop_running = True
+        try:
+            while not self._stop.is_set():
+                # A range datagram ticks at once, in its receive callback (at most one tick per half
+                # period; one that comes sooner is held here until then); the timer ticks otherwise.
+                ticks_seen = self.ticks
+                wait_s = max(0.0, next_deadline - loop.time())
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(self._range_event.wait(), wait_s)
+                self._range_event.clear()
+                if self._tick_error is not None:
+                    raise self._tick_error
+                if self._stop.is_set():
+                    break
+                if self.ticks == ticks_seen:
+                    since_s = loop.time() - self._last_tick_s
+                    if since_s < 0.5 * self.period_s:
+                        await asyncio.sleep(0.5 * self.period_s - since_s)
+                    if self.ticks == ticks_seen:  # no range ticked during that sleep
+                        self._tick_now()
+                next_deadline = self._last_tick_s + (1.5 if self._range_live() else 1.0) * self.period_s
+                ended = self._mission_ended()
+                if ended:
+                    return EXIT_LANDED, ended
+        finally:
+            self._loop_running = False
         return EXIT_STOPPED, f"drone {self.config.drone_id}: {self._stop_reason or 'stopped'}"
+
+    def _tick_now(self) -> None:
+        now = time.monotonic()
+        if now - self._last_tick_s > 1.5 * self.period_s and self.ticks > 0:
+            self.overruns += 1
+        self._last_tick_s = now
+        self._ticking = True
+        try:
+            self.tick()
+        finally:
+            self._ticking = False
 
     def _range_live(self) -> bool:
         return self.range_link is not None and self.range_link.age_s(Kind.RANGE) < self.period_s
@@ -527,12 +576,14 @@ class GuardianService:
         self.watchdog.reset()
         self._watchdog_reported = False
 
-    async def tick(self) -> None:
+    def tick(self) -> None:
+        """One control step, synchronous from inputs to setpoint (nothing in it awaits)."""
         tick_start_s = time.monotonic()
         clocks = self.config.clocks
         now_mono, now_wall = clocks.monotonic_s(), clocks.wall_s()
         pending = self.commands.take()
         inp = self._inputs(now_mono, now_wall)
+        inputs_done_s = time.monotonic()
         ages = inp["ages"]
         tel = self.adapter.telemetry
         prev = self.decision
@@ -541,10 +592,13 @@ class GuardianService:
             self._new_sortie()
         step = self.step_clock.step(now_wall)
         out: CoreOutputs | None = None
+        core_s = 0.0
         estimator_ok = True
         if prev_state in MISSION_INPUT_STATES:
             engaged = prev_state is MissionState.TAKEDOWN
+            core_start_s = time.monotonic()
             out = self._run_core(step, inp, engaged)
+            core_s = time.monotonic() - core_start_s
             if out is not None:
                 est = out.target2
                 estimator_ok = self.estimator_health.update(
@@ -611,15 +665,31 @@ class GuardianService:
         elif out is not None:
             self._fly_from_measured_velocity()
         assert self.commander is not None
-        sent = await self.commander.apply(decision.command, velocity, yaw_deg)
+        apply_start_s = time.monotonic()
+        sent = self.commander.apply_now(decision.command, velocity, yaw_deg)
+        if sent:
+            # MAVSDK 4 only queues the setpoint; its sender thread puts it on the wire. On a busy machine
+            # that thread may be waiting for this core: give it the core before the post-send work.
+            os.sched_yield()
         self.ticks += 1
-        timing = {"tick_duration_ms": (time.monotonic() - tick_start_s) * 1e3}
+        timing: dict[str, Any] = {"tick_duration_ms": (time.monotonic() - tick_start_s) * 1e3}
         own = self.range_link.latest(Kind.RANGE) if self.range_link else None
-        if sent and own is not None and self.commander.last_setpoint_sent_monotonic_s is not None:
+        sent_s = self.commander.last_setpoint_sent_monotonic_s
+        if sent and own is not None and sent_s is not None:
             # this guardian's part of "range in -> setpoint out": datagram received -> setpoint call returned
-            timing["range_to_setpoint_ms"] = (
-                self.commander.last_setpoint_sent_monotonic_s - own.received_monotonic_s
-            ) * 1e3
+            timing["range_to_setpoint_ms"] = (sent_s - own.received_monotonic_s) * 1e3
+            if self._fresh_own_range:
+                # where that time went, per stage (ms): benchmarks/bench_service.py prints them
+                timing["range_received_t_s"] = own.received_wall_s
+                if math.isfinite(own.kernel_received_wall_s):
+                    timing["range_kernel_t_s"] = own.kernel_received_wall_s
+                timing["stages_ms"] = {
+                    "wake": (tick_start_s - own.received_monotonic_s) * 1e3,
+                    "inputs": (inputs_done_s - tick_start_s) * 1e3,
+                    "core": core_s * 1e3,
+                    "decide": (apply_start_s - inputs_done_s - core_s) * 1e3,
+                    "setpoint_call": (sent_s - apply_start_s) * 1e3,
+                }
         if self._fresh_own_range and self.peer_sender is not None:
             self.peer_sender.send_now()  # the peer gets this range now, not at the next link period
         self._write_tick(now_wall, decision, zone, out, inp, step, sent, estimator_ok, timing)
