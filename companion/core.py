@@ -281,8 +281,13 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
             r3_now = np.where(entering, params.r2_m, state.r3_m)
         else:
             decrement, r3_now = state.r3_decrement_m, state.r3_m
-        r3_next = r3_next_m(r3_now, decrement, c.r_bar_m)
-        closing = in_takedown[:, None] & params.takedown_columns
+        # Beyond the paper: a tick without a return from Target 2 (both ranges missing: a dropout, or it
+        # was hit and fell) is flown at r2 with the r3 countdown held, instead of closing in on a
+        # prediction; after a hit the guardians closed in on the phantom and came within 0.6-0.8 m of
+        # each other (minimum 0.9 m) before the interception was confirmed.
+        blind = ~inputs.range_valid.any(axis=-1)
+        r3_next = np.where(blind, r3_now, r3_next_m(r3_now, decrement, c.r_bar_m))
+        closing = (in_takedown & ~blind)[:, None] & params.takedown_columns
         r_next = np.where(closing, r3_next[:, None], r_now)
         r_now = np.where(closing, r3_now[:, None], r_now)
         r3_state = np.where(in_takedown, r3_next, c.r2_m)

@@ -166,3 +166,18 @@ def test_monitoring_guardians_in_transit_keep_clear_of_target2() -> None:
         m = load_mission("dryrun", [f"safety.target2_clearance_m={clearance_m}"])
         closest = min(_closest_horizontal_approach_m(m, t2).min() for t2 in MONITORED_TARGET2)
         assert bool(closest >= 2.0 - 0.1) is far_enough, (clearance_m, closest)
+
+
+def test_a_takedown_tick_without_returns_flies_r2_and_holds_the_countdown() -> None:
+    m = load_mission("realistic", ["estimator.kind=kf"])
+    # Target 2 parked 10 m from Target 1's virtual point (inside z2): authorised, the guardians close in.
+    state, outs = _fly(m, 120, authorised=True, t2_start=(0.0, 10.0, -10.0))
+    assert outs[-1].flown_zone[0] == TAKEDOWN and outs[-1].orbit_radius_m[0] < m.control.r2_m
+    params = make_core_params(m)
+    p = np.array([m.guardians.start_ned_m], float)
+    no_return = np.zeros((1, 2), bool)
+    blind = CoreInputs(120, p, np.full((1, 2), np.nan), no_return, np.zeros((1, 3)), np.ones(1, bool))
+    after, out = core_step(params, state, blind)
+    assert out.flown_zone[0] == TAKEDOWN
+    assert out.orbit_radius_m[0] == m.control.r2_m  # not closing in on a prediction
+    assert after.r3_m[0] == state.r3_m[0]  # the countdown waits for the next return
