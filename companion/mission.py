@@ -67,10 +67,14 @@ class MissionSection:
     origin: Origin
     # control-loop and estimator rate; per-second parameters are converted with it
     rate_hz: float = _f("Hz", 1.0, 200.0)
-    # simulated mission length (guardian sim; the dry run's story budget)
+    # simulated mission length (guardian sim; the dry run's story budget); with after_interception =
+    # "protect" also the service's: it returns this long after PROTECT began, when no target is tracked
     duration_s: float = _f("s", 0.0, 3600.0, lo_open=True)
     # who authorises take-down: an operator's `guardian engage`, or `auto` (dry runs only)
     engagement: str = _choice("operator", "auto", default="operator")
+    # after an interception: `return` (RTL, the mission ends) or `protect` (hold, then protect Target 1
+    # against the next Target 2; a new take-down needs a new `engage` unless engagement is `auto`)
+    after_interception: str = _choice("return", "protect", default="return")
 
 
 @dataclass(frozen=True)
@@ -226,6 +230,9 @@ class SimSection:
     capture_radius_m: float = _f("m", 0.0, 100.0, lo_open=True)
     settle_s: float = _f("s", 0.0, 600.0, default=3.0)  # excluded from tracking RMSE after a zone change
     operator_delay_s: float = _f("s", 0.0, 3600.0, default=0.0)  # engagement="operator": authorisation lag
+    # dry run: a new Target 2 this long after each hit (from target2.start_ned_m about Target 1's
+    # current position, with its jitter); 0 = never (guardian sim stops at the first capture)
+    target2_respawn_s: float = _f("s", 0.0, 3600.0, default=0.0)
 
 
 def _ports(default: tuple[int, int]):

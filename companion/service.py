@@ -140,6 +140,8 @@ def state_machine_config(mission: Mission) -> StateMachineConfig:
         intercepted_hold_s=fl.intercepted_hold_s,
         preflight_timeout_s=fl.preflight_timeout_s,
         abort_action=VehicleCommand(fl.abort_action),
+        after_interception=mission.mission.after_interception,
+        mission_duration_s=mission.mission.duration_s,
     )
 
 
@@ -157,6 +159,12 @@ class GuardianService:
         self.core_params = make_core_params(m)
         self.core_state = make_initial_state(self.core_params, 1)
         self.machine = MissionStateMachine(state_machine_config(m))
+        self._protect_again = m.mission.after_interception == "protect"
+        # the states whose tick runs the core; "protect" adds INTERCEPTED so that the estimate of the next
+        # Target 2 starts at once and the tick back to PROTECT already has a setpoint
+        self._core_states = MISSION_INPUT_STATES | (
+            {MissionState.INTERCEPTED} if self._protect_again else set()
+        )
         self.step_clock = SharedStepClock(m.mission.rate_hz)
         self.range_check = RangePlausibility(m.failsafe, m.sensor.range_sigma_m)
         self.estimator_health = EstimatorHealth(m.failsafe)
@@ -209,6 +217,7 @@ class GuardianService:
             "engagement_authorised": bool(d.engagement_authorised) if d else False,
             "step": self.step_clock.step(self.config.clocks.wall_s()),
             "ticks": self.ticks,
+            "interceptions": self.machine.interceptions,
             "watchdog_tripped": self.watchdog.tripped,
             "input_ages_s": {k: (v if math.isfinite(v) else None) for k, v in self._ages().items()},
         }
@@ -527,6 +536,20 @@ class GuardianService:
         self.watchdog.reset()
         self._watchdog_reported = False
 
+    def _new_target(self) -> None:
+        """after_interception = "protect", on entering INTERCEPTED: forget the intercepted Target 2 (the
+        core's estimator, zone, dwell and r3; the range and estimator checks) and keep Target 1's history
+        and the last command, which the acceleration limit starts from."""
+        kept = self.core_state
+        self.core_state = dataclasses.replace(
+            make_initial_state(self.core_params, 1),
+            target1_prev_ned_m=kept.target1_prev_ned_m,
+            has_target1_prev=kept.has_target1_prev,
+            velocity_cmd_ned_m_s=kept.velocity_cmd_ned_m_s,
+        )
+        self.range_check.reset()
+        self.estimator_health.reset()
+
     async def tick(self) -> None:
         tick_start_s = time.monotonic()
         clocks = self.config.clocks
@@ -542,7 +565,7 @@ class GuardianService:
         step = self.step_clock.step(now_wall)
         out: CoreOutputs | None = None
         estimator_ok = True
-        if prev_state in MISSION_INPUT_STATES:
+        if prev_state in self._core_states:
             engaged = prev_state is MissionState.TAKEDOWN
             out = self._run_core(step, inp, engaged)
             if out is not None:
@@ -610,6 +633,8 @@ class GuardianService:
             yaw_deg = float(out.yaw_deg[0, self.config.row])
         elif out is not None:
             self._fly_from_measured_velocity()
+        if self._protect_again and decision.changed and decision.state is MissionState.INTERCEPTED:
+            self._new_target()
         assert self.commander is not None
         sent = await self.commander.apply(decision.command, velocity, yaw_deg)
         self.ticks += 1

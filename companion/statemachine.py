@@ -38,6 +38,20 @@ Interception (decided here, in MONITOR and TAKEDOWN): either of
 A dead range feed is not interception: it is the ``RANGE_LOST`` failsafe, checked first.
 INTERCEPTED holds position for ``intercepted_hold_s``, then RETURN (RTL) until landed and disarmed.
 
+After an interception (``after_interception``): ``"return"`` (the default) ends the mission as above.
+``"protect"`` keeps protecting Target 1 against the next Target 2:
+
+* INTERCEPTED holds for ``intercepted_hold_s`` and then goes back to PROTECT (Ω1). Engagement is
+  authorised again only by a new `engage` (or by ``engagement_mode = "auto"``); the service resets the
+  core's per-target state (estimator, zone, r3) when INTERCEPTED is entered.
+* Both guardians still agree: the peer's INTERCEPTED brings us there (the same rule as above), except
+  the interception we have just held ourselves: after leaving INTERCEPTED, a peer still in it is
+  ignored until it has been seen out of it (it is then one link period behind, not a new interception).
+* The mission ends by RETURN (-> LANDED) once ``mission_duration_s`` has passed since PROTECT was first
+  entered, at a moment this guardian is not tracking a target (its own desire is PROTECT, or at the end
+  of an INTERCEPTED hold); a guardian whose peer is in RETURN returns too. An operator `abort` ends it
+  at any moment, as always. (With ``"return"``, ``mission_duration_s`` is not used.)
+
 Failsafes (``FailsafeReason``; listed from the highest priority; severity RELEASE > LAND > RTL > HOLD; in
 FAILSAFE, ABORT and RETURN only an action more severe than the current one takes over):
 
@@ -185,6 +199,7 @@ STATE_OF_ZONE = {
     Zone.TAKEDOWN: MissionState.TAKEDOWN,
 }
 ENGAGEMENT_MODES = ("operator", "auto")
+AFTER_INTERCEPTION = ("return", "protect")
 ABORT_ACTIONS = (VehicleCommand.RTL, VehicleCommand.LAND, VehicleCommand.HOLD)
 
 
@@ -203,12 +218,20 @@ class StateMachineConfig:
     intercepted_hold_s: float = 3.0
     preflight_timeout_s: float = 60.0
     abort_action: VehicleCommand = VehicleCommand.RTL
+    after_interception: str = "return"  # "protect": back to PROTECT after the hold (see the module doc)
+    mission_duration_s: float = math.inf  # "protect" only: return this long after the first PROTECT
 
     def __post_init__(self) -> None:
         if self.engagement_mode not in ENGAGEMENT_MODES:
             raise ValueError(
                 f"engagement_mode must be one of {ENGAGEMENT_MODES}, got {self.engagement_mode!r}"
             )
+        if self.after_interception not in AFTER_INTERCEPTION:
+            raise ValueError(
+                f"after_interception must be one of {AFTER_INTERCEPTION}, got {self.after_interception!r}"
+            )
+        if not self.mission_duration_s > 0:  # inf: no limit
+            raise ValueError(f"mission_duration_s must be > 0, got {self.mission_duration_s!r}")
         if self.abort_action not in ABORT_ACTIONS:
             raise ValueError(
                 f"abort_action must be one of {[a.value for a in ABORT_ACTIONS]}, got {self.abort_action!r}"
@@ -307,6 +330,9 @@ class _Memory:
     failsafe: FailsafeReason | None = None
     safety_command: VehicleCommand = VehicleCommand.NONE
     entered_s: float = 0.0
+    protect_since_s: float | None = None  # first PROTECT of this sortie (the mission clock)
+    held_interception: bool = False  # "protect": left INTERCEPTED, the peer not yet seen out of it
+    interceptions: int = 0  # INTERCEPTED entries this sortie
 
 
 class MissionStateMachine:
@@ -321,11 +347,29 @@ class MissionStateMachine:
     def _enter(self, state: MissionState, f: Facts, reason: str) -> None:
         if state != self.state:
             self.mem.entered_s = f.now_s
+            if state is MissionState.PROTECT and self.mem.protect_since_s is None:
+                self.mem.protect_since_s = f.now_s
+            if state is MissionState.INTERCEPTED:
+                self.mem.interceptions += 1
             if state not in TRACKING_STATES:  # the interception evidence carries over MONITOR <-> TAKEDOWN
                 self.mem.capture_count = self.mem.loss_count = 0
                 self.mem.seen_close = False
         self.state = state
         self._reason = reason
+
+    @property
+    def _keeps_protecting(self) -> bool:
+        return self.config.after_interception == "protect"
+
+    def _time_up(self, f: Facts) -> bool:
+        """"protect": the mission has lasted ``mission_duration_s`` since the first PROTECT."""
+        since = self.mem.protect_since_s
+        return since is not None and f.now_s - since >= self.config.mission_duration_s
+
+    @property
+    def interceptions(self) -> int:
+        """How many times this sortie entered INTERCEPTED."""
+        return self.mem.interceptions
 
     def _flying(self, f: Facts) -> bool:
         return f.armed or f.in_air or not f.landed
@@ -517,8 +561,17 @@ class MissionStateMachine:
             peer_returning = (
                 self._peer_fresh(f) and f.peer is not None and f.peer.state is MissionState.RETURN
             )
-            if f.now_s - mem.entered_s >= cfg.intercepted_hold_s or peer_returning:
+            held = f.now_s - mem.entered_s >= cfg.intercepted_hold_s
+            again = self._keeps_protecting and not self._time_up(f)
+            if held and again and not peer_returning:
+                mem.engaged = cfg.engagement_mode == "auto"  # a new target needs a new authorisation
+                mem.held_interception = True
+                self._enter(MissionState.PROTECT, f, "interception confirmed: protecting Target 1 again")
+            elif peer_returning:
                 self._enter(MissionState.RETURN, f, "interception confirmed: returning")
+            elif held:
+                why = "" if not self._keeps_protecting else "mission time is up: "
+                self._enter(MissionState.RETURN, f, f"interception confirmed: {why}returning")
         elif s is MissionState.RETURN:
             if f.landed and not f.armed:
                 self._enter(MissionState.LANDED, f, "landed")
@@ -536,12 +589,21 @@ class MissionStateMachine:
     def _mission_ladder(self, f: Facts) -> None:
         mem = self.mem
         assert f.peer is not None  # PEER_LOST would have fired
-        if f.peer.state in (MissionState.INTERCEPTED, MissionState.RETURN):
+        peer_state = f.peer.state
+        if mem.held_interception and peer_state is not MissionState.INTERCEPTED:
+            mem.held_interception = False  # the peer has left the interception we held together
+        if self._keeps_protecting and peer_state is MissionState.RETURN:
+            self._enter(MissionState.RETURN, f, "peer is returning: returning")
+            return
+        if peer_state in (MissionState.INTERCEPTED, MissionState.RETURN) and not mem.held_interception:
             self._enter(MissionState.INTERCEPTED, f, "peer reports interception")
             return
         if self.state in TRACKING_STATES and self._intercepted(f):
             return
         want, why = self._own_desire(f)
+        if self._keeps_protecting and want is MissionState.PROTECT and self._time_up(f):
+            self._enter(MissionState.RETURN, f, "mission time is up, no target tracked: returning")
+            return
         peer_want = min(max(self._peer_desired(f), MissionState.PROTECT), MissionState.TAKEDOWN)
         agreed = min(want, peer_want)
         if agreed < want:

@@ -159,6 +159,41 @@ def test_scene_waits_for_the_story_then_target2_approaches_then_falls_after_a_hi
     np.testing.assert_array_equal(scene.target2_velocity_ned_m_s, 0.0)
 
 
+def test_no_respawn_by_default_and_a_new_target2_after_each_hit_with_respawn() -> None:
+    m = load_mission("dryrun")
+    assert m.sim.target2_respawn_s == 0.0  # the default dry run: one Target 2
+    far = np.array([[0.0, -8.0, -10.0], [0.0, 8.0, -10.0]])
+
+    def hit_now(scene: Scene) -> None:
+        on_it = np.array([scene.target2_ned_m + np.array([0.0, 0.3, 0.0]), [0.0, 8.0, -10.0]])
+        assert scene.step(0.02, on_it) is not None
+
+    scene = Scene(m, np.random.default_rng(0))
+    scene.start_story()
+    hit_now(scene)
+    for _ in range(1000):  # 20 s
+        scene.step(0.02, far)
+    assert not scene.target2_returns and scene.attacks == 1 and len(scene.hits) == 1
+
+    respawn_s = 5.0
+    m = load_mission("dryrun", [f"sim.target2_respawn_s={respawn_s}", "target2.start_jitter_m=0.0"])
+    scene = Scene(m, np.random.default_rng(0))
+    scene.start_story()
+    for _ in range(500):  # 10 s of the first attack: Target 1 has moved too
+        scene.step(0.02, far)
+    hit_now(scene)
+    hit_t = scene.story_time_s
+    while not scene.target2_returns:  # fallen; nothing until the re-spawn
+        scene.step(0.02, far)
+        assert scene.story_time_s < hit_t + respawn_s + 0.1
+    assert scene.story_time_s - hit_t >= respawn_s and scene.attacks == 2
+    moved = scene.target1_ned_m - np.asarray(m.target1.start_ned_m)
+    expected = np.asarray(m.target2.start_ned_m) + moved
+    assert np.linalg.norm(scene.target2_ned_m - expected) < 2 * 0.02 * m.target2.speed_m_s + 0.02
+    hit_now(scene)
+    assert len(scene.hits) == 2 and scene.hits[1].story_time_s > scene.hits[0].story_time_s
+
+
 def test_service_overrides_point_each_guardian_at_its_relay_port() -> None:
     ports = ServicePorts(autopilot=(1, 2), peer=(11, 12), range=(21, 22), target1=(31, 32))
     g1 = service_overrides(ports, 1, (41, 42))

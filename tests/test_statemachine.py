@@ -453,6 +453,8 @@ def test_peer_on_the_ground_during_the_mission_is_a_failsafe() -> None:
         ("capture_ticks", 0, "capture_ticks"),
         ("critical_battery_fraction", 0.5, "critical_battery_fraction"),
         ("abort_action", VehicleCommand.OFFBOARD, "abort_action"),
+        ("after_interception", "land", "after_interception"),
+        ("mission_duration_s", 0.0, "mission_duration_s"),
     ],
 )
 def test_bad_config_names_the_field(field: str, value: object, match: str) -> None:
@@ -467,12 +469,13 @@ def test_bad_config_names_the_field(field: str, value: object, match: str) -> No
 LINK_S = 0.1
 
 
-def simulate(script: list[tuple[int, str]]) -> list[tuple[S, S]]:
+def simulate(script: list[tuple[int, str]], after_interception: str = "return") -> list[tuple[S, S]]:
     """Run both guardians at 50 Hz; ``script`` holds (side, event), one every 3 link periods.
 
     Every input change is an event, the take-off altitude being reached ("alt") included.
     """
-    machines = [MissionStateMachine(StateMachineConfig(intercepted_hold_s=0.5)) for _ in range(2)]
+    config = StateMachineConfig(intercepted_hold_s=0.5, after_interception=after_interception)
+    machines = [MissionStateMachine(config) for _ in range(2)]
     worlds = [
         dict(peer_age_s=0.0, target1_age_s=0.05, range_age_s=0.02, zone=Zone.PROTECT, autopilot_healthy=False)
         for _ in range(2)
@@ -498,6 +501,8 @@ def simulate(script: list[tuple[int, str]]) -> list[tuple[S, S]]:
                 w["takeoff_altitude_reached"] = True
             elif event == "capture":
                 w["closest_range_m"] = 0.5
+            elif event == "clear":
+                w["closest_range_m"] = math.nan
             else:
                 once[side][event] = True  # engage / abort
         for i in (0, 1):
@@ -558,6 +563,16 @@ def test_two_guardians_never_disagree_longer_than_one_link_period(script: list[t
     assert longest_disagreement_s(trace) <= LINK_S + DT + 1e-9
 
 
+@settings(max_examples=100, deadline=None)
+@given(scripts(), st.lists(st.sampled_from(["capture", "clear", "zone3", "engage"]), max_size=6))
+def test_agreement_bound_holds_when_protecting_again_after_interceptions(
+    script: list[tuple[int, str]], more: list[str]
+) -> None:
+    """after_interception = "protect": INTERCEPTED -> PROTECT and the next engagement stay in step."""
+    trace = simulate(script + [(2, e) for e in more], after_interception="protect")
+    assert longest_disagreement_s(trace) <= LINK_S + DT + 1e-9
+
+
 def test_agreement_scenario_reaches_takedown_together() -> None:
     script = [
         (0, "ready"),
@@ -584,3 +599,136 @@ def test_agreement_scenario_reaches_takedown_together() -> None:
 def test_decision_is_a_plain_dataclass() -> None:
     d = reach(S.PROTECT).last
     assert d is not None and dataclasses.asdict(d)["state"] is S.PROTECT
+
+
+# ----------------------------------------------------------------------------------------------------
+# after_interception = "protect": back to PROTECT after each interception; the mission ends at its duration.
+
+HOLD_S = 0.1
+
+
+def protecting(mode: str = "auto", duration_s: float = math.inf) -> Harness:
+    """A protect-mode harness in TAKEDOWN (Target 2 in Ω3), engagement by ``mode``."""
+    h = Harness(
+        StateMachineConfig(
+            intercepted_hold_s=HOLD_S,
+            engagement_mode=mode,
+            after_interception="protect",
+            mission_duration_s=duration_s,
+        )
+    )
+    h.tick(start=True)
+    h.until(S.PROTECT)
+    h.set(zone=Zone.TAKEDOWN)
+    h.until(S.TAKEDOWN, engage=mode == "operator")
+    return h
+
+
+def intercept(h: Harness) -> Decision:
+    """Range collapse in TAKEDOWN -> INTERCEPTED; then Target 2 has fallen (no return, no zone)."""
+    h.set(closest_range_m=0.5)
+    d = h.until(S.INTERCEPTED)
+    h.set(closest_range_m=math.nan, zone=Zone.NONE)
+    return d
+
+
+def test_protect_mode_goes_back_to_protect_after_the_hold_and_engages_again() -> None:
+    h = protecting()
+    entered = intercept(h)
+    assert entered.command is VehicleCommand.HOLD and h.m.interceptions == 1
+    held_from = h.now
+    d = h.until(S.PROTECT)
+    assert h.now - held_from >= HOLD_S - 1e-9
+    assert (d.command, d.zone, d.previous_state) == (VehicleCommand.OFFBOARD, Zone.PROTECT, S.INTERCEPTED)
+    assert "protecting Target 1 again" in d.reason
+    for _ in range(50):  # no next target yet: stays protecting, never returns
+        assert h.tick().state is S.PROTECT
+    h.set(zone=Zone.MONITOR)  # the next Target 2
+    h.until(S.MONITOR)
+    h.set(zone=Zone.TAKEDOWN)
+    assert h.until(S.TAKEDOWN).engagement_authorised  # auto mode: no operator needed
+    intercept(h)
+    assert h.until(S.PROTECT).state is S.PROTECT and h.m.interceptions == 2
+
+
+def test_return_mode_is_unchanged_by_default() -> None:
+    h = reach(S.TAKEDOWN)  # StateMachineConfig() defaults: after_interception = "return"
+    intercept(h)
+    d = h.until(S.RETURN, limit=20)
+    assert d.command is VehicleCommand.RTL and d.reason == "interception confirmed: returning"
+
+
+def test_protect_mode_needs_a_new_engage_for_the_next_target() -> None:
+    h = protecting(mode="operator")
+    intercept(h)
+    d = h.until(S.PROTECT)
+    assert not d.engagement_authorised
+    h.set(zone=Zone.TAKEDOWN)
+    for _ in range(30):
+        d = h.tick()
+    assert d.state is S.MONITOR and "engagement not authorised" in d.reason
+    assert h.until(S.TAKEDOWN, engage=True).engagement_authorised
+
+
+def test_a_peer_still_holding_our_interception_is_not_a_new_one() -> None:
+    h = protecting()
+    intercept(h)
+    h.mirror_peer = False
+    h.set(peer=PeerView(S.INTERCEPTED, S.INTERCEPTED))  # the peer entered a link period after us
+    assert h.until(S.PROTECT).state is S.PROTECT
+    for _ in range(5):
+        assert h.tick().state is S.PROTECT  # still its (our) interception: ignored
+    h.set(peer=PeerView(S.PROTECT, S.PROTECT, Zone.PROTECT))
+    assert h.tick().state is S.PROTECT
+    h.set(peer=PeerView(S.INTERCEPTED, S.INTERCEPTED))  # seen out of it, now in again: a new one
+    d = h.tick()
+    assert d.state is S.INTERCEPTED and "peer reports interception" in d.reason
+
+
+def test_peer_interception_while_we_track_is_followed_in_protect_mode() -> None:
+    h = protecting()
+    h.mirror_peer = False
+    h.set(peer=PeerView(S.INTERCEPTED, S.INTERCEPTED))
+    assert h.tick().state is S.INTERCEPTED
+    assert h.until(S.PROTECT).state is S.PROTECT
+
+
+def test_protect_mode_returns_when_the_duration_is_up_and_no_target_is_tracked() -> None:
+    h = protecting(duration_s=1.0)  # PROTECT was entered a few ticks ago; now in TAKEDOWN
+    while h.now < 2.0:  # time is up, but a target is being taken down: carry on
+        assert h.tick().state is S.TAKEDOWN
+    intercept(h)
+    d = h.until(S.RETURN, limit=20)  # the hold ends with the time up: return, not protect
+    assert d.command is VehicleCommand.RTL and "mission time is up" in d.reason
+    h.set(armed=False, in_air=False, landed=True)
+    assert h.until(S.LANDED).command is VehicleCommand.NONE
+
+
+def test_protect_mode_returns_from_protect_at_the_duration() -> None:
+    h = Harness(StateMachineConfig(after_interception="protect", mission_duration_s=1.0))
+    h.tick(start=True)
+    h.until(S.PROTECT)
+    protect_from = h.now
+    d = h.until(S.RETURN, limit=100)
+    assert h.now - protect_from >= 1.0 - 1e-9
+    assert d.command is VehicleCommand.RTL and "mission time is up" in d.reason
+
+
+def test_protect_mode_follows_a_returning_peer() -> None:
+    h = Harness(StateMachineConfig(after_interception="protect"))
+    h.tick(start=True)
+    h.until(S.PROTECT)
+    h.mirror_peer = False
+    d = h.tick(peer=PeerView(S.RETURN, S.RETURN))
+    assert d.state is S.RETURN and "peer is returning" in d.reason
+
+
+def test_agreement_scenario_protects_again_after_each_interception_together() -> None:
+    engage = [(0, "ready"), (1, "ready"), (0, "alt"), (1, "alt"), (2, "zone3"), (0, "engage"), (1, "engage")]
+    again = [(2, "capture"), (2, "clear"), (2, "zone1"), (2, "zone3"), (2, "engage")]  # a new `engage`
+    trace = simulate(engage + again + again, after_interception="protect")
+    entries = [sum(1 for k in range(1, len(trace)) if trace[k][i] is S.INTERCEPTED
+                   and trace[k - 1][i] is not S.INTERCEPTED) for i in (0, 1)]  # fmt: skip
+    assert entries == [2, 2]
+    assert trace[-1] == (S.TAKEDOWN, S.TAKEDOWN)
+    assert longest_disagreement_s(trace) <= LINK_S + DT + 1e-9

@@ -5,6 +5,11 @@ Before the story starts (the guardians are still on the ground or climbing) both
 start positions; ``start_story()`` sets the story clock to 0, as at the start of a ``guardian sim`` run.
 A hit (a guardian within the mission's capture radius of Target 2) stops Target 2: it falls freely to
 the ground (Target 1's ground height) and gives no more range returns.
+
+Re-spawn (``sim.target2_respawn_s`` > 0; 0, the default, never): that long after each hit a new Target 2
+starts its attack, from ``target2.start_ned_m`` moved with Target 1 (the start's offset from Target 1's
+start, about Target 1's current position, so every attack comes from the same side at the same range)
+plus the mission's ``start_jitter_m``. The fallen one is gone; the sensors see the new one.
 """
 
 from __future__ import annotations
@@ -52,7 +57,9 @@ class Scene:
         self.target2: Target2State = make_target2(mission.target2, 1, rng)
         self.target1_ned_m = target1_position_ned_m(mission.target1, 0.0, 1)[0]
         self.target1_velocity_ned_m_s = np.zeros(3)
-        self.hit: Hit | None = None
+        self.hit: Hit | None = None  # the current Target 2's hit (None while it flies)
+        self.hits: list[Hit] = []  # every hit, in order
+        self.attacks = 1  # Target 2s launched so far (1 + re-spawns)
         self.fall_speed_m_s = 0.0
         self.ground_z_m = float(mission.target1.start_ned_m[2])
 
@@ -85,6 +92,9 @@ class Scene:
         if self.story_time_s is None or dt_s <= 0.0:
             return None
         t = self.story_time_s
+        respawn_s = self.mission.sim.target2_respawn_s
+        if self.hit is not None and respawn_s > 0.0 and t - self.hit.story_time_s >= respawn_s:
+            self._respawn()
         if self.hit is None:
             self.target2 = step_target2(
                 self.mission.target2, self.target2, self.target1_ned_m[None, :], t, dt_s, self.rng
@@ -106,8 +116,18 @@ class Scene:
                     target2_to_target1_m=d12,
                     inside_z1=d12 < self.mission.zones.z1_m,
                 )
+                self.hits.append(self.hit)
                 return self.hit
         return None
+
+    def _respawn(self) -> None:
+        """A new Target 2 from the mission's start moved with Target 1 (see the module doc)."""
+        fresh = make_target2(self.mission.target2, 1, self.rng)
+        moved_m = self.target1_ned_m - np.asarray(self.mission.target1.start_ned_m, dtype=float)
+        self.target2 = replace(fresh, position_ned_m=fresh.position_ned_m + moved_m[None, :])
+        self.hit = None
+        self.fall_speed_m_s = 0.0
+        self.attacks += 1
 
     def _fall(self, dt_s: float) -> None:
         """Free fall from where it was hit down to the ground, then rest."""

@@ -15,6 +15,7 @@ import asyncio
 import json
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -108,8 +109,10 @@ class World:
         self.target1_feed: FeedSocket | None = None
         self.range_silenced_until: list[float] = [-math.inf, -math.inf]  # monotonic
         self.peer_cut: tuple[float, float] | None = None  # monotonic span
-        self.hit: Hit | None = None
+        self.hit: Hit | None = None  # the first hit (the report's interception)
         self.hit_wall_s: float | None = None
+        self.hit_walls_s: list[float] = []  # wall time of every hit (scene.hits), re-spawns included
+        self.on_range_sent: Callable[[int, float], None] | None = None  # (drone, monotonic s): benchmarks
         self.story_start_wall_s: float | None = None
         self.guardians_ned_m = np.zeros((2, 3))
         self.truth_path = out_dir / "world.jsonl"
@@ -205,7 +208,9 @@ class World:
         self._last_monotonic = now_monotonic_s
         hit = self.scene.step((now_monotonic_s - last) * self.options.speed, self.guardians_ned_m)
         if hit is not None:
-            self.hit, self.hit_wall_s = hit, now_wall_s
+            self.hit_walls_s.append(now_wall_s)
+            if self.hit is None:
+                self.hit, self.hit_wall_s = hit, now_wall_s
         if now_monotonic_s >= self._next_range_s:
             self._next_range_s = max(self._next_range_s + 1.0 / self.mission.mission.rate_hz, now_monotonic_s)
             self._send_ranges(now_monotonic_s, now_wall_s)
@@ -228,7 +233,9 @@ class World:
             self.sensor_rng,
         )
         for i, (feed, payload) in enumerate(zip(self.range_feeds, payloads, strict=True)):
-            feed.send(payload, silenced=now_monotonic_s < self.range_silenced_until[i])
+            sent = feed.send(payload, silenced=now_monotonic_s < self.range_silenced_until[i])
+            if sent and self.on_range_sent is not None:
+                self.on_range_sent(i + 1, time.monotonic())
 
     def _record(self, now_wall_s: float, truths: list) -> None:
         if self._truth_file is None:
