@@ -362,7 +362,7 @@ class MissionStateMachine:
         return self.config.after_interception == "protect"
 
     def _time_up(self, f: Facts) -> bool:
-        """"protect": the mission has lasted ``mission_duration_s`` since the first PROTECT."""
+        """With after_interception "protect": ``mission_duration_s`` has passed since the first PROTECT."""
         since = self.mem.protect_since_s
         return since is not None and f.now_s - since >= self.config.mission_duration_s
 
