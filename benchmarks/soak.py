@@ -1,73 +1,57 @@
-"""Soak: two `guardian run` services flying for a long time while Target 2 comes and goes, with floods.
+"""Soak: the dry run's soak mission for a long time, Target 2 attacking again after each interception.
 
-Two services (the realistic mission at its 20 Hz, with ``bench_service``'s overrides for the scripted
-world), two mock PX4s (battery drain off, so the soak is not cut short by a battery failsafe) and the
-scripted world (``sitl.scripted_world``: ranges from the mocks' true positions, Target 1 still). Target 2
-comes and goes repeatedly: it flies in from ~86 m to ``--closest-m`` from Target 1 in 36 s on a smooth
-(cosine) profile, stays 20 s, goes back out the same way and stays out 15 s, then comes again (every
-107 s). The default, 35 m, stays outside z3 (30 m), so the guardians stay in PROTECT while their
-estimators follow it: an interception ends a service's mission (INTERCEPTED -> RETURN -> LANDED), so a
-soak of one flight cannot include one, and with this scripted world a closest approach inside z3 (22 m:
-MONITOR) ended in an "estimator diverged" failsafe ~8 s into MONITOR (reported to the service's owner).
-Every other window an attacker process per service floods its range
-and peer ports at ``--flood-factor`` times the mission rate (wrong key, spoofed sender, garbage), without
-the key: with it, a spoofed sender id can be the peer's own and is then accepted — a key holder can forge
-peer state (SECURITY.md); a first soak that gave the attackers the key ended in "peer aborted" on both.
+It runs ``missions/soak.toml`` through the dry-run machinery (``sitl.dryrun.run.DryRun``: the world with
+its range sensors from the mocks' true positions, two mock PX4s, the peer relay and two ``guardian run``
+services as processes), in real time, with the mock batteries not draining. The mission keeps protecting
+after each interception (``mission.after_interception = "protect"``) and the world launches a new
+Target 2 ``sim.target2_respawn_s`` (20 s) after each hit, so the guardians intercept about once a minute;
+the services end the mission themselves (RETURN -> LANDED) ``--minutes`` after PROTECT began.
+Every other window an attacker process per service floods its range and peer ports at
+``--flood-factor`` times the mission rate (wrong key, spoofed sender, garbage), without the key (with
+it a spoofed sender id can be the peer's own and is then accepted: a key holder can forge peer state,
+SECURITY.md).
 
-Printed per window (``--window-s``): each service's memory (RSS of its process tree) and growth since the
-first window, loop deadline misses (tick intervals over 1.5 periods, the service's own overrun rule),
-tick interval and tick duration percentiles, range-datagram -> setpoint-at-the-mock latency percentiles,
-good ranges sent / accepted, rejections, and the states visited.
+Printed per window (``--window-s``, from the moment both guardians fly OFFBOARD), for each service:
+memory (RSS of its process tree) and growth since the story started; loop deadline misses (tick intervals
+over 1.5 periods, the service's own overrun rule) out of its ticks; tick interval and tick duration
+percentiles; latency percentiles of range datagram sent by the world -> new setpoint received by the
+mock, and of the service's own part (datagram received -> setpoint call returned); the service's
+INTERCEPTED entries; good and rejected datagrams; the states visited. And for the world: the hits so far
+(inside z1 or not) and the Target 2s launched. The flight logs are read after the run (reading them
+while it runs would stall the world's loop).
 
-    python benchmarks/soak.py --minutes 30 [--window-s 300] [--flood-factor 10] [--json soak.json]
+    python benchmarks/soak.py --minutes 30 [--window-s 300] [--flood-factor 10] [--out DIR] [--json F]
+
+Exit status 0 when both services ended the mission themselves (exit 0, LANDED) and every window saw an
+interception, 1 otherwise.
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import bisect
 import contextlib
 import json
 import math
-import os
 import subprocess
 import sys
 import tempfile
 import time
 from collections import Counter
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from bench_service import OVERRIDES, Receipts, latencies_ms, wait_state
+from bench_service import Receipts, latencies_ms
 
-from companion.frames import MissionFrame
-from companion.links import LinkKeys
 from companion.mission import load_mission
-from companion.operator import OperatorError, send_command, socket_path
-from sitl.mock_autopilot import GeodeticPoint, MockFleet, VehicleConfig
-from sitl.mock_autopilot.testing import free_udp_ports
-from sitl.scripted_world import TARGET2_NED_M, GuardianSlot, ScriptedWorld
+from sitl.dryrun.run import DryRun, DryRunConfig
 
-TRAVEL_S = 36.0  # in (and out) on a cosine profile: peak 2.2 m/s, 0.2 m/s² over 51 m
-HOLD_NEAR_S, HOLD_FAR_S = 20.0, 15.0
-
-
-def target2_at(t_s: float, closest_m: float) -> np.ndarray:
-    """Target 2's position on its repeating attack, ``t_s`` after the first one starts (NED, m)."""
-    far_m = float(np.linalg.norm(TARGET2_NED_M))
-    unit = TARGET2_NED_M / far_m
-    span_m = far_m - closest_m
-    t = t_s % (2 * TRAVEL_S + HOLD_NEAR_S + HOLD_FAR_S)
-    if t < TRAVEL_S:  # coming in
-        closed = 0.5 * (1.0 - math.cos(math.pi * t / TRAVEL_S))
-    elif t < TRAVEL_S + HOLD_NEAR_S:
-        closed = 1.0
-    elif t < 2 * TRAVEL_S + HOLD_NEAR_S:  # going out
-        closed = 0.5 * (1.0 + math.cos(math.pi * (t - TRAVEL_S - HOLD_NEAR_S) / TRAVEL_S))
-    else:
-        closed = 0.0
-    return unit * (far_m - closed * span_m)
+MISSION = "soak"
+STARTUP_S = 40.0  # DryRunConfig.startup_timeout_s
+END_MARGIN_S = 300.0  # after the mission's duration: the last engagement, the return and the landing
 
 
 def rss_tree_kib(pid: int) -> int:
@@ -91,236 +75,269 @@ def pct(values: list[float], q: float) -> float:
     return float(np.percentile(np.asarray(values), q)) if values else float("nan")
 
 
-def window_figures(
-    log: Path, start_wall: float, end_wall: float, period_s: float, prev_links: dict[str, Any] | None
-) -> tuple[dict[str, Any], dict[str, Any] | None]:
-    ticks = [
-        r
-        for r in map(json.loads, log.read_text().splitlines())
-        if r.get("type") == "tick" and start_wall <= r["t_s"] < end_wall
-    ]
-    times = [r["t_s"] for r in ticks]
-    intervals = list(np.diff(times) * 1e3) if len(times) > 1 else []
-    durations = [r["tick_duration_ms"] for r in ticks if r.get("tick_duration_ms") is not None]
-    logged = [r["links"] for r in ticks if r.get("links")]  # the log carries counters every few ticks
-    links = logged[-1] if logged else None
-    accepted = rejected = 0
-    if links:
+@dataclass
+class LogWindow:
+    """What one service's flight log says about one window."""
 
-        def total(d: dict[str, Any], key: str) -> int:
-            return sum(sum(v.get(key, {}).values()) for k, v in d.items() if isinstance(v, dict))
+    intervals_ms: list[float] = field(default_factory=list)
+    durations_ms: list[float] = field(default_factory=list)
+    service_latency_ms: list[float] = field(default_factory=list)
+    states: Counter = field(default_factory=Counter)
+    intercepted: int = 0
+    links: dict[str, Any] | None = None  # the last link counters logged in the window
 
-        accepted = total(links, "accepted") - (total(prev_links, "accepted") if prev_links else 0)
-        rejected = total(links, "rejected") - (total(prev_links, "rejected") if prev_links else 0)
-    return {
-        "ticks": len(ticks),
-        "misses": sum(1 for x in intervals if x > 1.5 * period_s * 1e3),
-        "interval_ms_p50": pct(intervals, 50),
-        "interval_ms_p99": pct(intervals, 99),
-        "interval_ms_max": max(intervals) if intervals else float("nan"),
-        "tick_ms_p50": pct(durations, 50),
-        "tick_ms_p99": pct(durations, 99),
-        "accepted": accepted,
-        "rejected": rejected,
-        "states": dict(Counter(r["state"] for r in ticks)),
-    }, links or prev_links
+    def figures(self, period_s: float, prev_links: dict[str, Any] | None) -> dict[str, Any]:
+        def total(d: dict[str, Any] | None, key: str) -> int:
+            if not d:
+                return 0
+            return sum(sum(v.get(key, {}).values()) for v in d.values() if isinstance(v, dict))
+
+        links = self.links or prev_links
+        return {
+            "ticks": sum(self.states.values()),
+            "misses": sum(1 for x in self.intervals_ms if x > 1.5 * period_s * 1e3),
+            "interval_ms_p50": pct(self.intervals_ms, 50),
+            "interval_ms_p99": pct(self.intervals_ms, 99),
+            "interval_ms_max": max(self.intervals_ms, default=math.nan),
+            "tick_ms_p50": pct(self.durations_ms, 50),
+            "tick_ms_p99": pct(self.durations_ms, 99),
+            "service_latency_ms_p50": pct(self.service_latency_ms, 50),
+            "service_latency_ms_p99": pct(self.service_latency_ms, 99),
+            "intercepted": self.intercepted,
+            "accepted": total(links, "accepted") - total(prev_links, "accepted"),
+            "rejected": total(links, "rejected") - total(prev_links, "rejected"),
+            "states": dict(self.states),
+        }
 
 
-async def run(
-    minutes: float, window_s: float, flood_factor: float, closest_m: float, modes: str, extra: list[str]
-) -> dict[str, Any]:
-    tmp = Path(tempfile.mkdtemp(prefix="gsoak"))
-    key = os.urandom(32)
-    key_file = tmp / "link.key"
-    key_file.write_text(key.hex() + "\n")
-    key_file.chmod(0o600)
-    keys = LinkKeys.single(key)
-    ports = free_udp_ports(8)
-    overrides = [
-        *OVERRIDES,
-        f"links.peer_ports=[{ports[0]},{ports[1]}]",
-        f"links.range_ports=[{ports[2]},{ports[3]}]",
-        f"links.target1_ports=[{ports[4]},{ports[5]}]",
-        *extra,
-    ]
-    mission = load_mission("realistic", overrides)
-    rate_hz = mission.mission.rate_hz
-    o = mission.mission.origin
-    frame = MissionFrame(o.lat_deg, o.lon_deg, o.alt_m)
+def read_log_windows(log: Path, starts_wall: list[float], end_wall: float) -> list[LogWindow]:
+    """Stream a flight log into windows ``[starts[i], starts[i+1])``, the last ending at ``end_wall``."""
+    out = [LogWindow() for _ in starts_wall]
+    last_t: float | None = None
+    with open(log, encoding="utf-8") as handle:
+        for line in handle:
+            try:
+                r = json.loads(line)
+            except ValueError:
+                continue  # a torn last line
+            t = r.get("t_s")
+            if not isinstance(t, int | float):
+                continue
+            i = bisect.bisect_right(starts_wall, t) - 1
+            inside = i >= 0 and t < end_wall
+            if r.get("type") == "event" and r.get("event") == "state":
+                if inside and r.get("state") == "INTERCEPTED":
+                    out[i].intercepted += 1
+                continue
+            if r.get("type") != "tick":
+                continue
+            if inside:
+                w = out[i]
+                if last_t is not None:
+                    w.intervals_ms.append((t - last_t) * 1e3)
+                if isinstance(r.get("tick_duration_ms"), int | float):
+                    w.durations_ms.append(r["tick_duration_ms"])
+                if isinstance(r.get("range_to_setpoint_ms"), int | float):
+                    w.service_latency_ms.append(r["range_to_setpoint_ms"])
+                w.states[str(r.get("state"))] += 1
+                if r.get("links"):
+                    w.links = r["links"]
+            last_t = t
+    return out
 
-    def home(north: float, east: float) -> GeodeticPoint:
-        lat, lon, alt = frame.to_geodetic([north, east, 0.0])
-        return GeodeticPoint(float(lat), float(lon), float(alt))
 
-    client_ports = ports[6:8]
-    configs = [
-        VehicleConfig(
-            instance=i, home=home(0.0, -4.0 if i == 0 else 4.0), bind_port=0, remote_port=client_ports[i],
-            battery_drain_per_s=0.0,
-        )
-        for i in range(2)
-    ]  # fmt: skip
-    sockets = tmp / "run"
+def start_attackers(dry: DryRun, factor: float, modes: str, seconds: float) -> list[tuple[int, Any]]:
+    rate = str(factor * dry.mission.mission.rate_hz)
+    out = []
+    for drone in (1, 2):
+        for link, port in (("range", dry.ports.range[drone - 1]), ("peer", dry.ports.peer[drone - 1])):
+            cmd = [sys.executable, "-m", "sitl.linkattack", "--to", f"127.0.0.1:{port}", "--link", link,
+                   "--modes", modes, "--rate", rate, "--duration", str(seconds)]  # fmt: skip
+            out.append((drone, subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)))
+    return out
+
+
+async def soak(args: argparse.Namespace) -> dict[str, Any]:
+    overrides = [f"mission.duration_s={args.minutes * 60.0}", *args.set]
+    mission = load_mission(MISSION, overrides)
+    out_dir = args.out or Path(tempfile.mkdtemp(prefix="gsoak")) / "run"
+    cfg = DryRunConfig(
+        mission_name=MISSION,
+        mission=mission,
+        overrides=tuple(overrides),
+        seed=args.seed,
+        out_dir=out_dir,
+        startup_timeout_s=STARTUP_S,
+        timeout_s=STARTUP_S + mission.mission.duration_s + END_MARGIN_S,
+        progress=False,
+        analyse=False,
+        battery_drain_per_s=0.0,
+    )
+    dry = DryRun(cfg)
+    period_s = 1.0 / mission.mission.rate_hz
     range_sent: dict[int, list[float]] = {1: [], 2: []}
     receipts = {1: Receipts(), 2: Receipts()}
-    result: dict[str, Any] = {"rate_hz": rate_hz, "window_s": window_s, "flood_factor": flood_factor,
-                              "closest_m": closest_m, "overrides": extra,
-                              "windows": [], "exit_codes": []}  # fmt: skip
-    prev_links: dict[int, Any] = {1: None, 2: None}
-    async with MockFleet(configs) as fleet:
-        for sid, r in receipts.items():
-            fleet.vehicle(sid).setpoint_receipt_hook = r.hook
-        slots = [GuardianSlot(i + 1, mission, fleet.vehicle(i + 1), echo_peer=False) for i in range(2)]
-        world = await ScriptedWorld(
-            slots, keys, rate_hz=rate_hz, on_range_sent=lambda d, t: range_sent[d].append(t)
-        ).start()
-        procs = []
-        for drone in (1, 2):
-            cmd = [sys.executable, "-m", "companion", "run", "--mission", "realistic", "--drone", str(drone),
-                   "--autopilot", f"udpin://127.0.0.1:{client_ports[drone - 1]}", "--key", str(key_file),
-                   "--socket-dir", str(sockets), "--log", str(tmp / f"g{drone}.jsonl")]  # fmt: skip
-            for ov in overrides:
-                cmd += ["--set", ov]
-            procs.append(await asyncio.create_subprocess_exec(*cmd, stdout=subprocess.DEVNULL,
-                                                              stderr=subprocess.DEVNULL))  # fmt: skip
-        attackers: list[tuple[int, subprocess.Popen]] = []  # (drone attacked, process)
-        try:
-            for drone in (1, 2):
-                await wait_state(socket_path(sockets, drone), drone, "IDLE", 30.0)
-            for drone in (1, 2):
-                await asyncio.to_thread(send_command, socket_path(sockets, drone), "start", drone)
-            for drone in (1, 2):
-                await wait_state(socket_path(sockets, drone), drone, "PROTECT", 90.0)
-            await asyncio.sleep(2.0)
-            t_attack0 = time.monotonic()
-
-            async def move_target2() -> None:
-                while True:
-                    world.target2_ned_m = target2_at(time.monotonic() - t_attack0, closest_m)
-                    await asyncio.sleep(0.05)
-
-            mover = asyncio.create_task(move_target2())
-            rss0: dict[int, int] = {}
-            n_windows = max(1, round(minutes * 60.0 / window_s))
-            for w in range(n_windows):
-                flood = flood_factor > 0 and w % 2 == 1
-                if flood:
-                    for port, link, drone in ((ports[2], "range", 1), (ports[3], "range", 2),
-                                              (ports[0], "peer", 1), (ports[1], "peer", 2)):  # fmt: skip
-                        rate = str(flood_factor * rate_hz)
-                        cmd = [sys.executable, "-m", "sitl.linkattack", "--to", f"127.0.0.1:{port}",
-                               "--link", link, "--modes", modes,
-                               "--rate", rate, "--duration", str(window_s)]  # fmt: skip
-                        attackers.append((drone, subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)))
-                start_wall, start_mono = time.time(), time.monotonic()
-                for r in receipts.values():
-                    r.times = [t for t in r.times if t >= start_mono]
-                await asyncio.sleep(window_s)
-                end_wall, end_mono = time.time(), time.monotonic()
-                attack_sent = {1: 0, 2: 0}
-                for drone_attacked, a in attackers:
-                    out, _ = await asyncio.to_thread(a.communicate)
-                    attack_sent[drone_attacked] += int(json.loads(out)["total"]) if out.strip() else 0
-                attackers.clear()
-                # Only cheap bookkeeping here: the scripted world runs on this event loop, and reading
-                # the flight logs now would stall its range feeds (an earlier version failed both
-                # services with "range feed lost" exactly so). The logs are read after the soak.
-                row: dict[str, Any] = {"window": w, "t_min": round((end_mono - t_attack0) / 60.0, 2),
-                                       "flood": flood, "services": {}}  # fmt: skip
-                for drone in (1, 2):
-                    proc = procs[drone - 1]
-                    if proc.returncode is not None:
-                        row["services"][drone] = {"exited": proc.returncode}
-                        continue
-                    rss = rss_tree_kib(proc.pid)
-                    rss0.setdefault(drone, rss)
-                    sent = [t for t in range_sent[drone] if start_mono <= t < end_mono]
-                    lat = latencies_ms(sent, receipts[drone].times)
-                    row["services"][drone] = {
-                        "span_wall": (start_wall, end_wall),
-                        "attack_sent": attack_sent[drone],
-                        "rss_mib": rss / 1024.0,
-                        "rss_growth_mib": (rss - rss0[drone]) / 1024.0,
-                        "ranges_sent": len(sent),
-                        "latency_ms_p50": pct(lat, 50),
-                        "latency_ms_p99": pct(lat, 99),
-                        "latency_n": len(lat),
-                    }
-                result["windows"].append(row)
-                print(f"window {w} done ({row['t_min']:.1f} min)", flush=True)
-                if all(p.returncode is not None for p in procs):
-                    break  # both services have ended (a failsafe landed them): nothing left to soak
-            mover.cancel()
-            for drone in (1, 2):
-                with contextlib.suppress(OperatorError):  # already landed after a failsafe and exited
-                    await asyncio.to_thread(send_command, socket_path(sockets, drone), "abort", drone)
-            with contextlib.suppress(TimeoutError):  # landing from wherever they are; then terminated
-                await asyncio.wait_for(asyncio.gather(*(p.wait() for p in procs)), 120.0)
-        finally:
-            for _drone, a in attackers:
-                a.kill()
-                a.wait()
-            for p in procs:
-                if p.returncode is None:
-                    p.terminate()
-                    await p.wait()
-            await world.stop()
-    result["exit_codes"] = [p.returncode for p in procs]
-    for row in result["windows"]:  # the flight logs, now that nothing runs on the loop
-        for drone, figures in row["services"].items():
-            if "exited" in figures:
-                continue
-            start_wall, end_wall = figures.pop("span_wall")
-            log_figures, prev_links[drone] = window_figures(
-                tmp / f"g{drone}.jsonl", start_wall, end_wall, 1.0 / rate_hz, prev_links[drone]
-            )
-            figures.update(log_figures)
-        print_window(row)
+    dry.world.on_range_sent = lambda drone, t: range_sent[drone].append(t)
+    result: dict[str, Any] = {
+        "mission": MISSION, "minutes": args.minutes, "window_s": args.window_s, "rate_hz": 1.0 / period_s,
+        "flood_factor": args.flood_factor, "seed": args.seed, "overrides": overrides, "out_dir": str(out_dir),
+        "respawn_s": mission.sim.target2_respawn_s, "windows": [],
+    }  # fmt: skip
+    run_task = asyncio.create_task(dry.run())
+    while dry.world.fleet is None and not run_task.done():
+        await asyncio.sleep(0.02)
+    if dry.world.fleet is not None:
+        for drone, r in receipts.items():
+            dry.world.vehicle(drone).setpoint_receipt_hook = r.hook
+    while dry.world.story_start_wall_s is None and not run_task.done():
+        await asyncio.sleep(0.2)
+    print(f"story started {time.time() - dry.t0_wall_s:.1f} s after start; out {out_dir}", flush=True)
+    rss0 = {s.drone: rss_tree_kib(s.pid) for s in dry.services if s.running() and s.pid is not None}
+    result["rss_start_mib"] = {drone: kib / 1024.0 for drone, kib in rss0.items()}
+    attackers: list[tuple[int, Any]] = []
+    spans: list[tuple[float, float]] = []
+    try:
+        while not run_task.done():
+            w = len(result["windows"])
+            flood = args.flood_factor > 0 and w % 2 == 1
+            if flood:
+                attackers = start_attackers(dry, args.flood_factor, args.modes, args.window_s)
+            start_wall, start_mono = time.time(), time.monotonic()
+            for r in receipts.values():
+                r.times = [t for t in r.times if t >= start_mono - 1.0]
+            for sent in range_sent.values():
+                sent[:] = [t for t in sent if t >= start_mono]
+            await asyncio.wait({run_task}, timeout=args.window_s)
+            end_wall, end_mono = time.time(), time.monotonic()
+            attack_sent = {1: 0, 2: 0}
+            for drone, a in attackers:
+                if run_task.done():
+                    a.kill()
+                out, _ = await asyncio.to_thread(a.communicate)
+                attack_sent[drone] += int(json.loads(out)["total"]) if out.strip() else 0
+            attackers = []
+            spans.append((start_wall, end_wall))
+            hits = [(h, t) for h, t in zip(dry.world.scene.hits, dry.world.hit_walls_s, strict=True)]
+            row: dict[str, Any] = {
+                "window": w, "t_min": round((end_wall - dry.world.story_start_wall_s) / 60.0, 2),
+                "seconds": round(end_wall - start_wall, 1), "flood": flood,
+                "hits": sum(1 for _, t in hits if start_wall <= t < end_wall), "hits_total": len(hits),
+                "hits_inside_z1_total": sum(1 for h, _ in hits if h.inside_z1),
+                "attacks_total": dry.world.scene.attacks, "services": {},
+            }  # fmt: skip
+            for service in dry.services:
+                drone = service.drone
+                entry: dict[str, Any] = {"attack_sent": attack_sent[drone]}
+                if service.running() and service.pid is not None:
+                    rss = rss_tree_kib(service.pid)
+                    entry.update(rss_mib=rss / 1024.0, rss_growth_mib=(rss - rss0[drone]) / 1024.0)
+                else:
+                    entry["exited"] = service.returncode
+                sent = [t for t in range_sent[drone] if start_mono <= t < end_mono]
+                lat = latencies_ms(sent, receipts[drone].times)
+                entry.update(
+                    ranges_sent=len(sent),
+                    mock_latency_ms_p50=pct(lat, 50),
+                    mock_latency_ms_p99=pct(lat, 99),
+                    mock_latency_n=len(lat),
+                )
+                row["services"][drone] = entry
+            result["windows"].append(row)
+            print(f"window {w} done ({row['t_min']:.1f} min, {row['hits_total']} hits so far)", flush=True)
+        run_task.result()  # raises what the dry run raised
+    finally:
+        for _drone, a in attackers:
+            a.kill()
+            a.wait()
+        if not run_task.done():
+            run_task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await run_task
+    result["end_reason"] = dry._end_reason or "the services ended the mission"
+    result["exit_codes"] = [s.returncode for s in dry.services]
+    result["notes"] = dry.notes
+    result["final_states"] = [f.state for f in dry.followers]
+    result["hits"] = [
+        {"t_min": round((t - dry.world.story_start_wall_s) / 60.0, 2), "guardian": h.guardian,
+         "target2_to_target1_m": round(h.target2_to_target1_m, 2), "inside_z1": h.inside_z1}
+        for h, t in zip(dry.world.scene.hits, dry.world.hit_walls_s, strict=True)
+    ]  # fmt: skip
+    starts = [s for s, _ in spans]
+    end_wall = spans[-1][1] if spans else 0.0
+    for drone in (1, 2):  # the flight logs, now that nothing runs
+        windows = read_log_windows(out_dir / f"guardian-{drone}.jsonl", starts, end_wall)
+        prev_links = None
+        for row, lw in zip(result["windows"], windows, strict=True):
+            row["services"][drone].update(lw.figures(period_s, prev_links))
+            prev_links = lw.links or prev_links
     return result
 
 
 def print_window(row: dict[str, Any]) -> None:
+    print(
+        f"{row['t_min']:6.1f} min {'flood' if row['flood'] else '     '} world: hits {row['hits']} "
+        f"(total {row['hits_total']}, inside z1 {row['hits_inside_z1_total']}), Target 2s launched "
+        f"{row['attacks_total']}, window {row['seconds']:.0f} s"
+    )
     for drone, s in row["services"].items():
-        if "exited" in s:
-            print(f"{row['t_min']:6.1f} min  G{drone}  EXITED {s['exited']}")
-            continue
         states = ",".join(f"{k[:3]}{v}" for k, v in sorted(s["states"].items()))
+        memory = (
+            f"rss {s['rss_mib']:6.1f} MiB ({s['rss_growth_mib']:+5.1f})"
+            if "rss_mib" in s
+            else f"exited {s['exited']}"
+        )
         print(
-            f"{row['t_min']:6.1f} min {'flood' if row['flood'] else '     '} G{drone} "
-            f"rss {s['rss_mib']:6.1f} MiB ({s['rss_growth_mib']:+5.1f}) "
-            f"misses {s['misses']:3d}/{s['ticks']:<5d} interval p50/p99/max "
-            f"{s['interval_ms_p50']:5.1f}/{s['interval_ms_p99']:5.1f}/{s['interval_ms_max']:6.1f} ms  "
-            f"tick p99 {s['tick_ms_p99']:5.2f} ms  "
-            f"range->setpoint p50/p99 {s['latency_ms_p50']:5.2f}/{s['latency_ms_p99']:6.2f} ms  "
-            f"accepted {s['accepted']:6d} rejected {s['rejected']:7d} of {s['attack_sent']:7d} sent  "
-            f"[{states}]"
+            f"{'':16}G{drone} {memory} misses {s['misses']:3d}/{s['ticks']:<5d} "
+            f"interval p50/p99/max {s['interval_ms_p50']:5.1f}/{s['interval_ms_p99']:5.1f}/"
+            f"{s['interval_ms_max']:6.1f} ms tick p99 {s['tick_ms_p99']:5.2f} ms  "
+            f"range->setpoint@mock p50/p99 {s['mock_latency_ms_p50']:5.2f}/"
+            f"{s['mock_latency_ms_p99']:6.2f} ms "
+            f"(service {s['service_latency_ms_p50']:4.2f}/{s['service_latency_ms_p99']:5.2f})  "
+            f"INTERCEPTED x{s['intercepted']}  accepted {s['accepted']:6d} rejected {s['rejected']:7d} "
+            f"of {s['attack_sent']:7d} attack  [{states}]"
         )
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--minutes", type=float, default=30.0)
+    parser.add_argument("--minutes", type=float, default=30.0, help="mission duration after PROTECT began")
     parser.add_argument("--window-s", type=float, default=300.0)
     parser.add_argument("--flood-factor", type=float, default=10.0, help="0: no flood windows")
+    parser.add_argument("--modes", default="wrong_key,spoof,garbage", help="sitl.linkattack --modes")
+    parser.add_argument("--seed", type=int, default=0, help="the world's seed")
+    parser.add_argument("--out", type=Path, help="the run's directory (default: a new temporary one)")
     parser.add_argument(
         "--set", action="append", default=[], metavar="KEY=VALUE", help="extra mission override (repeatable)"
     )
-    parser.add_argument("--modes", default="wrong_key,spoof,garbage", help="sitl.linkattack --modes")
-    parser.add_argument("--closest-m", type=float, default=35.0, help="Target 2's closest approach")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args(argv)
-    flood = (
-        f"flood {args.flood_factor:g}x the mission rate in odd windows" if args.flood_factor else "no flood"
-    )
-    print(f"soak: {args.minutes:g} min, windows of {args.window_s:g} s, {flood}, T2 to {args.closest_m:g} m")
-    result = asyncio.run(
-        run(args.minutes, args.window_s, args.flood_factor, args.closest_m, args.modes, args.set)
-    )
-    print(f"service exit codes after the final abort: {result['exit_codes']}")
+    flood = f"flood {args.flood_factor:g}x the rate in odd windows" if args.flood_factor else "no flood"
+    print(f"soak: mission {MISSION}, {args.minutes:g} min, windows of {args.window_s:g} s, {flood}")
+    result = asyncio.run(soak(args))
+    for row in result["windows"]:
+        print_window(row)
+    for drone in (1, 2):
+        alive = [w["services"][drone] for w in result["windows"] if "rss_mib" in w["services"][drone]]
+        misses = sum(w["services"][drone]["misses"] for w in result["windows"])
+        ticks = sum(w["services"][drone]["ticks"] for w in result["windows"])
+        if alive and drone in result["rss_start_mib"]:
+            print(
+                f"G{drone}: rss {result['rss_start_mib'][drone]:.1f} (story start) -> "
+                f"{alive[-1]['rss_mib']:.1f} MiB ({alive[-1]['rss_growth_mib']:+.1f}); "
+                f"deadline misses {misses}/{ticks}; INTERCEPTED x"
+                f"{sum(w['services'][drone]['intercepted'] for w in result['windows'])}"
+            )
+    inside = sum(h["inside_z1"] for h in result["hits"])
+    print(f"hits {len(result['hits'])} (inside z1 {inside}); exit codes {result['exit_codes']}; "
+          f"final states {result['final_states']}; {result['end_reason']}")  # fmt: skip
+    for note in result["notes"]:
+        print(f"  note: {note}")
     if args.json:
         args.json.write_text(json.dumps(result, indent=2, default=str))
-    alive = all("exited" not in s for w in result["windows"] for s in w["services"].values())
-    return 0 if alive else 1
+    ended_ok = result["exit_codes"] == [0, 0] and result["final_states"] == ["LANDED", "LANDED"]
+    full = [w for w in result["windows"] if w["seconds"] >= result["window_s"] - 1.0]  # not the landing
+    every_window = bool(full) and all(w["hits"] > 0 for w in full)
+    return 0 if ended_ok and every_window else 1
 
 
 if __name__ == "__main__":

@@ -51,6 +51,10 @@ def register(subparsers: Any) -> None:
         "--engage", action="store_true",
         help="authorise engagement at start (needed when the mission's engagement is \"operator\")",
     )
+    parser.add_argument(
+        "--no-battery-drain", action="store_true",
+        help="the mock batteries do not drain (their default pack lasts 20 min; for long missions: soak)",
+    )
     parser.add_argument("--json", action="store_true", help="print the JSON summary instead of the report")
     parser.set_defaults(handler=run)
 
@@ -100,6 +104,7 @@ def run(args: argparse.Namespace) -> int:
         out_dir=args.out,
         faults=tuple(dict.fromkeys(args.faults)),
         engage=args.engage,
+        battery_drain_per_s=0.0 if args.no_battery_drain else None,
     )
     try:
         result = asyncio.run(run_dry_run(cfg))

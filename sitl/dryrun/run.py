@@ -61,6 +61,7 @@ class DryRunConfig:
     abort_wait_s: float = 45.0  # after the timeout's abort: time to land before the services are stopped
     progress: bool = True
     analyse: bool = True
+    battery_drain_per_s: float | None = None  # None: the mock's 20-minute pack; 0: no drain (soaks)
 
 
 @dataclass
@@ -97,6 +98,7 @@ class DryRun:
         self.ports, self._port_reservation = ServicePorts.reserve()
         options = WorldOptions(
             link_loss_fraction=max([p.link_loss_fraction for p in self.plans], default=0.0),
+            battery_drain_per_s=cfg.battery_drain_per_s,
         )
         outliers = [p for p in self.plans if p.outlier_probability is not None]
         if outliers:

@@ -57,6 +57,7 @@ class WorldOptions:
     px4_params: dict[str, float] = field(default_factory=lambda: dict(DRY_RUN_PX4_PARAMS))
     rtl_return_alt_m: tuple[float, float] = DRY_RUN_RTL_RETURN_ALT_M
     speed: float = 1.0
+    battery_drain_per_s: float | None = None  # None: the mock's own (a 20-minute pack); 0: no drain
 
 
 def guardian_homes(mission: Mission) -> list[GeodeticPoint]:
@@ -125,6 +126,8 @@ class World:
     # --- life cycle ---------------------------------------------------------------------------------
     async def open(self) -> None:
         loss = self.options.link_loss_fraction
+        drain = self.options.battery_drain_per_s
+        battery = {} if drain is None else {"battery_drain_per_s": drain}
         configs = [
             VehicleConfig(
                 instance=i,
@@ -135,6 +138,7 @@ class World:
                 faults=Faults(drop_in_fraction=loss, drop_out_fraction=loss),
                 tlog_path=str(self.out_dir / f"guardian-{i + 1}.tlog"),
                 seed=self.mock_seed + i,
+                **battery,
             )
             for i, home in enumerate(guardian_homes(self.mission))
         ]
