@@ -131,28 +131,38 @@ def matrix_rows(path: Path) -> list[Row]:
 def soak_rows(path: Path) -> list[Row]:
     soak = json.loads(path.read_text())
     windows = soak["windows"]
-    alive_windows = [w for w in windows if all("exited" not in s for s in w["services"].values())]
-    minutes = alive_windows[-1]["t_min"] if alive_windows else 0.0  # while both services flew
+    minutes = windows[-1]["t_min"] if windows else 0.0  # from the story's start to the last window's end
+    hits = soak.get("hits", [])
     out: list[Row] = []
     for drone in ("1", "2"):
-        alive = [
-            w["services"][drone] for w in windows if "exited" not in w["services"].get(drone, {"exited": 1})
-        ]
+        mine = [w["services"][drone] for w in windows if drone in w["services"]]
+        alive = [s for s in mine if "rss_mib" in s]
         if not alive:
             continue
-        misses = sum(s["misses"] for s in alive)
-        ticks = sum(s["ticks"] for s in alive)
-        flood = [s for w, s in zip(windows, alive, strict=False) if w["flood"]]
+        misses = sum(s["misses"] for s in mine)
+        ticks = sum(s["ticks"] for s in mine)
+        flood = sum(1 for w in windows if w["flood"])
+        p99 = max((s["mock_latency_ms_p99"] for s in alive if s["mock_latency_n"]), default=float("nan"))
         out.append((
             f"soak: guardian {drone}, {minutes:.1f} min",
-            f"RSS {alive[0]['rss_mib']:.1f} -> {alive[-1]['rss_mib']:.1f} MiB "
+            f"RSS {soak['rss_start_mib'][drone]:.1f} -> {alive[-1]['rss_mib']:.1f} MiB "
             f"({alive[-1]['rss_growth_mib']:+.1f}); deadline misses {misses}/{ticks} ticks "
             f"(interval > 1.5 periods); worst window interval p99 "
-            f"{max(s['interval_ms_p99'] for s in alive):.1f} ms;"
-            f" {len(flood)} of {len(alive)} windows under a {soak['flood_factor']:g}x flood; "
-            f"windows alive {len(alive)}/{len(windows)}",
+            f"{max(s['interval_ms_p99'] for s in mine):.1f} ms, max "
+            f"{max(s['interval_ms_max'] for s in mine):.0f} ms; worst window range->setpoint p99 "
+            f"{p99:.1f} ms; INTERCEPTED "
+            f"{sum(s['intercepted'] for s in mine)}x; {flood} of {len(windows)} windows under a "
+            f"{soak['flood_factor']:g}x flood; exit code {soak['exit_codes'][int(drone) - 1]}, "
+            f"final state {soak['final_states'][int(drone) - 1]}",
             None,
         ))  # fmt: skip
+    out.append((
+        "soak: the world",
+        f"{len(hits)} Target 2s hit ({sum(h['inside_z1'] for h in hits)} inside z1), "
+        f"{windows[-1]['attacks_total'] if windows else 0} launched (re-spawn {soak['respawn_s']:g} s after "
+        f"each hit); {soak['end_reason']}",
+        None,
+    ))  # fmt: skip
     return out
 
 

@@ -43,6 +43,8 @@ class RunFacts:
     injected: list[str]  # the faults that were injected (a timed fault needs its trigger state)
     service_pids: list[int]
     ports: list[int]  # every port the services were given (all free again at the end)
+    hits_total: int = 0  # every hit; more than one only when Target 2 re-spawns (sim.target2_respawn_s)
+    hits_inside_z1: int = 0
 
 
 def sim_reference(mission: Mission, seed: int, runs: int = SIM_RUNS) -> dict[str, Any]:
@@ -146,6 +148,8 @@ def analyse(facts: RunFacts, sim_runs: int = SIM_RUNS) -> dict[str, Any]:
             ),
             "z1_m": facts.mission.zones.z1_m,
             "interception": facts.hit,
+            "interceptions_total": facts.hits_total,
+            "interceptions_inside_z1": facts.hits_inside_z1,
             "sim": {
                 "runs": sim["runs"],
                 "t2_error_rmse_m": sim["t2_error_rmse_m"],

@@ -368,6 +368,11 @@ def format_report(summary: Mapping[str, Any]) -> str:
         )
     else:
         lines.append("interception: none")
+    if summary.get("interceptions_total", 0) > 1:
+        lines.append(
+            f"interceptions (Target 2 re-spawned after each): {summary['interceptions_total']}, "
+            f"{summary.get('interceptions_inside_z1', 0)} of them inside z1"
+        )
     sep = summary["separation_min"]
     lines.append(
         f"min separation: guardians {_f(sep['guardians_m'], 'm')}, guardian 1 to T1 "

@@ -398,6 +398,8 @@ class DryRun:
                 t0_wall_s=self.t0_wall_s,
                 wall_s=self._elapsed(),
                 hit=self.world.hit_summary(),
+                hits_total=len(self.world.scene.hits),
+                hits_inside_z1=sum(1 for h in self.world.scene.hits if h.inside_z1),
                 story_start_wall_s=self.world.story_start_wall_s,
                 final_truth=self.final_truth,
                 exit_statuses=[s.returncode for s in self.services],

@@ -278,14 +278,20 @@ class World:
         return out
 
     def hit_summary(self) -> dict[str, Any] | None:
-        if self.hit is None:
-            return None
-        h = self.hit
-        return {
-            "guardian": h.guardian,
-            "story_time_s": h.story_time_s,
-            "t_s": self.hit_wall_s,
-            "target2_ned_m": list(h.target2_ned_m),
-            "target2_to_target1_m": h.target2_to_target1_m,
-            "inside_z1": h.inside_z1,
-        }
+        """The first hit (the report's interception)."""
+        hits = self.hit_summaries()
+        return hits[0] if hits else None
+
+    def hit_summaries(self) -> list[dict[str, Any]]:
+        """Every hit in order (more than one only with ``sim.target2_respawn_s``)."""
+        return [
+            {
+                "guardian": h.guardian,
+                "story_time_s": h.story_time_s,
+                "t_s": t_s,
+                "target2_ned_m": list(h.target2_ned_m),
+                "target2_to_target1_m": h.target2_to_target1_m,
+                "inside_z1": h.inside_z1,
+            }
+            for h, t_s in zip(self.scene.hits, self.hit_walls_s, strict=True)
+        ]
