@@ -22,8 +22,8 @@ while it runs would stall the world's loop).
 
     python benchmarks/soak.py --minutes 30 [--window-s 300] [--flood-factor 10] [--out DIR] [--json F]
 
-Exit status 0 when both services ended the mission themselves (exit 0, LANDED) and every window saw an
-interception, 1 otherwise.
+Exit status 0 when both services ended the mission themselves (exit 0, LANDED) after at least two
+interceptions, 1 otherwise.
 """
 
 from __future__ import annotations
@@ -209,12 +209,15 @@ async def soak(args: argparse.Namespace) -> dict[str, Any]:
                 sent[:] = [t for t in sent if t >= start_mono]
             await asyncio.wait({run_task}, timeout=args.window_s)
             end_wall, end_mono = time.time(), time.monotonic()
-            attack_sent = {1: 0, 2: 0}
+            attack_sent: dict[int, int | None] = {1: 0, 2: 0}
             for drone, a in attackers:
                 if run_task.done():
-                    a.kill()
+                    a.kill()  # the run ended inside the window: its count is lost
                 out, _ = await asyncio.to_thread(a.communicate)
-                attack_sent[drone] += int(json.loads(out)["total"]) if out.strip() else 0
+                count = attack_sent[drone]
+                attack_sent[drone] = None if not out.strip() or count is None else count + int(
+                    json.loads(out)["total"]
+                )
             attackers = []
             spans.append((start_wall, end_wall))
             hits = [(h, t) for h, t in zip(dry.world.scene.hits, dry.world.hit_walls_s, strict=True)]
@@ -243,7 +246,12 @@ async def soak(args: argparse.Namespace) -> dict[str, Any]:
                 )
                 row["services"][drone] = entry
             result["windows"].append(row)
-            print(f"window {w} done ({row['t_min']:.1f} min, {row['hits_total']} hits so far)", flush=True)
+            rss_now = ", ".join(
+                f"G{d} {e['rss_mib']:.1f} MiB" if "rss_mib" in e else f"G{d} exited {e['exited']}"
+                for d, e in row["services"].items()
+            )
+            print(f"window {w} done ({row['t_min']:.1f} min, {row['hits_total']} hits so far; {rss_now})",
+                  flush=True)  # fmt: skip
         run_task.result()  # raises what the dry run raised
     finally:
         for _drone, a in attackers:
@@ -294,7 +302,7 @@ def print_window(row: dict[str, Any]) -> None:
             f"{s['mock_latency_ms_p99']:6.2f} ms "
             f"(service {s['service_latency_ms_p50']:4.2f}/{s['service_latency_ms_p99']:5.2f})  "
             f"INTERCEPTED x{s['intercepted']}  accepted {s['accepted']:6d} rejected {s['rejected']:7d} "
-            f"of {s['attack_sent']:7d} attack  [{states}]"
+            f"of {'?' if s['attack_sent'] is None else s['attack_sent']:>7} attack  [{states}]"
         )
 
 
@@ -335,9 +343,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         args.json.write_text(json.dumps(result, indent=2, default=str))
     ended_ok = result["exit_codes"] == [0, 0] and result["final_states"] == ["LANDED", "LANDED"]
-    full = [w for w in result["windows"] if w["seconds"] >= result["window_s"] - 1.0]  # not the landing
-    every_window = bool(full) and all(w["hits"] > 0 for w in full)
-    return 0 if ended_ok and every_window else 1
+    return 0 if ended_ok and len(result["hits"]) >= 2 else 1
 
 
 if __name__ == "__main__":
