@@ -224,7 +224,14 @@ class DryRun:
     def _deadline_s(self) -> float:
         if self.cfg.timeout_s is not None:
             return self.cfg.timeout_s
-        return self.cfg.startup_timeout_s + self.mission.mission.duration_s + RETURN_MARGIN_S
+        margin_s = RETURN_MARGIN_S
+        if self.mission.mission.after_interception == "protect":
+            # the services return at the first moment after duration_s that no target is tracked: an
+            # attack that began just before may still take its whole approach
+            t2 = self.mission.target2
+            approach_m = float(np.linalg.norm(np.subtract(t2.start_ned_m, self.mission.target1.start_ned_m)))
+            margin_s += approach_m / max(t2.speed_m_s, 0.1)
+        return self.cfg.startup_timeout_s + self.mission.mission.duration_s + margin_s
 
     # --- supervision loop ---------------------------------------------------------------------------
     async def _supervise(self, world_task: asyncio.Task) -> None:
