@@ -158,7 +158,8 @@ def soak_rows(path: Path) -> list[Row]:
         ))  # fmt: skip
     out.append((
         "soak: the world",
-        f"{len(hits)} Target 2s hit ({sum(h['inside_z1'] for h in hits)} inside z1), "
+        f"{len(hits)} Target 2s hit ({sum(h['inside_z1'] for h in hits)} inside z1, "
+        f"{sum(h['target2_to_target1_m'] >= soak.get('z3_m', 30.0) for h in hits)} beyond z3), "
         f"{windows[-1]['attacks_total'] if windows else 0} launched (re-spawn {soak['respawn_s']:g} s after "
         f"each hit); {soak['end_reason']}",
         None,

@@ -265,6 +265,7 @@ async def soak(args: argparse.Namespace) -> dict[str, Any]:
     result["exit_codes"] = [s.returncode for s in dry.services]
     result["notes"] = dry.notes
     result["final_states"] = [f.state for f in dry.followers]
+    result["z3_m"] = mission.zones.z3_m
     result["hits"] = [
         {"t_min": round((t - dry.world.story_start_wall_s) / 60.0, 2), "guardian": h.guardian,
          "target2_to_target1_m": round(h.target2_to_target1_m, 2), "inside_z1": h.inside_z1}
@@ -306,6 +307,45 @@ def print_window(row: dict[str, Any]) -> None:
         )
 
 
+def hit_places(result: dict[str, Any]) -> str:
+    """Where the hits were: inside z1 (a failed defence) and beyond z3 (engaged while it should protect)."""
+    hits, z3_m = result["hits"], result.get("z3_m", math.inf)
+    far = [h["target2_to_target1_m"] for h in hits if h["target2_to_target1_m"] >= z3_m]
+    far_text = f" ({', '.join(f'{d:.0f}' for d in far)} m)" if far else ""
+    return (
+        f"inside z1 {sum(h['inside_z1'] for h in hits)}, beyond z3 = {z3_m:g} m from Target 1 {len(far)}"
+        + far_text
+    )
+
+
+def markdown_table(result: dict[str, Any]) -> str:
+    """The per-window figures as a Markdown table (docs/hardening.md)."""
+    lines = [
+        "| window end, min | flood | hits (total) | guardian | RSS, MiB (growth) | deadline misses / ticks | "
+        "tick interval p50 / p99 / max, ms | tick duration p99, ms | "
+        "range -> setpoint at the mock p50 / p99, ms | service's part p50 / p99, ms | INTERCEPTED | "
+        "rejected / attack sent | states (ticks) |",
+        "| ---: | --- | --- | ---: | --- | --- | --- | ---: | --- | --- | ---: | --- | --- |",
+    ]
+    for w in result["windows"]:
+        for drone, s in w["services"].items():
+            memory = f"exited {s.get('exited')}"
+            if "rss_mib" in s:
+                memory = f"{s['rss_mib']:.1f} ({s['rss_growth_mib']:+.1f})"
+            sent = "?" if s["attack_sent"] is None else f"{s['attack_sent']:,}"
+            states = ", ".join(f"{k} {v}" for k, v in sorted(s["states"].items()))
+            lines.append(
+                f"| {w['t_min']:.1f} | {'yes' if w['flood'] else 'no'} | {w['hits']} ({w['hits_total']}) | "
+                f"{drone} | {memory} | {s['misses']} / {s['ticks']} | {s['interval_ms_p50']:.1f} / "
+                f"{s['interval_ms_p99']:.1f} / {s['interval_ms_max']:.1f} | {s['tick_ms_p99']:.2f} | "
+                f"{s['mock_latency_ms_p50']:.2f} / {s['mock_latency_ms_p99']:.2f} | "
+                f"{s['service_latency_ms_p50']:.2f} / {s['service_latency_ms_p99']:.2f} | "
+                f"{s['intercepted']} | "
+                f"{s['rejected']:,} / {sent} | {states} |"
+            )
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--minutes", type=float, default=30.0, help="mission duration after PROTECT began")
@@ -318,7 +358,14 @@ def main(argv: list[str] | None = None) -> int:
         "--set", action="append", default=[], metavar="KEY=VALUE", help="extra mission override (repeatable)"
     )
     parser.add_argument("--json", type=Path)
+    parser.add_argument("--markdown", type=Path, metavar="JSON", help="print a stored run's table; no run")
     args = parser.parse_args(argv)
+    if args.markdown:
+        stored = json.loads(args.markdown.read_text())
+        stored.setdefault("z3_m", load_mission(MISSION).zones.z3_m)
+        print(markdown_table(stored))
+        print(f"\nhits {len(stored['hits'])}: {hit_places(stored)}")
+        return 0
     flood = f"flood {args.flood_factor:g}x the rate in odd windows" if args.flood_factor else "no flood"
     print(f"soak: mission {MISSION}, {args.minutes:g} min, windows of {args.window_s:g} s, {flood}")
     result = asyncio.run(soak(args))
@@ -335,8 +382,7 @@ def main(argv: list[str] | None = None) -> int:
                 f"deadline misses {misses}/{ticks}; INTERCEPTED x"
                 f"{sum(w['services'][drone]['intercepted'] for w in result['windows'])}"
             )
-    inside = sum(h["inside_z1"] for h in result["hits"])
-    print(f"hits {len(result['hits'])} (inside z1 {inside}); exit codes {result['exit_codes']}; "
+    print(f"hits {len(result['hits'])} ({hit_places(result)}); exit codes {result['exit_codes']}; "
           f"final states {result['final_states']}; {result['end_reason']}")  # fmt: skip
     for note in result["notes"]:
         print(f"  note: {note}")
