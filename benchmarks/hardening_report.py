@@ -142,7 +142,7 @@ def soak_rows(path: Path) -> list[Row]:
         misses = sum(s["misses"] for s in mine)
         ticks = sum(s["ticks"] for s in mine)
         flood = sum(1 for w in windows if w["flood"])
-        p99 = max((s["mock_latency_ms_p99"] for s in alive if s["mock_latency_n"]), default=float("nan"))
+        p99 = max((s["mock_latency_ms_p99"] for s in mine if s["mock_latency_n"]), default=float("nan"))
         out.append((
             f"soak: guardian {drone}, {minutes:.1f} min",
             f"RSS {soak['rss_start_mib'][drone]:.1f} -> {alive[-1]['rss_mib']:.1f} MiB "

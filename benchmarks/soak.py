@@ -261,7 +261,7 @@ async def soak(args: argparse.Namespace) -> dict[str, Any]:
             run_task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await run_task
-    result["end_reason"] = dry._end_reason or "the services ended the mission"
+    result["end_reason"] = dry._end_reason or "both services exited by themselves"
     result["exit_codes"] = [s.returncode for s in dry.services]
     result["notes"] = dry.notes
     result["final_states"] = [f.state for f in dry.followers]
