@@ -61,6 +61,7 @@ class DryRunConfig:
     abort_wait_s: float = 45.0  # after the timeout's abort: time to land before the services are stopped
     progress: bool = True
     analyse: bool = True
+    battery_drain_per_s: float | None = None  # None: the mock's 20-minute pack; 0: no drain (soaks)
 
 
 @dataclass
@@ -97,6 +98,7 @@ class DryRun:
         self.ports, self._port_reservation = ServicePorts.reserve()
         options = WorldOptions(
             link_loss_fraction=max([p.link_loss_fraction for p in self.plans], default=0.0),
+            battery_drain_per_s=cfg.battery_drain_per_s,
         )
         outliers = [p for p in self.plans if p.outlier_probability is not None]
         if outliers:
@@ -222,7 +224,14 @@ class DryRun:
     def _deadline_s(self) -> float:
         if self.cfg.timeout_s is not None:
             return self.cfg.timeout_s
-        return self.cfg.startup_timeout_s + self.mission.mission.duration_s + RETURN_MARGIN_S
+        margin_s = RETURN_MARGIN_S
+        if self.mission.mission.after_interception == "protect":
+            # the services return at the first moment after duration_s that no target is tracked: an
+            # attack that began just before may still take its whole approach
+            t2 = self.mission.target2
+            approach_m = float(np.linalg.norm(np.subtract(t2.start_ned_m, self.mission.target1.start_ned_m)))
+            margin_s += approach_m / max(t2.speed_m_s, 0.1)
+        return self.cfg.startup_timeout_s + self.mission.mission.duration_s + margin_s
 
     # --- supervision loop ---------------------------------------------------------------------------
     async def _supervise(self, world_task: asyncio.Task) -> None:
@@ -396,6 +405,8 @@ class DryRun:
                 t0_wall_s=self.t0_wall_s,
                 wall_s=self._elapsed(),
                 hit=self.world.hit_summary(),
+                hits_total=len(self.world.scene.hits),
+                hits_inside_z1=sum(1 for h in self.world.scene.hits if h.inside_z1),
                 story_start_wall_s=self.world.story_start_wall_s,
                 final_truth=self.final_truth,
                 exit_statuses=[s.returncode for s in self.services],

@@ -15,6 +15,7 @@ import asyncio
 import json
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -56,6 +57,7 @@ class WorldOptions:
     px4_params: dict[str, float] = field(default_factory=lambda: dict(DRY_RUN_PX4_PARAMS))
     rtl_return_alt_m: tuple[float, float] = DRY_RUN_RTL_RETURN_ALT_M
     speed: float = 1.0
+    battery_drain_per_s: float | None = None  # None: the mock's own (a 20-minute pack); 0: no drain
 
 
 def guardian_homes(mission: Mission) -> list[GeodeticPoint]:
@@ -108,8 +110,10 @@ class World:
         self.target1_feed: FeedSocket | None = None
         self.range_silenced_until: list[float] = [-math.inf, -math.inf]  # monotonic
         self.peer_cut: tuple[float, float] | None = None  # monotonic span
-        self.hit: Hit | None = None
+        self.hit: Hit | None = None  # the first hit (the report's interception)
         self.hit_wall_s: float | None = None
+        self.hit_walls_s: list[float] = []  # wall time of every hit (scene.hits), re-spawns included
+        self.on_range_sent: Callable[[int, float], None] | None = None  # (drone, monotonic s): benchmarks
         self.story_start_wall_s: float | None = None
         self.guardians_ned_m = np.zeros((2, 3))
         self.truth_path = out_dir / "world.jsonl"
@@ -122,6 +126,8 @@ class World:
     # --- life cycle ---------------------------------------------------------------------------------
     async def open(self) -> None:
         loss = self.options.link_loss_fraction
+        drain = self.options.battery_drain_per_s
+        battery = {} if drain is None else {"battery_drain_per_s": drain}
         configs = [
             VehicleConfig(
                 instance=i,
@@ -132,6 +138,7 @@ class World:
                 faults=Faults(drop_in_fraction=loss, drop_out_fraction=loss),
                 tlog_path=str(self.out_dir / f"guardian-{i + 1}.tlog"),
                 seed=self.mock_seed + i,
+                **battery,
             )
             for i, home in enumerate(guardian_homes(self.mission))
         ]
@@ -205,7 +212,9 @@ class World:
         self._last_monotonic = now_monotonic_s
         hit = self.scene.step((now_monotonic_s - last) * self.options.speed, self.guardians_ned_m)
         if hit is not None:
-            self.hit, self.hit_wall_s = hit, now_wall_s
+            self.hit_walls_s.append(now_wall_s)
+            if self.hit is None:
+                self.hit, self.hit_wall_s = hit, now_wall_s
         if now_monotonic_s >= self._next_range_s:
             self._next_range_s = max(self._next_range_s + 1.0 / self.mission.mission.rate_hz, now_monotonic_s)
             self._send_ranges(now_monotonic_s, now_wall_s)
@@ -228,7 +237,9 @@ class World:
             self.sensor_rng,
         )
         for i, (feed, payload) in enumerate(zip(self.range_feeds, payloads, strict=True)):
-            feed.send(payload, silenced=now_monotonic_s < self.range_silenced_until[i])
+            sent = feed.send(payload, silenced=now_monotonic_s < self.range_silenced_until[i])
+            if sent and self.on_range_sent is not None:
+                self.on_range_sent(i + 1, time.monotonic())
 
     def _record(self, now_wall_s: float, truths: list) -> None:
         if self._truth_file is None:
@@ -267,14 +278,20 @@ class World:
         return out
 
     def hit_summary(self) -> dict[str, Any] | None:
-        if self.hit is None:
-            return None
-        h = self.hit
-        return {
-            "guardian": h.guardian,
-            "story_time_s": h.story_time_s,
-            "t_s": self.hit_wall_s,
-            "target2_ned_m": list(h.target2_ned_m),
-            "target2_to_target1_m": h.target2_to_target1_m,
-            "inside_z1": h.inside_z1,
-        }
+        """The first hit (the report's interception)."""
+        hits = self.hit_summaries()
+        return hits[0] if hits else None
+
+    def hit_summaries(self) -> list[dict[str, Any]]:
+        """Every hit in order (more than one only with ``sim.target2_respawn_s``)."""
+        return [
+            {
+                "guardian": h.guardian,
+                "story_time_s": h.story_time_s,
+                "t_s": t_s,
+                "target2_ned_m": list(h.target2_ned_m),
+                "target2_to_target1_m": h.target2_to_target1_m,
+                "inside_z1": h.inside_z1,
+            }
+            for h, t_s in zip(self.scene.hits, self.hit_walls_s, strict=True)
+        ]
