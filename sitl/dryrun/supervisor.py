@@ -121,6 +121,11 @@ class ServiceProcess:
         self._signal_group(signal.SIGKILL)  # children left behind in the group, if any
         with contextlib.suppress(subprocess.TimeoutExpired):
             self.process.wait(timeout=2.0)
+        # SIGKILL is delivered asynchronously: wait until the group's last member is really gone, so that
+        # "stopped" means no process is left (a child could still be running for a few ms otherwise).
+        deadline = time.monotonic() + 2.0
+        while self.group_alive() and time.monotonic() < deadline:
+            await asyncio.sleep(0.01)
         return self.returncode
 
     def group_alive(self) -> bool:
