@@ -31,10 +31,16 @@ def free_udp_ports(count: int) -> list[int]:
 
 
 def loopback_configs(count: int, **overrides: object) -> Iterator[tuple[VehicleConfig, int]]:
-    """``count`` vehicle configs (instances 0..count-1) that bind an OS-chosen port and send to a free
-    client port each; yields (config, client_port). Pass VehicleConfig fields as overrides."""
-    for instance, client_port in enumerate(free_udp_ports(count)):
-        fields = {"instance": instance, "bind_port": 0, "remote_port": client_port, **overrides}
+    """``count`` vehicle configs (instances 0..count-1) that each bind a free port and send to a free
+    client port; yields (config, client_port). Pass VehicleConfig fields as overrides.
+
+    Both ports of every vehicle are chosen in one go (held open together, so all are distinct): with the
+    mock binding port 0 later, the OS could hand it the client port just released, and the client's own
+    bind then failed with "Address already in use" (seen once in CI)."""
+    ports = free_udp_ports(2 * count)
+    for instance in range(count):
+        client_port, bind_port = ports[instance], ports[count + instance]
+        fields = {"instance": instance, "bind_port": bind_port, "remote_port": client_port, **overrides}
         yield VehicleConfig(**fields), client_port
 
 
