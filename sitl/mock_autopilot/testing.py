@@ -5,14 +5,13 @@ from __future__ import annotations
 import asyncio
 import concurrent.futures
 import os
-import socket
 import threading
 import time
 from collections.abc import Callable, Iterator
-from contextlib import ExitStack
 from types import ModuleType
 from typing import TypeVar
 
+from sitl.dryrun.ports import PortReservation
 from sitl.mock_autopilot.fleet import MockFleet
 from sitl.mock_autopilot.vehicle import VehicleConfig
 
@@ -20,14 +19,14 @@ T = TypeVar("T")
 
 
 def free_udp_ports(count: int) -> list[int]:
-    """``count`` distinct UDP ports free on 127.0.0.1 right now (the OS picks them)."""
-    with ExitStack() as stack:
-        ports = []
-        for _ in range(count):
-            sock = stack.enter_context(socket.socket(socket.AF_INET, socket.SOCK_DGRAM))
-            sock.bind(("127.0.0.1", 0))
-            ports.append(sock.getsockname()[1])
-        return ports
+    """``count`` distinct UDP ports free on 127.0.0.1 right now, below the kernel's ephemeral range.
+
+    Below it, because the mocks, MAVSDK and the world bind port 0 after these are chosen: a port-0 bind
+    can be handed a port just released from the ephemeral range, and the later bind of the chosen port
+    then fails with "Address already in use" (two CI failures). Same picking as the dry run's ports."""
+    reservation = PortReservation(count)
+    reservation.release()
+    return reservation.ports
 
 
 def loopback_configs(count: int, **overrides: object) -> Iterator[tuple[VehicleConfig, int]]:
