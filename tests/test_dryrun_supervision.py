@@ -10,6 +10,7 @@ import json
 import os
 import socket
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -132,7 +133,7 @@ async def test_cancelling_the_run_like_ctrl_c_stops_everything(tmp_path) -> None
         await asyncio.sleep(0.1)
     else:
         pytest.fail("the fake services never took `start`")
-    pids = [int(p) for p in _children_of_run(cfg.out_dir)]
+    pids = _children_of_run(cfg.out_dir)
     task.cancel()
     with pytest.raises(asyncio.CancelledError):
         await task
@@ -141,8 +142,9 @@ async def test_cancelling_the_run_like_ctrl_c_stops_everything(tmp_path) -> None
         assert not _group_alive(pid)
 
 
-def _children_of_run(out_dir: Path) -> list[str]:
-    """The service pids, from the process table (the run's own bookkeeping is inside the task)."""
+def _processes_of_run(out_dir: Path, is_service: Callable[[list[bytes]], bool]) -> list[int]:
+    """Pids of the processes whose command line names ``out_dir`` and passes ``is_service``, from the
+    process table (the run's own bookkeeping is inside the run)."""
     pids = []
     for entry in os.listdir("/proc"):
         if not entry.isdigit():
@@ -151,11 +153,14 @@ def _children_of_run(out_dir: Path) -> list[str]:
             cmdline = Path(f"/proc/{entry}/cmdline").read_bytes().split(b"\0")
         except OSError:
             continue
-        if any(str(out_dir).encode() in part for part in cmdline) and any(
-            b"dryrun_fake_service.py" in part for part in cmdline
-        ):
-            pids.append(entry)
+        if any(str(out_dir).encode() in part for part in cmdline) and is_service(cmdline):
+            pids.append(int(entry))
     return pids
+
+
+def _children_of_run(out_dir: Path) -> list[int]:
+    """The stand-in services of a run."""
+    return _processes_of_run(out_dir, lambda argv: any(b"dryrun_fake_service.py" in part for part in argv))
 
 
 @pytest.mark.slow
@@ -191,15 +196,5 @@ def test_sigterm_to_guardian_dry_run_stops_its_services_too(tmp_path) -> None:
 
 
 def _service_pids(out_dir: Path) -> list[int]:
-    """The `guardian run` processes of the dry run writing to ``out_dir``, from the process table."""
-    pids = []
-    for entry in os.listdir("/proc"):
-        if not entry.isdigit():
-            continue
-        try:
-            cmdline = Path(f"/proc/{entry}/cmdline").read_bytes().split(b"\0")
-        except OSError:
-            continue
-        if b"run" in cmdline and any(str(out_dir).encode() in part for part in cmdline):
-            pids.append(int(entry))
-    return pids
+    """The `guardian run` processes of the dry run writing to ``out_dir``."""
+    return _processes_of_run(out_dir, lambda argv: b"run" in argv)
