@@ -14,7 +14,13 @@ Order and guarantees (NED, z down; altitudes are heights, positive up):
    and ``a_z dt`` (vertical);
 2. speed: horizontal norm <= ``max_speed_xy``, climb <= ``max_speed_up``, descent <= ``max_speed_down``
    (radial scaling / clipping: a projection, so it never undoes step 1);
-3. altitude envelope: the vertical velocity keeps the next position inside [floor, ceiling]; a guardian
+3. altitude envelope: the vertical velocity keeps the next position inside [floor, ceiling], and a
+   guardian nearing the floor (ceiling) descends (climbs) no faster than it can stop at it with the
+   vertical acceleration limit when the vehicle follows its setpoint ``velocity_lag_s`` late (the stopping
+   curve of :func:`stopping_speed_m_s`), and, in the last stretch, no faster than ``room / (4 lag + dt)``:
+   a first-order-lag vehicle (time constant tau) led in by a speed proportional to the room, ``room / T``,
+   obeys ``tau x'' + x' + x / T = 0``, which overshoots unless ``T >= 4 tau``. So the vehicle, not only the
+   command, stays inside (on the mock PX4's airframe model: tests/test_safety.py); a guardian
    outside the envelope heads back at the fastest allowed vertical speed (slower only while step 4
    brakes, never away from the envelope);
 4. guardian separation: when the two guardians would end the step closer than ``min_separation_m`` both
@@ -66,8 +72,12 @@ class _StepConstants:
     tol: Array
     flag_speed: Array
     flag_altitude: Array
-    # NED z band (a 1 um margin inside) from which no vertical speed allowed by step 2 can leave the
-    # envelope in one step: there step 3 cannot act (lo = -max climb, hi = max descent exactly)
+    # step 3's stopping curve: a_z (lag + dt / 2) and 2 a_z; its last stretch: room / (4 lag + dt)
+    late_z: Array
+    two_accel_z: Array
+    settle_z: Array
+    # NED z band (a 1 um margin inside) where step 3 cannot act: every vertical speed step 2 allows can
+    # stop at the envelope (lo = -max climb, hi = max descent exactly)
     z_free_top: Array
     z_free_bottom: Array
     # separation (step 4): guardians farther apart than sqrt(clear_sq) need nothing, see _separation
@@ -96,6 +106,13 @@ class SafetyLimits:
         v_max = math.hypot(self.max_speed_xy_m_s, max(self.max_speed_up_m_s, self.max_speed_down_m_s))
         return self.min_separation_m + 2.0 * v_max * dt_s + 1e-6
 
+    def altitude_braking_room_m(self, speed_m_s: float, dt_s: float) -> float:
+        """The distance from the floor (ceiling) beyond which step 3 lets ``speed_m_s`` through: the
+        stopping distance at that speed (the inverse of :func:`stopping_speed_m_s`) and the last stretch."""
+        a, late_s = self.max_accel_z_m_s2, self.velocity_lag_s + 0.5 * dt_s
+        settle_s = 4.0 * self.velocity_lag_s + dt_s
+        return max(speed_m_s * speed_m_s / (2.0 * a) + speed_m_s * late_s, speed_m_s * settle_s)
+
     def step_constants(self, dt_s: float) -> _StepConstants:
         """The 0-d array constants for a step of ``dt_s`` (computed once per dt)."""
         found = self._constants.get(dt_s)
@@ -116,8 +133,13 @@ class SafetyLimits:
                 tol=f(_TOL),
                 flag_speed=f(FLAG_SPEED),
                 flag_altitude=f(FLAG_ALTITUDE),
-                z_free_top=f(-self.altitude_ceiling_m + self.max_speed_up_m_s * dt_s + 1e-6),
-                z_free_bottom=f(-self.altitude_floor_m - self.max_speed_down_m_s * dt_s - 1e-6),
+                late_z=f(self.max_accel_z_m_s2 * (self.velocity_lag_s + 0.5 * dt_s)),
+                two_accel_z=f(2.0 * self.max_accel_z_m_s2),
+                settle_z=f(4.0 * self.velocity_lag_s + dt_s),
+                z_free_top=f(-self.altitude_ceiling_m + self.altitude_braking_room_m(self.max_speed_up_m_s, dt_s)
+                             + 1e-6),
+                z_free_bottom=f(-self.altitude_floor_m - self.altitude_braking_room_m(self.max_speed_down_m_s, dt_s)
+                                - 1e-6),
                 clear_sq=f(self._separation_clear_m(dt_s) * self._separation_clear_m(dt_s)),
                 min_separation_margin=f(self.min_separation_m + 1e-9),
             )
@@ -163,14 +185,20 @@ def safety_filter(
     vz_acc = prev[..., 2] + dz_lim
     vz = np.minimum(np.maximum(vz_acc, c.neg_up), c.down)
     flags = ((scale_s < c.one) | (vz != vz_acc)) * c.flag_speed + accel_acted  # int64; FLAG_ACCEL = 1
-    # 3. altitude envelope: -ceiling <= z + vz dt <= -floor
+    # 3. altitude envelope: -ceiling <= z + vz dt <= -floor, and the speed towards either can stop there
     z = position_ned_m[..., 2]
     if all_true((z >= c.z_free_top) & (z <= c.z_free_bottom)):  # the common case: nothing to do
         v[..., 2] = vz
         any_altitude = False
     else:
-        lo = np.maximum((c.neg_ceiling - z) / c.dt, c.neg_up)
-        hi = np.minimum((c.neg_floor - z) / c.dt, c.down)
+        below_ceiling_m, above_floor_m = z - c.neg_ceiling, c.neg_floor - z
+        climb_stop = stopping_speed_m_s(np.maximum(below_ceiling_m, 0.0), c.late_z, c.two_accel_z)
+        descent_stop = stopping_speed_m_s(np.maximum(above_floor_m, 0.0), c.late_z, c.two_accel_z)
+        # room / dt outside the envelope (back in one step), room / (4 lag + dt) inside it
+        climb_settle = np.maximum(-below_ceiling_m / c.dt, -below_ceiling_m / c.settle_z)
+        descent_settle = np.minimum(above_floor_m / c.dt, above_floor_m / c.settle_z)
+        lo = np.maximum(np.maximum(climb_settle, -climb_stop), c.neg_up)
+        hi = np.minimum(np.minimum(descent_settle, descent_stop), c.down)
         inside = lo <= hi
         if all_true(inside):
             vz_new = np.minimum(np.maximum(vz, lo), hi)
@@ -278,6 +306,15 @@ def _separation(
     return v, True
 
 
+def stopping_speed_m_s(room_m: Array, late_m_s: Array | float, two_accel_m_s2: Array | float) -> Array:
+    """Beyond the paper: the fastest approach speed ``v`` from which steps of ``a dt`` stop a vehicle that
+    follows its setpoint ``lag`` late within ``room_m`` (>= 0): ``v^2 / 2a + v (lag + dt / 2) = room``,
+    with ``late_m_s = a (lag + dt / 2)`` and ``two_accel_m_s2 = 2a``; written as
+    ``2a room / (sqrt(late^2 + 2a room) + late)``, which does not cancel when ``a`` is huge."""
+    reach = two_accel_m_s2 * room_m
+    return reach / np.maximum(np.sqrt(late_m_s * late_m_s + reach) + late_m_s, 1e-300)
+
+
 def braked_approach_velocity_ned_m_s(
     velocity_ned_m_s: Array,
     velocity_prev_ned_m_s: Array,
@@ -324,8 +361,8 @@ def braked_approach_velocity_ned_m_s(
 
     closing = closing_m_s(velocity_ned_m_s[..., :2])
     room = distance - clearance_m
-    late = accel_m_s2 * (lag_s + 0.5 * dt_s)  # v^2 / 2a + v (lag + dt / 2) = room, solved for v
-    stop_speed = np.sqrt(late * late + (2.0 * accel_m_s2) * np.maximum(room, 0.0)) - late
+    late_m_s = accel_m_s2 * (lag_s + 0.5 * dt_s)
+    stop_speed = stopping_speed_m_s(np.maximum(room, 0.0), late_m_s, 2.0 * accel_m_s2)
     allowed = np.where(room >= 0.0, stop_speed, -recovery_m_s)
     excess = np.maximum(closing - allowed, 0.0)
     # Also when the command itself is calm but the previous one still closes too fast: the acceleration

@@ -16,6 +16,7 @@ from companion.safety import (
     braked_approach_velocity_ned_m_s,
     safety_filter,
 )
+from sitl.mock_autopilot.dynamics import AirframeState, FlightLimits, VelocityCommand, step_powered
 
 LIMITS = SafetyLimits(
     max_speed_xy_m_s=10.0,
@@ -217,3 +218,52 @@ def test_lagging_guardians_flying_at_each_other_stop_apart(speed_m_s, offset_m, 
     raw = [[speed_m_s, 0.0, 0.0], [-speed_m_s, 0.0, 0.0]]
     start = [[-gap_m / 2, 0.0, -10.0], [gap_m / 2, offset_m, -10.0]]
     assert _closest_guardians_m(lagging, raw, start) >= LIMITS.min_separation_m - 0.05
+
+
+def _height_extremes_m(limits, raw_vz_m_s, start_height_m, start_vz_m_s, steps=200):
+    """One guardian flying a constant vertical command through the filter on the mock PX4's airframe model
+    (first-order lag 0.25 s, vertical acceleration 3 m/s^2 down, 4 m/s^2 up; guardian 2 parked far away):
+    the lowest and highest heights it reaches."""
+    airframe = FlightLimits(z_speed_max_up_m_s=3.0, z_speed_max_down_m_s=1.5)
+    start_ned_m = np.array([0.0, 0.0, -start_height_m])
+    state = AirframeState(position_ned_m=start_ned_m, velocity_ned_m_s=np.array([0.0, 0.0, start_vz_m_s]))
+    raw = np.array([[[0.0, 0.0, raw_vz_m_s], [0.0, 0.0, 0.0]]])
+    prev = np.array([[[0.0, 0.0, start_vz_m_s], [0.0, 0.0, 0.0]]])
+    lowest = highest = start_height_m
+    for _ in range(steps):
+        p = np.array([[state.position_ned_m, [500.0, 500.0, -20.0]]])
+        prev, _ = safety_filter(limits, DT, raw, prev, p)
+        for _ in range(5):  # the airframe at 100 Hz, the filter at 20 Hz
+            state = step_powered(state, VelocityCommand(tuple(prev[0, 0])), airframe, DT / 5)
+        lowest = min(lowest, -state.position_ned_m[2])
+        highest = max(highest, -state.position_ned_m[2])
+    return lowest, highest
+
+
+LAGGING = dataclasses.replace(LIMITS, velocity_lag_s=0.3)
+
+
+@settings(max_examples=60, deadline=None)
+@given(room_m=st.floats(0.0, 9.0), vz_m_s=st.floats(0.0, 1.2))
+def test_a_lagging_vehicle_diving_at_the_floor_stops_above_it(room_m, vz_m_s) -> None:
+    # The command keeps asking to descend at full speed; the filter brakes on the stopping curve with the
+    # vehicle's lag, so the vehicle (not only its command) stays above the floor. It starts where the
+    # filter could have brought it: descending no faster than step 3 allows there (``room_m`` above that).
+    height_m = LIMITS.altitude_floor_m + LAGGING.altitude_braking_room_m(vz_m_s, DT) + room_m
+    lowest, _ = _height_extremes_m(LAGGING, 5.0, height_m, vz_m_s)
+    assert lowest >= LIMITS.altitude_floor_m - 1e-3
+
+
+@settings(max_examples=30, deadline=None)
+@given(room_m=st.floats(0.0, 9.0), climb_m_s=st.floats(0.0, 2.5))
+def test_a_lagging_vehicle_climbing_at_the_ceiling_stops_below_it(room_m, climb_m_s) -> None:
+    height_m = LIMITS.altitude_ceiling_m - LAGGING.altitude_braking_room_m(climb_m_s, DT) - room_m
+    _, highest = _height_extremes_m(LAGGING, -5.0, height_m, -climb_m_s)
+    assert highest <= LIMITS.altitude_ceiling_m + 1e-3
+
+
+def test_without_the_lag_the_one_step_floor_lets_the_vehicle_sink_below_it() -> None:
+    # What the stopping curve is for: with no lag allowed for, the command stops at the floor but the
+    # vehicle overshoots it by its lag (~0.3 m at 1.2 m/s).
+    lowest, _ = _height_extremes_m(dataclasses.replace(LIMITS, velocity_lag_s=0.0), 5.0, 8.0, 1.2)
+    assert lowest < LIMITS.altitude_floor_m - 0.1
