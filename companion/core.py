@@ -84,6 +84,7 @@ class CoreParams:
     braking_aware: bool
     striker: bool
     target2_clearance_m: float  # 0 = off
+    zone_range_margin_m: float | None  # the range lower bound's margin for the zone; None = bound off
     # derived once (not constructor arguments)
     height_offset_ned_m: Array = field(init=False, repr=False, compare=False)  # (3,) h as NED [0, 0, h]
     zone_radius_m: Array = field(init=False, repr=False, compare=False)  # (4,2) [flown zone, guardian]
@@ -157,6 +158,19 @@ class CoreOutputs:
     offset_next_ned_m: Array  # (B,2,3) o_i(k+1): where each guardian should be relative to the centre
 
 
+def _range_lower_bound_m(params: CoreParams, p: Array, virtual_t1: Array, inputs: CoreInputs) -> Array:
+    """Beyond the paper: |s2 - v| >= rho_i - |p_i - v| for each guardian i (triangle inequality), less a
+    noise margin; (B,), -inf where neither range is valid.
+
+    The estimate of a new Target 2 starts at the centre of the first range pair's circle, on the line
+    between the guardians: with them on either side of Target 1 that is next to Target 1 however far the
+    target is, and escalation is immediate (Omega3 latched: guardians left Target 1 to meet a target 60 m
+    out in the soak). The ranges themselves say how far it is at least, whatever the estimate."""
+    to_virtual_m = np.sqrt(sq_norm(p - virtual_t1[:, None, :]))  # (B,2)
+    bound = np.where(inputs.range_valid, inputs.range_m - to_virtual_m, -np.inf)
+    return bound.max(axis=-1) - params.zone_range_margin_m
+
+
 def make_core_params(mission: Mission) -> CoreParams:
     dt = 1.0 / mission.mission.rate_hz
     e, c, z, s = mission.estimator, mission.control, mission.zones, mission.safety
@@ -216,6 +230,7 @@ def make_core_params(mission: Mission) -> CoreParams:
         braking_aware=c.braking_aware,
         striker=c.takedown_mode == "striker",
         target2_clearance_m=s.target2_clearance_m,
+        zone_range_margin_m=3.0 * e.range_sigma_m if z.range_lower_bound else None,
     )
 
 
@@ -260,7 +275,10 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
     t1 = inputs.target1_position_ned_m
     virtual_t1 = t1 - params.height_offset_ned_m
     distance = np.sqrt(sq_norm(est.position_ned_m - virtual_t1))
-    zone, steps_in_zone = decide_zone(params.zones, state.zone, state.steps_in_zone, distance, est.valid)
+    zone_distance = distance
+    if params.zone_range_margin_m is not None and any_true(inputs.range_valid):
+        zone_distance = np.maximum(distance, _range_lower_bound_m(params, p, virtual_t1, inputs))
+    zone, steps_in_zone = decide_zone(params.zones, state.zone, state.steps_in_zone, zone_distance, est.valid)
     authorised = np.asarray(inputs.engagement_authorised, dtype=bool)
     held = (zone == c.takedown) & ~authorised
     flown = zone - held  # held: Omega3 decided, the Omega2 orbit flown

@@ -148,6 +148,9 @@ class ZonesSection:
     min_dwell_s: float = _f("s", 0.0, 600.0, default=0.5)
     # once in Omega3, stay there
     latch_takedown: bool = True
+    # beyond the paper: decide the zone on the larger of the estimate's distance and the lower bound each
+    # guardian's own range gives (triangle inequality), so an unsettled estimate cannot engage a far target
+    range_lower_bound: bool = True
 
 
 @dataclass(frozen=True)

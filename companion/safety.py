@@ -118,6 +118,7 @@ class SafetyLimits:
         found = self._constants.get(dt_s)
         if found is None:
             f = np.array
+            up, down = self.max_speed_up_m_s, self.max_speed_down_m_s
             found = _StepConstants(
                 dt=f(dt_s),
                 one=f(1.0),
@@ -136,10 +137,8 @@ class SafetyLimits:
                 late_z=f(self.max_accel_z_m_s2 * (self.velocity_lag_s + 0.5 * dt_s)),
                 two_accel_z=f(2.0 * self.max_accel_z_m_s2),
                 settle_z=f(4.0 * self.velocity_lag_s + dt_s),
-                z_free_top=f(-self.altitude_ceiling_m + self.altitude_braking_room_m(self.max_speed_up_m_s, dt_s)
-                             + 1e-6),
-                z_free_bottom=f(-self.altitude_floor_m - self.altitude_braking_room_m(self.max_speed_down_m_s, dt_s)
-                                - 1e-6),
+                z_free_top=f(-self.altitude_ceiling_m + self.altitude_braking_room_m(up, dt_s) + 1e-6),
+                z_free_bottom=f(-self.altitude_floor_m - self.altitude_braking_room_m(down, dt_s) - 1e-6),
                 clear_sq=f(self._separation_clear_m(dt_s) * self._separation_clear_m(dt_s)),
                 min_separation_margin=f(self.min_separation_m + 1e-9),
             )

@@ -181,3 +181,24 @@ def test_a_takedown_tick_without_returns_flies_r2_and_holds_the_countdown() -> N
     assert out.flown_zone[0] == TAKEDOWN
     assert out.orbit_radius_m[0] == m.control.r2_m  # not closing in on a prediction
     assert after.r3_m[0] == state.r3_m[0]  # the countdown waits for the next return
+
+
+def _first_zone_for_a_far_target(overrides):
+    """The zone of the first step of a mission whose Target 2 is 75 m out while the guardians sit on either
+    side of Target 1 with the line between them across the target's bearing: the first estimate (the centre
+    of the range pair's circle, on that line) lies next to Target 1."""
+    m = load_mission("realistic", overrides)
+    params = make_core_params(m)
+    state = make_initial_state(params, 1)
+    p = np.array([[[0.0, -8.0, -10.0], [0.0, 8.0, -10.0]]])  # baseline east-west through Target 1
+    t2 = np.array([[75.0, 0.0, -20.0]])  # due north: its circle's centre is the baseline's midpoint
+    state, out = core_step(params, state, _inputs(0, p, t2, np.zeros((1, 3)), True))
+    return out
+
+
+def test_a_far_target_with_an_unsettled_estimate_next_to_target1_is_not_engaged() -> None:
+    # The estimate says Target 2 is next to Target 1; the ranges say it is at least 67 m away.
+    out = _first_zone_for_a_far_target([])
+    assert out.target_distance_m[0] < 15.0  # the estimate alone would escalate ...
+    assert out.zone[0] == 1  # ... the ranges' lower bound keeps Omega1
+    assert _first_zone_for_a_far_target(["zones.range_lower_bound=false"]).zone[0] == TAKEDOWN  # the paper
