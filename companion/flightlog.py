@@ -21,11 +21,34 @@ from enum import Enum
 from pathlib import Path
 from typing import Any, TextIO
 
+import numpy as np
+
 LOG_VERSION = 1
 
 
 def to_jsonable(value: Any) -> Any:
     """A JSON-safe copy of ``value``: NaN/inf -> None, enums -> name, containers and numpy -> lists/dicts."""
+    # the plain types of a tick record first, by exact type (a tick line holds ~80 values; subclasses such
+    # as enums, numpy scalars and named tuples take the general path below, as before)
+    cls = type(value)
+    if cls is float:
+        return value if math.isfinite(value) else None
+    if cls is str or cls is bool or cls is int or value is None:
+        return value
+    if cls is list or cls is tuple:
+        return [to_jsonable(v) for v in value]
+    if cls is dict:
+        return {k if type(k) is str else _key(k): to_jsonable(v) for k, v in value.items()}
+    if cls is np.ndarray:
+        return to_jsonable(value.tolist())
+    return _to_jsonable_general(value)
+
+
+def _key(key: Any) -> str:
+    return str(key.name if isinstance(key, Enum) else key)
+
+
+def _to_jsonable_general(value: Any) -> Any:
     if value is None or isinstance(value, (bool, str)):
         return value
     if isinstance(value, Enum):
@@ -37,7 +60,7 @@ def to_jsonable(value: Any) -> Any:
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
         return {f.name: to_jsonable(getattr(value, f.name)) for f in dataclasses.fields(value)}
     if isinstance(value, Mapping):
-        return {str(k.name if isinstance(k, Enum) else k): to_jsonable(v) for k, v in value.items()}
+        return {_key(k): to_jsonable(v) for k, v in value.items()}
     if isinstance(value, (list, tuple, set, frozenset)):
         return [to_jsonable(v) for v in value]
     tolist = getattr(value, "tolist", None)  # numpy arrays and scalars

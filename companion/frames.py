@@ -8,7 +8,7 @@ distance, not a flat-earth approximation. Vectorised over any leading axes.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -56,6 +56,16 @@ class MissionFrame:
     origin_lat_deg: float
     origin_lon_deg: float
     origin_alt_m: float
+    # derived once (the service converts its position every tick): the origin in ECEF and the rotation
+    _origin_ecef: NDArray[np.float64] = field(init=False, repr=False, compare=False)
+    _ecef_to_ned: NDArray[np.float64] = field(init=False, repr=False, compare=False)
+    _ecef_to_ned_t: NDArray[np.float64] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        rotation = self._rotation_ecef_to_ned()
+        object.__setattr__(self, "_origin_ecef", self._origin_ecef_m())
+        object.__setattr__(self, "_ecef_to_ned", rotation)
+        object.__setattr__(self, "_ecef_to_ned_t", rotation.T)
 
     def _rotation_ecef_to_ned(self) -> NDArray[np.float64]:
         lat = np.radians(self.origin_lat_deg)
@@ -74,11 +84,11 @@ class MissionFrame:
 
     def to_ned_m(self, lat_deg: ArrayLike, lon_deg: ArrayLike, alt_m: ArrayLike) -> NDArray[np.float64]:
         """Global position (deg, deg, m AMSL) to mission-frame NED (m), shape (..., 3)."""
-        delta_ecef_m = geodetic_to_ecef_m(lat_deg, lon_deg, alt_m) - self._origin_ecef_m()
-        return delta_ecef_m @ self._rotation_ecef_to_ned().T
+        delta_ecef_m = geodetic_to_ecef_m(lat_deg, lon_deg, alt_m) - self._origin_ecef
+        return delta_ecef_m @ self._ecef_to_ned_t
 
     def to_geodetic(self, position_ned_m: ArrayLike) -> Geodetic:
         """Mission-frame NED (m, shape (..., 3)) to global (lat_deg, lon_deg, alt_m AMSL)."""
-        rotated_m = np.asarray(position_ned_m, dtype=float) @ self._rotation_ecef_to_ned()
-        ecef_m = rotated_m + self._origin_ecef_m()
+        rotated_m = np.asarray(position_ned_m, dtype=float) @ self._ecef_to_ned
+        ecef_m = rotated_m + self._origin_ecef
         return ecef_to_geodetic(ecef_m)
