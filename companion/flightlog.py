@@ -4,8 +4,9 @@ Each line is a JSON object with ``"type"``: ``"header"`` (first line of a sessio
 service's metadata), ``"tick"`` (the dict the service provides: inputs with their ages, estimate,
 covariance trace, zone, state, raw and filtered setpoint, link counters), or ``"event"``.
 Lines are flushed to the OS as they are written, so a crash of the service loses at most the line being
-written; ``fsync_period_s`` also bounds what a power loss can take. Non-finite floats are written as
-``null``; enums by name; dataclasses, tuples and numpy values as plain JSON. Writing never raises into
+written (or the one tick line kept by ``tick_later``, written a few milliseconds after its tick);
+``fsync_period_s`` also bounds what a power loss can take. Non-finite floats are written as ``null``; enums
+by name; dataclasses, tuples and numpy values as plain JSON. Writing never raises into
 the control loop: a failed write is counted in ``write_errors`` (and the first error kept).
 """
 
@@ -88,18 +89,38 @@ class FlightLog:
         self.write_errors = 0
         self.first_error: str | None = None
         self._last_fsync_s = -math.inf
+        self._pending_tick: dict[str, Any] | None = None
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file: TextIO | None = open(self.path, "a", encoding="utf-8")  # noqa: SIM115  closed in close()
         self._write({"type": "header", "log_version": LOG_VERSION, "metadata": dict(metadata or {})})
 
     def tick(self, record: Mapping[str, Any]) -> bool:
         """Write one tick line; False if it could not be written (counted)."""
-        ok = self._write({"type": "tick", **record})
+        self.write_pending()
+        return self._write_tick({"type": "tick", **record})
+
+    def tick_later(self, record: Mapping[str, Any]) -> None:
+        """Keep one tick line (its ``wall_time_s`` stamped now) to write at :meth:`write_pending`, so the
+        service can serialise it a few milliseconds after its tick, away from the setpoint's path. The
+        next line of any kind, and ``close``, write a kept line first: lines stay in order, none is lost."""
+        self.write_pending()
+        line = {"type": "tick", **record}
+        line.setdefault("wall_time_s", self.clock_s())
+        self._pending_tick = line
+
+    def write_pending(self) -> bool:
+        """Write the tick line kept by :meth:`tick_later`, if any; False if none or it failed (counted)."""
+        line, self._pending_tick = self._pending_tick, None
+        return line is not None and self._write_tick(line)
+
+    def _write_tick(self, line: dict[str, Any]) -> bool:
+        ok = self._write(line)
         self.ticks_written += ok
         return ok
 
     def event(self, name: str, **fields: Any) -> bool:
         """Write one event line, e.g. ``event("state", previous="PROTECT", state="MONITOR", reason=...)``."""
+        self.write_pending()
         ok = self._write({"type": "event", "event": name, **fields})
         self.events_written += ok
         return ok
@@ -141,6 +162,7 @@ class FlightLog:
 
     def close(self) -> None:
         if self._file is not None:
+            self.write_pending()
             try:
                 self._file.flush()
                 os.fsync(self._file.fileno())

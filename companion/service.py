@@ -86,6 +86,8 @@ EXIT_LANDED = 0
 EXIT_STOPPED = 1
 EXIT_SETUP_FAILED = 3
 EXIT_INTERNAL_ERROR = 4
+LOG_WRITE_DELAY_PERIODS = 0.25  # a tick's flight-log line is written this long after it (< the half-period
+# minimum between ticks, so normally before the next tick)
 TARGET1_SENDER_ID = 200
 RANGE_SENDER_BASE = 100
 PILOT_MODES = frozenset({"MANUAL", "ALTCTL", "POSCTL", "ACRO", "STABILIZED", "RATTITUDE"})
@@ -784,4 +786,12 @@ class GuardianService:
             }
         self.last_tick = record
         if self.log is not None:
-            self.log.tick(record)
+            # serialised a quarter period later, off the busy moment of the setpoint (MAVSDK's sender
+            # thread, the peer and the vehicle all want a core then); before the next line in any case
+            self.log.tick_later(record)
+            try:
+                loop = asyncio.get_running_loop()
+            except RuntimeError:  # a tick outside the loop (tests): write it now
+                self.log.write_pending()
+            else:
+                loop.call_later(LOG_WRITE_DELAY_PERIODS * self.period_s, self.log.write_pending)

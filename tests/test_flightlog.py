@@ -114,3 +114,28 @@ def test_to_jsonable_handles_odd_values() -> None:
         "o": repr(object),
     }
     assert to_jsonable(np.array([[np.inf]])) == [[None]]
+
+
+def test_a_tick_line_kept_for_later_is_written_before_the_next_line_and_on_close(tmp_path: Path) -> None:
+    path = tmp_path / "later.jsonl"
+    log = FlightLog(path, fsync_period_s=None, clock_s=lambda: 7.0)
+    log.tick_later({"k": 0, "v": np.array([1.0, math.nan])})
+    assert path.read_text().count("\n") == 1  # only the header: the line is kept
+    log.event("state", state=MissionState.PROTECT)  # writes the kept tick line first
+    log.tick_later({"k": 1})
+    log.tick_later({"k": 2})  # writes k=1 first
+    assert log.write_pending() is True  # k=2
+    assert log.write_pending() is False  # nothing kept
+    log.tick_later({"k": 3})
+    log.close()  # writes k=3
+    records = list(read_log(path))
+    assert [(r["type"], r.get("k")) for r in records] == [
+        ("header", None),
+        ("tick", 0),
+        ("event", None),
+        ("tick", 1),
+        ("tick", 2),
+        ("tick", 3),
+    ]
+    assert records[1]["v"] == [1.0, None] and records[1]["wall_time_s"] == 7.0
+    assert log.ticks_written == 4
