@@ -72,8 +72,8 @@ class EstimatorHealth:
         if not valid:
             self.position_sigma_m = math.nan
             return True  # no estimate yet (no return so far): nothing can have diverged
-        self.position_sigma_m = float(np.sqrt(max(0.0, float(np.trace(covariance[:3, :3])))))
-        finite = bool(np.all(np.isfinite(position_ned_m)) and np.all(np.isfinite(covariance)))
+        self.position_sigma_m = float(np.sqrt(max(0.0, float(covariance[:3, :3].trace()))))
+        finite = bool(np.isfinite(position_ned_m).all() and np.isfinite(covariance).all())
         return (
             finite
             and self.position_sigma_m <= self.limits.max_position_sigma_m

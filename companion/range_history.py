@@ -27,7 +27,7 @@ def position_at(
     position_ned_m: np.ndarray, velocity_ned_m_s: np.ndarray, position_time_s: float, wanted_time_s: float
 ) -> np.ndarray:
     """Position extrapolated at constant velocity from ``position_time_s`` to ``wanted_time_s`` (clamped)."""
-    lead_s = float(np.clip(wanted_time_s - position_time_s, -MAX_EXTRAPOLATION_S, MAX_EXTRAPOLATION_S))
+    lead_s = min(max(float(wanted_time_s - position_time_s), -MAX_EXTRAPOLATION_S), MAX_EXTRAPOLATION_S)
     return position_ned_m + lead_s * velocity_ned_m_s
 
 

@@ -207,12 +207,15 @@ class GuardianService:
         self._last_range_seq = -1
         self._own_range_ok = False
         self._position_ned_m = np.full(3, np.nan)
+        self._position_finite = False  # all of _position_ned_m is finite
+        self._position_sample: Any = None  # the telemetry sample _position_ned_m was converted from
         self._position_wall_s = -math.inf  # local wall time of that telemetry sample
         self._own_ranges = OwnRangeHistory()
         self._fresh_own_range = False  # this tick consumed a new own range: tell the peer at once
         self._velocity_ned_m_s = np.zeros(3)
         self._peer_position_ned_m: np.ndarray | None = None
         self._peer_velocity_ned_m_s = np.zeros(3)
+        self._peer_payload: PeerState | None = None  # the PEER_STATE those two arrays came from
         self._watchdog_reported = False
         self._airborne_seen = False
 
@@ -391,7 +394,7 @@ class GuardianService:
 
     def _peer_state_payload(self) -> PeerState | None:
         """PEER_STATE from this tick's decision; k is computed now so the peer can recover our epoch."""
-        if not np.all(np.isfinite(self._position_ned_m)):
+        if not self._position_finite:
             return None
         d = self.decision
         state = d.state if d else MissionState.IDLE
@@ -485,9 +488,12 @@ class GuardianService:
         ages = self._ages()
         position = tel.value("position")
         if position is not None:
-            self._position_ned_m = self.frame.to_ned_m(
-                position.latitude_deg, position.longitude_deg, position.absolute_altitude_m
-            )
+            if position is not self._position_sample:  # telemetry comes at ~30 Hz: convert a sample once
+                self._position_sample = position
+                self._position_ned_m = self.frame.to_ned_m(
+                    position.latitude_deg, position.longitude_deg, position.absolute_altitude_m
+                )
+                self._position_finite = bool(np.isfinite(self._position_ned_m).all())
             self._position_wall_s = now_wall - ages["position"]
         velocity = tel.value("velocity_ned")
         if velocity is not None:
@@ -516,8 +522,10 @@ class GuardianService:
         peer_range_ok = False
         skew_s = math.nan
         if peer is not None:
-            self._peer_position_ned_m = np.array(peer.position_ned_m)
-            self._peer_velocity_ned_m_s = np.array(peer.velocity_ned_m_s)
+            if peer is not self._peer_payload:
+                self._peer_payload = peer
+                self._peer_position_ned_m = np.array(peer.position_ned_m)
+                self._peer_velocity_ned_m_s = np.array(peer.velocity_ned_m_s)
             if MissionState(peer.mission_state) in PEER_HAS_EPOCH:
                 self.step_clock.observe_peer(peer_rec.datagram.header.timestamp_s, peer.orbit_step)
             if own_valid and peer.range_valid and peer_fresh:
@@ -551,7 +559,7 @@ class GuardianService:
     def _run_core(self, step: int, inp: dict[str, Any], engaged: bool) -> CoreOutputs | None:
         if self._peer_position_ned_m is None or inp["target1"] is None:
             return None
-        if not np.all(np.isfinite(self._position_ned_m)):
+        if not self._position_finite:
             return None
         row = self.config.row
         positions = np.zeros((1, 2, 3))
@@ -660,7 +668,7 @@ class GuardianService:
             takeoff_altitude_reached=relative_alt_m
             >= self.mission.flight.takeoff_altitude_m - self.mission.flight.takeoff_tolerance_m,
             battery_fraction=battery.remaining_fraction if battery is not None else math.nan,
-            inside_geofence=bool(np.all(np.isfinite(self._position_ned_m)))
+            inside_geofence=self._position_finite
             and inside_geofence(self._position_ned_m, self.mission.failsafe),
             estimator_ok=estimator_ok,
             peer_age_s=ages["peer"],
