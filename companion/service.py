@@ -20,8 +20,10 @@ once per half period; by the loop's timer otherwise). A tick never awaits:
    MAVSDK 4 only queues a setpoint (its sender thread sends it), so the tick then yields the CPU once;
 5. after the setpoint: a tick line in the flight log (and an event line per state change; with the
    range's kernel receive time ``range_kernel_t_s`` and the per-stage times ``stages_ms`` of that range's
-   path to the setpoint call, which ``benchmarks/bench_service.py`` reads); PEER_STATE goes out on the
-   peer link at ``links.peer_rate_hz`` and at once after a fresh range, from what this tick decided.
+   path to the setpoint call, which ``benchmarks/bench_service.py`` reads); the tick builds the line and
+   the log serialises it a quarter period later (``FlightLog.tick_later``), away from the moment the
+   setpoint, the peer's tick and the vehicle all want a core; PEER_STATE goes out on the peer link at
+   ``links.peer_rate_hz`` and at once after a fresh range, from what this tick decided.
 
 Exit status (``run``): 0 the mission ended with the vehicle landed and disarmed (LANDED after RETURN, or
 ABORT/FAILSAFE once landed); 1 stopped by SIGINT/SIGTERM (the vehicle is left holding, landing or
