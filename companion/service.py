@@ -20,8 +20,10 @@ once per half period; by the loop's timer otherwise). A tick never awaits:
    MAVSDK 4 only queues a setpoint (its sender thread sends it), so the tick then yields the CPU once;
 5. after the setpoint: a tick line in the flight log (and an event line per state change; with the
    range's kernel receive time ``range_kernel_t_s`` and the per-stage times ``stages_ms`` of that range's
-   path to the setpoint call, which ``benchmarks/bench_service.py`` reads); PEER_STATE goes out on the
-   peer link at ``links.peer_rate_hz`` and at once after a fresh range, from what this tick decided.
+   path to the setpoint call, which ``benchmarks/bench_service.py`` reads); the tick builds the line and
+   the log serialises it a quarter period later (``FlightLog.tick_later``), away from the moment the
+   setpoint, the peer's tick and the vehicle all want a core; PEER_STATE goes out on the peer link at
+   ``links.peer_rate_hz`` and at once after a fresh range, from what this tick decided.
 
 Exit status (``run``): 0 the mission ended with the vehicle landed and disarmed (LANDED after RETURN, or
 ABORT/FAILSAFE once landed); 1 stopped by SIGINT/SIGTERM (the vehicle is left holding, landing or
@@ -86,6 +88,8 @@ EXIT_LANDED = 0
 EXIT_STOPPED = 1
 EXIT_SETUP_FAILED = 3
 EXIT_INTERNAL_ERROR = 4
+LOG_WRITE_DELAY_PERIODS = 0.25  # a tick's flight-log line is written this long after it (< the half-period
+# minimum between ticks, so normally before the next tick)
 TARGET1_SENDER_ID = 200
 RANGE_SENDER_BASE = 100
 PILOT_MODES = frozenset({"MANUAL", "ALTCTL", "POSCTL", "ACRO", "STABILIZED", "RATTITUDE"})
@@ -205,12 +209,15 @@ class GuardianService:
         self._last_range_seq = -1
         self._own_range_ok = False
         self._position_ned_m = np.full(3, np.nan)
+        self._position_finite = False  # all of _position_ned_m is finite
+        self._position_sample: Any = None  # the telemetry sample _position_ned_m was converted from
         self._position_wall_s = -math.inf  # local wall time of that telemetry sample
         self._own_ranges = OwnRangeHistory()
         self._fresh_own_range = False  # this tick consumed a new own range: tell the peer at once
         self._velocity_ned_m_s = np.zeros(3)
         self._peer_position_ned_m: np.ndarray | None = None
         self._peer_velocity_ned_m_s = np.zeros(3)
+        self._peer_payload: PeerState | None = None  # the PEER_STATE those two arrays came from
         self._watchdog_reported = False
         self._airborne_seen = False
 
@@ -389,7 +396,7 @@ class GuardianService:
 
     def _peer_state_payload(self) -> PeerState | None:
         """PEER_STATE from this tick's decision; k is computed now so the peer can recover our epoch."""
-        if not np.all(np.isfinite(self._position_ned_m)):
+        if not self._position_finite:
             return None
         d = self.decision
         state = d.state if d else MissionState.IDLE
@@ -483,9 +490,12 @@ class GuardianService:
         ages = self._ages()
         position = tel.value("position")
         if position is not None:
-            self._position_ned_m = self.frame.to_ned_m(
-                position.latitude_deg, position.longitude_deg, position.absolute_altitude_m
-            )
+            if position is not self._position_sample:  # telemetry comes at ~30 Hz: convert a sample once
+                self._position_sample = position
+                self._position_ned_m = self.frame.to_ned_m(
+                    position.latitude_deg, position.longitude_deg, position.absolute_altitude_m
+                )
+                self._position_finite = bool(np.isfinite(self._position_ned_m).all())
             self._position_wall_s = now_wall - ages["position"]
         velocity = tel.value("velocity_ned")
         if velocity is not None:
@@ -514,8 +524,10 @@ class GuardianService:
         peer_range_ok = False
         skew_s = math.nan
         if peer is not None:
-            self._peer_position_ned_m = np.array(peer.position_ned_m)
-            self._peer_velocity_ned_m_s = np.array(peer.velocity_ned_m_s)
+            if peer is not self._peer_payload:
+                self._peer_payload = peer
+                self._peer_position_ned_m = np.array(peer.position_ned_m)
+                self._peer_velocity_ned_m_s = np.array(peer.velocity_ned_m_s)
             if MissionState(peer.mission_state) in PEER_HAS_EPOCH:
                 self.step_clock.observe_peer(peer_rec.datagram.header.timestamp_s, peer.orbit_step)
             if own_valid and peer.range_valid and peer_fresh:
@@ -549,7 +561,7 @@ class GuardianService:
     def _run_core(self, step: int, inp: dict[str, Any], engaged: bool) -> CoreOutputs | None:
         if self._peer_position_ned_m is None or inp["target1"] is None:
             return None
-        if not np.all(np.isfinite(self._position_ned_m)):
+        if not self._position_finite:
             return None
         row = self.config.row
         positions = np.zeros((1, 2, 3))
@@ -658,7 +670,7 @@ class GuardianService:
             takeoff_altitude_reached=relative_alt_m
             >= self.mission.flight.takeoff_altitude_m - self.mission.flight.takeoff_tolerance_m,
             battery_fraction=battery.remaining_fraction if battery is not None else math.nan,
-            inside_geofence=bool(np.all(np.isfinite(self._position_ned_m)))
+            inside_geofence=self._position_finite
             and inside_geofence(self._position_ned_m, self.mission.failsafe),
             estimator_ok=estimator_ok,
             peer_age_s=ages["peer"],
@@ -784,4 +796,12 @@ class GuardianService:
             }
         self.last_tick = record
         if self.log is not None:
-            self.log.tick(record)
+            # serialised a quarter period later, off the busy moment of the setpoint (MAVSDK's sender
+            # thread, the peer and the vehicle all want a core then); before the next line in any case
+            self.log.tick_later(record)
+            try:
+                loop = asyncio.get_running_loop()
+            except RuntimeError:  # a tick outside the loop (tests): write it now
+                self.log.write_pending()
+            else:
+                loop.call_later(LOG_WRITE_DELAY_PERIODS * self.period_s, self.log.write_pending)
