@@ -85,6 +85,7 @@ class CoreParams:
     striker: bool
     target2_clearance_m: float  # 0 = off
     zone_range_margin_m: float | None  # the range lower bound's margin for the zone; None = bound off
+    separation_braking_outside_takedown: bool  # guard 0 only where the flown zone is not Omega3
     # derived once (not constructor arguments)
     height_offset_ned_m: Array = field(init=False, repr=False, compare=False)  # (3,) h as NED [0, 0, h]
     zone_radius_m: Array = field(init=False, repr=False, compare=False)  # (4,2) [flown zone, guardian]
@@ -219,7 +220,7 @@ def make_core_params(mission: Mission) -> CoreParams:
             min_separation_m=s.min_separation_m,
             separation_recovery_m_s=s.separation_recovery_m_s,
             velocity_lag_s=s.velocity_lag_s,
-            separation_braking=s.separation_braking,
+            separation_braking=s.separation_braking != "off",
         ),
         r1_m=c.r1_m,
         r2_m=c.r2_m,
@@ -231,6 +232,7 @@ def make_core_params(mission: Mission) -> CoreParams:
         striker=c.takedown_mode == "striker",
         target2_clearance_m=s.target2_clearance_m,
         zone_range_margin_m=3.0 * e.range_sigma_m if z.range_lower_bound else None,
+        separation_braking_outside_takedown=s.separation_braking == "outside_takedown",
     )
 
 
@@ -366,7 +368,8 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
                 dt,
                 params.safety.velocity_lag_s,
             )
-    v_cmd, flags = safety_filter(params.safety, dt, v_raw, state.velocity_cmd_ned_m_s, p)
+    braking_rows = (flown != c.takedown) if params.separation_braking_outside_takedown else None
+    v_cmd, flags = safety_filter(params.safety, dt, v_raw, state.velocity_cmd_ned_m_s, p, braking_rows)
     if clear_of_target2 is not None:
         flags |= np.where(clear_of_target2, FLAG_TARGET2_CLEARANCE, 0)
     if params.face_target:

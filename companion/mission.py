@@ -180,8 +180,10 @@ class SafetySection:
     # Target-2 clearance and the separation braking start braking this much earlier
     velocity_lag_s: float = _f("s", 0.0, 10.0, default=0.3)
     # beyond the paper: brake the guardians' approach to each other in time for velocity_lag_s, so lagging
-    # vehicles stay min_separation_m apart; with takedown_mode "both" the take-down then misses more often
-    separation_braking: bool = False
+    # vehicles stay min_separation_m apart: "outside_takedown" (where they fly fast: a guardian crossing to
+    # the monitor orbit passed its peer at 5 m/s and came within 0.45 m), "always" (the take-down then
+    # misses more often with takedown_mode "both"), or "off" (the one-step guard only)
+    separation_braking: str = _choice("off", "outside_takedown", "always", default="outside_takedown")
 
 
 @dataclass(frozen=True)

@@ -1,15 +1,15 @@
 """Safety filter applied after the paper's law (pure, batched over (B, 2 guardians, 3)).
 
 Order and guarantees (NED, z down; altitudes are heights, positive up):
-0. separation braking (``separation_braking``, off by default): each guardian's approach to the other is
-   braked in time (the stopping distance, with the acceleration limit and the vehicle's lag) so they stop
-   ``min_separation_m`` apart (:func:`braked_approach_velocity_ned_m_s`); guard 4 is the one-step backstop.
-   Guard 4 alone holds on the commands, not on lagging vehicles: in dry runs (mock lag 0.25 s, 3 m/s^2)
-   the guardians came within 0.47-0.85 m of each other (minimum 0.9 m) where both close in on Target 2.
-   Guard 0 kept them >= 0.85-0.93 m apart, but the take-down then missed more often (`guardian sim
-   dryrun --runs 400`: 92.8 % -> 87.3 %; one of three CI dry runs circled Target 2 for 120 s): the two
-   guardians end r_bar on either side of the estimate, and the two-range ambiguity (the circle of the two
-   range spheres) lies across the baseline, so held apart neither comes within the capture radius;
+0. separation braking (``separation_braking``; the core applies it where the flown zone is not Omega3,
+   mission key ``safety.separation_braking = "outside_takedown"``): each guardian's approach to the other
+   is braked in time (the stopping distance, with the acceleration limit and the vehicle's lag) so they
+   stop ``min_separation_m`` apart (:func:`braked_approach_velocity_ned_m_s`); guard 4 is the one-step
+   backstop. Guard 4 alone holds on the commands, not on lagging vehicles flying fast: in a dry run a
+   guardian crossing to the monitor orbit at 5 m/s came within 0.45 m of its peer. In the take-down the
+   guardians close in slowly and guard 0 cost captures (`guardian sim dryrun --runs 400`: 92.8 % -> 87.3 %
+   with it everywhere: the two guardians end r_bar on either side of the estimate, and the two-range
+   ambiguity lies across the baseline, so held apart neither comes within the capture radius);
 1. acceleration: the change from the previous filtered command is limited to ``a_xy dt`` (horizontal norm)
    and ``a_z dt`` (vertical);
 2. speed: horizontal norm <= ``max_speed_xy``, climb <= ``max_speed_up``, descent <= ``max_speed_down``
@@ -97,7 +97,7 @@ class SafetyLimits:
     min_separation_m: float
     separation_recovery_m_s: float
     velocity_lag_s: float = 0.0  # how late the vehicle follows a setpoint: guard 0 brakes this much earlier
-    separation_braking: bool = False  # guard 0
+    separation_braking: bool = False  # guard 0 (where safety_filter's ``braking_rows`` says)
     _constants: dict = field(default_factory=dict, init=False, repr=False, compare=False)  # dt -> constants
 
     def _separation_clear_m(self, dt_s: float) -> float:
@@ -157,8 +157,10 @@ def safety_filter(
     velocity_raw_ned_m_s: Array,
     velocity_prev_ned_m_s: Array,
     position_ned_m: Array,
+    braking_rows: Array | None = None,
 ) -> tuple[Array, Array]:
     """Filter both guardians' velocity commands; returns (velocity (B,2,3), flags (B,2) int).
+    ``braking_rows`` (B,) bool: where guard 0 acts when ``limits.separation_braking`` (None: every row).
 
     Written on (B,2) component arrays (one long inner loop each at B = 1000, where (B,2,2) views of a
     (B,2,3) array would loop over pairs) with 0-d array constants (a batch of one: ~50 small numpy calls).
@@ -166,8 +168,10 @@ def safety_filter(
     c = limits.step_constants(dt_s)
     raw, prev = velocity_raw_ned_m_s, velocity_prev_ned_m_s
     separation_braked = None
-    if limits.separation_braking and limits.min_separation_m > 0.0:
-        raw, separation_braked = _separation_braking(limits, dt_s, raw, prev, position_ned_m)
+    guard0 = limits.separation_braking and limits.min_separation_m > 0.0
+    if guard0 and (braking_rows is None or any_true(braking_rows)):
+        rows = np.ones((1, 1), dtype=bool) if braking_rows is None else braking_rows[:, None]
+        raw, separation_braked = _separation_braking(limits, dt_s, raw, prev, position_ned_m, rows)
     change = raw - prev
     # 1. acceleration
     dx, dy, dz = change[..., 0], change[..., 1], change[..., 2]
@@ -228,7 +232,7 @@ def safety_filter(
 
 
 def _separation_braking(
-    limits: SafetyLimits, dt_s: float, raw: Array, prev: Array, position_ned_m: Array
+    limits: SafetyLimits, dt_s: float, raw: Array, prev: Array, position_ned_m: Array, rows: Array
 ) -> tuple[Array, Array | None]:
     """Guard 0: each guardian brakes its approach to the other (at the other's previous command) in time
     to stop ``min_separation_m`` apart (horizontally), with the acceleration limit and the vehicle lag.
@@ -253,7 +257,7 @@ def _separation_braking(
         position_ned_m,
         position_ned_m[:, other],
         prev[:, other],
-        np.ones((1, 1), dtype=bool),
+        rows,
         limits.min_separation_m,
         accel,
         limits.separation_recovery_m_s,
@@ -285,8 +289,11 @@ def _separation(
     all_safe = all_true(safe_now)
     if all_safe and not any_true(brake):  # nothing to do
         return v, False
+    if any_true(brake):
+        v, rate = _slide_past(v, n, rate, needed, brake)
+    still_closing = brake & (rate < needed - 1e-12)  # what the slide could not take out
     mu = np.ones_like(rate)
-    np.divide(needed, rate, out=mu, where=brake)  # rate < needed <= 0, so mu in [0, 1)
+    np.divide(needed, rate, out=mu, where=still_closing)  # rate < needed <= 0, so mu in [0, 1)
     mu = np.where(safe_now, np.minimum(np.maximum(mu, 0.0), 1.0), 0.0)
     v = v * mu[:, None, None]
     if all_safe:
@@ -312,6 +319,28 @@ def stopping_speed_m_s(room_m: Array, late_m_s: Array | float, two_accel_m_s2: A
     ``2a room / (sqrt(late^2 + 2a room) + late)``, which does not cancel when ``a`` is huge."""
     reach = two_accel_m_s2 * room_m
     return reach / np.maximum(np.sqrt(late_m_s * late_m_s + reach) + late_m_s, 1e-300)
+
+
+def _slide_past(v: Array, n: Array, rate: Array, needed: Array, brake: Array) -> tuple[Array, Array]:
+    """Beyond the paper: take the excess closing rate out of the horizontal components of the two
+    velocities along the baseline (each guardian's own closing part, in proportion), keeping everything
+    across it, so the two slide round each other instead of both stopping. Shrinking a horizontal
+    component keeps the speed limits and leaves vz (the altitude envelope) alone. Returns (velocity
+    (B,2,3), the new rate along the baseline (B,)); what it cannot take out (vertical closing) is left to
+    the common brake."""
+    nxy = n[:, :2]
+    nxy_norm = np.sqrt(nxy[:, 0] ** 2 + nxy[:, 1] ** 2)
+    u = nxy / np.maximum(nxy_norm, 1e-12)[:, None]  # horizontal unit, guardian 2 -> guardian 1
+    along1 = v[:, 0, 0] * u[:, 0] + v[:, 0, 1] * u[:, 1]  # > 0: guardian 1 moves away from guardian 2
+    along2 = v[:, 1, 0] * u[:, 0] + v[:, 1, 1] * u[:, 1]  # > 0: guardian 2 moves towards guardian 1
+    closing1, closing2 = np.maximum(-along1, 0.0), np.maximum(along2, 0.0)
+    removable = nxy_norm * (closing1 + closing2)  # the rate gained by zeroing both closing parts
+    share = np.minimum((needed - rate) / np.maximum(removable, 1e-300), 1.0)  # of the closing parts
+    share = np.where(brake & (removable > 0.0), share, 0.0)
+    v = v.copy()
+    v[:, 0, :2] += (share * closing1)[:, None] * u
+    v[:, 1, :2] -= (share * closing2)[:, None] * u
+    return v, rate + share * removable
 
 
 def braked_approach_velocity_ned_m_s(
@@ -363,7 +392,7 @@ def braked_approach_velocity_ned_m_s(
     late_m_s = accel_m_s2 * (lag_s + 0.5 * dt_s)
     stop_speed = stopping_speed_m_s(np.maximum(room, 0.0), late_m_s, 2.0 * accel_m_s2)
     allowed = np.where(room >= 0.0, stop_speed, -recovery_m_s)
-    excess = np.maximum(closing - allowed, 0.0)
+    excess = np.where(active, np.maximum(closing - allowed, 0.0), 0.0)
     # Also when the command itself is calm but the previous one still closes too fast: the acceleration
     # limit would take the change at a slant and brake too late.
     acted = active & ((excess > 0.0) | (closing_m_s(velocity_prev_ned_m_s[..., :2]) > allowed))

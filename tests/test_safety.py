@@ -267,3 +267,43 @@ def test_without_the_lag_the_one_step_floor_lets_the_vehicle_sink_below_it() -> 
     # vehicle overshoots it by its lag (~0.3 m at 1.2 m/s).
     lowest, _ = _height_extremes_m(dataclasses.replace(LIMITS, velocity_lag_s=0.0), 5.0, 8.0, 1.2)
     assert lowest < LIMITS.altitude_floor_m - 0.1
+
+
+def test_guard0_acts_only_on_the_rows_it_is_given() -> None:
+    # safety.separation_braking = "outside_takedown": the core passes the rows not flying Omega3.
+    braking = dataclasses.replace(LIMITS, velocity_lag_s=0.3, separation_braking=True)
+    plain = dataclasses.replace(LIMITS, velocity_lag_s=0.3)
+    raw = np.array([[[6.0, 0.0, 0.0], [-6.0, 0.0, 0.0]]] * 2)
+    prev = raw.copy()
+    p = np.array([[[-3.0, 0.0, -10.0], [3.0, 0.0, -10.0]]] * 2)  # 6 m apart, closing at 12 m/s
+    v_rows, _ = safety_filter(braking, DT, raw, prev, p, np.array([True, False]))
+    v_all, _ = safety_filter(braking, DT, raw, prev, p)
+    v_none, _ = safety_filter(plain, DT, raw, prev, p)
+    np.testing.assert_array_equal(v_rows[0], v_all[0])  # braked early
+    np.testing.assert_array_equal(v_rows[1], v_none[1])  # left to guard 4
+    assert abs(v_rows[0, 0, 0]) < abs(v_none[0, 0, 0])
+
+
+def test_a_separation_brake_keeps_the_motion_across_the_baseline() -> None:
+    # Two guardians 1 m apart (d_min 0.9), each closing at 3 m/s and moving sideways at 2 m/s: guard 4
+    # takes the closing out and keeps the sideways motion, so they slide round each other.
+    raw = np.array([[[3.0, 2.0, 0.0], [-3.0, -2.0, 0.0]]])
+    p = np.array([[[-0.5, 0.0, -10.0], [0.5, 0.0, -10.0]]])
+    v, flags = safety_filter(LIMITS, DT, raw, raw, p)
+    assert flags[0, 0] & FLAG_SEPARATION
+    np.testing.assert_allclose(v[0, :, 1], [2.0, -2.0])  # across the baseline: kept
+    d1 = np.linalg.norm(p[0, 0] + DT * v[0, 0] - p[0, 1] - DT * v[0, 1])
+    assert d1 >= LIMITS.min_separation_m - 1e-9
+
+
+def test_the_clearance_leaves_inactive_rows_alone_when_others_act() -> None:
+    # A batch with one row monitoring (active) and one in the take-down (inactive), both flying at
+    # Target 2: only the active row is braked (the inactive one used to get the active row's brake step).
+    p = np.array([[[3.0, 0.0, -10.0], [50.0, 50.0, -10.0]]] * 2)
+    t2 = np.zeros((2, 1, 3))
+    raw = np.array([[[-5.0, 0.0, 0.0], [0.0, 0.0, 0.0]]] * 2)
+    v, acted = braked_approach_velocity_ned_m_s(
+        raw, raw, p, t2, np.zeros((2, 1, 3)), np.array([[True], [False]]), CLEARANCE_M, 3.0, 1.0, DT
+    )
+    assert acted[0, 0] and not acted[1].any()
+    np.testing.assert_array_equal(v[1], raw[1])
