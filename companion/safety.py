@@ -23,9 +23,12 @@ Order and guarantees (NED, z down; altitudes are heights, positive up):
    command, stays inside (on the mock PX4's airframe model: tests/test_safety.py); a guardian
    outside the envelope heads back at the fastest allowed vertical speed (slower only while step 4
    brakes, never away from the envelope);
-4. guardian separation: when the two guardians would end the step closer than ``min_separation_m`` both
-   velocities are scaled by a common factor in [0, 1] (a brake, which keeps steps 2-3), and guardians
-   already too close are pushed apart horizontally at ``separation_recovery_m_s``.
+4. guardian separation: when the two guardians would end the step closer than ``min_separation_m`` the
+   excess closing is first taken out of the horizontal components of their velocities along the baseline
+   (each guardian's own closing part; the motion across the baseline is kept, so they slide round each
+   other: :func:`_slide_past`), and what is left by scaling both velocities by a common factor in [0, 1] (a
+   brake); both keep steps 2-3. Guardians already too close are pushed apart horizontally at
+   ``separation_recovery_m_s``.
 Steps 2-4 always hold. Step 1 holds whenever the previous command was inside the speed limits (as it is
 when it came from this filter) and yields to steps 3-4 when they must act; the returned flags say which limit
 shaped each command (``FLAG_*`` bits) and ``FLAG_ACCEL_OVERRIDDEN`` marks a step where the acceleration
@@ -110,8 +113,12 @@ class SafetyLimits:
         """The distance from the floor (ceiling) beyond which step 3 lets ``speed_m_s`` through: the
         stopping distance at that speed (the inverse of :func:`stopping_speed_m_s`) and the last stretch."""
         a, late_s = self.max_accel_z_m_s2, self.velocity_lag_s + 0.5 * dt_s
-        settle_s = 4.0 * self.velocity_lag_s + dt_s
-        return max(speed_m_s * speed_m_s / (2.0 * a) + speed_m_s * late_s, speed_m_s * settle_s)
+        stopping_m = speed_m_s * speed_m_s / (2.0 * a) + speed_m_s * late_s
+        return max(stopping_m, speed_m_s * self._altitude_settle_s(dt_s))
+
+    def _altitude_settle_s(self, dt_s: float) -> float:
+        """Step 3's last stretch closes at room / (4 lag + dt): critically damped for a first-order lag."""
+        return 4.0 * self.velocity_lag_s + dt_s
 
     def step_constants(self, dt_s: float) -> _StepConstants:
         """The 0-d array constants for a step of ``dt_s`` (computed once per dt)."""
@@ -136,7 +143,7 @@ class SafetyLimits:
                 flag_altitude=f(FLAG_ALTITUDE),
                 late_z=f(self.max_accel_z_m_s2 * (self.velocity_lag_s + 0.5 * dt_s)),
                 two_accel_z=f(2.0 * self.max_accel_z_m_s2),
-                settle_z=f(4.0 * self.velocity_lag_s + dt_s),
+                settle_z=f(self._altitude_settle_s(dt_s)),
                 z_free_top=f(-self.altitude_ceiling_m + self.altitude_braking_room_m(up, dt_s) + 1e-6),
                 z_free_bottom=f(-self.altitude_floor_m - self.altitude_braking_room_m(down, dt_s) - 1e-6),
                 clear_sq=f(self._separation_clear_m(dt_s) * self._separation_clear_m(dt_s)),
