@@ -14,6 +14,7 @@ import os
 import socket
 import subprocess
 import sys
+import uuid
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
@@ -29,13 +30,22 @@ RUNS = ("default", *FAULTS)
 pytestmark = pytest.mark.slow
 
 
+RUN_MARKER = "GUARDIAN_TEST_DRY_RUN"  # set in each run's environment; every process it starts inherits it
+
+
 def _dry_run(name: str, out: Path) -> tuple[int, dict, str]:
     argv = [sys.executable, "-m", "companion", "dry-run", "--json", "--out", str(out)]
     if name != "default":
         argv += ["--fault", name]
-    done = subprocess.run(argv, capture_output=True, text=True, timeout=RUN_TIMEOUT_S, check=False)
+    marker = f"{name}-{uuid.uuid4().hex}"
+    env = {**os.environ, RUN_MARKER: marker}
+    done = subprocess.run(
+        argv, capture_output=True, text=True, timeout=RUN_TIMEOUT_S, check=False, env=env
+    )
     summary_path = out / "summary.json"
     summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
+    if summary:
+        summary["test_marker"] = marker
     return done.returncode, summary, done.stderr[-3000:]
 
 
@@ -54,12 +64,50 @@ def _result(dry_runs: dict[str, Future], name: str) -> tuple[int, dict, str]:
     return status, summary, stderr
 
 
+def _udp_port_holders(port: int) -> list[int]:
+    """Pids of the processes holding a UDP socket bound to ``port`` (IPv4), from /proc (Linux)."""
+    inodes = set()
+    for line in Path("/proc/net/udp").read_text().splitlines()[1:]:
+        fields = line.split()
+        if int(fields[1].rsplit(":", 1)[1], 16) == port:
+            inodes.add(f"socket:[{fields[9]}]")
+    holders = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            if any(os.readlink(fd) in inodes for fd in (entry / "fd").iterdir()):
+                holders.append(int(entry.name))
+        except OSError:  # gone, or not ours to read
+            continue
+    return holders
+
+
+def _run_marker(pid: int) -> str | None:
+    try:
+        environ = Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
+    except OSError:
+        return None
+    prefix = f"{RUN_MARKER}=".encode()
+    return next((v[len(prefix) :].decode() for v in environ if v.startswith(prefix)), None)
+
+
 def _assert_cleaned_up(summary: dict) -> None:
+    """Nothing of this run is left running or bound. A port may be bound again by the next dry run
+    (they run two at a time and pick from the same range), so a bound port fails the check only if a
+    process of this run holds it (it carries this run's marker in its environment)."""
     for pid in summary["service_pids"]:
         assert not live_group_members(pid), f"service process group {pid} still alive"
     for port in summary["ports"]:
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-            sock.bind(("127.0.0.1", port))
+            try:
+                sock.bind(("127.0.0.1", port))
+                continue
+            except OSError:
+                if not Path("/proc/net/udp").exists():
+                    raise
+        ours = [pid for pid in _udp_port_holders(port) if _run_marker(pid) == summary["test_marker"]]
+        assert not ours, f"port {port} still bound by this run's process(es) {ours}"
 
 
 def test_default_dry_run_intercepts_outside_z1_and_lands_both(dry_runs) -> None:
