@@ -370,7 +370,7 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
             )
     braking_rows = (flown != c.takedown) if params.separation_braking_outside_takedown else None
     v_cmd, flags = safety_filter(params.safety, dt, v_raw, state.velocity_cmd_ned_m_s, p, braking_rows)
-    if clear_of_target2 is not None:
+    if clear_of_target2 is not None and any_true(clear_of_target2):
         flags |= np.where(clear_of_target2, FLAG_TARGET2_CLEARANCE, 0)
     if params.face_target:
         to_centre = centre[:, None, :] - p

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion.geometry import shape_unit_from_angles_ned, sq_norm
+from companion.geometry import all_true, shape_unit_from_angles_ned, sq_norm
 
 Array = np.ndarray
 
@@ -103,8 +103,14 @@ def braking_limited_velocity_ned_m_s(
     keeps the approach monotone. The feed-forward part (orbit motion and centre displacement) is kept.
     """
     error = relative_position_m - offset_now_m
-    err_norm = np.sqrt(sq_norm(error))
+    err_sq = sq_norm(error)
     feedback_gain = (alpha - 1.0) / dt_s
+    # |gain| |e| <= sqrt(2 a |e|) exactly when |e| <= 2 a / gain^2: no cap anywhere (a guardian on its
+    # orbit, the common case); a hair inside that bound, so the shortcut never skips a cap below 1
+    uncapped_m = 2.0 * accel_m_s2 / (feedback_gain * feedback_gain) * (1.0 - 1e-9)
+    if all_true(err_sq < uncapped_m * uncapped_m):
+        return velocity_ned_m_s
+    err_norm = np.sqrt(err_sq)
     feedback = error * feedback_gain
     cap = np.sqrt((2.0 * accel_m_s2) * err_norm)
     scale = np.minimum(1.0, cap / np.maximum(abs(feedback_gain) * err_norm, 1e-12))  # |feedback| = |gain| |e|

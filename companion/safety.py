@@ -83,6 +83,10 @@ class _StepConstants:
     # stop at the envelope (lo = -max climb, hi = max descent exactly)
     z_free_top: Array
     z_free_bottom: Array
+    # steps 1-2's fast path: squared horizontal limits a hair inside, so a change or speed under them is
+    # certain to give the full path's scale factor of exactly 1 (see safety_filter)
+    accel_xy_sq_inside: Array
+    speed_xy_sq_inside: Array
     # separation (step 4): guardians farther apart than sqrt(clear_sq) need nothing, see _separation
     clear_sq: Array
     min_separation_margin: Array  # d_min + 1e-9
@@ -146,6 +150,8 @@ class SafetyLimits:
                 settle_z=f(self._altitude_settle_s(dt_s)),
                 z_free_top=f(-self.altitude_ceiling_m + self.altitude_braking_room_m(up, dt_s) + 1e-6),
                 z_free_bottom=f(-self.altitude_floor_m - self.altitude_braking_room_m(down, dt_s) - 1e-6),
+                accel_xy_sq_inside=f((self.max_accel_xy_m_s2 * dt_s) ** 2 * (1.0 - 1e-9)),
+                speed_xy_sq_inside=f(self.max_speed_xy_m_s**2 * (1.0 - 1e-9)),
                 clear_sq=f(self._separation_clear_m(dt_s) * self._separation_clear_m(dt_s)),
                 min_separation_margin=f(self.min_separation_m + 1e-9),
             )
@@ -156,6 +162,31 @@ class SafetyLimits:
 def _horizontal_scale(vx: Array, vy: Array, limit: Array, c: _StepConstants) -> Array:
     """Factor in (0, 1] that scales horizontal vectors (components (B,2) each) to a norm <= limit."""
     return np.minimum(c.one, limit / np.maximum(np.sqrt(vx * vx + vy * vy), c.tiny))
+
+
+def _within_accel_and_speed(
+    c: _StepConstants, raw: Array, prev: Array, change: Array
+) -> tuple[Array | None, Array | None, Array | None]:
+    """Steps 1-2 when neither can act (the common tick): every change inside the acceleration step and
+    every resulting speed inside the limits, with the horizontal tests a hair inside so that the full
+    path's scale factors would be exactly 1. Returns (v (B,2,3), vz (B,2), flags (B,2) int64, all zero),
+    bit-identical to the full path's (``prev + change``, as it computes them), or (None, None, None)."""
+    change_xy = change[..., :2]
+    if not all_true(np.vecdot(change_xy, change_xy) <= c.accel_xy_sq_inside):
+        return None, None, None  # tested first: where a limit acts, it is mostly this one
+    v = prev + change
+    vz = v[..., 2]
+    dz = change[..., 2]
+    calm = (
+        (np.vecdot(v[..., :2], v[..., :2]) <= c.speed_xy_sq_inside)
+        & (dz >= c.neg_dz_max)
+        & (dz <= c.dz_max)
+        & (vz >= c.neg_up)
+        & (vz <= c.down)
+    )
+    if not all_true(calm):
+        return None, None, None
+    return v, vz, np.zeros(vz.shape, dtype=np.int64)
 
 
 def safety_filter(
@@ -175,26 +206,29 @@ def safety_filter(
     c = limits.step_constants(dt_s)
     raw, prev = velocity_raw_ned_m_s, velocity_prev_ned_m_s
     separation_braked = None
-    guard0 = limits.separation_braking and limits.min_separation_m > 0.0
-    if guard0 and (braking_rows is None or any_true(braking_rows)):
+    guarded = limits.min_separation_m > 0.0
+    baseline = position_ned_m[:, 0] - position_ned_m[:, 1] if guarded else None  # (B,3) guardian 2 -> 1
+    if limits.separation_braking and guarded and (braking_rows is None or any_true(braking_rows)):
         rows = np.ones((1, 1), dtype=bool) if braking_rows is None else braking_rows[:, None]
-        raw, separation_braked = _separation_braking(limits, dt_s, raw, prev, position_ned_m, rows)
+        raw, separation_braked = _separation_braking(limits, dt_s, raw, prev, position_ned_m, baseline, rows)
     change = raw - prev
-    # 1. acceleration
-    dx, dy, dz = change[..., 0], change[..., 1], change[..., 2]
-    scale_a = _horizontal_scale(dx, dy, c.accel_xy, c)
-    dz_lim = np.minimum(np.maximum(dz, c.neg_dz_max), c.dz_max)
-    accel_acted = (scale_a < c.one) | (dz_lim != dz)
-    # 2. speed (NED: negative vz climbs)
-    vx = prev[..., 0] + dx * scale_a
-    vy = prev[..., 1] + dy * scale_a
-    scale_s = _horizontal_scale(vx, vy, c.speed_xy, c)
-    v = np.empty(raw.shape)
-    np.multiply(vx, scale_s, out=v[..., 0])
-    np.multiply(vy, scale_s, out=v[..., 1])
-    vz_acc = prev[..., 2] + dz_lim
-    vz = np.minimum(np.maximum(vz_acc, c.neg_up), c.down)
-    flags = ((scale_s < c.one) | (vz != vz_acc)) * c.flag_speed + accel_acted  # int64; FLAG_ACCEL = 1
+    v, vz, flags = _within_accel_and_speed(c, raw, prev, change)
+    if v is None:
+        # 1. acceleration
+        dx, dy, dz = change[..., 0], change[..., 1], change[..., 2]
+        scale_a = _horizontal_scale(dx, dy, c.accel_xy, c)
+        dz_lim = np.minimum(np.maximum(dz, c.neg_dz_max), c.dz_max)
+        accel_acted = (scale_a < c.one) | (dz_lim != dz)
+        # 2. speed (NED: negative vz climbs)
+        vx = prev[..., 0] + dx * scale_a
+        vy = prev[..., 1] + dy * scale_a
+        scale_s = _horizontal_scale(vx, vy, c.speed_xy, c)
+        v = np.empty(raw.shape)
+        np.multiply(vx, scale_s, out=v[..., 0])
+        np.multiply(vy, scale_s, out=v[..., 1])
+        vz_acc = prev[..., 2] + dz_lim
+        vz = np.minimum(np.maximum(vz_acc, c.neg_up), c.down)
+        flags = ((scale_s < c.one) | (vz != vz_acc)) * c.flag_speed + accel_acted  # int64; FLAG_ACCEL = 1
     # 3. altitude envelope: -ceiling <= z + vz dt <= -floor, and the speed towards either can stop there
     z = position_ned_m[..., 2]
     if all_true((z >= c.z_free_top) & (z <= c.z_free_bottom)):  # the common case: nothing to do
@@ -215,15 +249,15 @@ def safety_filter(
         else:  # outside the envelope: head back at the fastest allowed vertical speed
             outside_fix = np.where(z > -limits.altitude_floor_m, c.neg_up, c.down)
             vz_new = np.where(inside, np.minimum(np.maximum(vz, lo), hi), outside_fix)
+        altitude_acted = np.abs(vz_new - vz) > c.tol  # before the write: vz may be a view of v
         v[..., 2] = vz_new
-        altitude_acted = np.abs(vz_new - vz) > c.tol
         any_altitude = any_true(altitude_acted)
         if any_altitude:
             flags |= altitude_acted * c.flag_altitude
     # 4. separation between the two guardians (linear prediction over one step)
     separation_acted = False
-    if limits.min_separation_m > 0.0:
-        v, separation_acted = _separation(limits, dt_s, c, v, position_ned_m, flags)
+    if guarded:
+        v, separation_acted = _separation(limits, dt_s, c, v, baseline, flags)
     if separation_braked is not None:
         flags |= np.where(separation_braked, FLAG_SEPARATION, 0)
     if not (separation_acted or any_altitude):
@@ -239,7 +273,13 @@ def safety_filter(
 
 
 def _separation_braking(
-    limits: SafetyLimits, dt_s: float, raw: Array, prev: Array, position_ned_m: Array, rows: Array
+    limits: SafetyLimits,
+    dt_s: float,
+    raw: Array,
+    prev: Array,
+    position_ned_m: Array,
+    baseline_ned_m: Array,
+    rows: Array,
 ) -> tuple[Array, Array | None]:
     """Guard 0: each guardian brakes its approach to the other (at the other's previous command) in time
     to stop ``min_separation_m`` apart (horizontally), with the acceleration limit and the vehicle lag.
@@ -248,8 +288,8 @@ def _separation_braking(
     cannot follow: in a take-down the guardians crossed at 6 m/s and came within 0.5 m (mock lag 0.25 s,
     3 m/s^2). Returns (raw command, acted (B,2) or None when the guardians are too far apart to matter).
     """
-    delta = position_ned_m[:, 0, :2] - position_ned_m[:, 1, :2]
-    dist_sq = delta[:, 0] ** 2 + delta[:, 1] ** 2
+    baseline_xy = baseline_ned_m[:, :2]
+    dist_sq = np.vecdot(baseline_xy, baseline_xy)  # horizontal
     # Farther apart than the stopping distance at the fastest closing the previous commands allow: nothing.
     closing_bound = 2.0 * math.sqrt(float(sq_norm(prev).max()))
     accel = limits.max_accel_xy_m_s2
@@ -275,9 +315,9 @@ def _separation_braking(
 
 
 def _separation(
-    limits: SafetyLimits, dt_s: float, c: _StepConstants, v: Array, position_ned_m: Array, flags: Array
+    limits: SafetyLimits, dt_s: float, c: _StepConstants, v: Array, delta: Array, flags: Array
 ) -> tuple[Array, bool]:
-    delta = position_ned_m[:, 0] - position_ned_m[:, 1]  # (B,3) guardian 1 minus guardian 2
+    """Step 4; ``delta`` (B,3) is guardian 1's position minus guardian 2's."""
     dist_sq = sq_norm(delta)
     # Guardians farther apart than SafetyLimits._separation_clear_m need nothing (the common case).
     if all_true(dist_sq > c.clear_sq):
@@ -350,6 +390,27 @@ def _slide_past(v: Array, n: Array, rate: Array, needed: Array, brake: Array) ->
     return v, rate + share * removable
 
 
+def _beyond_reach(
+    distance_sq_m2: Array,
+    clearance_m: float,
+    velocity_ned_m_s: Array,
+    velocity_prev_ned_m_s: Array,
+    obstacle_velocity_ned_m_s: Array,
+    accel_m_s2: float,
+    late_s: float,
+) -> bool:
+    """True when no guardian of the batch can be closing on its obstacle faster than it may: every
+    closing speed (now and at the previous command) is at most ``|v| + |v_obstacle|`` (Cauchy-Schwarz),
+    and the closest guardian is farther than ``clearance_m`` plus the stopping distance at that speed
+    (``v^2 / 2a + v late``, the inverse of :func:`stopping_speed_m_s`), so the brake cannot act. A cheap
+    test on Python floats; a batch of thousands rarely passes it and takes the full path."""
+    speed_sq = max(float(sq_norm(velocity_ned_m_s).max()), float(sq_norm(velocity_prev_ned_m_s).max()))
+    closing_bound = math.sqrt(speed_sq) + math.sqrt(float(sq_norm(obstacle_velocity_ned_m_s).max()))
+    reach_m = closing_bound * closing_bound / (2.0 * accel_m_s2) + closing_bound * late_s
+    room_m = clearance_m + reach_m + 1e-6
+    return float(distance_sq_m2.min()) > room_m * room_m
+
+
 def braked_approach_velocity_ned_m_s(
     velocity_ned_m_s: Array,
     velocity_prev_ned_m_s: Array,
@@ -364,7 +425,8 @@ def braked_approach_velocity_ned_m_s(
     lag_s: float = 0.0,
 ) -> tuple[Array, Array]:
     """Beyond the paper: keep each guardian ``clearance_m`` (horizontally) from an obstacle by braking its
-    approach in time. Returns (velocity (B,2,3), acted (B,2) bool).
+    approach in time. Returns (velocity (B,2,3), acted (B,2) bool); the velocity is the input array
+    itself when nothing can act (:func:`_beyond_reach`), a new array otherwise.
 
     Used for the clearance from Target 2 outside the take-down (``safety.target2_clearance_m``; the obstacle
     is the estimate of Target 2) and for the guardian separation (:func:`safety_filter`, guard 0; each
@@ -386,7 +448,19 @@ def braked_approach_velocity_ned_m_s(
     about the true Target 2 up to the estimation error.
     """
     outward = position_ned_m[..., :2] - obstacle_position_ned_m[..., :2]  # (B,2,2) obstacle -> guardian
-    distance = np.sqrt(outward[..., 0] ** 2 + outward[..., 1] ** 2)
+    distance_sq = outward[..., 0] ** 2 + outward[..., 1] ** 2
+    late_s = lag_s + 0.5 * dt_s
+    if all_true(active) and _beyond_reach(
+        distance_sq,
+        clearance_m,
+        velocity_ned_m_s,
+        velocity_prev_ned_m_s,
+        obstacle_velocity_ned_m_s,
+        accel_m_s2,
+        late_s,
+    ):  # the common case (a batch of one, far from the obstacle): nothing can act
+        return velocity_ned_m_s, np.zeros(distance_sq.shape, dtype=bool)
+    distance = np.sqrt(distance_sq)
     unit = outward / np.maximum(distance, 1e-9)[..., None]
     obstacle_xy = obstacle_velocity_ned_m_s[..., :2]
 
@@ -396,7 +470,7 @@ def braked_approach_velocity_ned_m_s(
 
     closing = closing_m_s(velocity_ned_m_s[..., :2])
     room = distance - clearance_m
-    late_m_s = accel_m_s2 * (lag_s + 0.5 * dt_s)
+    late_m_s = accel_m_s2 * late_s
     stop_speed = stopping_speed_m_s(np.maximum(room, 0.0), late_m_s, 2.0 * accel_m_s2)
     allowed = np.where(room >= 0.0, stop_speed, -recovery_m_s)
     excess = np.where(active, np.maximum(closing - allowed, 0.0), 0.0)
