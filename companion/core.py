@@ -168,8 +168,10 @@ def _range_lower_bound_m(params: CoreParams, p: Array, virtual_t1: Array, inputs
     target is, and escalation is immediate (Omega3 latched: guardians left Target 1 to meet a target 60 m
     out in the soak). The ranges themselves say how far it is at least, whatever the estimate."""
     to_virtual_m = np.sqrt(sq_norm(p - virtual_t1[:, None, :]))  # (B,2)
-    bound = np.where(inputs.range_valid, inputs.range_m - to_virtual_m, -np.inf)
-    return bound.max(axis=-1) - params.zone_range_margin_m
+    bound = inputs.range_m - to_virtual_m
+    if not all_true(inputs.range_valid):
+        bound = np.where(inputs.range_valid, bound, -np.inf)
+    return np.maximum(bound[:, 0], bound[:, 1]) - params.zone_range_margin_m
 
 
 def make_core_params(mission: Mission) -> CoreParams:

@@ -401,14 +401,13 @@ def _beyond_reach(
 ) -> bool:
     """True when no guardian of the batch can be closing on its obstacle faster than it may: every
     closing speed (now and at the previous command) is at most ``|v| + |v_obstacle|`` (Cauchy-Schwarz),
-    and the closest guardian is farther than ``clearance_m`` plus the stopping distance at that speed
-    (``v^2 / 2a + v late``, the inverse of :func:`stopping_speed_m_s`), so the brake cannot act. A cheap
-    test on Python floats; a batch of thousands rarely passes it and takes the full path."""
-    speed_sq = max(float(sq_norm(velocity_ned_m_s).max()), float(sq_norm(velocity_prev_ned_m_s).max()))
-    closing_bound = math.sqrt(speed_sq) + math.sqrt(float(sq_norm(obstacle_velocity_ned_m_s).max()))
-    reach_m = closing_bound * closing_bound / (2.0 * accel_m_s2) + closing_bound * late_s
-    room_m = clearance_m + reach_m + 1e-6
-    return float(distance_sq_m2.min()) > room_m * room_m
+    and each guardian is farther than ``clearance_m`` plus the stopping distance at that speed
+    (``v^2 / 2a + v late``, the inverse of :func:`stopping_speed_m_s`), so the brake cannot act (NaN
+    anywhere fails the test). A batch of thousands rarely passes it and takes the full path."""
+    speed_sq = np.maximum(sq_norm(velocity_ned_m_s), sq_norm(velocity_prev_ned_m_s))
+    closing_bound = np.sqrt(speed_sq) + np.sqrt(sq_norm(obstacle_velocity_ned_m_s))  # (B,2)
+    room_m = closing_bound * (closing_bound / (2.0 * accel_m_s2) + late_s) + (clearance_m + 1e-6)
+    return all_true(distance_sq_m2 > room_m * room_m)
 
 
 def braked_approach_velocity_ned_m_s(
