@@ -5,10 +5,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from companion.encirclement import (
     OrbitParams,
     as_velocity_ned_m_s,
+    braking_limited_velocity_ned_m_s,
     guardian_offsets_ned_m,
     r3_decrement_m,
     r3_next_m,
@@ -79,3 +82,24 @@ def test_r3_law_takes_r2_to_r_bar_as_target_goes_from_z2_to_z1() -> None:
     for _ in range(80):
         r = r3_next_m(r, dec_iota, r_bar)
     assert r[0] == r_bar
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    error=st.tuples(*[st.floats(-6.0, 6.0, allow_nan=False)] * 3),
+    feed_forward=st.tuples(*[st.floats(-3.0, 3.0, allow_nan=False)] * 3),
+)
+def test_the_braking_cap_holds_the_feedback_at_the_stopping_speed(error, feed_forward) -> None:
+    # control.braking_aware: |feedback| = min(|gain| |e|, sqrt(2 a |e|)); the law's own value untouched
+    # (the very same numbers) wherever |e| < 2 a / gain^2, where the cap cannot act.
+    alpha, dt_s, accel_m_s2 = 0.9, 0.05, 3.0
+    gain = (alpha - 1.0) / dt_s
+    offset_now = np.array([[[1.0, 2.0, -3.0], [-1.0, -2.0, 3.0]]])
+    e = np.array([[error, error]], float)
+    law = np.array([[feed_forward, feed_forward]], float) + gain * e
+    capped = braking_limited_velocity_ned_m_s(law, offset_now + e, offset_now, alpha, dt_s, accel_m_s2)
+    e_norm = float(np.linalg.norm(error))
+    expected = min(abs(gain) * e_norm, np.sqrt(2.0 * accel_m_s2 * e_norm))
+    np.testing.assert_allclose(np.linalg.norm(capped - np.array(feed_forward), axis=-1), expected, atol=1e-9)
+    if e_norm < 2.0 * accel_m_s2 / gain**2 * (1.0 - 1e-6):
+        np.testing.assert_array_equal(capped, law)

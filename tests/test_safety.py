@@ -5,9 +5,11 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from companion import safety
 from companion.safety import (
     FLAG_ACCEL_OVERRIDDEN,
     FLAG_ALTITUDE,
@@ -31,6 +33,15 @@ LIMITS = SafetyLimits(
 )
 DT = 0.05
 TOL = 1e-9
+
+
+@pytest.fixture(scope="module")
+def monkeypatch_module():
+    """A monkeypatch for use inside hypothesis examples (function-scoped fixtures are not reset per
+    example)."""
+    with pytest.MonkeyPatch.context() as patch:
+        yield patch
+
 
 coord = st.floats(-50.0, 50.0, allow_nan=False)
 speed = st.floats(-400.0, 400.0, allow_nan=False)
@@ -137,8 +148,16 @@ def _fly_towards_target2(start_ned_m, raw_ned_m_s, target2_velocity_ned_m_s, ste
     closest, acted_ever = np.inf, False
     for _ in range(steps):
         v, acted = braked_approach_velocity_ned_m_s(
-            raw, prev, p, t2[:, None, :], t2_vel[:, None, :], np.ones((1, 1), bool),
-            CLEARANCE_M, LIMITS.max_accel_xy_m_s2, 1.0, DT,
+            raw,
+            prev,
+            p,
+            t2[:, None, :],
+            t2_vel[:, None, :],
+            np.ones((1, 1), bool),
+            CLEARANCE_M,
+            LIMITS.max_accel_xy_m_s2,
+            1.0,
+            DT,
         )
         prev, _ = safety_filter(LIMITS, DT, v, prev, p)
         p = p + DT * prev
@@ -307,3 +326,57 @@ def test_the_clearance_leaves_inactive_rows_alone_when_others_act() -> None:
     )
     assert acted[0, 0] and not acted[1].any()
     np.testing.assert_array_equal(v[1], raw[1])
+
+
+# The fast paths (taken when nothing can act) give exactly what the full paths give.
+near = st.floats(-15.0, 15.0, allow_nan=False)  # most examples are beyond reach of the brake, some not
+slow = st.floats(-2.0, 2.0, allow_nan=False)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    p=st.tuples(st.tuples(near, near, near), st.tuples(near, near, near)),
+    v=st.tuples(st.tuples(slow, slow, slow), st.tuples(slow, slow, slow)),
+    prev=st.tuples(st.tuples(slow, slow, slow), st.tuples(slow, slow, slow)),
+    t2_vel=st.tuples(slow, slow, st.just(0.0)),
+    lag_s=st.sampled_from([0.0, 0.3]),
+)
+def test_the_clearance_shortcut_changes_nothing(p, v, prev, t2_vel, lag_s, monkeypatch_module) -> None:
+    args = (
+        np.array([v], float),
+        np.array([prev], float),
+        np.array([p], float),
+        np.zeros((1, 1, 3)),
+        np.array([[t2_vel]], float),
+        np.ones((1, 1), bool),
+        CLEARANCE_M,
+        LIMITS.max_accel_xy_m_s2,
+        1.0,
+        DT,
+        lag_s,
+    )
+    fast_v, fast_acted = braked_approach_velocity_ned_m_s(*args)
+    with monkeypatch_module.context() as m:
+        m.setattr(safety, "_beyond_reach", lambda *a: False)
+        full_v, full_acted = braked_approach_velocity_ned_m_s(*args)
+    np.testing.assert_array_equal(fast_v, full_v)
+    np.testing.assert_array_equal(fast_acted, full_acted)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    raw=st.tuples(st.tuples(slow, slow, slow), st.tuples(slow, slow, slow)),
+    step=st.tuples(st.tuples(small, small, small), st.tuples(small, small, small)),
+    p=st.tuples(pos, pos),
+)
+def test_the_calm_tick_shortcut_changes_nothing(raw, step, p, monkeypatch_module) -> None:
+    # prev within an acceleration step or so of raw: the shortcut is taken often, not always
+    prev = np.array([raw], float) - 0.12 * np.array([step], float)
+    args = (LIMITS, DT, np.array([raw], float), prev, np.array([p], float))
+    fast_v, fast_flags = safety_filter(*args)
+    with monkeypatch_module.context() as m:
+        m.setattr(safety, "_within_accel_and_speed", lambda *a: (None, None, None))
+        full_v, full_flags = safety_filter(*args)
+    np.testing.assert_array_equal(fast_v, full_v)
+    np.testing.assert_array_equal(fast_flags, full_flags)
+    assert fast_flags.dtype == full_flags.dtype
