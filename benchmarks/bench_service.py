@@ -28,12 +28,16 @@ Measures, in one run:
   setpoints at the mission rate to a third mock vehicle, setpoint call -> on the wire (kernel stamp) and
   -> mock receipt (user space, the earlier baseline).
 
-``--realtime-priority N`` runs the two services under SCHED_FIFO N (needs CAP_SYS_NICE; the deploy unit
-sets RestrictRealtime=yes, so this is a measurement of how much of the tail is the machine's other load,
-not the deployed configuration). ``--repeat K`` runs K times and prints the medians.
+``--nice N`` runs the two services at niceness N: the deploy unit (deploy/guardian@.service) sets
+``Nice=-10``, so ``--nice -10`` is the deployed configuration (a negative N needs CAP_SYS_NICE, which
+systemd has when it starts the unit); the mocks and the world stay at the default. ``--realtime-priority
+N`` runs the services under SCHED_FIFO N (needs CAP_SYS_NICE; the deploy unit sets RestrictRealtime=yes,
+so this is a measurement of how much of the tail is the machine's other load, not the deployed
+configuration). ``--repeat K`` runs K times and prints the medians; ``--alternate`` alternates runs
+with and without ``--nice`` / ``--realtime-priority`` and prints both medians.
 
-Usage: ``python benchmarks/bench_service.py [--seconds 20] [--rate 50] [--repeat 1] [--realtime-priority N]
-[--json]``. Prints the figures.
+Usage: ``python benchmarks/bench_service.py [--seconds 20] [--rate 50] [--repeat 1] [--nice N]
+[--realtime-priority N] [--alternate] [--json]``. Prints the figures.
 """
 
 from __future__ import annotations
@@ -74,22 +78,30 @@ OVERRIDES = [
 ]
 
 
-def fifo_scheduling(priority: int):
-    """preexec_fn: the service process (and every thread it starts, MAVSDK's too) under SCHED_FIFO."""
+def service_scheduling(realtime_priority: int | None, nice: int | None):
+    """preexec_fn (or None): the service process (and every thread it starts, MAVSDK's too) under SCHED_FIFO
+    ``realtime_priority`` and/or at niceness ``nice`` (the deploy unit's ``Nice=``)."""
+    if realtime_priority is None and nice is None:
+        return None
 
     def apply() -> None:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        if nice is not None:
+            os.setpriority(os.PRIO_PROCESS, 0, nice)
+        if realtime_priority is not None:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(realtime_priority))
 
     return apply
 
 
-def check_realtime_allowed(priority: int) -> None:
+def check_scheduling_allowed(realtime_priority: int | None, nice: int | None) -> None:
     try:
-        subprocess.run([sys.executable, "-c", "pass"], check=True, preexec_fn=fifo_scheduling(priority))
+        preexec = service_scheduling(realtime_priority, nice)
+        subprocess.run([sys.executable, "-c", "pass"], check=True, preexec_fn=preexec)
     except (OSError, subprocess.SubprocessError) as error:
         raise SystemExit(
-            f"bench: --realtime-priority {priority}: cannot run a process under SCHED_FIFO here ({error}); "
-            "it needs CAP_SYS_NICE (or an RLIMIT_RTPRIO) and a priority in 1..99"
+            f"bench: --realtime-priority {realtime_priority} / --nice {nice}: cannot start a process so "
+            f"here ({error}); SCHED_FIFO and a negative niceness need CAP_SYS_NICE (or RLIMIT_RTPRIO / "
+            "RLIMIT_NICE); priorities are 1..99, niceness -20..19"
         ) from None
 
 
@@ -170,7 +182,9 @@ async def baseline(
         await asyncio.sleep(max(0.0, next_s - time.monotonic()))
 
 
-async def run(seconds: float, rate_hz: float, realtime_priority: int | None = None) -> dict:
+async def run(
+    seconds: float, rate_hz: float, realtime_priority: int | None = None, nice: int | None = None
+) -> dict:
     tmp = Path(tempfile.mkdtemp(prefix="gbench"))
     key = os.urandom(32)
     key_file = tmp / "link.key"
@@ -242,7 +256,7 @@ async def run(seconds: float, rate_hz: float, realtime_priority: int | None = No
                     *cmd,
                     stdout=subprocess.DEVNULL,
                     stderr=subprocess.PIPE,
-                    preexec_fn=None if realtime_priority is None else fifo_scheduling(realtime_priority),
+                    preexec_fn=service_scheduling(realtime_priority, nice),
                 )
             )
         adapter = AutopilotAdapter(f"udpin://127.0.0.1:{client_ports[2]}")
@@ -293,6 +307,7 @@ async def run(seconds: float, rate_hz: float, realtime_priority: int | None = No
         "rate_hz": rate_hz,
         "window_s": round(span, 2),
         "realtime_priority": realtime_priority,
+        "nice": nice,
         "services": {},
     }
     n_base = bisect.bisect_left(base_sent, window["start"])
@@ -407,8 +422,9 @@ def wire_figures(records: list[dict], receipts: Receipts, mono_to_wall_s: float)
 
 def print_run(result: dict) -> None:
     b, bw = result["baseline_setpoint_to_mock_ms"], result["baseline_setpoint_to_wire_ms"]
-    priority = result["realtime_priority"]
-    policy = "SCHED_OTHER (default)" if priority is None else f"SCHED_FIFO {priority}"
+    priority, nice = result["realtime_priority"], result.get("nice")
+    policy = "SCHED_OTHER" if priority is None else f"SCHED_FIFO {priority}"
+    policy += ", nice 0 (default)" if nice is None else f", nice {nice}"
     print(
         f"bench_service: {result['window_s']} s window, mission rate {result['rate_hz']:g} Hz, "
         f"2 services + 2 mocks (+1 baseline mock), {os.cpu_count()} cores; services scheduled {policy}"
@@ -495,19 +511,42 @@ def main() -> None:
         help="run the two services under SCHED_FIFO priority N (needs CAP_SYS_NICE): how much of the tail "
         "is other load on the machine",
     )
+    parser.add_argument(
+        "--nice",
+        type=int,
+        metavar="N",
+        help="run the two services at niceness N, as deploy/guardian@.service does (Nice=-10; a negative N "
+        "needs CAP_SYS_NICE)",
+    )
+    parser.add_argument(
+        "--alternate",
+        action="store_true",
+        help="with --nice / --realtime-priority: alternate runs with and without them (--repeat each) and "
+        "print the medians of both, so a burst of load on the machine hits both alike",
+    )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
-    if args.realtime_priority is not None:
-        check_realtime_allowed(args.realtime_priority)
-    results = [asyncio.run(run(args.seconds, args.rate, args.realtime_priority)) for _ in range(args.repeat)]
+    if args.realtime_priority is not None or args.nice is not None:
+        check_scheduling_allowed(args.realtime_priority, args.nice)
+    configs = [(args.realtime_priority, args.nice)]
+    if args.alternate:
+        configs = [(None, None), *configs]
+    results: dict[tuple, list[dict]] = {config: [] for config in configs}
+    for _ in range(args.repeat):
+        for config in configs:
+            results[config].append(asyncio.run(run(args.seconds, args.rate, *config)))
     if args.json:
-        print(json.dumps({"runs": results, "median": summary(results)}, indent=2))
+        print(json.dumps([{"runs": r, "median": summary(r)} for r in results.values()], indent=2))
         return
-    for result in results:
-        print_run(result)
-    if len(results) > 1:
-        m = summary(results)
+    for runs in results.values():
+        for result in runs:
+            print_run(result)
+    for (priority, nice), runs in results.items():
+        if len(runs) < 2 and len(results) < 2:
+            continue
+        m = summary(runs)
         print(
+            f"services SCHED_{'OTHER' if priority is None else f'FIFO {priority}'}, nice {nice or 0}: "
             f"median of {m['runs']} runs (guardians averaged per run): range -> wire "
             f"p50 {m['range_to_wire_p50_ms']:.3f} ms, p99 {m['range_to_wire_p99_ms']:.3f} ms; "
             f"baseline call -> wire p50 {m['baseline_wire_p50_ms']:.3f} ms, "
