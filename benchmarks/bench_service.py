@@ -28,9 +28,10 @@ Measures, in one run:
   setpoints at the mission rate to a third mock vehicle, setpoint call -> on the wire (kernel stamp) and
   -> mock receipt (user space, the earlier baseline).
 
-``--nice N`` runs the two services at niceness N: the deploy unit (deploy/guardian@.service) sets
-``Nice=-10``, so ``--nice -10`` is the deployed configuration (a negative N needs CAP_SYS_NICE, which
-systemd has when it starts the unit); the mocks and the world stay at the default. ``--realtime-priority
+``--nice N`` runs the two services at niceness N (a negative N needs CAP_SYS_NICE; a unit's ``Nice=``
+would set it): the mocks and the world stay at the default. Measured 2026-12-13 with ``--nice -10
+--alternate``: no gain (range -> wire p99 3.33 ms niced against 2.90 ms default, medians of 2 each,
+alternating), so the deploy unit does not set it. ``--realtime-priority
 N`` runs the services under SCHED_FIFO N (needs CAP_SYS_NICE; the deploy unit sets RestrictRealtime=yes,
 so this is a measurement of how much of the tail is the machine's other load, not the deployed
 configuration). ``--repeat K`` runs K times and prints the medians; ``--alternate`` alternates runs
@@ -515,8 +516,7 @@ def main() -> None:
         "--nice",
         type=int,
         metavar="N",
-        help="run the two services at niceness N, as deploy/guardian@.service does (Nice=-10; a negative N "
-        "needs CAP_SYS_NICE)",
+        help="run the two services at niceness N (a negative N needs CAP_SYS_NICE)",
     )
     parser.add_argument(
         "--alternate",
