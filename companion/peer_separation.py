@@ -1,0 +1,98 @@
+"""Beyond the paper: the non-cooperative separation guard each guardian's service applies to its own setpoint.
+
+The core's safety filter (``companion.safety``, guards 0 and 4) keeps the guardians apart on the
+commands *its* core computes for both of them. On the vehicles each guardian's service runs its own
+core on its own view (its fresh position, the peer's last PEER_STATE), and flies only its own row: under
+packet loss the two views differ, so neither core's cooperative guard describes what the other vehicle
+does (10 % loss in a dry run: 0.55 m against 0.9 m). This guard assumes nothing of the peer's core. It
+takes the peer where its last report puts it now (position + velocity x age), keeps this guardian's
+horizontal approach to that point on the stopping curve of the lagging vehicle (as guard 0 does:
+``safety.braked_approach_velocity_ned_m_s``, the peer's reported velocity as the obstacle's), at the
+minimum separation plus a margin that grows with the report's age (the peer may have changed its velocity
+since by at most its acceleration limit: ``a age^2 / 2``). Each guardian takes the whole closing on
+itself, so it holds whatever the other does, as long as the other keeps its reported velocity or
+brakes; both running it brake twice as much as needed, which only shows once they are this close.
+
+Pure; the service calls :func:`peer_separation_velocity_ned_m_s` on the core's setpoint for its row.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.safety import SafetyLimits, braked_approach_velocity_ned_m_s
+
+Array = np.ndarray
+
+FLAG_PEER_SEPARATION = 64  # the guard changed this guardian's setpoint (the safety-flag bit in the log)
+
+
+@dataclass(frozen=True)
+class PeerReport:
+    """What this guardian last heard of the other one, in the mission frame, on the local clock."""
+
+    position_ned_m: Array  # (3,) the peer's position at ``age_s`` ago
+    velocity_ned_m_s: Array  # (3,) its velocity then
+    age_s: float  # how old that position is now (>= 0)
+
+
+def peer_margin_m(limits: SafetyLimits, age_s: float, base_margin_m: float) -> float:
+    """How much farther than ``min_separation_m`` to keep from the extrapolated peer: ``base_margin_m``
+    (position noise, the peer's telemetry age) plus the farthest the peer can have left its reported
+    velocity's line in ``age_s`` at the horizontal acceleration limit, ``a age^2 / 2``."""
+    age = max(age_s, 0.0)
+    return base_margin_m + 0.5 * limits.max_accel_xy_m_s2 * age * age
+
+
+def peer_separation_velocity_ned_m_s(
+    limits: SafetyLimits,
+    dt_s: float,
+    velocity_ned_m_s: Array,
+    velocity_prev_ned_m_s: Array,
+    own_position_ned_m: Array,
+    peer: PeerReport,
+    *,
+    base_margin_m: float = 0.05,
+    max_age_s: float = 0.5,
+) -> tuple[Array, bool]:
+    """This guardian's setpoint (3,) with its horizontal approach to the peer braked in time; returns
+    (velocity (3,), acted). ``velocity_prev_ned_m_s`` is the setpoint flown last tick (the acceleration
+    step starts there); ``own_position_ned_m`` this guardian's position now. The peer is extrapolated
+    by at most ``max_age_s`` (an older report is the failsafe's business) and the clearance is a vertical
+    cylinder, so the true (3-D) distance is at least the horizontal one. Off when
+    ``limits.min_separation_m`` is 0 (the paper)."""
+    v = np.asarray(velocity_ned_m_s, dtype=float)
+    if limits.min_separation_m <= 0.0:
+        return v.copy(), False
+    age = min(max(float(peer.age_s), 0.0), max_age_s)
+    peer_now = np.asarray(peer.position_ned_m, dtype=float) + age * np.asarray(peer.velocity_ned_m_s)
+    clearance = limits.min_separation_m + peer_margin_m(limits, age, base_margin_m)
+    # Farther than the stopping distance at the fastest possible closing (both at the speed limit): nothing.
+    closing_bound = 2.0 * limits.max_speed_xy_m_s
+    reach = closing_bound * closing_bound / (2.0 * limits.max_accel_xy_m_s2) + closing_bound * (
+        limits.velocity_lag_s + dt_s
+    )
+    gap = own_position_ned_m[:2] - peer_now[:2]
+    if math.hypot(float(gap[0]), float(gap[1])) > clearance + reach:
+        return v.copy(), False
+    braked, acted = braked_approach_velocity_ned_m_s(
+        v[None, :],
+        np.asarray(velocity_prev_ned_m_s, dtype=float)[None, :],
+        np.asarray(own_position_ned_m, dtype=float)[None, :],
+        peer_now[None, :],
+        np.asarray(peer.velocity_ned_m_s, dtype=float)[None, :],
+        np.ones(1, dtype=bool),
+        clearance,
+        limits.max_accel_xy_m_s2,
+        limits.separation_recovery_m_s,
+        dt_s,
+        limits.velocity_lag_s,
+    )
+    out = braked[0]
+    speed_xy = math.hypot(float(out[0]), float(out[1]))
+    if speed_xy > limits.max_speed_xy_m_s:  # the recession may add to a command at the limit
+        out[:2] *= limits.max_speed_xy_m_s / speed_xy
+    return out, bool(acted[0])
