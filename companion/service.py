@@ -68,6 +68,7 @@ from companion.links.endpoint import LinkEndpoint, Received
 from companion.mission import Mission
 from companion.operator import LatchedCommands, OperatorError, OperatorServer
 from companion.orbit_clock import SharedStepClock
+from companion.peer_separation import FLAG_PEER_SEPARATION, PeerReport, peer_separation_velocity_ned_m_s
 from companion.range_history import OwnRangeHistory, RangeSample, position_at
 from companion.statemachine import (
     MISSION_INPUT_STATES,
@@ -218,6 +219,8 @@ class GuardianService:
         self._peer_position_ned_m: np.ndarray | None = None
         self._peer_velocity_ned_m_s = np.zeros(3)
         self._peer_payload: PeerState | None = None  # the PEER_STATE those two arrays came from
+        self._peer_position_wall_s = -math.inf  # local wall time of _peer_position_ned_m
+        self._peer_separation_total = 0  # ticks whose setpoint the peer-separation guard changed
         self._watchdog_reported = False
         self._airborne_seen = False
 
@@ -528,6 +531,11 @@ class GuardianService:
                 self._peer_payload = peer
                 self._peer_position_ned_m = np.array(peer.position_ned_m)
                 self._peer_velocity_ned_m_s = np.array(peer.velocity_ned_m_s)
+                # the peer's position is where it was at its range's time (or when it sent the report)
+                header = peer_rec.datagram.header
+                position_time_s = peer.range_time_s if peer.range_valid else header.timestamp_s
+                offset = self.peer_link.clock_offset(self.config.peer_id)
+                self._peer_position_wall_s = offset.peer_to_local_s(position_time_s, now_wall)
             if MissionState(peer.mission_state) in PEER_HAS_EPOCH:
                 self.step_clock.observe_peer(peer_rec.datagram.header.timestamp_s, peer.orbit_step)
             if own_valid and peer.range_valid and peer_fresh:
@@ -582,6 +590,39 @@ class GuardianService:
         self.core_state, out = core_step(self.core_params, self.core_state, inputs)
         return out
 
+    def _keep_clear_of_peer(self, out: CoreOutputs, flown_before: np.ndarray, now_wall: float) -> CoreOutputs:
+        """The non-cooperative separation guard (``companion.peer_separation``) on this guardian's row:
+        the core's guards hold on the commands of one view, this one on the vehicles whatever the peer's
+        core does. The guarded setpoint is what the core's acceleration limit starts from next tick."""
+        if self._peer_position_ned_m is None or not self._position_finite:
+            return out
+        row = self.config.row
+        peer = PeerReport(
+            self._peer_position_ned_m,
+            self._peer_velocity_ned_m_s,
+            max(0.0, now_wall - self._peer_position_wall_s),
+        )
+        velocity, acted = peer_separation_velocity_ned_m_s(
+            self.core_params.safety,
+            self.core_params.dt_s,
+            out.velocity_setpoint_ned_m_s[0, row],
+            flown_before,
+            self._own_position_at(now_wall),
+            peer,
+            max_age_s=self.mission.failsafe.peer_timeout_s,
+        )
+        if not acted:
+            return out
+        self._peer_separation_total += 1
+        setpoints = out.velocity_setpoint_ned_m_s.copy()
+        setpoints[0, row] = velocity
+        flags = out.safety_flags.copy()
+        flags[0, row] |= FLAG_PEER_SEPARATION
+        commands = self.core_state.velocity_cmd_ned_m_s.copy()
+        commands[0, row] = velocity
+        self.core_state = dataclasses.replace(self.core_state, velocity_cmd_ned_m_s=commands)
+        return dataclasses.replace(out, velocity_setpoint_ned_m_s=setpoints, safety_flags=flags)
+
     def _fly_from_measured_velocity(self) -> None:
         """Not flying the law: the acceleration limit starts from the vehicles' measured velocities."""
         v = np.zeros((1, 2, 3))
@@ -632,7 +673,10 @@ class GuardianService:
         if prev_state in self._core_states:
             engaged = prev_state is MissionState.TAKEDOWN
             core_start_s = time.monotonic()
+            flown_before = self.core_state.velocity_cmd_ned_m_s[0, self.config.row].copy()
             out = self._run_core(step, inp, engaged)
+            if out is not None:
+                out = self._keep_clear_of_peer(out, flown_before, now_wall)
             core_s = time.monotonic() - core_start_s
             if out is not None:
                 est = out.target2
@@ -793,6 +837,7 @@ class GuardianService:
                 "range": self.range_link.counters() if self.range_link else None,
                 "target1": self.target1_link.counters() if self.target1_link else None,
                 "range_implausible_total": self.range_check.implausible_total,
+                "peer_separation_total": self._peer_separation_total,
             }
         self.last_tick = record
         if self.log is not None:
