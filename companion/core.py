@@ -86,6 +86,7 @@ class CoreParams:
     target2_clearance_m: float  # 0 = off
     zone_range_margin_m: float | None  # the range lower bound's margin for the zone; None = bound off
     separation_braking_outside_takedown: bool  # guard 0 only where the flown zone is not Omega3
+    shadow_height_m: float  # the orbit around Target 2 is centred at least this above the floor
     # derived once (not constructor arguments)
     height_offset_ned_m: Array = field(init=False, repr=False, compare=False)  # (3,) h as NED [0, 0, h]
     zone_radius_m: Array = field(init=False, repr=False, compare=False)  # (4,2) [flown zone, guardian]
@@ -172,6 +173,28 @@ def _range_lower_bound_m(params: CoreParams, p: Array, virtual_t1: Array, inputs
     return bound.max(axis=-1) - params.zone_range_margin_m
 
 
+def target2_out_of_reach(params: CoreParams, target2_ned_m: Array) -> Array:
+    """Beyond the paper: (B,) bool, the estimate of Target 2 more than r_bar under the altitude floor, where
+    no guardian can close in to r_bar of it (the take-down then shadows it from above)."""
+    return -target2_ned_m[..., 2] < params.safety.altitude_floor_m - params.r_bar_m
+
+
+def _shadowed_centre(
+    params: CoreParams, centre: Array, centre_disp: Array, protect: Array
+) -> tuple[Array, Array]:
+    """Beyond the paper: the orbit centre around Target 2 (rows not in ``protect``) no lower than
+    ``shadow_height_m`` above the floor (NED: z at most -(floor + shadow)); a held height does not move
+    (its displacement's z is 0)."""
+    lowest_z = -(params.safety.altitude_floor_m + params.shadow_height_m)
+    held = (centre[:, 2] > lowest_z) & ~protect
+    if not any_true(held):
+        return centre, centre_disp
+    centre = centre.copy()
+    centre[:, 2] = np.where(held, lowest_z, centre[:, 2])
+    centre_disp = np.where(held[:, None], centre_disp * np.array([1.0, 1.0, 0.0]), centre_disp)
+    return centre, centre_disp
+
+
 def make_core_params(mission: Mission) -> CoreParams:
     dt = 1.0 / mission.mission.rate_hz
     e, c, z, s = mission.estimator, mission.control, mission.zones, mission.safety
@@ -233,6 +256,7 @@ def make_core_params(mission: Mission) -> CoreParams:
         target2_clearance_m=s.target2_clearance_m,
         zone_range_margin_m=3.0 * e.range_sigma_m if z.range_lower_bound else None,
         separation_braking_outside_takedown=s.separation_braking == "outside_takedown",
+        shadow_height_m=s.shadow_height_m,
     )
 
 
@@ -307,6 +331,12 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
         # each other (minimum 0.9 m) before the interception was confirmed.
         blind = ~inputs.range_valid.any(axis=-1)
         r3_next = np.where(blind, r3_now, r3_next_m(r3_now, decrement, c.r_bar_m))
+        shadowing = in_takedown & target2_out_of_reach(params, est.position_ned_m)
+        if any_true(shadowing):  # out of reach: r3 goes (back) to r_bar + d_min / 2 at the r3 rate
+            r_shadow = params.r_bar_m + 0.5 * params.safety.min_separation_m
+            r3_next = np.where(
+                shadowing, np.maximum(r3_next, np.minimum(r3_now + decrement, r_shadow)), r3_next
+            )
         closing = (in_takedown & ~blind)[:, None] & params.takedown_columns
         r_next = np.where(closing, r3_next[:, None], r_now)
         r_now = np.where(closing, r3_now[:, None], r_now)
@@ -329,6 +359,8 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
     else:
         centre = np.where(protect[:, None], virtual_t1, est.position_ned_m)
         centre_disp = np.where(protect[:, None], t1_disp, est.displacement_m)
+    if not all_true(protect):
+        centre, centre_disp = _shadowed_centre(params, centre, centre_disp, protect)
     t_now = inputs.step * dt
     # o_i(k) and o_i(k+1): the unit shape vectors of both times (2,2,3) are shared by the batch.
     times = np.array([t_now, t_now + dt])
