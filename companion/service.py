@@ -48,7 +48,14 @@ from typing import Any
 import numpy as np
 
 from companion.autopilot import OFFBOARD, AutopilotAdapter, AutopilotError
-from companion.core import CoreInputs, CoreOutputs, core_step, make_core_params, make_initial_state
+from companion.core import (
+    CoreInputs,
+    CoreOutputs,
+    core_step,
+    make_core_params,
+    make_initial_state,
+    target2_out_of_reach,
+)
 from companion.flightlog import FlightLog
 from companion.frames import MissionFrame
 from companion.input_checks import EstimatorHealth, RangePlausibility, inside_geofence
@@ -221,6 +228,7 @@ class GuardianService:
         self._peer_payload: PeerState | None = None  # the PEER_STATE those two arrays came from
         self._peer_position_wall_s = -math.inf  # local wall time of _peer_position_ned_m
         self._peer_separation_total = 0  # ticks whose setpoint the peer-separation guard changed
+        self._notice: str | None = None  # why the guardians do not close in (status "notice"), or None
         self._watchdog_reported = False
         self._airborne_seen = False
 
@@ -242,6 +250,7 @@ class GuardianService:
             "ticks": self.ticks,
             "interceptions": self.machine.interceptions,
             "watchdog_tripped": self.watchdog.tripped,
+            "notice": self._notice,
             "input_ages_s": {k: (v if math.isfinite(v) else None) for k, v in self._ages().items()},
         }
 
@@ -623,6 +632,28 @@ class GuardianService:
         self.core_state = dataclasses.replace(self.core_state, velocity_cmd_ned_m_s=commands)
         return dataclasses.replace(out, velocity_setpoint_ned_m_s=setpoints, safety_flags=flags)
 
+    def _note_reach(self, out: CoreOutputs | None) -> None:
+        """Tell the operator (status "notice", an event line) when Target 2 is out of reach under the
+        altitude floor and the guardians shadow it from above instead of closing in (the core's
+        ``target2_out_of_reach``), and when it is back within reach."""
+        notice = None
+        if out is not None and bool(out.target2.valid[0]) and int(out.flown_zone[0]) >= int(Zone.MONITOR):
+            estimate = out.target2.position_ned_m[0]
+            if bool(target2_out_of_reach(self.core_params, estimate[None, :])[0]):
+                s, c = self.mission.safety, self.mission.control
+                notice = (
+                    f"Target 2 estimated {-estimate[2]:.1f} m high, more than r_bar ({c.r_bar_m:g} m) under "
+                    f"the altitude floor ({s.altitude_floor_m:g} m): out of reach, shadowed from above "
+                    f"(orbit centre {s.altitude_floor_m + s.shadow_height_m:g} m high, take-down radius "
+                    f">= {c.r_bar_m + 0.5 * s.min_separation_m:g} m)"
+                )
+        if (notice is None) != (self._notice is None):
+            if notice is not None:
+                self._event("target2_out_of_reach", notice=notice)
+            else:
+                self._event("target2_within_reach")
+        self._notice = notice
+
     def _fly_from_measured_velocity(self) -> None:
         """Not flying the law: the acceleration limit starts from the vehicles' measured velocities."""
         v = np.zeros((1, 2, 3))
@@ -675,10 +706,9 @@ class GuardianService:
             core_start_s = time.monotonic()
             flown_before = self.core_state.velocity_cmd_ned_m_s[0, self.config.row].copy()
             out = self._run_core(step, inp, engaged)
-            if out is not None:
-                out = self._keep_clear_of_peer(out, flown_before, now_wall)
             core_s = time.monotonic() - core_start_s
             if out is not None:
+                out = self._keep_clear_of_peer(out, flown_before, now_wall)
                 est = out.target2
                 estimator_ok = self.estimator_health.update(
                     bool(est.valid[0]),
@@ -686,6 +716,7 @@ class GuardianService:
                     est.covariance[0],
                     int(self.core_state.estimator.rejected_count[0]),
                 )
+        self._note_reach(out)
         zone = Zone(int(out.zone[0])) if out is not None and bool(out.target2.valid[0]) else Zone.NONE
         landed_state = tel.value("landed_state")
         battery = tel.value("battery")

@@ -52,6 +52,8 @@ def describe(drone_id: int, command: str, reply: dict[str, Any]) -> str:
         parts.append(f"state {result['state']}")
     if result.get("reason"):
         parts.append(f"- {result['reason']}")
+    if result.get("notice"):
+        parts.append(f"- {result['notice']}")
     return " ".join(parts)
 
 
