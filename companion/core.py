@@ -173,12 +173,6 @@ def _range_lower_bound_m(params: CoreParams, p: Array, virtual_t1: Array, inputs
     return bound.max(axis=-1) - params.zone_range_margin_m
 
 
-def target2_out_of_reach(params: CoreParams, target2_ned_m: Array) -> Array:
-    """Beyond the paper: (B,) bool, the estimate of Target 2 more than r_bar under the altitude floor, where
-    no guardian can close in to r_bar of it (the take-down then shadows it from above)."""
-    return -target2_ned_m[..., 2] < params.safety.altitude_floor_m - params.r_bar_m
-
-
 def _shadowed_centre(
     params: CoreParams, centre: Array, centre_disp: Array, protect: Array
 ) -> tuple[Array, Array]:
@@ -331,12 +325,6 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
         # each other (minimum 0.9 m) before the interception was confirmed.
         blind = ~inputs.range_valid.any(axis=-1)
         r3_next = np.where(blind, r3_now, r3_next_m(r3_now, decrement, c.r_bar_m))
-        shadowing = in_takedown & target2_out_of_reach(params, est.position_ned_m)
-        if any_true(shadowing):  # out of reach: r3 goes (back) to r_bar + d_min / 2 at the r3 rate
-            r_shadow = params.r_bar_m + 0.5 * params.safety.min_separation_m
-            r3_next = np.where(
-                shadowing, np.maximum(r3_next, np.minimum(r3_now + decrement, r_shadow)), r3_next
-            )
         closing = (in_takedown & ~blind)[:, None] & params.takedown_columns
         r_next = np.where(closing, r3_next[:, None], r_now)
         r_now = np.where(closing, r3_now[:, None], r_now)

@@ -185,9 +185,8 @@ class SafetySection:
     # misses more often with takedown_mode "both"), or "off" (the one-step guard only)
     separation_braking: str = _choice("off", "outside_takedown", "always", default="outside_takedown")
     # beyond the paper: the orbit around Target 2 is centred no lower than this above altitude_floor_m, so a
-    # Target 2 under the floor is shadowed from above (not pressed against the floor); one whose estimate is
-    # more than control.r_bar_m under the floor is out of reach and the take-down radius stops at
-    # r_bar_m + min_separation_m / 2 (the guardians 2 r_bar + min_separation apart, not 2 r_bar)
+    # Target 2 under the floor is shadowed from above, not pressed against the floor (the operator's status
+    # says so once its estimate is more than control.r_bar_m under the floor: out of reach)
     shadow_height_m: float = _f("m", 0.0, 100.0, default=0.25)
 
 
