@@ -91,8 +91,38 @@ def peer_separation_velocity_ned_m_s(
         dt_s,
         limits.velocity_lag_s,
     )
-    out = braked[0]
+    out = _settle(limits, dt_s, braked[0], own_position_ned_m, peer_now, peer.velocity_ned_m_s, clearance)
     speed_xy = math.hypot(float(out[0]), float(out[1]))
     if speed_xy > limits.max_speed_xy_m_s:  # the recession may add to a command at the limit
         out[:2] *= limits.max_speed_xy_m_s / speed_xy
-    return out, bool(acted[0])
+    return out, bool(acted[0]) or not np.array_equal(out, braked[0])
+
+
+def _settle(
+    limits: SafetyLimits,
+    dt_s: float,
+    velocity_ned_m_s: Array,
+    own_position_ned_m: Array,
+    peer_now_ned_m: Array,
+    peer_velocity_ned_m_s: Array,
+    clearance_m: float,
+) -> Array:
+    """The last stretch, as the altitude envelope's (``companion.safety`` step 3): a vehicle lagging its
+    setpoint by tau, led in at a closing speed proportional to the room, ``room / T``, overshoots unless
+    ``T >= 4 tau``; the stopping curve alone (``room / (lag + dt / 2)`` near the clearance) let a
+    lagging vehicle through it by 0.06 m. So the closing speed is also capped at ``room / (4 lag + dt)``
+    (the excess taken out along the line of sight, before the acceleration limit: separation first)."""
+    outward = np.asarray(own_position_ned_m, dtype=float)[:2] - peer_now_ned_m[:2]
+    distance = math.hypot(float(outward[0]), float(outward[1]))
+    room = distance - clearance_m
+    if room < 0.0 or distance < 1e-9:
+        return velocity_ned_m_s  # inside: braked_approach_velocity_ned_m_s already recedes
+    unit = outward / distance
+    relative = velocity_ned_m_s[:2] - np.asarray(peer_velocity_ned_m_s, dtype=float)[:2]
+    closing = -float(relative @ unit)
+    allowed = room / (4.0 * limits.velocity_lag_s + dt_s)
+    if closing <= allowed:
+        return velocity_ned_m_s
+    out = velocity_ned_m_s.copy()
+    out[:2] += unit * (closing - allowed)
+    return out
