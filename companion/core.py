@@ -12,6 +12,10 @@ agree on the zone and on the orbit phase (which is a function of the shared step
 Everything is in the mission frame NED (m, m/s, z down). Time enters only through ``inputs.step``
 (k, counted from mission start) and the mission's rate.
 
+Beyond the paper, below the floor: the orbit around Target 2 (Omega2, Omega3) is centred no lower than
+``safety.shadow_height_m`` above ``safety.altitude_floor_m``, so a Target 2 under the floor is shadowed
+from above instead of pressed against the floor (``_shadowed_centre``).
+
 Engagement: when the zone says Omega3 but ``inputs.engagement_authorised`` is false the guardians keep
 the Omega2 orbit (radius r2) and ``out.engagement_held`` is true; the r3 countdown starts only when
 authorisation arrives.

@@ -29,6 +29,12 @@ Order and guarantees (NED, z down; altitudes are heights, positive up):
    other: :func:`_slide_past`), and what is left by scaling both velocities by a common factor in [0, 1] (a
    brake); both keep steps 2-3. Guardians already too close are pushed apart horizontally at
    ``separation_recovery_m_s``.
+Guards 0 and 4 hold on the commands of *one* core, which assumes both guardians fly what it computed. On
+the vehicles each guardian's service runs its own core on its own view (the peer's data stale under
+packet loss) and flies only its own row, so the service adds a non-cooperative guard on its own setpoint
+(:mod:`companion.peer_separation`: the peer where its last report puts it now, the stopping curve and
+the last stretch of a lagging vehicle, a margin growing with the report's age): with 10-30 % packet loss
+the dry runs kept >= 1 m where this filter alone let the vehicles come within 0.55 m.
 Steps 2-4 always hold. Step 1 holds whenever the previous command was inside the speed limits (as it is
 when it came from this filter) and yields to steps 3-4 when they must act; the returned flags say which limit
 shaped each command (``FLAG_*`` bits) and ``FLAG_ACCEL_OVERRIDDEN`` marks a step where the acceleration

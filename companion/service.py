@@ -13,7 +13,12 @@ once per half period; by the loop's timer otherwise). A tick never awaits:
    with ours through the estimated clock offset (unused when further apart than
    ``links.max_range_pair_skew_s``); Target 1 (extrapolated to now by its velocity);
 2. from TAKEOFF to TAKEDOWN: ``core_step`` on a batch of one with both guardians' rows; this guardian
-   flies its own row (``drone_id - 1``). k comes from ``companion.orbit_clock`` (shared epoch);
+   flies its own row (``drone_id - 1``), through the non-cooperative separation guard
+   (``companion.peer_separation``: the peer's last PEER_STATE extrapolated by its age; the core's own
+   guards assume both guardians fly this core's commands, which stale views break). k comes from
+   ``companion.orbit_clock`` (shared epoch). A Target 2 estimated more than r_bar under the altitude
+   floor is out of reach: the core shadows it from above and the status's ``notice`` (and an event
+   line) say so;
 3. ``Facts`` -> ``MissionStateMachine.step`` -> ``Decision``;
 4. ``VehicleCommander.apply_now``: OFFBOARD streams the safety-filtered velocity setpoint + yaw and kicks
    the watchdog; TAKEOFF/HOLD/LAND/RTL are mode changes; RELEASE (pilot takeover) commands nothing, ever.
