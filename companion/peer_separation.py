@@ -70,20 +70,26 @@ def peer_separation_velocity_ned_m_s(
     age = min(max(float(peer.age_s), 0.0), max_age_s)
     peer_now = np.asarray(peer.position_ned_m, dtype=float) + age * np.asarray(peer.velocity_ned_m_s)
     clearance = limits.min_separation_m + peer_margin_m(limits, age, base_margin_m)
-    # Farther than the stopping distance at the fastest possible closing (both at the speed limit): nothing.
-    closing_bound = 2.0 * limits.max_speed_xy_m_s
-    reach = closing_bound * closing_bound / (2.0 * limits.max_accel_xy_m_s2) + closing_bound * (
-        limits.velocity_lag_s + dt_s
+    # Farther than the stopping distance (and the last stretch) at the fastest closing this command, the
+    # last one and the peer's velocity allow: nothing to do (the common case, away from the take-down).
+    prev = np.asarray(velocity_prev_ned_m_s, dtype=float)
+    peer_v = np.asarray(peer.velocity_ned_m_s, dtype=float)
+    own_speed = max(math.hypot(v[0], v[1]), math.hypot(prev[0], prev[1]))
+    closing_bound = own_speed + math.hypot(peer_v[0], peer_v[1])
+    lag = limits.velocity_lag_s
+    reach = max(
+        closing_bound * closing_bound / (2.0 * limits.max_accel_xy_m_s2) + closing_bound * (lag + dt_s),
+        closing_bound * (4.0 * lag + dt_s),
     )
     gap = own_position_ned_m[:2] - peer_now[:2]
-    if math.hypot(float(gap[0]), float(gap[1])) > clearance + reach:
+    if math.hypot(float(gap[0]), float(gap[1])) > clearance + reach + 1e-6:
         return v.copy(), False
     braked, acted = braked_approach_velocity_ned_m_s(
         v[None, :],
-        np.asarray(velocity_prev_ned_m_s, dtype=float)[None, :],
+        prev[None, :],
         np.asarray(own_position_ned_m, dtype=float)[None, :],
         peer_now[None, :],
-        np.asarray(peer.velocity_ned_m_s, dtype=float)[None, :],
+        peer_v[None, :],
         np.ones(1, dtype=bool),
         clearance,
         limits.max_accel_xy_m_s2,
