@@ -70,6 +70,7 @@ class _CoreConstants:
     compensator_delay_steps: Array
     r2_m: Array
     r_bar_m: Array
+    shadow_z_ned_m: Array  # the lowest orbit centre around Target 2: -(floor + shadow_height_m)
 
 
 @dataclass(frozen=True)
@@ -119,6 +120,7 @@ class CoreParams:
                 compensator_delay_steps=zone(self.estimator.compensator_delay_steps),
                 r2_m=np.array(self.r2_m),
                 r_bar_m=np.array(self.r_bar_m),
+                shadow_z_ned_m=np.array(-(self.safety.altitude_floor_m + self.shadow_height_m)),
             ),
         )
 
@@ -178,13 +180,15 @@ def _range_lower_bound_m(params: CoreParams, p: Array, virtual_t1: Array, inputs
 
 
 def _shadowed_centre(
-    params: CoreParams, centre: Array, centre_disp: Array, protect: Array
+    params: CoreParams, centre: Array, centre_disp: Array, protect: Array | None
 ) -> tuple[Array, Array]:
-    """Beyond the paper: the orbit centre around Target 2 (rows not in ``protect``) no lower than
-    ``shadow_height_m`` above the floor (NED: z at most -(floor + shadow)); a held height does not move
-    (its displacement's z is 0)."""
-    lowest_z = -(params.safety.altitude_floor_m + params.shadow_height_m)
-    held = (centre[:, 2] > lowest_z) & ~protect
+    """Beyond the paper: the orbit centre around Target 2 (rows not in ``protect``; None: every row) no
+    lower than ``shadow_height_m`` above the floor (NED: z at most -(floor + shadow)); a held height does
+    not move (its displacement's z is 0)."""
+    lowest_z = params.constants.shadow_z_ned_m
+    held = centre[:, 2] > lowest_z
+    if protect is not None:
+        held &= ~protect
     if not any_true(held):
         return centre, centre_disp
     centre = centre.copy()
@@ -347,11 +351,10 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
     if all_true(protect):
         centre, centre_disp = virtual_t1, t1_disp
     elif not any_true(protect):
-        centre, centre_disp = est.position_ned_m, est.displacement_m
+        centre, centre_disp = _shadowed_centre(params, est.position_ned_m, est.displacement_m, None)
     else:
         centre = np.where(protect[:, None], virtual_t1, est.position_ned_m)
         centre_disp = np.where(protect[:, None], t1_disp, est.displacement_m)
-    if not all_true(protect):
         centre, centre_disp = _shadowed_centre(params, centre, centre_disp, protect)
     t_now = inputs.step * dt
     # o_i(k) and o_i(k+1): the unit shape vectors of both times (2,2,3) are shared by the batch.
