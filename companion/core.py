@@ -56,6 +56,13 @@ from companion.safety import (
 from companion.zones import MONITOR, PROTECT, TAKEDOWN, ZoneParams, decide_zone
 
 Array = np.ndarray
+# Beyond the paper, a Target 2 out of reach (its estimate more than r_bar under the altitude floor): after
+# SHADOW_DWELL_S of it around Target 2 the take-down radius widens from r_bar to r_bar + d_min / 2 over
+# SHADOW_WIDEN_S (the guardians 2 r_bar + d_min apart instead of 2 r_bar, the take-down formation an abort's
+# RTL starts from); back in reach it closes in at the r3 rate. The dwell: the vertical estimate is poor in
+# the take-down (sigma ~1 m; a passing low estimate cost hits when the widening came at once).
+SHADOW_DWELL_S = 5.0
+SHADOW_WIDEN_S = 2.0
 
 
 @dataclass(frozen=True)
@@ -67,10 +74,13 @@ class _CoreConstants:
     monitor: Array
     takedown: Array
     one_step: Array
+    zero_step: Array
     compensator_delay_steps: Array
     r2_m: Array
     r_bar_m: Array
     shadow_z_ned_m: Array  # the lowest orbit centre around Target 2: -(floor + shadow_height_m)
+    reach_z_ned_m: Array  # a Target 2 estimated below this (NED z > it) is out of reach: -(floor - r_bar)
+    shadow_dwell_steps: Array
 
 
 @dataclass(frozen=True)
@@ -117,10 +127,13 @@ class CoreParams:
                 monitor=zone(MONITOR),
                 takedown=zone(TAKEDOWN),
                 one_step=zone(1),
+                zero_step=zone(0),
                 compensator_delay_steps=zone(self.estimator.compensator_delay_steps),
                 r2_m=np.array(self.r2_m),
                 r_bar_m=np.array(self.r_bar_m),
                 shadow_z_ned_m=np.array(-(self.safety.altitude_floor_m + self.shadow_height_m)),
+                reach_z_ned_m=np.array(-(self.safety.altitude_floor_m - self.r_bar_m)),
+                shadow_dwell_steps=zone(round(SHADOW_DWELL_S / self.dt_s)),
             ),
         )
 
@@ -132,6 +145,7 @@ class CoreState:
     flown_zone: Array  # (B,) zone whose law is flown (3 only when engagement is authorised)
     steps_in_zone: Array  # (B,)
     steps_around_target2: Array  # (B,) consecutive steps flown in Omega2/Omega3 (for k~)
+    steps_out_of_reach: Array  # (B,) consecutive steps around Target 2 with it out of reach under the floor
     r3_m: Array  # (B,)
     r3_decrement_m: Array  # (B,) per-step decrement fixed at Omega3 entry
     target1_prev_ned_m: Array  # (B,3)
@@ -270,6 +284,7 @@ def make_initial_state(params: CoreParams, batch: int) -> CoreState:
         flown_zone=ones * PROTECT,
         steps_in_zone=np.zeros(batch, dtype=np.int64),
         steps_around_target2=np.zeros(batch, dtype=np.int64),
+        steps_out_of_reach=np.zeros(batch, dtype=np.int64),
         r3_m=np.full(batch, params.r2_m),
         r3_decrement_m=np.zeros(batch),
         target1_prev_ned_m=np.zeros((batch, 3)),
@@ -311,6 +326,12 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
     held = (zone == c.takedown) & ~authorised
     flown = zone - held  # held: Omega3 decided, the Omega2 orbit flown
     in_takedown = flown == c.takedown
+    protect = flown == c.protect
+    if all_true(protect):  # steps around Target 2 with it out of reach under the floor: none
+        steps_out_of_reach = state.steps_out_of_reach * c.zero_step
+    else:
+        out_of_reach = (est.position_ned_m[:, 2] > c.reach_z_ned_m) & est.valid & ~protect
+        steps_out_of_reach = (state.steps_out_of_reach + c.one_step) * out_of_reach  # +1, or 0
     # Radii per guardian (B,2) now and for o(k+1): r1 / r2 by zone, r3 for the guardians closing in.
     r_now = params.zone_radius_m.take(flown, axis=0)
     if any_true(in_takedown):
@@ -333,6 +354,12 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
         # each other (minimum 0.9 m) before the interception was confirmed.
         blind = ~inputs.range_valid.any(axis=-1)
         r3_next = np.where(blind, r3_now, r3_next_m(r3_now, decrement, c.r_bar_m))
+        shadowing = in_takedown & (steps_out_of_reach >= c.shadow_dwell_steps)
+        if any_true(shadowing):  # out of reach for SHADOW_DWELL_S: widen to r_bar + d_min / 2
+            r_shadow = params.r_bar_m + 0.5 * params.safety.min_separation_m
+            widen_m = (r_shadow - params.r_bar_m) * dt / SHADOW_WIDEN_S
+            widened = np.maximum(r3_next, np.minimum(r3_now + widen_m, r_shadow))
+            r3_next = np.where(shadowing, widened, r3_next)
         closing = (in_takedown & ~blind)[:, None] & params.takedown_columns
         r_next = np.where(closing, r3_next[:, None], r_now)
         r_now = np.where(closing, r3_now[:, None], r_now)
@@ -347,7 +374,6 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
     else:
         t1_disp = np.where(state.has_target1_prev[:, None], t1 - state.target1_prev_ned_m, 0.0)
         has_t1_prev = np.ones_like(state.has_target1_prev)
-    protect = flown == c.protect
     if all_true(protect):
         centre, centre_disp = virtual_t1, t1_disp
     elif not any_true(protect):
@@ -413,6 +439,7 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
         flown_zone=flown,
         steps_in_zone=steps_in_zone,
         steps_around_target2=(state.steps_around_target2 + c.one_step) * (flown >= c.monitor),  # +1, or 0
+        steps_out_of_reach=steps_out_of_reach,
         r3_m=r3_state,
         r3_decrement_m=decrement,
         target1_prev_ned_m=t1.copy(),

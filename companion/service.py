@@ -53,7 +53,14 @@ from typing import Any
 import numpy as np
 
 from companion.autopilot import OFFBOARD, AutopilotAdapter, AutopilotError
-from companion.core import CoreInputs, CoreOutputs, core_step, make_core_params, make_initial_state
+from companion.core import (
+    SHADOW_DWELL_S,
+    CoreInputs,
+    CoreOutputs,
+    core_step,
+    make_core_params,
+    make_initial_state,
+)
 from companion.flightlog import FlightLog
 from companion.frames import MissionFrame
 from companion.input_checks import EstimatorHealth, RangePlausibility, inside_geofence
@@ -632,18 +639,18 @@ class GuardianService:
 
     def _note_reach(self, out: CoreOutputs | None) -> None:
         """Tell the operator (status "notice", an event line) when Target 2 is out of reach under the
-        altitude floor (its estimate more than r_bar under it: no guardian can come within r_bar) and
-        the guardians shadow it from above (``safety.shadow_height_m``), and when it is back within reach."""
+        altitude floor (its estimate more than r_bar under it: the core's ``steps_out_of_reach``) and the
+        guardians shadow it from above instead of closing in, and when it is back within reach."""
         notice = None
-        if out is not None and bool(out.target2.valid[0]) and int(out.flown_zone[0]) >= int(Zone.MONITOR):
+        if out is not None and int(self.core_state.steps_out_of_reach[0]) > 0:
             height_m = -float(out.target2.position_ned_m[0, 2])
             s, r_bar_m = self.mission.safety, self.mission.control.r_bar_m
-            if height_m < s.altitude_floor_m - r_bar_m:
-                notice = (
-                    f"Target 2 estimated {height_m:.1f} m high, more than r_bar ({r_bar_m:g} m) under the "
-                    f"altitude floor ({s.altitude_floor_m:g} m): out of reach, shadowed from above (orbit "
-                    f"centre held {s.altitude_floor_m + s.shadow_height_m:g} m high)"
-                )
+            notice = (
+                f"Target 2 estimated {height_m:.1f} m high, more than r_bar ({r_bar_m:g} m) under the "
+                f"altitude floor ({s.altitude_floor_m:g} m): out of reach, shadowed from above (orbit centre "
+                f"held {s.altitude_floor_m + s.shadow_height_m:g} m high; after {SHADOW_DWELL_S:g} s the "
+                f"take-down radius widens to {r_bar_m + 0.5 * s.min_separation_m:g} m)"
+            )
         if (notice is None) != (self._notice is None):
             if notice is not None:
                 self._event("target2_out_of_reach", notice=notice)

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.core import CoreInputs, core_step, make_core_params, make_initial_state
+from companion.core import CoreInputs, CoreOutputs, CoreState, core_step, make_core_params, make_initial_state
 from companion.mission import Mission
 from companion.peer_separation import PeerReport, peer_separation_velocity_ned_m_s
 from sitl.mock_autopilot.dynamics import AirframeState, FlightLimits, VelocityCommand, step_powered
@@ -34,6 +34,7 @@ class TwoCoreResult:
     lowest_m: float  # lowest true height of either vehicle
     hit_s: float | None  # time of the first hit, None if none
     guard_ticks: int  # ticks the peer-separation guard changed a setpoint (both guardians)
+    final_m: float  # the true 3-D distance between the vehicles at the end
 
 
 def parked(position_ned_m: Sequence[float]) -> Path:
@@ -60,8 +61,10 @@ def run_two_cores(
     peer_guard: bool,
     capture_radius_m: float = 0.6,
     airframe: FlightLimits | None = None,
+    on_step: Callable[[CoreState, CoreOutputs], object] | None = None,
 ) -> TwoCoreResult:
-    """One run (see the module docstring); Target 1 parked at the origin, engagement authorised."""
+    """One run (see the module docstring); Target 1 parked at the origin, engagement authorised.
+    ``on_step(state, outputs)`` sees guardian 1's core after each of its steps."""
     rng = np.random.default_rng(seed)
     params = make_core_params(mission)
     dt = params.dt_s
@@ -109,6 +112,8 @@ def run_two_cores(
                     engagement_authorised=np.array([True]),
                 ),
             )
+            if on_step is not None and i == 0:
+                on_step(states[i], out)
             v = out.velocity_setpoint_ned_m_s[0, i]
             if peer_guard:
                 v, acted = peer_separation_velocity_ned_m_s(
@@ -132,4 +137,5 @@ def run_two_cores(
                 hit_s = (k + 1) * dt
         if hit_s is not None:
             break
-    return TwoCoreResult(closest, lowest, hit_s, guard_ticks)
+    final = float(np.linalg.norm(vehicles[0].position_ned_m - vehicles[1].position_ned_m))
+    return TwoCoreResult(closest, lowest, hit_s, guard_ticks, final)

@@ -18,7 +18,7 @@ from companion.core import make_core_params
 from companion.mission import load_mission
 from companion.peer_separation import PeerReport, peer_margin_m, peer_separation_velocity_ned_m_s
 from sitl.mock_autopilot.dynamics import AirframeState, FlightLimits, VelocityCommand, step_powered
-from sitl.two_cores import parked, run_two_cores
+from sitl.two_cores import parked, run_two_cores, straight
 
 MISSION = load_mission("dryrun")
 PARAMS = make_core_params(MISSION)
@@ -119,15 +119,25 @@ def test_a_lagging_vehicle_keeps_clear_of_a_peer_that_ignores_it(
     assert closest >= D_MIN
 
 
-@pytest.mark.parametrize("loss, seed", [(0.0, 3), (0.3, 1)])
-def test_two_cores_on_stale_views_keep_the_vehicles_apart_with_the_guard(loss: float, seed: int) -> None:
-    """Target 2 parked 1 m under the floor: the take-down never ends and the guardians orbit r_bar over
-    it; each core's cooperative guard holds on its own commands only, and the lagging vehicles come
-    closer than the minimum; with the service's guard they do not."""
-    target2 = parked([10.0, 3.0, -2.0])
-    kwargs = {"steps": 500, "seed": seed, "loss_fraction": loss}
+@pytest.mark.parametrize(
+    "case, loss, seed",
+    [("parked", 0.0, 3), ("straight", 0.3, 7)],
+)
+def test_two_cores_on_stale_views_keep_the_vehicles_apart_with_the_guard(
+    case: str, loss: float, seed: int
+) -> None:
+    """Each core's cooperative guard holds on its own commands only: lagging vehicles (and, under packet
+    loss, two cores on different stale views) come closer than the minimum in the take-down; with the
+    service's guard they do not, and Target 2 is still hit. Target 2 parked 5 m high, or flying in at
+    1.5 m/s towards a point 2 m above Target 1."""
+    if case == "parked":
+        target2 = parked([10.0, 3.0, -5.0])
+    else:
+        target2 = straight([-30.0, 25.0, -12.0], 1.5, [0.0, 0.0, -2.0])
+    kwargs = {"steps": 700, "seed": seed, "loss_fraction": loss}
     without = run_two_cores(MISSION, target2, peer_guard=False, **kwargs)
     with_guard = run_two_cores(MISSION, target2, peer_guard=True, **kwargs)
     assert without.closest_m < D_MIN  # the case is a real one
     assert with_guard.closest_m >= D_MIN
     assert with_guard.guard_ticks > 0
+    assert with_guard.hit_s is not None
