@@ -185,8 +185,9 @@ class SafetySection:
     # misses more often with takedown_mode "both"), or "off" (the one-step guard only)
     separation_braking: str = _choice("off", "outside_takedown", "always", default="outside_takedown")
     # beyond the paper: the orbit around Target 2 is centred no lower than this above altitude_floor_m, so a
-    # Target 2 under the floor is shadowed from above, not pressed against the floor (the operator's status
-    # says so once its estimate is more than control.r_bar_m under the floor: out of reach)
+    # Target 2 under the floor is shadowed from above, not pressed against the floor; once its estimate is
+    # more than control.r_bar_m under the floor (out of reach) the status says so, and after 5 s of it the
+    # take-down radius widens to r_bar_m + min_separation_m / 2
     shadow_height_m: float = _f("m", 0.0, 100.0, default=0.25)
 
 
