@@ -105,6 +105,13 @@ LOG_WRITE_DELAY_PERIODS = 0.25  # a tick's flight-log line is written this long 
 # minimum between ticks, so normally before the next tick)
 TARGET1_SENDER_ID = 200
 RANGE_SENDER_BASE = 100
+# Beyond the paper: both guardians' RTLs started together from a few metres apart crossed (0.47 m and 0.90 m
+# in packet-loss dry runs): each climbs at the same speed to its own RTL altitude, and the one returning
+# lower turns for home while the other is still climbing through that height. So drone 1 (by deployment
+# convention the lower RTL_RETURN_ALT, as in the dry run: 12 m vs 18 m) holds until drone 2 is this far away
+# or this long has passed, then returns.
+RETURN_CLEAR_M = 4.0
+RETURN_WAIT_MAX_S = 8.0
 PILOT_MODES = frozenset({"MANUAL", "ALTCTL", "POSCTL", "ACRO", "STABILIZED", "RATTITUDE"})
 AIRBORNE_LANDED_STATES = frozenset({"IN_AIR", "TAKING_OFF", "LANDING"})
 PEER_HAS_EPOCH = frozenset(
@@ -234,6 +241,8 @@ class GuardianService:
         self._peer_position_wall_s = -math.inf  # local wall time of _peer_position_ned_m
         self._peer_separation_total = 0  # ticks whose setpoint the peer-separation guard changed
         self._notice: str | None = None  # why the guardians do not close in (status "notice"), or None
+        self._return_wait_since_s: float | None = None  # drone 1 holding before its RTL (monotonic s)
+        self._return_released = False  # drone 1's RTL went out (it is not held again this sortie)
         self._watchdog_reported = False
         self._airborne_seen = False
 
@@ -637,6 +646,28 @@ class GuardianService:
         self.core_state = dataclasses.replace(self.core_state, velocity_cmd_ned_m_s=commands)
         return dataclasses.replace(out, velocity_setpoint_ned_m_s=setpoints, safety_flags=flags)
 
+    def _staggered_return(self, command: VehicleCommand, now_mono: float, now_wall: float) -> VehicleCommand:
+        """RTL for drone 1 is HOLD until drone 2 (from its last report, extrapolated) is ``RETURN_CLEAR_M``
+        away or ``RETURN_WAIT_MAX_S`` has passed (see RETURN_CLEAR_M); every other command unchanged."""
+        if command is not VehicleCommand.RTL or self.config.drone_id != 1:
+            if command is not VehicleCommand.RTL:
+                self._return_wait_since_s, self._return_released = None, False
+            return command
+        if self._return_released:
+            return command
+        if self._return_wait_since_s is None:
+            self._return_wait_since_s = now_mono
+        clear = self._peer_position_ned_m is None  # never heard of: nothing to wait for
+        age_s = now_wall - self._peer_position_wall_s
+        if not clear and self._position_finite and age_s <= self.mission.failsafe.peer_timeout_s:
+            peer_now = self._peer_position_ned_m + max(0.0, age_s) * self._peer_velocity_ned_m_s
+            clear = float(np.linalg.norm(self._own_position_at(now_wall) - peer_now)) >= RETURN_CLEAR_M
+        if clear or now_mono - self._return_wait_since_s >= RETURN_WAIT_MAX_S:
+            self._return_released = True
+            self._event("return_released", waited_s=now_mono - self._return_wait_since_s, peer_clear=clear)
+            return command
+        return VehicleCommand.HOLD
+
     def _note_reach(self, out: CoreOutputs | None) -> None:
         """Tell the operator (status "notice", an event line) when Target 2 is out of reach under the
         altitude floor (its estimate more than r_bar under it: the core's ``steps_out_of_reach``) and the
@@ -782,7 +813,8 @@ class GuardianService:
             self._new_target()
         assert self.commander is not None
         apply_start_s = time.monotonic()
-        sent = self.commander.apply_now(decision.command, velocity, yaw_deg)
+        command = self._staggered_return(decision.command, now_mono, now_wall)
+        sent = self.commander.apply_now(command, velocity, yaw_deg)
         if sent:
             # MAVSDK 4 only queues the setpoint; its sender thread puts it on the wire. On a busy machine
             # that thread may be waiting for this core: give it the core before the post-send work.

@@ -13,8 +13,8 @@ from service_harness import KEYS
 
 from companion.core import SHADOW_DWELL_S
 from companion.mission import load_mission
-from companion.service import GuardianService, ServiceConfig
-from companion.statemachine import Zone
+from companion.service import RETURN_CLEAR_M, RETURN_WAIT_MAX_S, GuardianService, ServiceConfig
+from companion.statemachine import VehicleCommand, Zone
 from sitl.two_cores import parked, run_two_cores
 
 
@@ -83,3 +83,37 @@ def test_a_target2_under_the_floor_is_shadowed_from_above() -> None:
     assert pressed.lowest_m < floor_m + 0.05
     wide_m = 2.0 * mission.control.r_bar_m + mission.safety.min_separation_m
     assert shadowed.final_m > 0.9 * wide_m
+
+
+def _service_near_peer(drone: int, gap_m: float) -> GuardianService:
+    service = GuardianService(ServiceConfig(load_mission("dryrun"), drone, "udpin://127.0.0.1:0", KEYS))
+    service.log = _Events()  # type: ignore[assignment]
+    service._position_ned_m = np.array([0.0, 0.0, -5.0])
+    service._position_finite, service._position_wall_s = True, 100.0
+    service._peer_position_ned_m = np.array([gap_m, 0.0, -5.0])
+    service._peer_velocity_ned_m_s = np.zeros(3)
+    service._peer_position_wall_s = 100.0
+    return service
+
+
+def test_drone_1_holds_its_rtl_until_drone_2_has_climbed_clear() -> None:
+    """Two RTLs started close together cross (each climbs to its own return altitude at the same speed):
+    drone 1 holds while drone 2 is within RETURN_CLEAR_M, then returns; never longer than
+    RETURN_WAIT_MAX_S; drone 2 and every other command are never changed."""
+    near = _service_near_peer(1, 1.5)
+    assert near._staggered_return(VehicleCommand.OFFBOARD, 10.0, 100.0) is VehicleCommand.OFFBOARD
+    assert near._staggered_return(VehicleCommand.RTL, 10.0, 100.0) is VehicleCommand.HOLD
+    near._peer_position_ned_m = np.array([1.5, 0.0, -5.0 - RETURN_CLEAR_M])  # drone 2 climbed
+    assert near._staggered_return(VehicleCommand.RTL, 11.0, 100.0) is VehicleCommand.RTL
+    near._peer_position_ned_m = np.array([1.5, 0.0, -5.0])
+    assert near._staggered_return(VehicleCommand.RTL, 11.1, 100.0) is VehicleCommand.RTL  # released: stays
+
+    stuck = _service_near_peer(1, 1.5)
+    assert stuck._staggered_return(VehicleCommand.RTL, 10.0, 100.0) is VehicleCommand.HOLD
+    assert stuck._staggered_return(VehicleCommand.RTL, 10.0 + RETURN_WAIT_MAX_S, 100.0) is VehicleCommand.RTL
+
+    stale = _service_near_peer(1, 1.5)  # the peer's report older than the peer timeout: wait the most
+    assert stale._staggered_return(VehicleCommand.RTL, 10.0, 102.0) is VehicleCommand.HOLD
+
+    assert _service_near_peer(1, 6.0)._staggered_return(VehicleCommand.RTL, 10.0, 100.0) is VehicleCommand.RTL
+    assert _service_near_peer(2, 1.5)._staggered_return(VehicleCommand.RTL, 10.0, 100.0) is VehicleCommand.RTL
