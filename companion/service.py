@@ -647,8 +647,9 @@ class GuardianService:
         return dataclasses.replace(out, velocity_setpoint_ned_m_s=setpoints, safety_flags=flags)
 
     def _staggered_return(self, command: VehicleCommand, now_mono: float, now_wall: float) -> VehicleCommand:
-        """RTL for drone 1 is HOLD until drone 2 (from its last report, extrapolated) is ``RETURN_CLEAR_M``
-        away or ``RETURN_WAIT_MAX_S`` has passed (see RETURN_CLEAR_M); every other command unchanged."""
+        """RTL for drone 1 is HOLD until drone 2 is ``RETURN_CLEAR_M`` away (from its last report, plus
+        the speed limit times that report's age) or ``RETURN_WAIT_MAX_S`` has passed (see
+        RETURN_CLEAR_M); every other command unchanged."""
         if command is not VehicleCommand.RTL or self.config.drone_id != 1:
             if command is not VehicleCommand.RTL:
                 self._return_wait_since_s, self._return_released = None, False
@@ -658,10 +659,12 @@ class GuardianService:
         if self._return_wait_since_s is None:
             self._return_wait_since_s = now_mono
         clear = self._peer_position_ned_m is None  # never heard of: nothing to wait for
-        age_s = now_wall - self._peer_position_wall_s
-        if not clear and self._position_finite and age_s <= self.mission.failsafe.peer_timeout_s:
-            peer_now = self._peer_position_ned_m + max(0.0, age_s) * self._peer_velocity_ned_m_s
-            clear = float(np.linalg.norm(self._own_position_at(now_wall) - peer_now)) >= RETURN_CLEAR_M
+        if not clear and self._position_finite:
+            # where the peer was last heard of, and as far as it could have come since (a lost peer too)
+            age_s = max(0.0, now_wall - self._peer_position_wall_s)
+            room_m = RETURN_CLEAR_M + self.mission.safety.max_speed_xy_m_s * age_s
+            gap = self._own_position_at(now_wall) - self._peer_position_ned_m
+            clear = float(np.linalg.norm(gap)) >= room_m
         if clear or now_mono - self._return_wait_since_s >= RETURN_WAIT_MAX_S:
             self._return_released = True
             self._event("return_released", waited_s=now_mono - self._return_wait_since_s, peer_clear=clear)

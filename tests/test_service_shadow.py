@@ -112,8 +112,10 @@ def test_drone_1_holds_its_rtl_until_drone_2_has_climbed_clear() -> None:
     assert stuck._staggered_return(VehicleCommand.RTL, 10.0, 100.0) is VehicleCommand.HOLD
     assert stuck._staggered_return(VehicleCommand.RTL, 10.0 + RETURN_WAIT_MAX_S, 100.0) is VehicleCommand.RTL
 
-    stale = _service_near_peer(1, 1.5)  # the peer's report older than the peer timeout: wait the most
-    assert stale._staggered_return(VehicleCommand.RTL, 10.0, 102.0) is VehicleCommand.HOLD
+    lost = _service_near_peer(1, 16.0)  # last heard of 16 m away 0.5 s ago: clear (4 m + 10 m/s x 0.5 s)
+    assert lost._staggered_return(VehicleCommand.RTL, 10.0, 100.5) is VehicleCommand.RTL
+    lost_near = _service_near_peer(1, 6.0)  # 6 m away, but 0.5 s ago: it may be here by now
+    assert lost_near._staggered_return(VehicleCommand.RTL, 10.0, 100.5) is VehicleCommand.HOLD
 
     assert _service_near_peer(1, 6.0)._staggered_return(VehicleCommand.RTL, 10.0, 100.0) is VehicleCommand.RTL
     assert _service_near_peer(2, 1.5)._staggered_return(VehicleCommand.RTL, 10.0, 100.0) is VehicleCommand.RTL
