@@ -21,7 +21,9 @@ once per half period; by the loop's timer otherwise). A tick never awaits:
    line) say so;
 3. ``Facts`` -> ``MissionStateMachine.step`` -> ``Decision``;
 4. ``VehicleCommander.apply_now``: OFFBOARD streams the safety-filtered velocity setpoint + yaw and kicks
-   the watchdog; TAKEOFF/HOLD/LAND/RTL are mode changes; RELEASE (pilot takeover) commands nothing, ever.
+   the watchdog; TAKEOFF/HOLD/LAND/RTL are mode changes (drone 1's RTL waits in HOLD until drone 2 is
+   ``RETURN_CLEAR_M`` away, at most ``RETURN_WAIT_MAX_S``: two RTLs started together crossed); RELEASE
+   (pilot takeover) commands nothing, ever.
    MAVSDK 4 only queues a setpoint (its sender thread sends it), so the tick then yields the CPU once;
 5. after the setpoint: a tick line in the flight log (and an event line per state change; with the
    range's kernel receive time ``range_kernel_t_s`` and the per-stage times ``stages_ms`` of that range's
