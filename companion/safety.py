@@ -34,7 +34,7 @@ the vehicles each guardian's service runs its own core on its own view (the peer
 packet loss) and flies only its own row, so the service adds a non-cooperative guard on its own setpoint
 (:mod:`companion.peer_separation`: the peer where its last report puts it now, the stopping curve and
 the last stretch of a lagging vehicle, a margin growing with the report's age): 12 packet-loss dry runs
-(10 % and 30 %, seeds 0-5) kept the vehicles 1.22-2.26 m apart, where this filter alone let them come
+(10 % and 30 %, seeds 0-5) kept the vehicles 1.10-4.02 m apart, where this filter alone let them come
 within 0.55-0.83 m.
 Steps 2-4 always hold. Step 1 holds whenever the previous command was inside the speed limits (as it is
 when it came from this filter) and yields to steps 3-4 when they must act; the returned flags say which limit
