@@ -80,6 +80,7 @@ class _CoreConstants:
     r_bar_m: Array
     shadow_z_ned_m: Array  # the lowest orbit centre around Target 2: -(floor + shadow_height_m)
     reach_z_ned_m: Array  # a Target 2 estimated below this (NED z > it) is out of reach: -(floor - r_bar)
+    reach_back_z_ned_m: Array  # ... and back within reach above this: -(floor - r_bar / 2)
     shadow_dwell_steps: Array
 
 
@@ -133,6 +134,7 @@ class CoreParams:
                 r_bar_m=np.array(self.r_bar_m),
                 shadow_z_ned_m=np.array(-(self.safety.altitude_floor_m + self.shadow_height_m)),
                 reach_z_ned_m=np.array(-(self.safety.altitude_floor_m - self.r_bar_m)),
+                reach_back_z_ned_m=np.array(-(self.safety.altitude_floor_m - 0.5 * self.r_bar_m)),
                 shadow_dwell_steps=zone(round(SHADOW_DWELL_S / self.dt_s)),
             ),
         )
@@ -330,7 +332,12 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
     if all_true(protect):  # steps around Target 2 with it out of reach under the floor: none
         steps_out_of_reach = state.steps_out_of_reach * c.zero_step
     else:
-        out_of_reach = (est.position_ned_m[:, 2] > c.reach_z_ned_m) & est.valid & ~protect
+        # out of reach below floor - r_bar; back within reach above floor - r_bar / 2 (hysteresis: the
+        # estimate of a Target 2 parked 1 m under the floor hovered 0.4-0.5 m high of it, across the line)
+        z = est.position_ned_m[:, 2]
+        staying = (state.steps_out_of_reach > c.zero_step) & (z > c.reach_back_z_ned_m)
+        below = (z > c.reach_z_ned_m) | staying
+        out_of_reach = below & est.valid & ~protect
         steps_out_of_reach = (state.steps_out_of_reach + c.one_step) * out_of_reach  # +1, or 0
     # Radii per guardian (B,2) now and for o(k+1): r1 / r2 by zone, r3 for the guardians closing in.
     r_now = params.zone_radius_m.take(flown, axis=0)
