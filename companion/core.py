@@ -12,6 +12,10 @@ agree on the zone and on the orbit phase (which is a function of the shared step
 Everything is in the mission frame NED (m, m/s, z down). Time enters only through ``inputs.step``
 (k, counted from mission start) and the mission's rate.
 
+Beyond the paper, below the floor: the orbit around Target 2 (Omega2, Omega3) is centred no lower than
+``safety.shadow_height_m`` above ``safety.altitude_floor_m``, so a Target 2 under the floor is shadowed
+from above instead of pressed against the floor (``_shadowed_centre``).
+
 Engagement: when the zone says Omega3 but ``inputs.engagement_authorised`` is false the guardians keep
 the Omega2 orbit (radius r2) and ``out.engagement_held`` is true; the r3 countdown starts only when
 authorisation arrives.
@@ -52,6 +56,13 @@ from companion.safety import (
 from companion.zones import MONITOR, PROTECT, TAKEDOWN, ZoneParams, decide_zone
 
 Array = np.ndarray
+# Beyond the paper, a Target 2 out of reach (its estimate more than r_bar under the altitude floor): after
+# SHADOW_DWELL_S of it around Target 2 the take-down radius widens from r_bar to r_bar + d_min / 2 over
+# SHADOW_WIDEN_S (the guardians 2 r_bar + d_min apart instead of 2 r_bar, the take-down formation an abort's
+# RTL starts from); back in reach it closes in at the r3 rate. The dwell: the vertical estimate is poor in
+# the take-down (sigma ~1 m; a passing low estimate cost hits when the widening came at once).
+SHADOW_DWELL_S = 5.0
+SHADOW_WIDEN_S = 2.0
 
 
 @dataclass(frozen=True)
@@ -63,9 +74,14 @@ class _CoreConstants:
     monitor: Array
     takedown: Array
     one_step: Array
+    zero_step: Array
     compensator_delay_steps: Array
     r2_m: Array
     r_bar_m: Array
+    shadow_z_ned_m: Array  # the lowest orbit centre around Target 2: -(floor + shadow_height_m)
+    reach_z_ned_m: Array  # a Target 2 estimated below this (NED z > it) is out of reach: -(floor - r_bar)
+    reach_back_z_ned_m: Array  # ... and back within reach above this: -(floor - r_bar / 2)
+    shadow_dwell_steps: Array
 
 
 @dataclass(frozen=True)
@@ -86,6 +102,7 @@ class CoreParams:
     target2_clearance_m: float  # 0 = off
     zone_range_margin_m: float | None  # the range lower bound's margin for the zone; None = bound off
     separation_braking_outside_takedown: bool  # guard 0 only where the flown zone is not Omega3
+    shadow_height_m: float  # the orbit around Target 2 is centred at least this above the floor
     # derived once (not constructor arguments)
     height_offset_ned_m: Array = field(init=False, repr=False, compare=False)  # (3,) h as NED [0, 0, h]
     zone_radius_m: Array = field(init=False, repr=False, compare=False)  # (4,2) [flown zone, guardian]
@@ -111,9 +128,14 @@ class CoreParams:
                 monitor=zone(MONITOR),
                 takedown=zone(TAKEDOWN),
                 one_step=zone(1),
+                zero_step=zone(0),
                 compensator_delay_steps=zone(self.estimator.compensator_delay_steps),
                 r2_m=np.array(self.r2_m),
                 r_bar_m=np.array(self.r_bar_m),
+                shadow_z_ned_m=np.array(-(self.safety.altitude_floor_m + self.shadow_height_m)),
+                reach_z_ned_m=np.array(-(self.safety.altitude_floor_m - self.r_bar_m)),
+                reach_back_z_ned_m=np.array(-(self.safety.altitude_floor_m - 0.5 * self.r_bar_m)),
+                shadow_dwell_steps=zone(round(SHADOW_DWELL_S / self.dt_s)),
             ),
         )
 
@@ -125,6 +147,7 @@ class CoreState:
     flown_zone: Array  # (B,) zone whose law is flown (3 only when engagement is authorised)
     steps_in_zone: Array  # (B,)
     steps_around_target2: Array  # (B,) consecutive steps flown in Omega2/Omega3 (for k~)
+    steps_out_of_reach: Array  # (B,) consecutive steps around Target 2 with it out of reach under the floor
     r3_m: Array  # (B,)
     r3_decrement_m: Array  # (B,) per-step decrement fixed at Omega3 entry
     target1_prev_ned_m: Array  # (B,3)
@@ -172,6 +195,24 @@ def _range_lower_bound_m(params: CoreParams, p: Array, virtual_t1: Array, inputs
     if not all_true(inputs.range_valid):
         bound = np.where(inputs.range_valid, bound, -np.inf)
     return np.maximum(bound[:, 0], bound[:, 1]) - params.zone_range_margin_m
+
+
+def _shadowed_centre(
+    params: CoreParams, centre: Array, centre_disp: Array, protect: Array | None
+) -> tuple[Array, Array]:
+    """Beyond the paper: the orbit centre around Target 2 (rows not in ``protect``; None: every row) no
+    lower than ``shadow_height_m`` above the floor (NED: z at most -(floor + shadow)); a held height does
+    not move (its displacement's z is 0)."""
+    lowest_z = params.constants.shadow_z_ned_m
+    held = centre[:, 2] > lowest_z
+    if protect is not None:
+        held &= ~protect
+    if not any_true(held):
+        return centre, centre_disp
+    centre = centre.copy()
+    centre[:, 2] = np.where(held, lowest_z, centre[:, 2])
+    centre_disp = np.where(held[:, None], centre_disp * np.array([1.0, 1.0, 0.0]), centre_disp)
+    return centre, centre_disp
 
 
 def make_core_params(mission: Mission) -> CoreParams:
@@ -235,6 +276,7 @@ def make_core_params(mission: Mission) -> CoreParams:
         target2_clearance_m=s.target2_clearance_m,
         zone_range_margin_m=3.0 * e.range_sigma_m if z.range_lower_bound else None,
         separation_braking_outside_takedown=s.separation_braking == "outside_takedown",
+        shadow_height_m=s.shadow_height_m,
     )
 
 
@@ -246,6 +288,7 @@ def make_initial_state(params: CoreParams, batch: int) -> CoreState:
         flown_zone=ones * PROTECT,
         steps_in_zone=np.zeros(batch, dtype=np.int64),
         steps_around_target2=np.zeros(batch, dtype=np.int64),
+        steps_out_of_reach=np.zeros(batch, dtype=np.int64),
         r3_m=np.full(batch, params.r2_m),
         r3_decrement_m=np.zeros(batch),
         target1_prev_ned_m=np.zeros((batch, 3)),
@@ -287,6 +330,17 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
     held = (zone == c.takedown) & ~authorised
     flown = zone - held  # held: Omega3 decided, the Omega2 orbit flown
     in_takedown = flown == c.takedown
+    protect = flown == c.protect
+    if all_true(protect):  # steps around Target 2 with it out of reach under the floor: none
+        steps_out_of_reach = state.steps_out_of_reach * c.zero_step
+    else:
+        # out of reach below floor - r_bar; back within reach above floor - r_bar / 2 (hysteresis: the
+        # estimate of a Target 2 parked 1 m under the floor hovered 0.4-0.5 m high of it, across the line)
+        z = est.position_ned_m[:, 2]
+        staying = (state.steps_out_of_reach > c.zero_step) & (z > c.reach_back_z_ned_m)
+        below = (z > c.reach_z_ned_m) | staying
+        out_of_reach = below & est.valid & ~protect
+        steps_out_of_reach = (state.steps_out_of_reach + c.one_step) * out_of_reach  # +1, or 0
     # Radii per guardian (B,2) now and for o(k+1): r1 / r2 by zone, r3 for the guardians closing in.
     r_now = params.zone_radius_m.take(flown, axis=0)
     if any_true(in_takedown):
@@ -309,6 +363,12 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
         # each other (minimum 0.9 m) before the interception was confirmed.
         blind = ~inputs.range_valid.any(axis=-1)
         r3_next = np.where(blind, r3_now, r3_next_m(r3_now, decrement, c.r_bar_m))
+        shadowing = in_takedown & (steps_out_of_reach >= c.shadow_dwell_steps)
+        if any_true(shadowing):  # out of reach for SHADOW_DWELL_S: widen to r_bar + d_min / 2
+            r_shadow = params.r_bar_m + 0.5 * params.safety.min_separation_m
+            widen_m = (r_shadow - params.r_bar_m) * dt / SHADOW_WIDEN_S
+            widened = np.maximum(r3_next, np.minimum(r3_now + widen_m, r_shadow))
+            r3_next = np.where(shadowing, widened, r3_next)
         closing = (in_takedown & ~blind)[:, None] & params.takedown_columns
         r_next = np.where(closing, r3_next[:, None], r_now)
         r_now = np.where(closing, r3_now[:, None], r_now)
@@ -323,14 +383,14 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
     else:
         t1_disp = np.where(state.has_target1_prev[:, None], t1 - state.target1_prev_ned_m, 0.0)
         has_t1_prev = np.ones_like(state.has_target1_prev)
-    protect = flown == c.protect
     if all_true(protect):
         centre, centre_disp = virtual_t1, t1_disp
     elif not any_true(protect):
-        centre, centre_disp = est.position_ned_m, est.displacement_m
+        centre, centre_disp = _shadowed_centre(params, est.position_ned_m, est.displacement_m, None)
     else:
         centre = np.where(protect[:, None], virtual_t1, est.position_ned_m)
         centre_disp = np.where(protect[:, None], t1_disp, est.displacement_m)
+        centre, centre_disp = _shadowed_centre(params, centre, centre_disp, protect)
     t_now = inputs.step * dt
     # o_i(k) and o_i(k+1): the unit shape vectors of both times (2,2,3) are shared by the batch.
     times = np.array([t_now, t_now + dt])
@@ -388,6 +448,7 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
         flown_zone=flown,
         steps_in_zone=steps_in_zone,
         steps_around_target2=(state.steps_around_target2 + c.one_step) * (flown >= c.monitor),  # +1, or 0
+        steps_out_of_reach=steps_out_of_reach,
         r3_m=r3_state,
         r3_decrement_m=decrement,
         target1_prev_ned_m=t1.copy(),

@@ -13,10 +13,17 @@ once per half period; by the loop's timer otherwise). A tick never awaits:
    with ours through the estimated clock offset (unused when further apart than
    ``links.max_range_pair_skew_s``); Target 1 (extrapolated to now by its velocity);
 2. from TAKEOFF to TAKEDOWN: ``core_step`` on a batch of one with both guardians' rows; this guardian
-   flies its own row (``drone_id - 1``). k comes from ``companion.orbit_clock`` (shared epoch);
+   flies its own row (``drone_id - 1``), through the non-cooperative separation guard
+   (``companion.peer_separation``: the peer's last PEER_STATE extrapolated by its age; the core's own
+   guards assume both guardians fly this core's commands, which stale views break). k comes from
+   ``companion.orbit_clock`` (shared epoch). A Target 2 estimated more than r_bar under the altitude
+   floor is out of reach: the core shadows it from above and the status's ``notice`` (and an event
+   line) say so;
 3. ``Facts`` -> ``MissionStateMachine.step`` -> ``Decision``;
 4. ``VehicleCommander.apply_now``: OFFBOARD streams the safety-filtered velocity setpoint + yaw and kicks
-   the watchdog; TAKEOFF/HOLD/LAND/RTL are mode changes; RELEASE (pilot takeover) commands nothing, ever.
+   the watchdog; TAKEOFF/HOLD/LAND/RTL are mode changes (drone 1's RTL waits in HOLD until drone 2 is
+   ``RETURN_CLEAR_M`` away, at most ``RETURN_WAIT_MAX_S``: two RTLs started together crossed); RELEASE
+   (pilot takeover) commands nothing, ever.
    MAVSDK 4 only queues a setpoint (its sender thread sends it), so the tick then yields the CPU once;
 5. after the setpoint: a tick line in the flight log (and an event line per state change; with the
    range's kernel receive time ``range_kernel_t_s`` and the per-stage times ``stages_ms`` of that range's
@@ -48,7 +55,14 @@ from typing import Any
 import numpy as np
 
 from companion.autopilot import OFFBOARD, AutopilotAdapter, AutopilotError
-from companion.core import CoreInputs, CoreOutputs, core_step, make_core_params, make_initial_state
+from companion.core import (
+    SHADOW_DWELL_S,
+    CoreInputs,
+    CoreOutputs,
+    core_step,
+    make_core_params,
+    make_initial_state,
+)
 from companion.flightlog import FlightLog
 from companion.frames import MissionFrame
 from companion.input_checks import EstimatorHealth, RangePlausibility, inside_geofence
@@ -68,6 +82,7 @@ from companion.links.endpoint import LinkEndpoint, Received
 from companion.mission import Mission
 from companion.operator import LatchedCommands, OperatorError, OperatorServer
 from companion.orbit_clock import SharedStepClock
+from companion.peer_separation import FLAG_PEER_SEPARATION, PeerReport, peer_separation_velocity_ned_m_s
 from companion.range_history import OwnRangeHistory, RangeSample, position_at
 from companion.statemachine import (
     MISSION_INPUT_STATES,
@@ -92,6 +107,13 @@ LOG_WRITE_DELAY_PERIODS = 0.25  # a tick's flight-log line is written this long 
 # minimum between ticks, so normally before the next tick)
 TARGET1_SENDER_ID = 200
 RANGE_SENDER_BASE = 100
+# Beyond the paper: both guardians' RTLs started together from a few metres apart crossed (0.47 m and 0.90 m
+# in packet-loss dry runs): each climbs at the same speed to its own RTL altitude, and the one returning
+# lower turns for home while the other is still climbing through that height. So drone 1 (by deployment
+# convention the lower RTL_RETURN_ALT, as in the dry run: 12 m vs 18 m) holds until drone 2 is this far away
+# or this long has passed, then returns.
+RETURN_CLEAR_M = 4.0
+RETURN_WAIT_MAX_S = 8.0
 PILOT_MODES = frozenset({"MANUAL", "ALTCTL", "POSCTL", "ACRO", "STABILIZED", "RATTITUDE"})
 AIRBORNE_LANDED_STATES = frozenset({"IN_AIR", "TAKING_OFF", "LANDING"})
 PEER_HAS_EPOCH = frozenset(
@@ -218,6 +240,11 @@ class GuardianService:
         self._peer_position_ned_m: np.ndarray | None = None
         self._peer_velocity_ned_m_s = np.zeros(3)
         self._peer_payload: PeerState | None = None  # the PEER_STATE those two arrays came from
+        self._peer_position_wall_s = -math.inf  # local wall time of _peer_position_ned_m
+        self._peer_separation_total = 0  # ticks whose setpoint the peer-separation guard changed
+        self._notice: str | None = None  # why the guardians do not close in (status "notice"), or None
+        self._return_wait_since_s: float | None = None  # drone 1 holding before its RTL (monotonic s)
+        self._return_released = False  # drone 1's RTL went out (it is not held again this sortie)
         self._watchdog_reported = False
         self._airborne_seen = False
 
@@ -239,6 +266,7 @@ class GuardianService:
             "ticks": self.ticks,
             "interceptions": self.machine.interceptions,
             "watchdog_tripped": self.watchdog.tripped,
+            "notice": self._notice,
             "input_ages_s": {k: (v if math.isfinite(v) else None) for k, v in self._ages().items()},
         }
 
@@ -528,6 +556,11 @@ class GuardianService:
                 self._peer_payload = peer
                 self._peer_position_ned_m = np.array(peer.position_ned_m)
                 self._peer_velocity_ned_m_s = np.array(peer.velocity_ned_m_s)
+                # the peer's position is where it was at its range's time (or when it sent the report)
+                header = peer_rec.datagram.header
+                position_time_s = peer.range_time_s if peer.range_valid else header.timestamp_s
+                offset = self.peer_link.clock_offset(self.config.peer_id)
+                self._peer_position_wall_s = offset.peer_to_local_s(position_time_s, now_wall)
             if MissionState(peer.mission_state) in PEER_HAS_EPOCH:
                 self.step_clock.observe_peer(peer_rec.datagram.header.timestamp_s, peer.orbit_step)
             if own_valid and peer.range_valid and peer_fresh:
@@ -582,6 +615,85 @@ class GuardianService:
         self.core_state, out = core_step(self.core_params, self.core_state, inputs)
         return out
 
+    def _keep_clear_of_peer(self, out: CoreOutputs, flown_before: np.ndarray, now_wall: float) -> CoreOutputs:
+        """The non-cooperative separation guard (``companion.peer_separation``) on this guardian's row:
+        the core's guards hold on the commands of one view, this one on the vehicles whatever the peer's
+        core does. The guarded setpoint is what the core's acceleration limit starts from next tick."""
+        if self._peer_position_ned_m is None or not self._position_finite:
+            return out
+        row = self.config.row
+        peer = PeerReport(
+            self._peer_position_ned_m,
+            self._peer_velocity_ned_m_s,
+            max(0.0, now_wall - self._peer_position_wall_s),
+        )
+        velocity, acted = peer_separation_velocity_ned_m_s(
+            self.core_params.safety,
+            self.core_params.dt_s,
+            out.velocity_setpoint_ned_m_s[0, row],
+            flown_before,
+            self._own_position_at(now_wall),
+            peer,
+            max_age_s=self.mission.failsafe.peer_timeout_s,
+        )
+        if not acted:
+            return out
+        self._peer_separation_total += 1
+        setpoints = out.velocity_setpoint_ned_m_s.copy()
+        setpoints[0, row] = velocity
+        flags = out.safety_flags.copy()
+        flags[0, row] |= FLAG_PEER_SEPARATION
+        commands = self.core_state.velocity_cmd_ned_m_s.copy()
+        commands[0, row] = velocity
+        self.core_state = dataclasses.replace(self.core_state, velocity_cmd_ned_m_s=commands)
+        return dataclasses.replace(out, velocity_setpoint_ned_m_s=setpoints, safety_flags=flags)
+
+    def _staggered_return(self, command: VehicleCommand, now_mono: float, now_wall: float) -> VehicleCommand:
+        """RTL for drone 1 is HOLD until drone 2 is ``RETURN_CLEAR_M`` away (from its last report, plus
+        the speed limit times that report's age) or ``RETURN_WAIT_MAX_S`` has passed (see
+        RETURN_CLEAR_M); every other command unchanged."""
+        if command is not VehicleCommand.RTL or self.config.drone_id != 1:
+            if command is not VehicleCommand.RTL:
+                self._return_wait_since_s, self._return_released = None, False
+            return command
+        if self._return_released:
+            return command
+        if self._return_wait_since_s is None:
+            self._return_wait_since_s = now_mono
+        clear = self._peer_position_ned_m is None  # never heard of: nothing to wait for
+        if not clear and self._position_finite:
+            # where the peer was last heard of, and as far as it could have come since (a lost peer too)
+            age_s = max(0.0, now_wall - self._peer_position_wall_s)
+            room_m = RETURN_CLEAR_M + self.mission.safety.max_speed_xy_m_s * age_s
+            gap = self._own_position_at(now_wall) - self._peer_position_ned_m
+            clear = float(np.linalg.norm(gap)) >= room_m
+        if clear or now_mono - self._return_wait_since_s >= RETURN_WAIT_MAX_S:
+            self._return_released = True
+            self._event("return_released", waited_s=now_mono - self._return_wait_since_s, peer_clear=clear)
+            return command
+        return VehicleCommand.HOLD
+
+    def _note_reach(self, out: CoreOutputs | None) -> None:
+        """Tell the operator (status "notice", an event line) when Target 2 is out of reach under the
+        altitude floor (its estimate more than r_bar under it: the core's ``steps_out_of_reach``) and the
+        guardians shadow it from above instead of closing in, and when it is back within reach."""
+        notice = None
+        if out is not None and int(self.core_state.steps_out_of_reach[0]) > 0:
+            height_m = -float(out.target2.position_ned_m[0, 2])
+            s, r_bar_m = self.mission.safety, self.mission.control.r_bar_m
+            notice = (
+                f"Target 2 estimated {height_m:.1f} m high, more than r_bar ({r_bar_m:g} m) under the "
+                f"altitude floor ({s.altitude_floor_m:g} m): out of reach, shadowed from above (orbit centre "
+                f"held {s.altitude_floor_m + s.shadow_height_m:g} m high; after {SHADOW_DWELL_S:g} s the "
+                f"take-down radius widens to {r_bar_m + 0.5 * s.min_separation_m:g} m)"
+            )
+        if (notice is None) != (self._notice is None):
+            if notice is not None:
+                self._event("target2_out_of_reach", notice=notice)
+            else:
+                self._event("target2_within_reach")
+        self._notice = notice
+
     def _fly_from_measured_velocity(self) -> None:
         """Not flying the law: the acceleration limit starts from the vehicles' measured velocities."""
         v = np.zeros((1, 2, 3))
@@ -632,9 +744,11 @@ class GuardianService:
         if prev_state in self._core_states:
             engaged = prev_state is MissionState.TAKEDOWN
             core_start_s = time.monotonic()
+            flown_before = self.core_state.velocity_cmd_ned_m_s[0, self.config.row].copy()
             out = self._run_core(step, inp, engaged)
             core_s = time.monotonic() - core_start_s
             if out is not None:
+                out = self._keep_clear_of_peer(out, flown_before, now_wall)
                 est = out.target2
                 estimator_ok = self.estimator_health.update(
                     bool(est.valid[0]),
@@ -642,6 +756,7 @@ class GuardianService:
                     est.covariance[0],
                     int(self.core_state.estimator.rejected_count[0]),
                 )
+        self._note_reach(out)
         zone = Zone(int(out.zone[0])) if out is not None and bool(out.target2.valid[0]) else Zone.NONE
         landed_state = tel.value("landed_state")
         battery = tel.value("battery")
@@ -703,7 +818,8 @@ class GuardianService:
             self._new_target()
         assert self.commander is not None
         apply_start_s = time.monotonic()
-        sent = self.commander.apply_now(decision.command, velocity, yaw_deg)
+        command = self._staggered_return(decision.command, now_mono, now_wall)
+        sent = self.commander.apply_now(command, velocity, yaw_deg)
         if sent:
             # MAVSDK 4 only queues the setpoint; its sender thread puts it on the wire. On a busy machine
             # that thread may be waiting for this core: give it the core before the post-send work.
@@ -793,6 +909,7 @@ class GuardianService:
                 "range": self.range_link.counters() if self.range_link else None,
                 "target1": self.target1_link.counters() if self.target1_link else None,
                 "range_implausible_total": self.range_check.implausible_total,
+                "peer_separation_total": self._peer_separation_total,
             }
         self.last_tick = record
         if self.log is not None:
