@@ -1,7 +1,7 @@
 """Benchmark the control step and the Monte Carlo simulator; prints what it measured.
 
     python benchmarks/bench_core.py [--steps 5000] [--runs 2000] [--workers 2] [--repeat 3]
-                                    [--reference DIR]
+                                    [--idle-ms 20] [--idle-steps 300] [--reference DIR]
 
 1. One control step (estimator + zone + AS law + safety filter = ``companion.core.core_step``) for a
    batch of one, per estimator: p50/p99 in microseconds over ``--steps`` ticks of a closed loop, each
@@ -10,7 +10,11 @@
    to other processes, i.e. what the code itself costs in its slow ticks on this shared machine.
    Garbage collection stays on, as in the flight service (which does not freeze or disable it); no
    collection happens inside a step (the step's records are freed by reference counting).
-   Also the numpy calls per step (``benchmarks/numpy_calls.py``; deterministic).
+   Also the numpy calls per step (``benchmarks/numpy_calls.py``; deterministic). ``--idle-ms`` (20 by
+   default; 0 skips it): the kf step and the baseline again with that idle before each step, as in the
+   flight service, which steps once per range datagram and sleeps in between. On this shared VM a step
+   after 20 ms idle took 5.2x its back-to-back time (588 against 113 us, 2026-12-13, quiet machine), and
+   spinning instead of sleeping did not change it: the caches are refilled by the host's other work.
    Baseline, measured in the same run: a plain-numpy step with the same arithmetic core for one
    scenario (a 6-state Kalman update on varpi, the AS law for two guardians, a speed clip) written
    inline without dataclasses, zones, hysteresis or the full safety filter: a floor for numpy at B = 1.
@@ -52,8 +56,12 @@ def _percentiles_us(samples_ns: list[int]) -> tuple[float, float]:
     return float(np.percentile(arr, 50)), float(np.percentile(arr, 99))
 
 
-def bench_core_step(kind: str, steps: int) -> tuple[float, float, float]:
-    """(p50, p99 wall, p99 on-CPU) in microseconds of core_step over ``steps`` closed-loop ticks."""
+def bench_core_step(
+    kind: str, steps: int, idle_s: float = 0.0, warmup: int = 500
+) -> tuple[float, float, float]:
+    """(p50, p99 wall, p99 on-CPU) in microseconds of core_step over ``steps`` closed-loop ticks; with
+    ``idle_s`` the loop sleeps that long before each step (the flight service's situation: one step per
+    range datagram, idle in between)."""
     mission = load_mission("realistic", [f"estimator.kind={kind}"])
     params = make_core_params(mission)
     state = make_initial_state(params, 1)
@@ -64,9 +72,11 @@ def bench_core_step(kind: str, steps: int) -> tuple[float, float, float]:
     authorised = np.ones(1, dtype=bool)
     wall, cpu = [], []
     clock, cpu_clock = time.perf_counter_ns, time.thread_time_ns
-    for k in range(steps + 500):
+    for k in range(steps + warmup):
         ranges = np.linalg.norm(p - t2[:, None, :], axis=-1)
         inputs = CoreInputs(k, p, ranges, valid, t1, authorised)
+        if idle_s:
+            time.sleep(idle_s)
         cpu_start = cpu_clock()
         start = clock()
         state, out = core_step(params, state, inputs)
@@ -74,11 +84,11 @@ def bench_core_step(kind: str, steps: int) -> tuple[float, float, float]:
         cpu.append(cpu_clock() - cpu_start)
         wall.append(end - start)
         p = p + params.dt_s * out.velocity_setpoint_ned_m_s
-    p50, p99 = _percentiles_us(wall[500:])
-    return p50, p99, _percentiles_us(cpu[500:])[1]
+    p50, p99 = _percentiles_us(wall[warmup:])
+    return p50, p99, _percentiles_us(cpu[warmup:])[1]
 
 
-def bench_plain_numpy_step(steps: int) -> tuple[float, float]:
+def bench_plain_numpy_step(steps: int, idle_s: float = 0.0, warmup: int = 500) -> tuple[float, float]:
     dt, alpha, sigma, r = 0.05, 0.9, 0.05, 4.0
     f = np.eye(6)
     f[:3, 3:] = dt * np.eye(3)
@@ -88,8 +98,10 @@ def bench_plain_numpy_step(steps: int) -> tuple[float, float]:
     p = np.array([[0.0, -8.0, -9.4], [0.0, 8.0, -10.6]])
     t2 = np.array([20.0, 10.0, -8.0])
     samples = []
-    for k in range(steps + 500):
+    for k in range(steps + warmup):
         d = np.linalg.norm(p - t2, axis=1)
+        if idle_s:
+            time.sleep(idle_s)
         start = time.perf_counter_ns()
         x = f @ x
         cov = f @ cov @ f.T + q
@@ -110,7 +122,7 @@ def bench_plain_numpy_step(steps: int) -> tuple[float, float]:
         v = np.clip(v, -10.0, 10.0)
         samples.append(time.perf_counter_ns() - start)
         p = p + dt * v
-    return _percentiles_us(samples[500:])
+    return _percentiles_us(samples[warmup:])
 
 
 def bench_montecarlo(runs: int, workers: int) -> float:
@@ -160,6 +172,13 @@ def main() -> int:
     parser.add_argument("--runs", type=int, default=2000)
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     parser.add_argument("--repeat", type=int, default=3, help="repetitions; medians are printed")
+    parser.add_argument(
+        "--idle-ms",
+        type=float,
+        default=20.0,
+        help="also time the kf step and the baseline with this idle before each step (0 = skip)",
+    )
+    parser.add_argument("--idle-steps", type=int, default=300)
     parser.add_argument("--reference", metavar="DIR", help="also measure the code of another checkout")
     parser.add_argument("--code-dir", help=argparse.SUPPRESS)  # read before the imports above
     parser.add_argument("--only", help=argparse.SUPPRESS)  # subprocess mode for --reference
@@ -201,6 +220,21 @@ def main() -> int:
                 f"     reference {args.reference}: p50 {r50:7.1f}   p99 {r99:7.1f}"
                 f"   (on-CPU p99 {rcpu99:6.1f})"
             )
+    if args.idle_ms > 0:
+        idle_s, n = args.idle_ms / 1000.0, args.idle_steps
+        cold_base = bench_plain_numpy_step(n, idle_s, warmup=50)
+        cold_kf = bench_core_step("kf", n, idle_s, warmup=50)
+        warm = float(np.median([s[0] for s in step["kf"]]))
+        print(f"   after {args.idle_ms:g} ms idle before each step ({n} steps; the service's case at 50 Hz):")
+        print(
+            f"   plain-numpy baseline                               p50 {cold_base[0]:7.1f}"
+            f"   p99 {cold_base[1]:7.1f}   ({cold_base[0] / base50:.1f}x back-to-back)"
+        )
+        print(
+            f"   core_step estimator=kf                          p50 {cold_kf[0]:7.1f}"
+            f"   p99 {cold_kf[1]:7.1f}   ({cold_kf[0] / warm:.1f}x back-to-back;"
+            f" on-CPU p99 {cold_kf[2]:6.1f})"
+        )
     print("\n2. Monte Carlo, full runs of 1000 steps (paper mission, kf, never stopping early)")
     single = bench_montecarlo_one_at_a_time(20)
     print(f"   baseline: one scenario at a time (batch of one)      {single:8.1f} runs/s")
