@@ -14,7 +14,8 @@
    default; 0 skips it): the kf step and the baseline again with that idle before each step, as in the
    flight service, which steps once per range datagram and sleeps in between. On this shared VM a step
    after 20 ms idle took 5.2x its back-to-back time (588 against 113 us, 2026-12-13, quiet machine), and
-   spinning instead of sleeping did not change it: the caches are refilled by the host's other work.
+   spinning instead of sleeping did not change it, so it is not the CPU's idle state; the likeliest cause
+   is the host's other work evicting the caches in between.
    Baseline, measured in the same run: a plain-numpy step with the same arithmetic core for one
    scenario (a 6-state Kalman update on varpi, the AS law for two guardians, a speed clip) written
    inline without dataclasses, zones, hysteresis or the full safety filter: a floor for numpy at B = 1.
