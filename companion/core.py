@@ -393,13 +393,11 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
         centre, centre_disp = _shadowed_centre(params, centre, centre_disp, protect)
     t_now = inputs.step * dt
     # o_i(k) and o_i(k+1): the unit shape vectors of both times (2,2,3) are shared by the batch.
-    times = np.array([t_now, t_now + dt])
+    times = (t_now, t_now + dt)
     if params.orbit.vertical_amplitude_target2 is None or all_true(protect):
-        unit = guardian_unit_offsets_ned_m(params.orbit, times)
-        unit_now, unit_next = unit[0], unit[1]
+        unit_now, unit_next = guardian_unit_offsets_ned_m(params.orbit, times)
     else:  # Omega2/Omega3 rows fly their own vertical amplitude
-        unit = guardian_unit_offsets_ned_m(params.orbit, times, around_target2=True)
-        unit_now, unit_next = unit[0], unit[1]
+        unit_now, unit_next = guardian_unit_offsets_ned_m(params.orbit, times, around_target2=True)
         if any_true(protect):
             unit_t1 = guardian_unit_offsets_ned_m(params.orbit, times)
             rows = protect[:, None, None]

@@ -12,11 +12,12 @@ the tracking error ``e_i = q_i - o_i`` obeys ``e_i^+ = alpha e_i + (d - d_true)`
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import math
+from dataclasses import dataclass
 
 import numpy as np
 
-from companion.geometry import all_true, shape_unit_from_angles_ned, sq_norm
+from companion.geometry import all_true, sq_norm
 
 Array = np.ndarray
 
@@ -29,45 +30,44 @@ class OrbitParams:
     vertical_amplitude: float  # a in g(k) = a cos(...)
     formation_phase_rad: float  # phase of guardian 1 relative to guardian 2 (pi = AS)
     vertical_amplitude_target2: float | None = None  # a around Target 2 (Omega2/3); None = vertical_amplitude
-    phases_rad: Array = field(init=False, repr=False, compare=False)  # (2,) [guardian 1, guardian 2]
-    angle_rates_rad_s: Array = field(init=False, repr=False, compare=False)  # (2,) [orbit, vertical]
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "phases_rad", np.array([self.formation_phase_rad, 0.0]))
-        rates = np.array([self.orbit_rate_rad_s, self.vertical_rate_rad_s])
-        object.__setattr__(self, "angle_rates_rad_s", rates)
-
-
-def orbit_angles_rad(params: OrbitParams, time_s: Array | float) -> Array:
-    """[orbit angle nu k pi, vertical angle k pi / 8] at ``time_s`` (...), shape (2, ...), from the
-    per-second rates."""
-    t = np.asarray(time_s, dtype=float)
-    return params.angle_rates_rad_s.reshape((2,) + (1,) * t.ndim) * t
 
 
 def guardian_unit_offsets_ned_m(
-    params: OrbitParams, time_s: Array | float, around_target2: bool = False
+    params: OrbitParams, times_s: tuple[float, ...], around_target2: bool = False
 ) -> Array:
-    """Both guardians' shape vectors for a unit radius at ``time_s`` (...), shape (..., 2, 3).
+    """Both guardians' shape vectors for a unit radius at each of ``times_s``, shape (len(times_s), 2, 3).
 
-    The orbit's angles do not depend on the batch: the control step computes them once per tick for its two
-    times and scales by each row's radius (:func:`guardian_offsets_ned_m`). ``around_target2`` selects the
-    vertical amplitude of the Omega2/Omega3 orbit (``vertical_amplitude_target2``) when one is set.
+    zeta(1, nu, k) = [sin(theta + phi), cos(theta + phi), -a cos(psi + phi)] in NED (eq. (1), see
+    :func:`companion.geometry.shape_unit_ned`) with the orbit angle ``theta = nu k pi`` and the vertical
+    angle ``psi = k pi / 8`` from the per-second rates, advanced by each guardian's phase ``phi``
+    (guardian 1: the formation phase, guardian 2: 0). The angles depend on the time alone, not on the
+    batch: the control step computes them once per tick for its two times, in Python floats (the same
+    IEEE operations numpy would do; math.sin/cos agree bit for bit with np.sin/np.cos here, which
+    tests/test_encirclement.py checks against geometry.shape_unit_ned), and scales by each row's radius.
+    ``around_target2`` selects the vertical amplitude of the Omega2/Omega3 orbit
+    (``vertical_amplitude_target2``) when one is set.
     """
     amplitude = params.vertical_amplitude
     if around_target2 and params.vertical_amplitude_target2 is not None:
         amplitude = params.vertical_amplitude_target2
-    # both angles at every time advanced by both guardians' phases, (2, ..., 2)
-    angles = orbit_angles_rad(params, np.asarray(time_s, dtype=float)[..., None]) + params.phases_rad
-    return shape_unit_from_angles_ned(angles, amplitude)
+    down = -amplitude  # NED down = -up: the paper's g(k) = a cos(psi) enters negated
+    phase = params.formation_phase_rad
+    sin, cos = math.sin, math.cos
+    values: list[float] = []
+    for t in times_s:
+        theta, psi = params.orbit_rate_rad_s * t, params.vertical_rate_rad_s * t
+        theta1, psi1 = theta + phase, psi + phase  # guardian 1: the formation phase
+        theta2, psi2 = theta + 0.0, psi + 0.0  # guardian 2: phase 0 (as an add: -0.0 + 0.0 is +0.0)
+        values += (sin(theta1), cos(theta1), cos(psi1) * down, sin(theta2), cos(theta2), cos(psi2) * down)
+    return np.array(values).reshape(len(times_s), 2, 3)
 
 
-def guardian_offsets_ned_m(params: OrbitParams, radius_m: Array, time_s: Array | float) -> Array:
-    """Both guardians' places on the orbit relative to its centre, (B,2,3): row 0 = guardian 1.
+def guardian_offsets_ned_m(params: OrbitParams, radius_m: Array, time_s: float) -> Array:
+    """Both guardians' places on the orbit relative to its centre at ``time_s``, (B,2,3): row 0 = guardian 1.
 
     ``radius_m`` is (..., 2), one radius per guardian: ``r zeta(1, ...)`` (the shape vector scales with r).
     """
-    return np.asarray(radius_m, dtype=float)[..., None] * guardian_unit_offsets_ned_m(params, time_s)
+    return np.asarray(radius_m, dtype=float)[..., None] * guardian_unit_offsets_ned_m(params, (time_s,))[0]
 
 
 def as_velocity_ned_m_s(

@@ -105,7 +105,7 @@ def shape_unit_ned(
 
 def shape_unit_from_angles_ned(angles_rad: Array, vertical_amplitude: float) -> Array:
     """:func:`shape_unit_ned` from its two angles already advanced by the phase, stacked (2, ...)
-    [orbit angle + phase, vertical angle + phase] -> (..., 3) (eq. (1); the control step's form)."""
+    [orbit angle + phase, vertical angle + phase] -> (..., 3) (eq. (1))."""
     cosines = np.cos(angles_rad)  # [cos(theta), cos(vertical angle)] in one call
     out = np.empty((*angles_rad.shape[1:], 3))
     np.sin(angles_rad[0], out=out[..., 0])

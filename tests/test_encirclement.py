@@ -13,9 +13,11 @@ from companion.encirclement import (
     as_velocity_ned_m_s,
     braking_limited_velocity_ned_m_s,
     guardian_offsets_ned_m,
+    guardian_unit_offsets_ned_m,
     r3_decrement_m,
     r3_next_m,
 )
+from companion.geometry import shape_unit_ned
 
 DT = 0.1
 
@@ -103,3 +105,30 @@ def test_the_braking_cap_holds_the_feedback_at_the_stopping_speed(error, feed_fo
     np.testing.assert_allclose(np.linalg.norm(capped - np.array(feed_forward), axis=-1), expected, atol=1e-9)
     if e_norm < 2.0 * accel_m_s2 / gain**2 * (1.0 - 1e-6):
         np.testing.assert_array_equal(capped, law)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    step=st.integers(0, 10**7),
+    rate_hz=st.sampled_from([10.0, 20.0, 50.0]),
+    orbit_period_s=st.floats(2.0, 120.0),
+    vertical_period_s=st.floats(1.0, 60.0),
+    amplitude=st.floats(0.0, 1.0),
+    phase_rad=st.sampled_from([math.pi, 0.0, math.pi / 2, -2.0]),
+)
+def test_the_unit_offsets_from_floats_are_numpys_shape_vectors_bit_for_bit(
+    step, rate_hz, orbit_period_s, vertical_period_s, amplitude, phase_rad
+) -> None:
+    # The control step's per-tick shape vectors (math.sin/cos on Python floats) against the batched numpy
+    # form of eq. (1) (geometry.shape_unit_ned on arrays of angles and phases): the very same numbers.
+    rates = (2.0 * math.pi / orbit_period_s, 2.0 * math.pi / vertical_period_s)
+    orbit = OrbitParams(0.9, *rates, amplitude, phase_rad)
+    dt = 1.0 / rate_hz
+    t_now = step * dt
+    times = np.array([t_now, t_now + dt])[:, None]
+    phases = np.array([phase_rad, 0.0])
+    expected = shape_unit_ned(rates[0] * times, rates[1] * times, amplitude, phases)
+    got = guardian_unit_offsets_ned_m(orbit, (t_now, t_now + dt))
+    assert got.shape == (2, 2, 3) and got.dtype == np.float64
+    np.testing.assert_array_equal(got, expected)
+    assert np.array_equal(np.signbit(got), np.signbit(expected))
