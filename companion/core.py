@@ -197,6 +197,39 @@ def _range_lower_bound_m(params: CoreParams, p: Array, virtual_t1: Array, inputs
     return np.maximum(bound[:, 0], bound[:, 1]) - params.zone_range_margin_m
 
 
+def _flown_zone(c: _CoreConstants, zone: Array, authorised: Array) -> tuple[Array, Array, Array, bool]:
+    """(held, flown zone, in the take-down, any row in it) for the decided zone (B,): Omega3 decided but not
+    authorised is held, flying the Omega2 orbit (flown = zone - held)."""
+    takedown_decided = zone == c.takedown
+    if not any_true(takedown_decided):  # none decided Omega3: none held, every row flies its decided zone
+        return takedown_decided, zone, takedown_decided, False
+    held = takedown_decided & ~np.asarray(authorised, dtype=bool)
+    flown = zone - held
+    in_takedown = flown == c.takedown
+    return held, flown, in_takedown, any_true(in_takedown)
+
+
+def _within_reach(c: _CoreConstants, z_ned_m: Array) -> bool:
+    """Every estimate above floor - r_bar / 2 (NED z <= -(floor - r_bar / 2)): no row out of reach, whatever
+    its count (out of reach below floor - r_bar is lower still, as r_bar >= 0); NaN fails the test."""
+    return all_true(z_ned_m <= c.reach_back_z_ned_m)
+
+
+def _steps_out_of_reach(c: _CoreConstants, previous: Array, est: Estimate, protect: Array) -> Array:
+    """Beyond the paper: consecutive steps (B,) around Target 2 with it out of reach under the floor. Out of
+    reach below floor - r_bar; back within reach above floor - r_bar / 2 (hysteresis: the estimate of a
+    Target 2 parked 1 m under the floor hovered 0.4-0.5 m high of it, across the line)."""
+    if all_true(protect):  # no row around Target 2: none
+        return previous * c.zero_step
+    z = est.position_ned_m[:, 2]
+    if _within_reach(c, z):  # the common case: every estimate within reach, none (as below gives)
+        return previous * c.zero_step
+    staying = (previous > c.zero_step) & (z > c.reach_back_z_ned_m)
+    below = (z > c.reach_z_ned_m) | staying
+    out_of_reach = below & est.valid & ~protect
+    return (previous + c.one_step) * out_of_reach  # +1, or 0
+
+
 def _shadowed_centre(
     params: CoreParams, centre: Array, centre_disp: Array, protect: Array | None
 ) -> tuple[Array, Array]:
@@ -326,24 +359,12 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
     if params.zone_range_margin_m is not None and any_true(inputs.range_valid):
         zone_distance = np.maximum(distance, _range_lower_bound_m(params, p, virtual_t1, inputs))
     zone, steps_in_zone = decide_zone(params.zones, state.zone, state.steps_in_zone, zone_distance, est.valid)
-    authorised = np.asarray(inputs.engagement_authorised, dtype=bool)
-    held = (zone == c.takedown) & ~authorised
-    flown = zone - held  # held: Omega3 decided, the Omega2 orbit flown
-    in_takedown = flown == c.takedown
+    held, flown, in_takedown, takedown_rows = _flown_zone(c, zone, inputs.engagement_authorised)
     protect = flown == c.protect
-    if all_true(protect):  # steps around Target 2 with it out of reach under the floor: none
-        steps_out_of_reach = state.steps_out_of_reach * c.zero_step
-    else:
-        # out of reach below floor - r_bar; back within reach above floor - r_bar / 2 (hysteresis: the
-        # estimate of a Target 2 parked 1 m under the floor hovered 0.4-0.5 m high of it, across the line)
-        z = est.position_ned_m[:, 2]
-        staying = (state.steps_out_of_reach > c.zero_step) & (z > c.reach_back_z_ned_m)
-        below = (z > c.reach_z_ned_m) | staying
-        out_of_reach = below & est.valid & ~protect
-        steps_out_of_reach = (state.steps_out_of_reach + c.one_step) * out_of_reach  # +1, or 0
+    steps_out_of_reach = _steps_out_of_reach(c, state.steps_out_of_reach, est, protect)
     # Radii per guardian (B,2) now and for o(k+1): r1 / r2 by zone, r3 for the guardians closing in.
     r_now = params.zone_radius_m.take(flown, axis=0)
-    if any_true(in_takedown):
+    if takedown_rows:
         # r3 law: r3 = r2 and the decrement fixed at the entry into Omega3.
         entering = in_takedown & (state.flown_zone != c.takedown)
         if any_true(entering):
@@ -428,7 +449,9 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
                 dt,
                 params.safety.velocity_lag_s,
             )
-    braking_rows = (flown != c.takedown) if params.separation_braking_outside_takedown else None
+    braking_rows = None  # guard 0 in every row, or (outside_takedown) in the rows not flying Omega3
+    if params.separation_braking_outside_takedown and takedown_rows:
+        braking_rows = flown != c.takedown
     v_cmd, flags = safety_filter(params.safety, dt, v_raw, state.velocity_cmd_ned_m_s, p, braking_rows)
     if clear_of_target2 is not None and any_true(clear_of_target2):
         flags |= np.where(clear_of_target2, FLAG_TARGET2_CLEARANCE, 0)

@@ -6,10 +6,14 @@ import dataclasses
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
+from companion import core
 from companion.core import CoreInputs, core_step, make_core_params, make_initial_state
+from companion.estimators import Estimate
 from companion.mission import load_mission
-from companion.zones import MONITOR, TAKEDOWN
+from companion.zones import MONITOR, PROTECT, TAKEDOWN
 
 
 def _inputs(k, p, t2, t1, authorised, valid=None):
@@ -202,3 +206,64 @@ def test_a_far_target_with_an_unsettled_estimate_next_to_target1_is_not_engaged(
     assert out.target_distance_m[0] < 15.0  # the estimate alone would escalate ...
     assert out.zone[0] == 1  # ... the ranges' lower bound keeps Omega1
     assert _first_zone_for_a_far_target(["zones.range_lower_bound=false"]).zone[0] == TAKEDOWN  # the paper
+
+
+# The step's fast paths give exactly what the full paths give.
+CONSTANTS = make_core_params(load_mission("realistic")).constants
+
+
+@pytest.fixture(scope="module")
+def monkeypatch_module():
+    """A monkeypatch for use inside hypothesis examples (function-scoped fixtures are not reset per
+    example)."""
+    with pytest.MonkeyPatch.context() as patch:
+        yield patch
+
+
+# NED z around the two lines (out of reach below floor - r_bar, back above floor - r_bar / 2), the lines
+# themselves and NaN
+z_near_the_floor = st.one_of(
+    st.floats(-6.0, 0.0),
+    st.sampled_from([float(CONSTANTS.reach_z_ned_m), float(CONSTANTS.reach_back_z_ned_m), float("nan")]),
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    rows=st.lists(
+        st.tuples(z_near_the_floor, st.integers(0, 300), st.booleans(), st.booleans()), min_size=1, max_size=5
+    )
+)
+def test_the_within_reach_shortcut_changes_nothing(rows, monkeypatch_module) -> None:
+    z, previous, valid, protect = (np.array(column) for column in zip(*rows, strict=True))
+    previous = previous.astype(np.int64)
+    position = np.zeros((len(rows), 3))
+    position[:, 2] = z
+    zeros = np.zeros_like(position)
+    est = Estimate(valid, position, zeros, np.zeros((len(rows), 6, 6)), zeros)
+    fast = core._steps_out_of_reach(CONSTANTS, previous, est, protect)
+    with monkeypatch_module.context() as m:
+        m.setattr(core, "_within_reach", lambda *a: False)
+        full = core._steps_out_of_reach(CONSTANTS, previous, est, protect)
+    np.testing.assert_array_equal(fast, full)
+    assert fast.dtype == full.dtype == np.int64
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    rows=st.lists(
+        st.tuples(st.sampled_from([PROTECT, MONITOR, TAKEDOWN]), st.booleans()), min_size=1, max_size=5
+    )
+)
+def test_the_flown_zone_is_the_decided_zone_less_the_held_rows(rows) -> None:
+    # with or without rows in Omega3 (the shortcut when there are none): held = Omega3 and not authorised,
+    # flown = zone - held (int64), in the take-down = flown Omega3
+    zone = np.array([r[0] for r in rows], dtype=np.int64)
+    authorised = np.array([r[1] for r in rows])
+    held, flown, in_takedown, any_takedown = core._flown_zone(CONSTANTS, zone, authorised)
+    expected_held = (zone == TAKEDOWN) & ~authorised
+    np.testing.assert_array_equal(held, expected_held)
+    np.testing.assert_array_equal(flown, zone - expected_held)
+    np.testing.assert_array_equal(in_takedown, zone - expected_held == TAKEDOWN)
+    assert held.dtype == in_takedown.dtype == bool and flown.dtype == np.int64
+    assert any_takedown == bool(np.any(in_takedown))
