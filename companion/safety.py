@@ -94,6 +94,11 @@ class _StepConstants:
     # certain to give the full path's scale factor of exactly 1 (see safety_filter)
     accel_xy_sq_inside: Array
     speed_xy_sq_inside: Array
+    # ... and the vertical ones as (3,) bounds on whole vectors (x, y: any number, their test is the one
+    # above): |change| <= [inf, inf, a_z dt], [-inf, -inf, -max climb] <= v <= [inf, inf, max descent]
+    change_within: Array
+    velocity_low: Array
+    velocity_high: Array
     # separation (step 4): guardians farther apart than sqrt(clear_sq) need nothing, see _separation
     clear_sq: Array
     min_separation_margin: Array  # d_min + 1e-9
@@ -159,6 +164,9 @@ class SafetyLimits:
                 z_free_bottom=f(-self.altitude_floor_m - self.altitude_braking_room_m(down, dt_s) - 1e-6),
                 accel_xy_sq_inside=f((self.max_accel_xy_m_s2 * dt_s) ** 2 * (1.0 - 1e-9)),
                 speed_xy_sq_inside=f(self.max_speed_xy_m_s**2 * (1.0 - 1e-9)),
+                change_within=f([math.inf, math.inf, self.max_accel_z_m_s2 * dt_s]),
+                velocity_low=f([-math.inf, -math.inf, -up]),
+                velocity_high=f([math.inf, math.inf, down]),
                 clear_sq=f(self._separation_clear_m(dt_s) * self._separation_clear_m(dt_s)),
                 min_separation_margin=f(self.min_separation_m + 1e-9),
             )
@@ -172,28 +180,23 @@ def _horizontal_scale(vx: Array, vy: Array, limit: Array, c: _StepConstants) -> 
 
 
 def _within_accel_and_speed(
-    c: _StepConstants, raw: Array, prev: Array, change: Array
-) -> tuple[Array | None, Array | None, Array | None]:
+    c: _StepConstants, prev: Array, change: Array
+) -> tuple[Array | None, Array | None]:
     """Steps 1-2 when neither can act (the common tick): every change inside the acceleration step and
     every resulting speed inside the limits, with the horizontal tests a hair inside so that the full
-    path's scale factors would be exactly 1. Returns (v (B,2,3), vz (B,2), flags (B,2) int64, all zero),
-    bit-identical to the full path's (``prev + change``, as it computes them), or (None, None, None)."""
+    path's scale factors would be exactly 1. Returns (v (B,2,3), flags (B,2) int64, all zero),
+    bit-identical to the full path's (``prev + change``, as it computes them), or (None, None)."""
     change_xy = change[..., :2]
     if not all_true(np.vecdot(change_xy, change_xy) <= c.accel_xy_sq_inside):
-        return None, None, None  # tested first: where a limit acts, it is mostly this one
+        return None, None  # tested first: where a limit acts, it is mostly this one
     v = prev + change
-    vz = v[..., 2]
-    dz = change[..., 2]
-    calm = (
-        (np.vecdot(v[..., :2], v[..., :2]) <= c.speed_xy_sq_inside)
-        & (dz >= c.neg_dz_max)
-        & (dz <= c.dz_max)
-        & (vz >= c.neg_up)
-        & (vz <= c.down)
-    )
-    if not all_true(calm):
-        return None, None, None
-    return v, vz, np.zeros(vz.shape, dtype=np.int64)
+    v_xy = v[..., :2]
+    if not all_true(np.vecdot(v_xy, v_xy) <= c.speed_xy_sq_inside):
+        return None, None
+    # -a_z dt <= dz <= a_z dt and -max climb <= vz <= max descent (NaN fails)
+    if not all_true((np.abs(change) <= c.change_within) & (v >= c.velocity_low) & (v <= c.velocity_high)):
+        return None, None
+    return v, np.zeros(v.shape[:-1], dtype=np.int64)
 
 
 def safety_filter(
@@ -219,7 +222,7 @@ def safety_filter(
         rows = np.ones((1, 1), dtype=bool) if braking_rows is None else braking_rows[:, None]
         raw, separation_braked = _separation_braking(limits, dt_s, raw, prev, position_ned_m, baseline, rows)
     change = raw - prev
-    v, vz, flags = _within_accel_and_speed(c, raw, prev, change)
+    v, flags = _within_accel_and_speed(c, prev, change)
     if v is None:
         # 1. acceleration
         dx, dy, dz = change[..., 0], change[..., 1], change[..., 2]
@@ -235,13 +238,14 @@ def safety_filter(
         np.multiply(vy, scale_s, out=v[..., 1])
         vz_acc = prev[..., 2] + dz_lim
         vz = np.minimum(np.maximum(vz_acc, c.neg_up), c.down)
+        v[..., 2] = vz
         flags = ((scale_s < c.one) | (vz != vz_acc)) * c.flag_speed + accel_acted  # int64; FLAG_ACCEL = 1
     # 3. altitude envelope: -ceiling <= z + vz dt <= -floor, and the speed towards either can stop there
     z = position_ned_m[..., 2]
     if all_true((z >= c.z_free_top) & (z <= c.z_free_bottom)):  # the common case: nothing to do
-        v[..., 2] = vz
         any_altitude = False
     else:
+        vz = v[..., 2]
         below_ceiling_m, above_floor_m = z - c.neg_ceiling, c.neg_floor - z
         climb_stop = stopping_speed_m_s(np.maximum(below_ceiling_m, 0.0), c.late_z, c.two_accel_z)
         descent_stop = stopping_speed_m_s(np.maximum(above_floor_m, 0.0), c.late_z, c.two_accel_z)
@@ -256,7 +260,7 @@ def safety_filter(
         else:  # outside the envelope: head back at the fastest allowed vertical speed
             outside_fix = np.where(z > -limits.altitude_floor_m, c.neg_up, c.down)
             vz_new = np.where(inside, np.minimum(np.maximum(vz, lo), hi), outside_fix)
-        altitude_acted = np.abs(vz_new - vz) > c.tol  # before the write: vz may be a view of v
+        altitude_acted = np.abs(vz_new - vz) > c.tol  # before the write: vz is a view of v
         v[..., 2] = vz_new
         any_altitude = any_true(altitude_acted)
         if any_altitude:

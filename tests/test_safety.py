@@ -375,8 +375,30 @@ def test_the_calm_tick_shortcut_changes_nothing(raw, step, p, monkeypatch_module
     args = (LIMITS, DT, np.array([raw], float), prev, np.array([p], float))
     fast_v, fast_flags = safety_filter(*args)
     with monkeypatch_module.context() as m:
-        m.setattr(safety, "_within_accel_and_speed", lambda *a: (None, None, None))
+        m.setattr(safety, "_within_accel_and_speed", lambda *a: (None, None))
         full_v, full_flags = safety_filter(*args)
     np.testing.assert_array_equal(fast_v, full_v)
     np.testing.assert_array_equal(fast_flags, full_flags)
     assert fast_flags.dtype == full_flags.dtype
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    vz=st.sampled_from([-2.5, -2.5 + 1e-15, -2.5 - 1e-15, 1.2, 1.2 - 1e-15, 1.2 + 1e-15, 0.0, float("nan")]),
+    dz=st.sampled_from([0.15, -0.15, 0.15 + 1e-15, -0.15 - 1e-15, 0.15 - 1e-15, 0.0]),
+    vxy=st.tuples(slow, slow),
+    p=st.tuples(pos, pos),
+)
+def test_the_calm_tick_shortcut_changes_nothing_at_the_vertical_limits(
+    vz, dz, vxy, p, monkeypatch_module
+) -> None:
+    # vertical speeds and changes on, just inside and just outside the limits (a_z dt = 0.15 m/s)
+    raw = np.array([[[*vxy, vz], [*vxy, -vz]]], float)
+    prev = raw - np.array([0.0, 0.0, dz])
+    args = (LIMITS, DT, raw, prev, np.array([p], float))
+    fast_v, fast_flags = safety_filter(*args)
+    with monkeypatch_module.context() as m:
+        m.setattr(safety, "_within_accel_and_speed", lambda *a: (None, None))
+        full_v, full_flags = safety_filter(*args)
+    np.testing.assert_array_equal(fast_v, full_v)
+    np.testing.assert_array_equal(fast_flags, full_flags)
