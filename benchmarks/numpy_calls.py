@@ -6,10 +6,12 @@ Timings on a shared 2-core machine scatter; the number of numpy calls per step d
 one each costs ~0.1-1 us of fixed overhead, so it is the figure to drive the step's latency down with.
 ``sys.setprofile`` does not see ufuncs (they are not builtin functions), so the step runs on arrays of an
 ``ndarray`` subclass that counts every ufunc call (operators included), every ``__array_function__`` call
-(np.where, np.linalg.solve, ...), indexing, item assignment, ``copy``/``astype``, the array constructors
-the core calls (np.array, np.zeros, ...) and ``companion.geometry``'s direct count_nonzero, and passes
-plain arrays on, so the maths is unchanged. Operations on the precomputed constants alone (none per step)
-and on Python floats are not numpy calls and are not counted. Python function calls (numpy's own Python
+(np.where, np.linalg.solve, ...), indexing, item assignment, the methods the core calls (``copy``,
+``astype``, ``swapaxes``, ``take``, ``searchsorted``), the array constructors the core calls (np.array,
+np.zeros, ...) and ``companion.geometry``'s direct count_nonzero, and passes plain arrays on, so the maths
+is unchanged. The state, the inputs and the derived arrays of the parameters (their 0-d constants
+included) are counted arrays, so a method of a parameter array called on the state is seen as well.
+Operations on Python floats are not numpy calls and are not counted. Python function calls (numpy's own Python
 layers included) are counted with ``sys.setprofile`` on a plain step. ``--by-line`` lists where the
 numpy calls are made.
 """
@@ -18,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import copy
 import dataclasses
 import sys
 from pathlib import Path
@@ -67,6 +70,14 @@ class _Counted(np.ndarray):
         _count()
         return _wrap(self.view(np.ndarray).swapaxes(*args))
 
+    def take(self, *args, **kwargs):
+        _count()
+        return _wrap(self.view(np.ndarray).take(*_plain_tree(args), **_plain_tree(kwargs)))
+
+    def searchsorted(self, *args, **kwargs):
+        _count()
+        return _wrap(self.view(np.ndarray).searchsorted(*_plain_tree(args), **_plain_tree(kwargs)))
+
 
 def _count() -> None:
     _Counted.calls += 1
@@ -108,6 +119,23 @@ def _wrap_tree(obj):
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
         fields = {f.name: _wrap_tree(getattr(obj, f.name)) for f in dataclasses.fields(obj) if f.init}
         return dataclasses.replace(obj, **fields)
+    return obj
+
+
+def _wrap_params(obj):
+    """A copy of (nested frozen) parameter dataclasses with every array counted, the derived (init=False)
+    fields and their caches included (after the warm-up, so the caches are filled)."""
+    if isinstance(obj, np.ndarray):
+        return obj.view(_Counted)
+    if isinstance(obj, tuple):
+        return tuple(_wrap_params(v) for v in obj)
+    if isinstance(obj, dict):
+        return {k: _wrap_params(v) for k, v in obj.items()}
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        new = copy.copy(obj)
+        for f in dataclasses.fields(obj):
+            object.__setattr__(new, f.name, _wrap_params(getattr(obj, f.name)))
+        return new
     return obj
 
 
@@ -155,6 +183,7 @@ def count_calls(kind: str, steps: int, mission_name: str = "realistic") -> tuple
             python_count[0] += 1
 
     count_nonzero = getattr(geometry, "_count_nonzero", None)  # the C function: no dispatch to count
+    counted_params = _wrap_params(params)
     for k in range(500, 500 + steps):
         counted_state = _wrap_tree(state)
         counted_inputs = _wrap_tree(inputs(k))
@@ -164,7 +193,7 @@ def count_calls(kind: str, steps: int, mission_name: str = "realistic") -> tuple
             geometry._count_nonzero = _counting_constructor(count_nonzero)
         _Counted.calls = 0
         try:
-            new_state, out = core_step(params, counted_state, counted_inputs)
+            new_state, out = core_step(counted_params, counted_state, counted_inputs)
         finally:
             for name, make in saved.items():
                 setattr(np, name, make)

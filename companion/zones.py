@@ -33,25 +33,27 @@ class ZoneParams:
     hysteresis_m: float
     min_dwell_steps: int
     latch_takedown: bool
-    # the numbers above as 0-d arrays (a ufunc with a 0-d array operand costs about half of one with a
-    # Python scalar; the zone is decided every tick): [z2, z3], 1 (a step), Omega1, Omega3
+    # the numbers above as arrays (a ufunc with a 0-d array operand costs about half of one with a Python
+    # scalar; the zone is decided every tick): [z2, z3] (sorted, (2,)), 1 (a step), Omega1, Omega3
     boundaries_m: Array = field(init=False, repr=False, compare=False)
     one_step: Array = field(init=False, repr=False, compare=False)
     protect: Array = field(init=False, repr=False, compare=False)
     takedown: Array = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
+        if not self.z2_m < self.z3_m:
+            raise ValueError(f"zones: z2_m = {self.z2_m} must be less than z3_m = {self.z3_m}")
         set_ = object.__setattr__
-        set_(self, "boundaries_m", (np.array(self.z2_m), np.array(self.z3_m)))
+        set_(self, "boundaries_m", np.array([self.z2_m, self.z3_m]))
         set_(self, "one_step", np.array(1, dtype=np.int64))
         set_(self, "protect", np.array(PROTECT, dtype=np.int64))
         set_(self, "takedown", np.array(TAKEDOWN, dtype=np.int64))
 
 
 def raw_zone(distance_m: Array, params: ZoneParams) -> Array:
-    """The paper's zone of a distance, without memory: 1 + [d < z3] + [d < z2] (int64)."""
-    z2, z3 = params.boundaries_m
-    return params.protect + (distance_m < z3) + (distance_m < z2)
+    """The paper's zone of a distance, without memory: 1 + [d < z3] + [d < z2] (int64), in one search as
+    3 - #{boundaries in [z2, z3] at or below d} (NaN sorts beyond both: Omega1, as d < z is false)."""
+    return params.takedown - params.boundaries_m.searchsorted(distance_m, side="right")
 
 
 def decide_zone(

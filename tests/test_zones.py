@@ -5,6 +5,9 @@ from __future__ import annotations
 import itertools
 
 import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from companion.zones import MONITOR, PROTECT, TAKEDOWN, ZoneParams, decide_zone, raw_zone
 
@@ -23,6 +26,31 @@ def _run(distances, params=P, valid=True):
 def test_raw_zone_matches_the_paper_boundaries() -> None:
     d = np.array([25.0, 20.0, 19.99, 12.0, 11.99, 4.0, 1.0])
     assert raw_zone(d, P).tolist() == [1, 1, 2, 2, 3, 3, 3]
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    d=st.lists(
+        st.one_of(
+            st.floats(-5.0, 30.0), st.sampled_from([12.0, 20.0, np.nextafter(12.0, 0.0), np.nan, np.inf])
+        ),
+        min_size=1,
+        max_size=6,
+    )
+)
+def test_raw_zone_is_one_plus_the_boundaries_beyond_the_distance(d) -> None:
+    # the search gives exactly 1 + [d < z3] + [d < z2] (int64), on the boundaries, for NaN and infinities
+    distance = np.array(d)
+    expected = 1 + (distance < P.z3_m).astype(np.int64) + (distance < P.z2_m)
+    zone = raw_zone(distance, P)
+    np.testing.assert_array_equal(zone, expected)
+    assert zone.dtype == np.int64
+    np.testing.assert_array_equal(raw_zone(-distance, P), 1 + (-distance < P.z3_m) + (-distance < P.z2_m))
+
+
+def test_zone_boundaries_out_of_order_are_refused() -> None:
+    with pytest.raises(ValueError, match="z2_m"):
+        ZoneParams(4.0, 20.0, 12.0, 1.0, 5, True)
 
 
 def test_noisy_distance_at_a_boundary_does_not_chatter() -> None:
