@@ -57,6 +57,7 @@ class _FilterConstants:
     sigma_fourth_half: Array  # sigma^4 / 2, as (0.5 sigma^2) sigma^2
     gate_sq: Array  # gate_sigma^2
     step_limit: Array  # v_check t
+    step_limit_sq_inside: Array  # (v_check t)^2 a hair inside: a step below it is not clamped
     range_noise: Array  # sigma^2 I (2x2), the EKF's measurement covariance R
     forgetting_factor: Array  # gamma_1 (TPE)
 
@@ -95,6 +96,7 @@ class EstimatorParams:
                 sigma_fourth_half=np.array(0.5 * s2 * s2),
                 gate_sq=np.array(self.gate_sigma**2),
                 step_limit=np.array(self.v_check_m_s * dt),
+                step_limit_sq_inside=np.array((self.v_check_m_s * dt) ** 2 * (1.0 - 1e-9)),
                 range_noise=self.range_sigma_m**2 * np.eye(2),
                 forgetting_factor=np.array(self.forgetting_factor),
             ),
@@ -291,7 +293,7 @@ def _finish_cv(
     if symmetrise:
         p = params.constants.half * (p + p.swapaxes(1, 2))
     c = params.constants
-    disp = clamp_norm(velocity * c.dt, c.step_limit)
+    disp = _displacement_m(c, velocity)
     if not all_true(state.initialised):
         disp = np.where(state.initialised[:, None], disp, 0.0)
     state = build(
@@ -314,6 +316,20 @@ def _finish_cv(
         covariance=p,
         displacement_m=disp,
     )
+
+
+def _within_step_limit(c: _FilterConstants, step_m: Array) -> bool:
+    """Every per-step displacement a hair inside v_check t (NaN fails): clamp_norm would scale each by
+    exactly 1 (v_check t > 0 and finite, so (v_check t) / (v_check t) is 1)."""
+    return all_true(sq_norm(step_m) < c.step_limit_sq_inside)
+
+
+def _displacement_m(c: _FilterConstants, velocity: Array) -> Array:
+    """The displacement per step fed forward, v t clamped to v_check t (eq. (6c)'s saturation), (B,3)."""
+    step = velocity * c.dt
+    if _within_step_limit(c, step):  # the common case: nothing to clamp, clamp_norm's exact result
+        return step
+    return clamp_norm(step, c.step_limit)
 
 
 def _varpi_update(

@@ -102,6 +102,7 @@ class _StepConstants:
     # separation (step 4): guardians farther apart than sqrt(clear_sq) need nothing, see _separation
     clear_sq: Array
     min_separation_margin: Array  # d_min + 1e-9
+    every_row: Array  # (1, 1) True: guard 0 in every row (read only)
 
 
 @dataclass(frozen=True)
@@ -169,6 +170,7 @@ class SafetyLimits:
                 velocity_high=f([math.inf, math.inf, down]),
                 clear_sq=f(self._separation_clear_m(dt_s) * self._separation_clear_m(dt_s)),
                 min_separation_margin=f(self.min_separation_m + 1e-9),
+                every_row=np.ones((1, 1), dtype=bool),
             )
             self._constants[dt_s] = found
         return found
@@ -219,7 +221,7 @@ def safety_filter(
     guarded = limits.min_separation_m > 0.0
     baseline = position_ned_m[:, 0] - position_ned_m[:, 1] if guarded else None  # (B,3) guardian 2 -> 1
     if limits.separation_braking and guarded and (braking_rows is None or any_true(braking_rows)):
-        rows = np.ones((1, 1), dtype=bool) if braking_rows is None else braking_rows[:, None]
+        rows = c.every_row if braking_rows is None else braking_rows[:, None]
         raw, separation_braked = _separation_braking(limits, dt_s, raw, prev, position_ned_m, baseline, rows)
     change = raw - prev
     v, flags = _within_accel_and_speed(c, prev, change)
@@ -402,7 +404,7 @@ def _slide_past(v: Array, n: Array, rate: Array, needed: Array, brake: Array) ->
 
 
 def _beyond_reach(
-    distance_sq_m2: Array,
+    outward_m: Array,
     clearance_m: float,
     velocity_ned_m_s: Array,
     velocity_prev_ned_m_s: Array,
@@ -414,11 +416,12 @@ def _beyond_reach(
     closing speed (now and at the previous command) is at most ``|v| + |v_obstacle|`` (Cauchy-Schwarz),
     and each guardian is farther than ``clearance_m`` plus the stopping distance at that speed
     (``v^2 / 2a + v late``, the inverse of :func:`stopping_speed_m_s`), so the brake cannot act (NaN
-    anywhere fails the test). A batch of thousands rarely passes it and takes the full path."""
+    anywhere fails the test; the 1e-6 m margin covers the rounding of the squared distance ``outward_m``
+    gives). A batch of thousands rarely passes it and takes the full path."""
     speed_sq = np.maximum(sq_norm(velocity_ned_m_s), sq_norm(velocity_prev_ned_m_s))
     closing_bound = np.sqrt(speed_sq) + np.sqrt(sq_norm(obstacle_velocity_ned_m_s))  # (B,2)
     room_m = closing_bound * (closing_bound / (2.0 * accel_m_s2) + late_s) + (clearance_m + 1e-6)
-    return all_true(distance_sq_m2 > room_m * room_m)
+    return all_true(np.vecdot(outward_m, outward_m) > room_m * room_m)
 
 
 def braked_approach_velocity_ned_m_s(
@@ -458,10 +461,9 @@ def braked_approach_velocity_ned_m_s(
     about the true Target 2 up to the estimation error.
     """
     outward = position_ned_m[..., :2] - obstacle_position_ned_m[..., :2]  # (B,2,2) obstacle -> guardian
-    distance_sq = outward[..., 0] ** 2 + outward[..., 1] ** 2
     late_s = lag_s + 0.5 * dt_s
     if all_true(active) and _beyond_reach(
-        distance_sq,
+        outward,
         clearance_m,
         velocity_ned_m_s,
         velocity_prev_ned_m_s,
@@ -469,8 +471,8 @@ def braked_approach_velocity_ned_m_s(
         accel_m_s2,
         late_s,
     ):  # the common case (a batch of one, far from the obstacle): nothing can act
-        return velocity_ned_m_s, np.zeros(distance_sq.shape, dtype=bool)
-    distance = np.sqrt(distance_sq)
+        return velocity_ned_m_s, np.zeros(outward.shape[:-1], dtype=bool)
+    distance = np.sqrt(outward[..., 0] ** 2 + outward[..., 1] ** 2)
     unit = outward / np.maximum(distance, 1e-9)[..., None]
     obstacle_xy = obstacle_velocity_ned_m_s[..., :2]
 

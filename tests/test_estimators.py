@@ -6,9 +6,13 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
+from companion import estimators
 from companion.encirclement import OrbitParams, guardian_offsets_ned_m
 from companion.estimators import EstimatorParams, Observation, estimator_step, make_estimator_state
+from companion.geometry import clamp_norm
 
 DT = 0.1
 ORBIT = OrbitParams(-0.001, (math.pi / 40) / DT, (math.pi / 8) / DT, 0.3, math.pi)  # the paper's orbit
@@ -126,3 +130,29 @@ def test_tpe_compensator_moves_the_prediction_only_when_switched_on() -> None:
         _, est = estimator_step(params, state, obs)
         assert est.displacement_m[0, 0] == pytest.approx(expect, abs=1e-6)
 
+
+
+@pytest.fixture(scope="module")
+def monkeypatch_module():
+    """A monkeypatch for use inside hypothesis examples (function-scoped fixtures are not reset per
+    example)."""
+    with pytest.MonkeyPatch.context() as patch:
+        yield patch
+
+
+# speeds around v_check = 2 m/s (|v| t on either side of v_check t), exactly on it, and NaN
+speed_near_v_check = st.one_of(st.floats(-2.5, 2.5), st.sampled_from([2.0, -2.0, 0.0, -0.0, float("nan")]))
+
+
+@settings(max_examples=300, deadline=None)
+@given(rows=st.lists(st.tuples(*[speed_near_v_check] * 3), min_size=1, max_size=5))
+def test_the_unclamped_displacement_shortcut_changes_nothing(rows, monkeypatch_module) -> None:
+    c = _params("kf", 0.05).constants
+    velocity = np.array(rows, float)
+    fast = estimators._displacement_m(c, velocity)
+    with monkeypatch_module.context() as m:
+        m.setattr(estimators, "_within_step_limit", lambda *a: False)
+        full = estimators._displacement_m(c, velocity)
+    np.testing.assert_array_equal(fast, full)
+    np.testing.assert_array_equal(np.signbit(fast), np.signbit(full))
+    np.testing.assert_array_equal(full, clamp_norm(velocity * c.dt, c.step_limit))
