@@ -105,18 +105,19 @@ class CoreParams:
     shadow_height_m: float  # the orbit around Target 2 is centred at least this above the floor
     # derived once (not constructor arguments)
     height_offset_ned_m: Array = field(init=False, repr=False, compare=False)  # (3,) h as NED [0, 0, h]
-    zone_radius_m: Array = field(init=False, repr=False, compare=False)  # (4,2) [flown zone, guardian]
-    takedown_columns: Array = field(init=False, repr=False, compare=False)  # (2,) guardians closing in on r3
+    zone_radius_m: Array = field(init=False, repr=False, compare=False)  # (4,2,1) [flown zone, guardian, 1]
+    takedown_columns: Array = field(init=False, repr=False, compare=False)  # (2,1) guardians closing in on r3
     constants: _CoreConstants = field(init=False, repr=False, compare=False)  # 0-d arrays of the step
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
         set_(self, "height_offset_ned_m", np.array([0.0, 0.0, self.height_above_target1_m]))
         # row = flown zone (1 protect r1, 2 monitor r2; row 3 is overwritten by r3); row 0 unused
+        # (a column per guardian: it scales the guardian's unit offset (2,3) as it is)
         radii = [[np.nan, np.nan], [self.r1_m] * 2, [self.r2_m] * 2, [self.r2_m] * 2]
-        set_(self, "zone_radius_m", np.array(radii))
+        set_(self, "zone_radius_m", np.array(radii)[..., None])
         # striker: guardian 2 keeps the r2 orbit in Omega3
-        set_(self, "takedown_columns", np.array([True, not self.striker]))
+        set_(self, "takedown_columns", np.array([[True], [not self.striker]]))
         def zone(value: int) -> Array:
             return np.array(value, dtype=np.int64)
 
@@ -362,7 +363,7 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
     held, flown, in_takedown, takedown_rows = _flown_zone(c, zone, inputs.engagement_authorised)
     protect = flown == c.protect
     steps_out_of_reach = _steps_out_of_reach(c, state.steps_out_of_reach, est, protect)
-    # Radii per guardian (B,2) now and for o(k+1): r1 / r2 by zone, r3 for the guardians closing in.
+    # Radii per guardian (B,2,1) now and for o(k+1): r1 / r2 by zone, r3 for the guardians closing in.
     r_now = params.zone_radius_m.take(flown, axis=0)
     if takedown_rows:
         # r3 law: r3 = r2 and the decrement fixed at the entry into Omega3.
@@ -390,9 +391,9 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
             widen_m = (r_shadow - params.r_bar_m) * dt / SHADOW_WIDEN_S
             widened = np.maximum(r3_next, np.minimum(r3_now + widen_m, r_shadow))
             r3_next = np.where(shadowing, widened, r3_next)
-        closing = (in_takedown & ~blind)[:, None] & params.takedown_columns
-        r_next = np.where(closing, r3_next[:, None], r_now)
-        r_now = np.where(closing, r3_now[:, None], r_now)
+        closing = (in_takedown & ~blind)[:, None, None] & params.takedown_columns
+        r_next = np.where(closing, r3_next[:, None, None], r_now)
+        r_now = np.where(closing, r3_now[:, None, None], r_now)
         r3_state = np.where(in_takedown, r3_next, c.r2_m)
     else:
         decrement, r_next = state.r3_decrement_m, r_now
@@ -424,8 +425,8 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
             rows = protect[:, None, None]
             unit_now = np.where(rows, unit_t1[0], unit_now)
             unit_next = np.where(rows, unit_t1[1], unit_next)
-    offset_now = r_now[..., None] * unit_now
-    offset_next = r_next[..., None] * unit_next
+    offset_now = r_now * unit_now
+    offset_next = r_next * unit_next
     centre_row = centre[:, None, :]
     relative = p - centre_row
     v_raw = as_velocity_ned_m_s(params.orbit.alpha, dt, relative, offset_now, offset_next, centre_disp)
@@ -490,7 +491,7 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
         target2=est,
         target_distance_m=distance,
         orbit_centre_ned_m=centre,
-        orbit_radius_m=r_next[:, 0],
+        orbit_radius_m=r_next[:, 0, 0],
         orbit_phase_rad=theta,
         offset_next_ned_m=offset_next,
     )
