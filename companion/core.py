@@ -82,6 +82,7 @@ class _CoreConstants:
     reach_z_ned_m: Array  # a Target 2 estimated below this (NED z > it) is out of reach: -(floor - r_bar)
     reach_back_z_ned_m: Array  # ... and back within reach above this: -(floor - r_bar / 2)
     shadow_dwell_steps: Array
+    range_margin_m: Array  # the zone's range lower bound's margin (0 when the bound is off)
 
 
 @dataclass(frozen=True)
@@ -137,6 +138,7 @@ class CoreParams:
                 reach_z_ned_m=np.array(-(self.safety.altitude_floor_m - self.r_bar_m)),
                 reach_back_z_ned_m=np.array(-(self.safety.altitude_floor_m - 0.5 * self.r_bar_m)),
                 shadow_dwell_steps=zone(round(SHADOW_DWELL_S / self.dt_s)),
+                range_margin_m=np.array(self.zone_range_margin_m or 0.0),
             ),
         )
 
@@ -195,7 +197,7 @@ def _range_lower_bound_m(params: CoreParams, p: Array, virtual_t1: Array, inputs
     bound = inputs.range_m - to_virtual_m
     if not all_true(inputs.range_valid):
         bound = np.where(inputs.range_valid, bound, -np.inf)
-    return np.maximum(bound[:, 0], bound[:, 1]) - params.zone_range_margin_m
+    return np.maximum(bound[:, 0], bound[:, 1]) - params.constants.range_margin_m
 
 
 def _flown_zone(c: _CoreConstants, zone: Array, authorised: Array) -> tuple[Array, Array, Array, bool]:
@@ -341,6 +343,9 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
     dt = params.dt_s
     c = params.constants
     p = inputs.guardian_position_ned_m
+    compensator_on = None  # the TPE's compensator switch (k~ steps around Target 2); kf/ekf have none
+    if params.estimator.kind == "tpe":
+        compensator_on = state.steps_around_target2 >= c.compensator_delay_steps
     est_state, est = estimator_step(
         params.estimator,
         state.estimator,
@@ -349,7 +354,7 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
             guardian_position_ned_m=p,
             range_m=inputs.range_m,
             range_valid=inputs.range_valid,
-            compensator_on=state.steps_around_target2 >= c.compensator_delay_steps,
+            compensator_on=compensator_on,
         ),
     )
     # Target 1's virtual point h above the vehicle (paper Sec. II); NED: up is -z.

@@ -123,7 +123,8 @@ class Observation:
     guardian_position_ned_m: Array  # (B,2,3)
     range_m: Array  # (B,2)
     range_valid: Array  # (B,2) bool
-    compensator_on: Array  # (B,) bool: guardians have spent k~ steps around Target 2 (TPE only)
+    compensator_on: Array | None  # (B,) bool: guardians have spent k~ steps around Target 2 (TPE only; None
+    # for kf/ekf)
 
 
 @dataclass(frozen=True)
@@ -296,6 +297,9 @@ def _finish_cv(
     disp = _displacement_m(c, velocity)
     if not all_true(state.initialised):
         disp = np.where(state.initialised[:, None], disp, 0.0)
+    rejected_count = state.rejected_count  # the same numbers when the gate refused nothing
+    if rejected is not None and any_true(rejected):
+        rejected_count = rejected_count + rejected
     state = build(
         EstimatorState,
         initialised=state.initialised,
@@ -306,7 +310,7 @@ def _finish_cv(
         centre_prev_ned_m=state.centre_prev_ned_m,
         centre_gap_steps=state.centre_gap_steps,
         displacement_m=disp,
-        rejected_count=state.rejected_count if rejected is None else state.rejected_count + rejected,
+        rejected_count=rejected_count,
     )
     return state, build(
         Estimate,
@@ -427,31 +431,34 @@ def _range_update(
 
 def _start_cv_step(
     params: EstimatorParams, state: EstimatorState, obs: Observation
-) -> tuple[Array, Array, EstimatorState, Array]:
-    """Shared start of a kf/ekf step: which rows have both ranges, the ranges with invalid ones zeroed,
-    rows initialised from the intersection circle's centre on their first pair, and the rows that were
-    already live (they predict and update this step)."""
+) -> tuple[Array, EstimatorState, Array, Array]:
+    """Shared start of a kf/ekf step: the ranges with invalid ones zeroed, rows initialised from the
+    intersection circle's centre on their first pair, the rows that were already live (they predict) and
+    those of them with both ranges (they update: live & both)."""
     p = obs.guardian_position_ned_m
     valid = obs.range_valid
     if all_true(valid):  # the common case: both ranges in every row
+        if all_true(state.initialised):  # ... and every row live: all rows update
+            return obs.range_m, state, state.initialised, state.initialised
         both, rng = valid[:, 0], obs.range_m
     else:
         both = valid[:, 0] & valid[:, 1]
         rng = np.where(valid, obs.range_m, 0.0)
     if all_true(state.initialised):
-        return both, rng, state, state.initialised
+        return rng, state, state.initialised, state.initialised & both
     centre, _, _ = intersection_circle(p[:, 0], p[:, 1], rng[:, 0], rng[:, 1])
     state, fresh = _initialise(params, state, centre, both)
-    return both, rng, state, state.initialised & ~fresh
+    live = state.initialised & ~fresh
+    return rng, state, live, live & both
 
 
 def _kf_step(
     params: EstimatorParams, state: EstimatorState, obs: Observation
 ) -> tuple[EstimatorState, Estimate]:
     p = obs.guardian_position_ned_m
-    both, rng, state, live = _start_cv_step(params, state, obs)
+    rng, state, live, updating = _start_cv_step(params, state, obs)
     position, velocity, cov = _cv_predict(params, state, live)
-    position, velocity, cov, rejected = _varpi_update(params, position, velocity, cov, p, rng, live & both)
+    position, velocity, cov, rejected = _varpi_update(params, position, velocity, cov, p, rng, updating)
     return _finish_cv(params, state, position, velocity, cov, rejected, symmetrise=False)
 
 
@@ -467,7 +474,7 @@ def _ekf_step(
     """
     p = obs.guardian_position_ned_m
     valid = obs.range_valid
-    both, rng, state, live = _start_cv_step(params, state, obs)
+    rng, state, live, updating = _start_cv_step(params, state, obs)
     position, velocity, cov = _cv_predict(params, state, live)
     diag = cov.diagonal(0, 1, 2)
     pos_var = diag[:, 0] + diag[:, 1] + diag[:, 2]
@@ -478,9 +485,7 @@ def _ekf_step(
     r_pos, r_vel, r_cov, r_rej = _range_update(params, position, velocity, cov, rel, rng, usable)
     if all_true(settled):
         return _finish_cv(params, state, r_pos, r_vel, r_cov, r_rej, symmetrise=True)
-    w_pos, w_vel, w_cov, w_rej = _varpi_update(
-        params, position, velocity, cov, p, rng, live & both & ~settled
-    )
+    w_pos, w_vel, w_cov, w_rej = _varpi_update(params, position, velocity, cov, p, rng, updating & ~settled)
     s3 = settled[:, None]
     rejected = None if r_rej is None else np.where(settled, r_rej, w_rej)
     return _finish_cv(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -156,3 +157,41 @@ def test_the_unclamped_displacement_shortcut_changes_nothing(rows, monkeypatch_m
     np.testing.assert_array_equal(fast, full)
     np.testing.assert_array_equal(np.signbit(fast), np.signbit(full))
     np.testing.assert_array_equal(full, clamp_norm(velocity * c.dt, c.step_limit))
+
+
+@settings(max_examples=200, deadline=None)
+@given(rows=st.lists(st.tuples(st.booleans(), st.booleans(), st.booleans()), min_size=1, max_size=4))
+def test_the_step_start_zeroes_missing_ranges_and_updates_live_rows_with_both(rows) -> None:
+    # the shortcut (both ranges everywhere, every row live) and the full path alike: the ranges with missing
+    # ones zeroed, live = initialised before this step, updating = live with both ranges
+    valid = np.array([r[:2] for r in rows])
+    initialised = np.array([r[2] for r in rows])
+    params = _params("kf", 0.05)
+    state = make_estimator_state(params, len(rows))
+    state = dataclasses.replace(state, initialised=initialised)
+    p = _guardians(3, len(rows))
+    ranges = np.linalg.norm(p - TARGET, axis=-1)
+    obs = Observation(p, ranges, valid, None)
+    rng, state2, live, updating = estimators._start_cv_step(params, state, obs)
+    np.testing.assert_array_equal(rng, np.where(valid, ranges, 0.0))
+    np.testing.assert_array_equal(live, initialised)
+    np.testing.assert_array_equal(updating, initialised & valid[:, 0] & valid[:, 1])
+    np.testing.assert_array_equal(state2.initialised, initialised | (valid[:, 0] & valid[:, 1]))
+    assert live.dtype == updating.dtype == bool
+
+
+@pytest.mark.parametrize("kind", ["kf", "ekf"])
+def test_the_rejected_count_adds_the_refused_innovations_row_by_row(kind: str) -> None:
+    params = _params(kind, 0.05, gate_sigma=4.0)
+    state, _est = _run(params, 60, 2, 0.05)
+    p = _guardians(60, 2)
+    ranges = np.linalg.norm(p - TARGET, axis=-1)
+    before = state.rejected_count.copy()
+    outlier = ranges.copy()
+    outlier[0, 0] += 5.0  # row 0 only
+    state, _est = estimator_step(params, state, Observation(p, outlier, np.ones((2, 2), bool), None))
+    assert state.rejected_count[0] >= before[0] + 1 and state.rejected_count[1] == before[1]
+    after_outlier = state.rejected_count.copy()
+    state, _est = estimator_step(params, state, Observation(p, ranges, np.ones((2, 2), bool), None))
+    np.testing.assert_array_equal(state.rejected_count, after_outlier)  # nothing refused: unchanged
+    assert state.rejected_count.dtype == np.int64
