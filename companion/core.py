@@ -105,20 +105,23 @@ class CoreParams:
     separation_braking_outside_takedown: bool  # guard 0 only where the flown zone is not Omega3
     shadow_height_m: float  # the orbit around Target 2 is centred at least this above the floor
     # derived once (not constructor arguments)
-    height_offset_ned_m: Array = field(init=False, repr=False, compare=False)  # (3,) h as NED [0, 0, h]
-    zone_radius_m: Array = field(init=False, repr=False, compare=False)  # (4,2,1) [flown zone, guardian, 1]
-    takedown_columns: Array = field(init=False, repr=False, compare=False)  # (2,1) guardians closing in on r3
+    # The derived arrays have the shapes of the per-step arrays they meet at B = 1 (a leading 1), which
+    # broadcast over any batch and at B = 1 take numpy's loop for operands of one shape (~0.3 us, against
+    # ~0.7 us for a broadcast).
+    height_offset_ned_m: Array = field(init=False, repr=False, compare=False)  # (1,3) h as NED [0, 0, h]
+    zone_radius_m: Array = field(init=False, repr=False, compare=False)  # (4,2,3) [flown zone, guardian, xyz]
+    takedown_columns: Array = field(init=False, repr=False, compare=False)  # (2,3) guardians closing in on r3
     constants: _CoreConstants = field(init=False, repr=False, compare=False)  # 0-d arrays of the step
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
-        set_(self, "height_offset_ned_m", np.array([0.0, 0.0, self.height_above_target1_m]))
-        # row = flown zone (1 protect r1, 2 monitor r2; row 3 is overwritten by r3); row 0 unused
-        # (a column per guardian: it scales the guardian's unit offset (2,3) as it is)
+        set_(self, "height_offset_ned_m", np.array([[0.0, 0.0, self.height_above_target1_m]]))
+        # row = flown zone (1 protect r1, 2 monitor r2; row 3 is overwritten by r3); row 0 unused; each
+        # guardian's radius repeated for x, y, z: it scales the guardian's unit offset (1,2,3) as it is
         radii = [[np.nan, np.nan], [self.r1_m] * 2, [self.r2_m] * 2, [self.r2_m] * 2]
-        set_(self, "zone_radius_m", np.array(radii)[..., None])
+        set_(self, "zone_radius_m", np.repeat(np.array(radii)[..., None], 3, axis=-1))
         # striker: guardian 2 keeps the r2 orbit in Omega3
-        set_(self, "takedown_columns", np.array([[True], [not self.striker]]))
+        set_(self, "takedown_columns", np.array([[True] * 3, [not self.striker] * 3]))
         def zone(value: int) -> Array:
             return np.array(value, dtype=np.int64)
 
@@ -368,7 +371,7 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
     held, flown, in_takedown, takedown_rows = _flown_zone(c, zone, inputs.engagement_authorised)
     protect = flown == c.protect
     steps_out_of_reach = _steps_out_of_reach(c, state.steps_out_of_reach, est, protect)
-    # Radii per guardian (B,2,1) now and for o(k+1): r1 / r2 by zone, r3 for the guardians closing in.
+    # Radii per guardian (B,2,3) now and for o(k+1): r1 / r2 by zone, r3 for the guardians closing in.
     r_now = params.zone_radius_m.take(flown, axis=0)
     if takedown_rows:
         # r3 law: r3 = r2 and the decrement fixed at the entry into Omega3.
@@ -419,7 +422,7 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
         centre_disp = np.where(protect[:, None], t1_disp, est.displacement_m)
         centre, centre_disp = _shadowed_centre(params, centre, centre_disp, protect)
     t_now = inputs.step * dt
-    # o_i(k) and o_i(k+1): the unit shape vectors of both times (2,2,3) are shared by the batch.
+    # o_i(k) and o_i(k+1): the unit shape vectors of both times (1,2,3) each are shared by the batch.
     times = (t_now, t_now + dt)
     if params.orbit.vertical_amplitude_target2 is None or all_true(protect):
         unit_now, unit_next = guardian_unit_offsets_ned_m(params.orbit, times)

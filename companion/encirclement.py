@@ -35,7 +35,8 @@ class OrbitParams:
 def guardian_unit_offsets_ned_m(
     params: OrbitParams, times_s: tuple[float, ...], around_target2: bool = False
 ) -> Array:
-    """Both guardians' shape vectors for a unit radius at each of ``times_s``, shape (len(times_s), 2, 3).
+    """Both guardians' shape vectors for a unit radius at each of ``times_s``, shape (len(times_s), 1, 2, 3):
+    for each time a (1, 2, 3) block, which broadcasts over a batch (B, 2, 3) and has its shape at B = 1.
 
     zeta(1, nu, k) = [sin(theta + phi), cos(theta + phi), -a cos(psi + phi)] in NED (eq. (1), see
     :func:`companion.geometry.shape_unit_ned`) with the orbit angle ``theta = nu k pi`` and the vertical
@@ -59,7 +60,7 @@ def guardian_unit_offsets_ned_m(
         theta1, psi1 = theta + phase, psi + phase  # guardian 1: the formation phase
         theta2, psi2 = theta + 0.0, psi + 0.0  # guardian 2: phase 0 (as an add: -0.0 + 0.0 is +0.0)
         values += (sin(theta1), cos(theta1), cos(psi1) * down, sin(theta2), cos(theta2), cos(psi2) * down)
-    return np.array(values).reshape(len(times_s), 2, 3)
+    return np.array(values).reshape(len(times_s), 1, 2, 3)
 
 
 def guardian_offsets_ned_m(params: OrbitParams, radius_m: Array, time_s: float) -> Array:

@@ -76,7 +76,7 @@ class EstimatorParams:
     initial_velocity_sigma_m_s: float
     gate_sigma: float
     ekf_switch_sigma_m: float = 0.3  # ekf: range updates once the position sigma is below this
-    cv_process_noise: Array = field(init=False, repr=False, compare=False)  # Q, derived once
+    cv_process_noise: Array = field(init=False, repr=False, compare=False)  # Q (1,6,6), derived once
     tpe_velocity_covariance: Array = field(init=False, repr=False, compare=False)  # v_check^2 / 3 I
     constants: _FilterConstants = field(init=False, repr=False, compare=False)  # 0-d arrays, derived once
 
@@ -84,7 +84,8 @@ class EstimatorParams:
         """Q of a piecewise-constant white acceleration (per axis): q [[dt^4/4, dt^3/2], [dt^3/2, dt^2]]."""
         dt, q = self.dt_s, self.process_accel_m_s2**2
         block = q * np.array([[dt**4 / 4.0, dt**3 / 2.0], [dt**3 / 2.0, dt * dt]])
-        object.__setattr__(self, "cv_process_noise", np.kron(block, np.eye(3)))
+        # (1,6,6): the shape of P at B = 1 (an add of operands of one shape, ~0.3 us against ~0.7 us)
+        object.__setattr__(self, "cv_process_noise", np.kron(block, np.eye(3))[None])
         s2 = self.range_sigma_m * self.range_sigma_m
         object.__setattr__(
             self,

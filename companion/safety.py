@@ -87,15 +87,17 @@ class _StepConstants:
     two_accel_z: Array
     settle_z: Array
     # NED z band (a 1 um margin inside) where step 3 cannot act: every vertical speed step 2 allows can
-    # stop at the envelope (lo = -max climb, hi = max descent exactly)
-    z_free_top: Array
-    z_free_bottom: Array
+    # stop at the envelope (lo = -max climb, hi = max descent exactly), as (1,2,3) bounds on positions
+    # [-inf, -inf, top] <= p <= [inf, inf, bottom] (the shape of (B,2,3) at B = 1, as below)
+    position_free_low: Array
+    position_free_high: Array
     # steps 1-2's fast path: squared horizontal limits a hair inside, so a change or speed under them is
     # certain to give the full path's scale factor of exactly 1 (see safety_filter)
     accel_xy_sq_inside: Array
     speed_xy_sq_inside: Array
-    # ... and the vertical ones as (3,) bounds on whole vectors (x, y: any number, their test is the one
+    # ... and the vertical ones as (1,2,3) bounds on whole vectors (x, y: any number, their test is the one
     # above): |change| <= [inf, inf, a_z dt], [-inf, -inf, -max climb] <= v <= [inf, inf, max descent]
+    # (the shape of (B,2,3) at B = 1: numpy's loop for operands of one shape, no broadcast)
     change_within: Array
     velocity_low: Array
     velocity_high: Array
@@ -143,6 +145,8 @@ class SafetyLimits:
         if found is None:
             f = np.array
             up, down = self.max_speed_up_m_s, self.max_speed_down_m_s
+            z_free_top = -self.altitude_ceiling_m + self.altitude_braking_room_m(up, dt_s) + 1e-6
+            z_free_bottom = -self.altitude_floor_m - self.altitude_braking_room_m(down, dt_s) - 1e-6
             found = _StepConstants(
                 dt=f(dt_s),
                 one=f(1.0),
@@ -161,13 +165,13 @@ class SafetyLimits:
                 late_z=f(self.max_accel_z_m_s2 * (self.velocity_lag_s + 0.5 * dt_s)),
                 two_accel_z=f(2.0 * self.max_accel_z_m_s2),
                 settle_z=f(self._altitude_settle_s(dt_s)),
-                z_free_top=f(-self.altitude_ceiling_m + self.altitude_braking_room_m(up, dt_s) + 1e-6),
-                z_free_bottom=f(-self.altitude_floor_m - self.altitude_braking_room_m(down, dt_s) - 1e-6),
                 accel_xy_sq_inside=f((self.max_accel_xy_m_s2 * dt_s) ** 2 * (1.0 - 1e-9)),
                 speed_xy_sq_inside=f(self.max_speed_xy_m_s**2 * (1.0 - 1e-9)),
-                change_within=f([math.inf, math.inf, self.max_accel_z_m_s2 * dt_s]),
-                velocity_low=f([-math.inf, -math.inf, -up]),
-                velocity_high=f([math.inf, math.inf, down]),
+                change_within=f([[[math.inf, math.inf, self.max_accel_z_m_s2 * dt_s]] * 2]),
+                velocity_low=f([[[-math.inf, -math.inf, -up]] * 2]),
+                velocity_high=f([[[math.inf, math.inf, down]] * 2]),
+                position_free_low=f([[[-math.inf, -math.inf, z_free_top]] * 2]),
+                position_free_high=f([[[math.inf, math.inf, z_free_bottom]] * 2]),
                 clear_sq=f(self._separation_clear_m(dt_s) * self._separation_clear_m(dt_s)),
                 min_separation_margin=f(self.min_separation_m + 1e-9),
                 every_row=np.ones((1, 1), dtype=bool),
@@ -199,6 +203,12 @@ def _within_accel_and_speed(
     if not all_true((np.abs(change) <= c.change_within) & (v >= c.velocity_low) & (v <= c.velocity_high)):
         return None, None
     return v, np.zeros(v.shape[:-1], dtype=np.int64)
+
+
+def _within_altitude_band(c: _StepConstants, position_ned_m: Array) -> bool:
+    """Every guardian in the NED z band where step 3 cannot act (a NaN x or y fails the test too and takes
+    the full path, which reads z alone and leaves the command as it is)."""
+    return all_true((position_ned_m >= c.position_free_low) & (position_ned_m <= c.position_free_high))
 
 
 def safety_filter(
@@ -243,11 +253,10 @@ def safety_filter(
         v[..., 2] = vz
         flags = ((scale_s < c.one) | (vz != vz_acc)) * c.flag_speed + accel_acted  # int64; FLAG_ACCEL = 1
     # 3. altitude envelope: -ceiling <= z + vz dt <= -floor, and the speed towards either can stop there
-    z = position_ned_m[..., 2]
-    if all_true((z >= c.z_free_top) & (z <= c.z_free_bottom)):  # the common case: nothing to do
+    if _within_altitude_band(c, position_ned_m):  # the common case: nothing to do
         any_altitude = False
     else:
-        vz = v[..., 2]
+        z, vz = position_ned_m[..., 2], v[..., 2]
         below_ceiling_m, above_floor_m = z - c.neg_ceiling, c.neg_floor - z
         climb_stop = stopping_speed_m_s(np.maximum(below_ceiling_m, 0.0), c.late_z, c.two_accel_z)
         descent_stop = stopping_speed_m_s(np.maximum(above_floor_m, 0.0), c.late_z, c.two_accel_z)

@@ -129,6 +129,6 @@ def test_the_unit_offsets_from_floats_are_numpys_shape_vectors_bit_for_bit(
     phases = np.array([phase_rad, 0.0])
     expected = shape_unit_ned(rates[0] * times, rates[1] * times, amplitude, phases)
     got = guardian_unit_offsets_ned_m(orbit, (t_now, t_now + dt))
-    assert got.shape == (2, 2, 3) and got.dtype == np.float64
-    np.testing.assert_array_equal(got, expected)
-    assert np.array_equal(np.signbit(got), np.signbit(expected))
+    assert got.shape == (2, 1, 2, 3) and got.dtype == np.float64
+    np.testing.assert_array_equal(got[:, 0], expected)
+    assert np.array_equal(np.signbit(got[:, 0]), np.signbit(expected))

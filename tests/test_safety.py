@@ -402,3 +402,24 @@ def test_the_calm_tick_shortcut_changes_nothing_at_the_vertical_limits(
         full_v, full_flags = safety_filter(*args)
     np.testing.assert_array_equal(fast_v, full_v)
     np.testing.assert_array_equal(fast_flags, full_flags)
+
+
+# heights (NED z) around the band where step 3 cannot act (floor 3 m, ceiling 60 m) and beyond it
+height = st.one_of(st.floats(-62.0, -1.0), st.sampled_from([-3.0, -60.0, -5.0, -58.0]))
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    raw=st.tuples(st.tuples(slow, slow, slow), st.tuples(slow, slow, slow)),
+    xy=st.tuples(st.tuples(coord, coord), st.tuples(coord, st.sampled_from([0.0, float("nan")]))),
+    z=st.tuples(height, height),
+)
+def test_the_altitude_band_shortcut_changes_nothing(raw, xy, z, monkeypatch_module) -> None:
+    p = np.array([[[*xy[0], z[0]], [*xy[1], z[1]]]], float)
+    args = (LIMITS, DT, np.array([raw], float), np.array([raw], float) * 0.9, p)
+    fast_v, fast_flags = safety_filter(*args)
+    with monkeypatch_module.context() as m:
+        m.setattr(safety, "_within_altitude_band", lambda *a: False)
+        full_v, full_flags = safety_filter(*args)
+    np.testing.assert_array_equal(fast_v, full_v)
+    np.testing.assert_array_equal(fast_flags, full_flags)
