@@ -64,6 +64,9 @@ def decide_zone(
     if params.latch_takedown and all_true(previous_zone == params.takedown):  # Omega3 is final
         return previous_zone, steps_in_zone + params.one_step
     escalated = raw_zone(d, params)  # where d alone puts us
+    staying = escalated == previous_zone
+    if all_true(staying):  # the common tick: every row's distance puts it in its zone, none changes
+        return escalated, steps_in_zone + params.one_step
     if all_true(escalated >= previous_zone):  # no row could de-escalate (the relaxed zone is >= escalated)
         zone = escalated
     else:

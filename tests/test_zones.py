@@ -81,3 +81,42 @@ def test_takedown_latches() -> None:
 
 def test_no_estimate_means_protect() -> None:
     assert _run([1.0, 1.0], valid=False) == [PROTECT, PROTECT]
+
+
+def _decide_zone_reference(params, previous, steps, d, valid):
+    """The rules in one formula for every row: escalate at once, de-escalate to the zone of d less the
+    hysteresis after the dwell, Omega3 final with the latch, Omega1 without an estimate."""
+    d = np.where(valid, d, np.inf)
+    escalated = 1 + (d < params.z3_m).astype(np.int64) + (d < params.z2_m)
+    d_less = d - params.hysteresis_m
+    relaxed = 1 + (d_less < params.z3_m).astype(np.int64) + (d_less < params.z2_m)
+    may_leave = (steps >= params.min_dwell_steps) & ~(params.latch_takedown & (previous == TAKEDOWN))
+    zone = np.maximum(escalated, np.where(may_leave, np.minimum(relaxed, previous), previous))
+    return zone, (steps + 1) * (zone == previous)
+
+
+@settings(max_examples=400, deadline=None)
+@given(
+    rows=st.lists(
+        st.tuples(
+            st.sampled_from([PROTECT, MONITOR, TAKEDOWN]),
+            st.integers(0, 8),
+            st.one_of(st.floats(0.0, 25.0), st.sampled_from([12.0, 13.0, 20.0, 21.0, np.nan])),
+            st.booleans(),
+        ),
+        min_size=1,
+        max_size=4,
+    ),
+    latch=st.booleans(),
+)
+def test_the_zone_decision_shortcuts_give_the_rules_for_every_row(rows, latch) -> None:
+    # the shortcuts (Omega3 latched everywhere, no row changing zone, none de-escalating) and the full
+    # path alike give the rules' zone and dwell count (int64) in every row
+    params = ZoneParams(4.0, 12.0, 20.0, 1.0, 5, latch)
+    previous, steps, d, valid = (np.array(column) for column in zip(*rows, strict=True))
+    previous, steps = previous.astype(np.int64), steps.astype(np.int64)
+    zone, new_steps = decide_zone(params, previous, steps, d, valid)
+    expected_zone, expected_steps = _decide_zone_reference(params, previous, steps, d, valid)
+    np.testing.assert_array_equal(zone, expected_zone)
+    np.testing.assert_array_equal(new_steps, expected_steps)
+    assert zone.dtype == new_steps.dtype == np.int64
