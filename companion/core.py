@@ -370,6 +370,8 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
     zone, steps_in_zone = decide_zone(params.zones, state.zone, state.steps_in_zone, zone_distance, est.valid)
     held, flown, in_takedown, takedown_rows = _flown_zone(c, zone, inputs.engagement_authorised)
     protect = flown == c.protect
+    every_row_protects = all_true(protect)
+    no_row_protects = not every_row_protects and not any_true(protect)
     steps_out_of_reach = _steps_out_of_reach(c, state.steps_out_of_reach, est, protect)
     # Radii per guardian (B,2,3) now and for o(k+1): r1 / r2 by zone, r3 for the guardians closing in.
     r_now = params.zone_radius_m.take(flown, axis=0)
@@ -413,9 +415,9 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
     else:
         t1_disp = np.where(state.has_target1_prev[:, None], t1 - state.target1_prev_ned_m, 0.0)
         has_t1_prev = np.ones_like(state.has_target1_prev)
-    if all_true(protect):
+    if every_row_protects:
         centre, centre_disp = virtual_t1, t1_disp
-    elif not any_true(protect):
+    elif no_row_protects:
         centre, centre_disp = _shadowed_centre(params, est.position_ned_m, est.displacement_m, None)
     else:
         centre = np.where(protect[:, None], virtual_t1, est.position_ned_m)
@@ -424,11 +426,11 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
     t_now = inputs.step * dt
     # o_i(k) and o_i(k+1): the unit shape vectors of both times (1,2,3) each are shared by the batch.
     times = (t_now, t_now + dt)
-    if params.orbit.vertical_amplitude_target2 is None or all_true(protect):
+    if params.orbit.vertical_amplitude_target2 is None or every_row_protects:
         unit_now, unit_next = guardian_unit_offsets_ned_m(params.orbit, times)
     else:  # Omega2/Omega3 rows fly their own vertical amplitude
         unit_now, unit_next = guardian_unit_offsets_ned_m(params.orbit, times, around_target2=True)
-        if any_true(protect):
+        if not no_row_protects:
             unit_t1 = guardian_unit_offsets_ned_m(params.orbit, times)
             rows = protect[:, None, None]
             unit_now = np.where(rows, unit_t1[0], unit_now)
@@ -444,7 +446,8 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
         )
     clear_of_target2 = None
     if params.target2_clearance_m > 0.0:
-        monitoring = (flown == c.monitor) & est.valid  # in Omega1 Target 2 is beyond z3; Omega3 closes in
+        # in Omega1 Target 2 is beyond z3; Omega3 closes in
+        monitoring = est.valid if no_row_protects and not takedown_rows else (flown == c.monitor) & est.valid
         if any_true(monitoring):
             v_raw, clear_of_target2 = braked_approach_velocity_ned_m_s(
                 v_raw,
@@ -472,13 +475,17 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
         # The attitude law u_bar = -Log(R)/t (geometry.attitude_rate_command_rad_s) drives R to I:
         # body axes aligned with the mission frame, i.e. yaw 0 (north). PX4 flies roll and pitch itself.
         yaw = np.zeros(p.shape[:2])
+    if no_row_protects:  # every row around Target 2: one more step each
+        steps_around_target2 = state.steps_around_target2 + c.one_step
+    else:
+        steps_around_target2 = (state.steps_around_target2 + c.one_step) * (flown >= c.monitor)  # +1, or 0
     new_state = build(
         CoreState,
         estimator=est_state,
         zone=zone,
         flown_zone=flown,
         steps_in_zone=steps_in_zone,
-        steps_around_target2=(state.steps_around_target2 + c.one_step) * (flown >= c.monitor),  # +1, or 0
+        steps_around_target2=steps_around_target2,
         steps_out_of_reach=steps_out_of_reach,
         r3_m=r3_state,
         r3_decrement_m=decrement,

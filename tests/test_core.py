@@ -267,3 +267,62 @@ def test_the_flown_zone_is_the_decided_zone_less_the_held_rows(rows) -> None:
     np.testing.assert_array_equal(in_takedown, zone - expected_held == TAKEDOWN)
     assert held.dtype == in_takedown.dtype == bool and flown.dtype == np.int64
     assert any_takedown == bool(np.any(in_takedown))
+
+
+def _record_fields(obj, prefix=""):
+    if dataclasses.is_dataclass(obj):
+        for f in dataclasses.fields(obj):
+            if f.init:
+                yield from _record_fields(getattr(obj, f.name), prefix + f.name + ".")
+    else:
+        yield prefix, obj
+
+
+# Known, on main as well: guard 0's shortcut (safety._separation_braking) judges the guardians clear from the
+# previous commands alone (twice the batch's fastest), while the brake it skips acts on the law's command;
+# with the tpe here the law asks row 4's guardian for 21 m/s towards its peer at step 48: alone the shortcut
+# skips the brake, in the batch (a faster row elsewhere) the brake runs and takes it to 0.6 m/s.
+GUARD0_SHORTCUT_NOT_EXACT = pytest.mark.xfail(
+    strict=True, reason="guard 0's clear test bounds the previous commands, not the law's command it brakes"
+)
+
+
+@pytest.mark.parametrize("kind", ["kf", "ekf", pytest.param("tpe", marks=GUARD0_SHORTCUT_NOT_EXACT)])
+def test_each_row_of_a_mixed_batch_is_bit_for_bit_the_row_flown_alone(kind: str) -> None:
+    # A batch of rows in different situations takes the step's full paths; each row alone takes the
+    # shortcuts of a batch of one (one zone, nothing acting): the same numbers in every field of the state
+    # and the outputs, every tick.
+    m = load_mission("realistic", [f"estimator.kind={kind}"])
+    params = make_core_params(m)
+    # far (Omega1, approaching), in z3 (Omega2), in z2 (Omega3), near the floor, in z2 not authorised
+    t2 = np.array(
+        [[60.0, 40.0, -20.0], [20.0, 10.0, -8.0], [8.0, 3.0, -10.0], [20.0, 10.0, -1.0], [9.0, -4.0, -9.0]]
+    )
+    t2_velocity = np.zeros_like(t2)
+    t2_velocity[0], t2_velocity[2], t2_velocity[3] = [-1.0, -0.5, 0.1], [0.2, 0.0, 0.0], [0.0, 0.3, 0.0]
+    authorised = np.array([True, True, True, True, False])
+    b = len(t2)
+    p = np.array([m.guardians.start_ned_m] * b, float)
+    rng = np.random.default_rng(5)
+    batch_state = make_initial_state(params, b)
+    solo_states = [make_initial_state(params, 1) for _ in range(b)]
+    for k in range(300):
+        ranges = np.linalg.norm(p - t2[:, None, :], axis=-1) + rng.normal(0.0, 0.05, (b, 2))
+        valid = rng.random((b, 2)) > 0.05
+        t1 = np.full((b, 3), 0.02 * k)
+        inputs = CoreInputs(k, p.copy(), ranges, valid, t1, authorised)
+        batch_state, batch_out = core_step(params, batch_state, inputs)
+        batch_fields = list(_record_fields(batch_state)) + list(_record_fields(batch_out))
+        for i in range(b):
+            row = slice(i, i + 1)
+            solo_inputs = CoreInputs(k, p[row].copy(), ranges[row], valid[row], t1[row], authorised[row])
+            solo_states[i], solo_out = core_step(params, solo_states[i], solo_inputs)
+            solo_fields = list(_record_fields(solo_states[i])) + list(_record_fields(solo_out))
+            for (name, whole), (_, alone) in zip(batch_fields, solo_fields, strict=True):
+                if isinstance(whole, np.ndarray):
+                    assert whole.dtype == alone.dtype, (k, i, name)
+                    np.testing.assert_array_equal(whole[row], alone, err_msg=f"step {k} row {i} {name}")
+                else:
+                    assert whole == alone, (k, i, name)
+        p = p + params.dt_s * batch_out.velocity_setpoint_ned_m_s
+        t2 = t2 + params.dt_s * t2_velocity
