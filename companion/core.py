@@ -409,20 +409,22 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
         decrement, r_next = state.r3_decrement_m, r_now
         r3_state = state.r3_m  # r2 in every row outside Omega3
     # Centre and its per-step displacement: Target 1 (known) in Omega1, the estimate of Target 2 otherwise.
-    if all_true(state.has_target1_prev):
-        t1_disp = t1 - state.target1_prev_ned_m
-        has_t1_prev = state.has_target1_prev
-    else:
-        t1_disp = np.where(state.has_target1_prev[:, None], t1 - state.target1_prev_ned_m, 0.0)
-        has_t1_prev = np.ones_like(state.has_target1_prev)
-    if every_row_protects:
-        centre, centre_disp = virtual_t1, t1_disp
-    elif no_row_protects:
+    has_t1_prev = state.has_target1_prev
+    t1_all_known = all_true(has_t1_prev)
+    if not t1_all_known:
+        has_t1_prev = np.ones_like(has_t1_prev)
+    if no_row_protects:  # every row around Target 2 (Target 1's displacement unused)
         centre, centre_disp = _shadowed_centre(params, est.position_ned_m, est.displacement_m, None)
     else:
-        centre = np.where(protect[:, None], virtual_t1, est.position_ned_m)
-        centre_disp = np.where(protect[:, None], t1_disp, est.displacement_m)
-        centre, centre_disp = _shadowed_centre(params, centre, centre_disp, protect)
+        t1_disp = t1 - state.target1_prev_ned_m
+        if not t1_all_known:
+            t1_disp = np.where(state.has_target1_prev[:, None], t1_disp, 0.0)
+        if every_row_protects:
+            centre, centre_disp = virtual_t1, t1_disp
+        else:
+            centre = np.where(protect[:, None], virtual_t1, est.position_ned_m)
+            centre_disp = np.where(protect[:, None], t1_disp, est.displacement_m)
+            centre, centre_disp = _shadowed_centre(params, centre, centre_disp, protect)
     t_now = inputs.step * dt
     # o_i(k) and o_i(k+1): the unit shape vectors of both times (1,2,3) each are shared by the batch.
     times = (t_now, t_now + dt)

@@ -229,10 +229,16 @@ def safety_filter(
     raw, prev = velocity_raw_ned_m_s, velocity_prev_ned_m_s
     separation_braked = None
     guarded = limits.min_separation_m > 0.0
-    baseline = position_ned_m[:, 0] - position_ned_m[:, 1] if guarded else None  # (B,3) guardian 2 -> 1
+    baseline = baseline_xy_sq = None
+    if guarded:
+        baseline = position_ned_m[:, 0] - position_ned_m[:, 1]  # (B,3) guardian 2 -> 1
+        baseline_xy = baseline[:, :2]
+        baseline_xy_sq = np.vecdot(baseline_xy, baseline_xy)  # (B,) horizontal distance squared
     if limits.separation_braking and guarded and (braking_rows is None or any_true(braking_rows)):
         rows = c.every_row if braking_rows is None else braking_rows[:, None]
-        raw, separation_braked = _separation_braking(limits, dt_s, raw, prev, position_ned_m, baseline, rows)
+        raw, separation_braked = _separation_braking(
+            limits, dt_s, raw, prev, position_ned_m, baseline_xy_sq, rows
+        )
     change = raw - prev
     v, flags = _within_accel_and_speed(c, prev, change)
     if v is None:
@@ -279,7 +285,7 @@ def safety_filter(
     # 4. separation between the two guardians (linear prediction over one step)
     separation_acted = False
     if guarded:
-        v, separation_acted = _separation(limits, dt_s, c, v, baseline, flags)
+        v, separation_acted = _separation(limits, dt_s, c, v, baseline, baseline_xy_sq, flags)
     if separation_braked is not None:
         flags |= np.where(separation_braked, FLAG_SEPARATION, 0)
     if not (separation_acted or any_altitude):
@@ -300,7 +306,7 @@ def _separation_braking(
     raw: Array,
     prev: Array,
     position_ned_m: Array,
-    baseline_ned_m: Array,
+    baseline_xy_sq_m2: Array,
     rows: Array,
 ) -> tuple[Array, Array | None]:
     """Guard 0: each guardian brakes its approach to the other (at the other's previous command) in time
@@ -308,16 +314,15 @@ def _separation_braking(
 
     Guard 4 alone looks one step ahead with the command, which a vehicle closing fast
     cannot follow: in a take-down the guardians crossed at 6 m/s and came within 0.5 m (mock lag 0.25 s,
-    3 m/s^2). Returns (raw command, acted (B,2) or None when the guardians are too far apart to matter).
+    3 m/s^2). ``baseline_xy_sq_m2`` (B,): the guardians' horizontal distance squared. Returns (raw command,
+    acted (B,2) or None when the guardians are too far apart to matter).
     """
-    baseline_xy = baseline_ned_m[:, :2]
-    dist_sq = np.vecdot(baseline_xy, baseline_xy)  # horizontal
     # Farther apart than the stopping distance at the fastest closing the previous commands allow: nothing.
     closing_bound = 2.0 * math.sqrt(float(sq_norm(prev).max()))
     accel = limits.max_accel_xy_m_s2
     reach = closing_bound * closing_bound / (2.0 * accel) + closing_bound * (limits.velocity_lag_s + dt_s)
     clear = limits.min_separation_m + reach + 1e-6
-    if all_true(dist_sq > clear * clear):
+    if all_true(baseline_xy_sq_m2 > clear * clear):
         return raw, None
     other = slice(None, None, -1)
     v, acted = braked_approach_velocity_ned_m_s(
@@ -337,11 +342,22 @@ def _separation_braking(
 
 
 def _separation(
-    limits: SafetyLimits, dt_s: float, c: _StepConstants, v: Array, delta: Array, flags: Array
+    limits: SafetyLimits,
+    dt_s: float,
+    c: _StepConstants,
+    v: Array,
+    delta: Array,
+    delta_xy_sq: Array,
+    flags: Array,
 ) -> tuple[Array, bool]:
-    """Step 4; ``delta`` (B,3) is guardian 1's position minus guardian 2's."""
+    """Step 4; ``delta`` (B,3) is guardian 1's position minus guardian 2's, ``delta_xy_sq`` (B,) its
+    horizontal part squared."""
+    # Guardians farther apart than SafetyLimits._separation_clear_m need nothing (the common case); the
+    # horizontal distance is the first test (a lower bound of the distance: the clearance's 1e-6 m margin
+    # covers the rounding), the distance the second.
+    if all_true(delta_xy_sq > c.clear_sq):
+        return v, False
     dist_sq = sq_norm(delta)
-    # Guardians farther apart than SafetyLimits._separation_clear_m need nothing (the common case).
     if all_true(dist_sq > c.clear_sq):
         return v, False
     dist = np.sqrt(dist_sq)

@@ -423,3 +423,34 @@ def test_the_altitude_band_shortcut_changes_nothing(raw, xy, z, monkeypatch_modu
         full_v, full_flags = safety_filter(*args)
     np.testing.assert_array_equal(fast_v, full_v)
     np.testing.assert_array_equal(fast_flags, full_flags)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    raw=st.tuples(vec, vec),
+    prev=st.tuples(st.tuples(slow, slow, slow), st.tuples(slow, slow, slow)),
+    start=pos,
+    offset=st.tuples(st.floats(-3.0, 3.0), st.floats(-3.0, 3.0), st.floats(-3.0, 3.0)),
+    braking=st.booleans(),
+)
+def test_the_horizontal_separation_shortcut_changes_nothing(
+    raw, prev, start, offset, braking, monkeypatch_module
+) -> None:
+    # guardians about the clear distance apart (d_min + 2 |v|max dt, ~1.9 m) in any direction: the
+    # horizontal test first, or the distance alone (its horizontal part given as 0), give the same command
+    limits = dataclasses.replace(LIMITS, separation_braking=braking)
+    p = np.array([[start, np.add(start, offset)]], float)
+    args = (limits, DT, np.array([raw], float), np.array([prev], float), p)
+    fast_v, fast_flags = safety_filter(*args)
+    separation = safety._separation
+    with monkeypatch_module.context() as m:
+        m.setattr(
+            safety,
+            "_separation",
+            lambda limits, dt, c, v, delta, delta_xy_sq, flags: separation(
+                limits, dt, c, v, delta, np.zeros_like(delta_xy_sq), flags
+            ),
+        )
+        full_v, full_flags = safety_filter(*args)
+    np.testing.assert_array_equal(fast_v, full_v)
+    np.testing.assert_array_equal(fast_flags, full_flags)
