@@ -109,15 +109,20 @@ def test_missing_ranges_mean_predict_only() -> None:
 
 @pytest.mark.parametrize("kind", ["kf", "ekf"])
 def test_gate_refuses_a_gross_outlier(kind: str) -> None:
+    # an outlier in row 0 of two: counted there only, the estimate kept; a clean step counts nothing
     params = _params(kind, 0.05, gate_sigma=4.0)
-    state, _est = _run(params, 60, 1, 0.05)
-    p = _guardians(60, 1)
+    state, _est = _run(params, 60, 2, 0.05)
+    before = state.rejected_count.copy()
+    p = _guardians(60, 2)
     ranges = np.linalg.norm(p - TARGET, axis=-1)
-    ranges[0, 0] += 5.0
-    obs = Observation(p, ranges, np.ones((1, 2), bool), np.zeros(1, bool))
-    state2, est2 = estimator_step(params, state, obs)
-    assert state2.rejected_count[0] >= 1
+    outlier = ranges.copy()
+    outlier[0, 0] += 5.0
+    state2, est2 = estimator_step(params, state, Observation(p, outlier, np.ones((2, 2), bool), None))
+    assert state2.rejected_count[0] >= before[0] + 1 and state2.rejected_count[1] == before[1]
     assert np.linalg.norm(est2.position_ned_m[0] - TARGET) < 0.1
+    state3, _est = estimator_step(params, state2, Observation(p, ranges, np.ones((2, 2), bool), None))
+    np.testing.assert_array_equal(state3.rejected_count, state2.rejected_count)
+    assert state3.rejected_count.dtype == np.int64
 
 
 def test_tpe_compensator_moves_the_prediction_only_when_switched_on() -> None:
@@ -178,20 +183,3 @@ def test_the_step_start_zeroes_missing_ranges_and_updates_live_rows_with_both(ro
     np.testing.assert_array_equal(updating, initialised & valid[:, 0] & valid[:, 1])
     np.testing.assert_array_equal(state2.initialised, initialised | (valid[:, 0] & valid[:, 1]))
     assert live.dtype == updating.dtype == bool
-
-
-@pytest.mark.parametrize("kind", ["kf", "ekf"])
-def test_the_rejected_count_adds_the_refused_innovations_row_by_row(kind: str) -> None:
-    params = _params(kind, 0.05, gate_sigma=4.0)
-    state, _est = _run(params, 60, 2, 0.05)
-    p = _guardians(60, 2)
-    ranges = np.linalg.norm(p - TARGET, axis=-1)
-    before = state.rejected_count.copy()
-    outlier = ranges.copy()
-    outlier[0, 0] += 5.0  # row 0 only
-    state, _est = estimator_step(params, state, Observation(p, outlier, np.ones((2, 2), bool), None))
-    assert state.rejected_count[0] >= before[0] + 1 and state.rejected_count[1] == before[1]
-    after_outlier = state.rejected_count.copy()
-    state, _est = estimator_step(params, state, Observation(p, ranges, np.ones((2, 2), bool), None))
-    np.testing.assert_array_equal(state.rejected_count, after_outlier)  # nothing refused: unchanged
-    assert state.rejected_count.dtype == np.int64

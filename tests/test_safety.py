@@ -61,6 +61,18 @@ def _filter(raw, prev, p):
     return safety_filter(LIMITS, DT, np.array([raw], float), np.array([prev], float), np.array([p], float))
 
 
+def _shortcut_changes_nothing(monkeypatch, name, replacement, args) -> None:
+    """safety_filter(*args) with its shortcut ``name`` and with ``replacement`` in its place (the full path):
+    the same command and flags, dtype included."""
+    fast_v, fast_flags = safety_filter(*args)
+    with monkeypatch.context() as m:
+        m.setattr(safety, name, replacement)
+        full_v, full_flags = safety_filter(*args)
+    np.testing.assert_array_equal(fast_v, full_v)
+    np.testing.assert_array_equal(fast_flags, full_flags)
+    assert fast_flags.dtype == full_flags.dtype
+
+
 @settings(max_examples=300, deadline=None)
 @given(raw=st.tuples(vec, vec), prev=st.tuples(vec, vec), p=st.tuples(pos, pos))
 def test_speed_limits_always_hold(raw, prev, p) -> None:
@@ -373,13 +385,7 @@ def test_the_calm_tick_shortcut_changes_nothing(raw, step, p, monkeypatch_module
     # prev within an acceleration step or so of raw: the shortcut is taken often, not always
     prev = np.array([raw], float) - 0.12 * np.array([step], float)
     args = (LIMITS, DT, np.array([raw], float), prev, np.array([p], float))
-    fast_v, fast_flags = safety_filter(*args)
-    with monkeypatch_module.context() as m:
-        m.setattr(safety, "_within_accel_and_speed", lambda *a: (None, None))
-        full_v, full_flags = safety_filter(*args)
-    np.testing.assert_array_equal(fast_v, full_v)
-    np.testing.assert_array_equal(fast_flags, full_flags)
-    assert fast_flags.dtype == full_flags.dtype
+    _shortcut_changes_nothing(monkeypatch_module, "_within_accel_and_speed", lambda *a: (None, None), args)
 
 
 @settings(max_examples=200, deadline=None)
@@ -396,12 +402,7 @@ def test_the_calm_tick_shortcut_changes_nothing_at_the_vertical_limits(
     raw = np.array([[[*vxy, vz], [*vxy, -vz]]], float)
     prev = raw - np.array([0.0, 0.0, dz])
     args = (LIMITS, DT, raw, prev, np.array([p], float))
-    fast_v, fast_flags = safety_filter(*args)
-    with monkeypatch_module.context() as m:
-        m.setattr(safety, "_within_accel_and_speed", lambda *a: (None, None))
-        full_v, full_flags = safety_filter(*args)
-    np.testing.assert_array_equal(fast_v, full_v)
-    np.testing.assert_array_equal(fast_flags, full_flags)
+    _shortcut_changes_nothing(monkeypatch_module, "_within_accel_and_speed", lambda *a: (None, None), args)
 
 
 # heights (NED z) around the band where step 3 cannot act (floor 3 m, ceiling 60 m) and beyond it
@@ -417,12 +418,7 @@ height = st.one_of(st.floats(-62.0, -1.0), st.sampled_from([-3.0, -60.0, -5.0, -
 def test_the_altitude_band_shortcut_changes_nothing(raw, xy, z, monkeypatch_module) -> None:
     p = np.array([[[*xy[0], z[0]], [*xy[1], z[1]]]], float)
     args = (LIMITS, DT, np.array([raw], float), np.array([raw], float) * 0.9, p)
-    fast_v, fast_flags = safety_filter(*args)
-    with monkeypatch_module.context() as m:
-        m.setattr(safety, "_within_altitude_band", lambda *a: False)
-        full_v, full_flags = safety_filter(*args)
-    np.testing.assert_array_equal(fast_v, full_v)
-    np.testing.assert_array_equal(fast_flags, full_flags)
+    _shortcut_changes_nothing(monkeypatch_module, "_within_altitude_band", lambda *a: False, args)
 
 
 @settings(max_examples=300, deadline=None)
@@ -441,16 +437,9 @@ def test_the_horizontal_separation_shortcut_changes_nothing(
     limits = dataclasses.replace(LIMITS, separation_braking=braking)
     p = np.array([[start, np.add(start, offset)]], float)
     args = (limits, DT, np.array([raw], float), np.array([prev], float), p)
-    fast_v, fast_flags = safety_filter(*args)
     separation = safety._separation
-    with monkeypatch_module.context() as m:
-        m.setattr(
-            safety,
-            "_separation",
-            lambda limits, dt, c, v, delta, delta_xy_sq, flags: separation(
-                limits, dt, c, v, delta, np.zeros_like(delta_xy_sq), flags
-            ),
-        )
-        full_v, full_flags = safety_filter(*args)
-    np.testing.assert_array_equal(fast_v, full_v)
-    np.testing.assert_array_equal(fast_flags, full_flags)
+
+    def distance_alone(limits, dt, c, v, delta, delta_xy_sq, flags):
+        return separation(limits, dt, c, v, delta, np.zeros_like(delta_xy_sq), flags)
+
+    _shortcut_changes_nothing(monkeypatch_module, "_separation", distance_alone, args)
