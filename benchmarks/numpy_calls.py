@@ -7,13 +7,13 @@ one each costs ~0.1-1 us of fixed overhead, so it is the figure to drive the ste
 ``sys.setprofile`` does not see ufuncs (they are not builtin functions), so the step runs on arrays of an
 ``ndarray`` subclass that counts every ufunc call (operators included), every ``__array_function__`` call
 (np.where, np.linalg.solve, ...), indexing, item assignment, the methods the core calls (``copy``,
-``astype``, ``swapaxes``, ``take``, ``searchsorted``), the array constructors the core calls (np.array,
-np.zeros, ...) and ``companion.geometry``'s direct count_nonzero, and passes plain arrays on, so the maths
-is unchanged. The state, the inputs and the derived arrays of the parameters (their 0-d constants
-included) are counted arrays, so a method of a parameter array called on the state is seen as well.
-Operations on Python floats are not numpy calls and are not counted. Python function calls (numpy's own Python
-layers included) are counted with ``sys.setprofile`` on a plain step. ``--by-line`` lists where the
-numpy calls are made.
+``astype``, ``swapaxes``, ``take``, ``searchsorted``, ``repeat``, ``reshape``, ``diagonal``), the array
+constructors the core calls (np.array, np.zeros, ...) and ``companion.geometry``'s direct count_nonzero,
+and passes plain arrays on, so the maths is unchanged. The state, the inputs and the derived arrays of the
+parameters (their 0-d constants included) are counted arrays, so a method of a parameter array called on
+the state is seen as well. Operations on Python floats are not numpy calls and are not counted. Python
+function calls (numpy's own Python layers included) are counted with ``sys.setprofile`` on a plain step.
+``--by-line`` lists where the numpy calls are made.
 """
 
 from __future__ import annotations
@@ -77,6 +77,18 @@ class _Counted(np.ndarray):
     def searchsorted(self, *args, **kwargs):
         _count()
         return _wrap(self.view(np.ndarray).searchsorted(*_plain_tree(args), **_plain_tree(kwargs)))
+
+    def repeat(self, *args, **kwargs):
+        _count()
+        return _wrap(self.view(np.ndarray).repeat(*args, **kwargs))
+
+    def reshape(self, *args, **kwargs):
+        _count()
+        return _wrap(self.view(np.ndarray).reshape(*args, **kwargs))
+
+    def diagonal(self, *args, **kwargs):
+        _count()
+        return _wrap(self.view(np.ndarray).diagonal(*args, **kwargs))
 
 
 def _count() -> None:

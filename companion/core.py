@@ -439,8 +439,8 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
             unit_next = np.where(rows, unit_t1[1], unit_next)
     offset_now = r_now * unit_now
     offset_next = r_next * unit_next
-    centre_row = centre[:, None, :]
-    relative = p - centre_row
+    centre_each = centre[:, None, :].repeat(2, 1)  # (B,2,3): p's shape, for the two differences below
+    relative = p - centre_each
     v_raw = as_velocity_ned_m_s(params.orbit.alpha, dt, relative, offset_now, offset_next, centre_disp)
     if params.braking_aware:
         v_raw = braking_limited_velocity_ned_m_s(
@@ -471,7 +471,7 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
     if clear_of_target2 is not None and any_true(clear_of_target2):
         flags |= np.where(clear_of_target2, FLAG_TARGET2_CLEARANCE, 0)
     if params.face_target:
-        to_centre = centre_row - p
+        to_centre = centre_each - p
         yaw = np.degrees(np.arctan2(to_centre[..., 1], to_centre[..., 0]))
     else:
         # The attitude law u_bar = -Log(R)/t (geometry.attitude_rate_command_rad_s) drives R to I:

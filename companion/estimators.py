@@ -124,8 +124,7 @@ class Observation:
     guardian_position_ned_m: Array  # (B,2,3)
     range_m: Array  # (B,2)
     range_valid: Array  # (B,2) bool
-    compensator_on: Array | None  # (B,) bool: guardians have spent k~ steps around Target 2 (TPE only; None
-    # for kf/ekf)
+    compensator_on: Array | None  # (B,) bool, TPE only (None: kf/ekf): the guardians spent k~ steps round T2
 
 
 @dataclass(frozen=True)
