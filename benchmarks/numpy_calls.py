@@ -36,6 +36,17 @@ from companion.mission import load_mission
 _CONSTRUCTORS = ("array", "asarray", "zeros", "ones", "empty", "full", "eye")
 
 
+def _counted_method(name: str):
+    """``ndarray.<name>`` as a counted method: one numpy call, plain arrays in, counted arrays out."""
+
+    def method(self, *args, **kwargs):
+        _count()
+        return _wrap(getattr(self.view(np.ndarray), name)(*_plain_tree(args), **_plain_tree(kwargs)))
+
+    method.__name__ = name
+    return method
+
+
 class _Counted(np.ndarray):
     """An ndarray that counts the numpy calls made on it (the counters live on the class)."""
 
@@ -58,37 +69,11 @@ class _Counted(np.ndarray):
         _count()
         np.ndarray.__setitem__(self.view(np.ndarray), _plain_tree(index), _plain(value))
 
-    def copy(self, *args, **kwargs):
-        _count()
-        return _wrap(self.view(np.ndarray).copy(*args, **kwargs))
-
-    def astype(self, *args, **kwargs):
-        _count()
-        return _wrap(self.view(np.ndarray).astype(*args, **kwargs))
-
-    def swapaxes(self, *args):
-        _count()
-        return _wrap(self.view(np.ndarray).swapaxes(*args))
-
-    def take(self, *args, **kwargs):
-        _count()
-        return _wrap(self.view(np.ndarray).take(*_plain_tree(args), **_plain_tree(kwargs)))
-
-    def searchsorted(self, *args, **kwargs):
-        _count()
-        return _wrap(self.view(np.ndarray).searchsorted(*_plain_tree(args), **_plain_tree(kwargs)))
-
-    def repeat(self, *args, **kwargs):
-        _count()
-        return _wrap(self.view(np.ndarray).repeat(*args, **kwargs))
-
-    def reshape(self, *args, **kwargs):
-        _count()
-        return _wrap(self.view(np.ndarray).reshape(*args, **kwargs))
-
-    def diagonal(self, *args, **kwargs):
-        _count()
-        return _wrap(self.view(np.ndarray).diagonal(*args, **kwargs))
+    # the methods the core calls, each one numpy call
+    copy, astype, swapaxes = _counted_method("copy"), _counted_method("astype"), _counted_method("swapaxes")
+    take, searchsorted = _counted_method("take"), _counted_method("searchsorted")
+    repeat, reshape = _counted_method("repeat"), _counted_method("reshape")
+    diagonal = _counted_method("diagonal")
 
 
 def _count() -> None:
