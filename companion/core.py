@@ -82,6 +82,7 @@ class _CoreConstants:
     reach_z_ned_m: Array  # a Target 2 estimated below this (NED z > it) is out of reach: -(floor - r_bar)
     reach_back_z_ned_m: Array  # ... and back within reach above this: -(floor - r_bar / 2)
     shadow_dwell_steps: Array
+    range_margin_m: Array  # the zone's range lower bound's margin (0 when the bound is off)
 
 
 @dataclass(frozen=True)
@@ -104,19 +105,23 @@ class CoreParams:
     separation_braking_outside_takedown: bool  # guard 0 only where the flown zone is not Omega3
     shadow_height_m: float  # the orbit around Target 2 is centred at least this above the floor
     # derived once (not constructor arguments)
-    height_offset_ned_m: Array = field(init=False, repr=False, compare=False)  # (3,) h as NED [0, 0, h]
-    zone_radius_m: Array = field(init=False, repr=False, compare=False)  # (4,2) [flown zone, guardian]
-    takedown_columns: Array = field(init=False, repr=False, compare=False)  # (2,) guardians closing in on r3
+    # The derived arrays have the shapes of the per-step arrays they meet at B = 1 (a leading 1), which
+    # broadcast over any batch and at B = 1 take numpy's loop for operands of one shape (~0.3 us, against
+    # ~0.7 us for a broadcast).
+    height_offset_ned_m: Array = field(init=False, repr=False, compare=False)  # (1,3) h as NED [0, 0, h]
+    zone_radius_m: Array = field(init=False, repr=False, compare=False)  # (4,2,3) [flown zone, guardian, xyz]
+    takedown_columns: Array = field(init=False, repr=False, compare=False)  # (2,3) guardians closing in on r3
     constants: _CoreConstants = field(init=False, repr=False, compare=False)  # 0-d arrays of the step
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
-        set_(self, "height_offset_ned_m", np.array([0.0, 0.0, self.height_above_target1_m]))
-        # row = flown zone (1 protect r1, 2 monitor r2; row 3 is overwritten by r3); row 0 unused
+        set_(self, "height_offset_ned_m", np.array([[0.0, 0.0, self.height_above_target1_m]]))
+        # row = flown zone (1 protect r1, 2 monitor r2; row 3 is overwritten by r3); row 0 unused; each
+        # guardian's radius repeated for x, y, z: it scales the guardian's unit offset (1,2,3) as it is
         radii = [[np.nan, np.nan], [self.r1_m] * 2, [self.r2_m] * 2, [self.r2_m] * 2]
-        set_(self, "zone_radius_m", np.array(radii))
+        set_(self, "zone_radius_m", np.repeat(np.array(radii)[..., None], 3, axis=-1))
         # striker: guardian 2 keeps the r2 orbit in Omega3
-        set_(self, "takedown_columns", np.array([True, not self.striker]))
+        set_(self, "takedown_columns", np.array([[True] * 3, [not self.striker] * 3]))
         def zone(value: int) -> Array:
             return np.array(value, dtype=np.int64)
 
@@ -136,6 +141,7 @@ class CoreParams:
                 reach_z_ned_m=np.array(-(self.safety.altitude_floor_m - self.r_bar_m)),
                 reach_back_z_ned_m=np.array(-(self.safety.altitude_floor_m - 0.5 * self.r_bar_m)),
                 shadow_dwell_steps=zone(round(SHADOW_DWELL_S / self.dt_s)),
+                range_margin_m=np.array(self.zone_range_margin_m or 0.0),
             ),
         )
 
@@ -194,7 +200,40 @@ def _range_lower_bound_m(params: CoreParams, p: Array, virtual_t1: Array, inputs
     bound = inputs.range_m - to_virtual_m
     if not all_true(inputs.range_valid):
         bound = np.where(inputs.range_valid, bound, -np.inf)
-    return np.maximum(bound[:, 0], bound[:, 1]) - params.zone_range_margin_m
+    return np.maximum(bound[:, 0], bound[:, 1]) - params.constants.range_margin_m
+
+
+def _flown_zone(c: _CoreConstants, zone: Array, authorised: Array) -> tuple[Array, Array, Array, bool]:
+    """(held, flown zone, in the take-down, any row in it) for the decided zone (B,): Omega3 decided but not
+    authorised is held, flying the Omega2 orbit (flown = zone - held)."""
+    takedown_decided = zone == c.takedown
+    if not any_true(takedown_decided):  # none decided Omega3: none held, every row flies its decided zone
+        return takedown_decided, zone, takedown_decided, False
+    held = takedown_decided & ~np.asarray(authorised, dtype=bool)
+    flown = zone - held
+    in_takedown = flown == c.takedown
+    return held, flown, in_takedown, any_true(in_takedown)
+
+
+def _within_reach(c: _CoreConstants, z_ned_m: Array) -> bool:
+    """Every estimate above floor - r_bar / 2 (NED z <= -(floor - r_bar / 2)): no row out of reach, whatever
+    its count (out of reach below floor - r_bar is lower still, as r_bar >= 0); NaN fails the test."""
+    return all_true(z_ned_m <= c.reach_back_z_ned_m)
+
+
+def _steps_out_of_reach(c: _CoreConstants, previous: Array, est: Estimate, protect: Array) -> Array:
+    """Beyond the paper: consecutive steps (B,) around Target 2 with it out of reach under the floor. Out of
+    reach below floor - r_bar; back within reach above floor - r_bar / 2 (hysteresis: the estimate of a
+    Target 2 parked 1 m under the floor hovered 0.4-0.5 m high of it, across the line)."""
+    if all_true(protect):  # no row around Target 2: none
+        return previous * c.zero_step
+    z = est.position_ned_m[:, 2]
+    if _within_reach(c, z):  # the common case: every estimate within reach, none (as below gives)
+        return previous * c.zero_step
+    staying = (previous > c.zero_step) & (z > c.reach_back_z_ned_m)
+    below = (z > c.reach_z_ned_m) | staying
+    out_of_reach = below & est.valid & ~protect
+    return (previous + c.one_step) * out_of_reach  # +1, or 0
 
 
 def _shadowed_centre(
@@ -307,6 +346,9 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
     dt = params.dt_s
     c = params.constants
     p = inputs.guardian_position_ned_m
+    compensator_on = None  # the TPE's compensator switch (k~ steps around Target 2); kf/ekf have none
+    if params.estimator.kind == "tpe":
+        compensator_on = state.steps_around_target2 >= c.compensator_delay_steps
     est_state, est = estimator_step(
         params.estimator,
         state.estimator,
@@ -315,7 +357,7 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
             guardian_position_ned_m=p,
             range_m=inputs.range_m,
             range_valid=inputs.range_valid,
-            compensator_on=state.steps_around_target2 >= c.compensator_delay_steps,
+            compensator_on=compensator_on,
         ),
     )
     # Target 1's virtual point h above the vehicle (paper Sec. II); NED: up is -z.
@@ -326,24 +368,14 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
     if params.zone_range_margin_m is not None and any_true(inputs.range_valid):
         zone_distance = np.maximum(distance, _range_lower_bound_m(params, p, virtual_t1, inputs))
     zone, steps_in_zone = decide_zone(params.zones, state.zone, state.steps_in_zone, zone_distance, est.valid)
-    authorised = np.asarray(inputs.engagement_authorised, dtype=bool)
-    held = (zone == c.takedown) & ~authorised
-    flown = zone - held  # held: Omega3 decided, the Omega2 orbit flown
-    in_takedown = flown == c.takedown
+    held, flown, in_takedown, takedown_rows = _flown_zone(c, zone, inputs.engagement_authorised)
     protect = flown == c.protect
-    if all_true(protect):  # steps around Target 2 with it out of reach under the floor: none
-        steps_out_of_reach = state.steps_out_of_reach * c.zero_step
-    else:
-        # out of reach below floor - r_bar; back within reach above floor - r_bar / 2 (hysteresis: the
-        # estimate of a Target 2 parked 1 m under the floor hovered 0.4-0.5 m high of it, across the line)
-        z = est.position_ned_m[:, 2]
-        staying = (state.steps_out_of_reach > c.zero_step) & (z > c.reach_back_z_ned_m)
-        below = (z > c.reach_z_ned_m) | staying
-        out_of_reach = below & est.valid & ~protect
-        steps_out_of_reach = (state.steps_out_of_reach + c.one_step) * out_of_reach  # +1, or 0
-    # Radii per guardian (B,2) now and for o(k+1): r1 / r2 by zone, r3 for the guardians closing in.
+    every_row_protects = all_true(protect)
+    no_row_protects = not every_row_protects and not any_true(protect)
+    steps_out_of_reach = _steps_out_of_reach(c, state.steps_out_of_reach, est, protect)
+    # Radii per guardian (B,2,3) now and for o(k+1): r1 / r2 by zone, r3 for the guardians closing in.
     r_now = params.zone_radius_m.take(flown, axis=0)
-    if any_true(in_takedown):
+    if takedown_rows:
         # r3 law: r3 = r2 and the decrement fixed at the entry into Omega3.
         entering = in_takedown & (state.flown_zone != c.takedown)
         if any_true(entering):
@@ -369,45 +401,46 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
             widen_m = (r_shadow - params.r_bar_m) * dt / SHADOW_WIDEN_S
             widened = np.maximum(r3_next, np.minimum(r3_now + widen_m, r_shadow))
             r3_next = np.where(shadowing, widened, r3_next)
-        closing = (in_takedown & ~blind)[:, None] & params.takedown_columns
-        r_next = np.where(closing, r3_next[:, None], r_now)
-        r_now = np.where(closing, r3_now[:, None], r_now)
+        closing = (in_takedown & ~blind)[:, None, None] & params.takedown_columns
+        r_next = np.where(closing, r3_next[:, None, None], r_now)
+        r_now = np.where(closing, r3_now[:, None, None], r_now)
         r3_state = np.where(in_takedown, r3_next, c.r2_m)
     else:
         decrement, r_next = state.r3_decrement_m, r_now
         r3_state = state.r3_m  # r2 in every row outside Omega3
     # Centre and its per-step displacement: Target 1 (known) in Omega1, the estimate of Target 2 otherwise.
-    if all_true(state.has_target1_prev):
-        t1_disp = t1 - state.target1_prev_ned_m
-        has_t1_prev = state.has_target1_prev
-    else:
-        t1_disp = np.where(state.has_target1_prev[:, None], t1 - state.target1_prev_ned_m, 0.0)
-        has_t1_prev = np.ones_like(state.has_target1_prev)
-    if all_true(protect):
-        centre, centre_disp = virtual_t1, t1_disp
-    elif not any_true(protect):
+    has_t1_prev = state.has_target1_prev
+    t1_all_known = all_true(has_t1_prev)
+    if not t1_all_known:
+        has_t1_prev = np.ones_like(has_t1_prev)
+    if no_row_protects:  # every row around Target 2 (Target 1's displacement unused)
         centre, centre_disp = _shadowed_centre(params, est.position_ned_m, est.displacement_m, None)
     else:
-        centre = np.where(protect[:, None], virtual_t1, est.position_ned_m)
-        centre_disp = np.where(protect[:, None], t1_disp, est.displacement_m)
-        centre, centre_disp = _shadowed_centre(params, centre, centre_disp, protect)
+        t1_disp = t1 - state.target1_prev_ned_m
+        if not t1_all_known:
+            t1_disp = np.where(state.has_target1_prev[:, None], t1_disp, 0.0)
+        if every_row_protects:
+            centre, centre_disp = virtual_t1, t1_disp
+        else:
+            centre = np.where(protect[:, None], virtual_t1, est.position_ned_m)
+            centre_disp = np.where(protect[:, None], t1_disp, est.displacement_m)
+            centre, centre_disp = _shadowed_centre(params, centre, centre_disp, protect)
     t_now = inputs.step * dt
-    # o_i(k) and o_i(k+1): the unit shape vectors of both times (2,2,3) are shared by the batch.
-    times = np.array([t_now, t_now + dt])
-    if params.orbit.vertical_amplitude_target2 is None or all_true(protect):
-        unit = guardian_unit_offsets_ned_m(params.orbit, times)
-        unit_now, unit_next = unit[0], unit[1]
+    # o_i(k) and o_i(k+1): the unit shape vectors of both times (1,2,3) each are shared by the batch.
+    times = (t_now, t_now + dt)
+    if params.orbit.vertical_amplitude_target2 is None or every_row_protects:
+        unit_now, unit_next = guardian_unit_offsets_ned_m(params.orbit, times)
     else:  # Omega2/Omega3 rows fly their own vertical amplitude
-        unit = guardian_unit_offsets_ned_m(params.orbit, times, around_target2=True)
-        unit_now, unit_next = unit[0], unit[1]
-        if any_true(protect):
+        unit_now, unit_next = guardian_unit_offsets_ned_m(params.orbit, times, around_target2=True)
+        if not no_row_protects:
             unit_t1 = guardian_unit_offsets_ned_m(params.orbit, times)
             rows = protect[:, None, None]
             unit_now = np.where(rows, unit_t1[0], unit_now)
             unit_next = np.where(rows, unit_t1[1], unit_next)
-    offset_now = r_now[..., None] * unit_now
-    offset_next = r_next[..., None] * unit_next
-    relative = p - centre[:, None, :]
+    offset_now = r_now * unit_now
+    offset_next = r_next * unit_next
+    centre_each = centre[:, None, :].repeat(2, 1)  # (B,2,3): p's shape, for the two differences below
+    relative = p - centre_each
     v_raw = as_velocity_ned_m_s(params.orbit.alpha, dt, relative, offset_now, offset_next, centre_disp)
     if params.braking_aware:
         v_raw = braking_limited_velocity_ned_m_s(
@@ -415,7 +448,8 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
         )
     clear_of_target2 = None
     if params.target2_clearance_m > 0.0:
-        monitoring = (flown == c.monitor) & est.valid  # in Omega1 Target 2 is beyond z3; Omega3 closes in
+        # in Omega1 Target 2 is beyond z3; Omega3 closes in
+        monitoring = est.valid if no_row_protects and not takedown_rows else (flown == c.monitor) & est.valid
         if any_true(monitoring):
             v_raw, clear_of_target2 = braked_approach_velocity_ned_m_s(
                 v_raw,
@@ -430,24 +464,30 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
                 dt,
                 params.safety.velocity_lag_s,
             )
-    braking_rows = (flown != c.takedown) if params.separation_braking_outside_takedown else None
+    braking_rows = None  # guard 0 in every row, or (outside_takedown) in the rows not flying Omega3
+    if params.separation_braking_outside_takedown and takedown_rows:
+        braking_rows = flown != c.takedown
     v_cmd, flags = safety_filter(params.safety, dt, v_raw, state.velocity_cmd_ned_m_s, p, braking_rows)
     if clear_of_target2 is not None and any_true(clear_of_target2):
         flags |= np.where(clear_of_target2, FLAG_TARGET2_CLEARANCE, 0)
     if params.face_target:
-        to_centre = centre[:, None, :] - p
+        to_centre = centre_each - p
         yaw = np.degrees(np.arctan2(to_centre[..., 1], to_centre[..., 0]))
     else:
         # The attitude law u_bar = -Log(R)/t (geometry.attitude_rate_command_rad_s) drives R to I:
         # body axes aligned with the mission frame, i.e. yaw 0 (north). PX4 flies roll and pitch itself.
         yaw = np.zeros(p.shape[:2])
+    if no_row_protects:  # every row around Target 2: one more step each
+        steps_around_target2 = state.steps_around_target2 + c.one_step
+    else:
+        steps_around_target2 = (state.steps_around_target2 + c.one_step) * (flown >= c.monitor)  # +1, or 0
     new_state = build(
         CoreState,
         estimator=est_state,
         zone=zone,
         flown_zone=flown,
         steps_in_zone=steps_in_zone,
-        steps_around_target2=(state.steps_around_target2 + c.one_step) * (flown >= c.monitor),  # +1, or 0
+        steps_around_target2=steps_around_target2,
         steps_out_of_reach=steps_out_of_reach,
         r3_m=r3_state,
         r3_decrement_m=decrement,
@@ -468,7 +508,7 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
         target2=est,
         target_distance_m=distance,
         orbit_centre_ned_m=centre,
-        orbit_radius_m=r_next[:, 0],
+        orbit_radius_m=r_next[:, 0, 0],
         orbit_phase_rad=theta,
         offset_next_ned_m=offset_next,
     )

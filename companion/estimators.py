@@ -57,6 +57,7 @@ class _FilterConstants:
     sigma_fourth_half: Array  # sigma^4 / 2, as (0.5 sigma^2) sigma^2
     gate_sq: Array  # gate_sigma^2
     step_limit: Array  # v_check t
+    step_limit_sq_inside: Array  # (v_check t)^2 a hair inside: a step below it is not clamped
     range_noise: Array  # sigma^2 I (2x2), the EKF's measurement covariance R
     forgetting_factor: Array  # gamma_1 (TPE)
 
@@ -75,7 +76,7 @@ class EstimatorParams:
     initial_velocity_sigma_m_s: float
     gate_sigma: float
     ekf_switch_sigma_m: float = 0.3  # ekf: range updates once the position sigma is below this
-    cv_process_noise: Array = field(init=False, repr=False, compare=False)  # Q, derived once
+    cv_process_noise: Array = field(init=False, repr=False, compare=False)  # Q (1,6,6), derived once
     tpe_velocity_covariance: Array = field(init=False, repr=False, compare=False)  # v_check^2 / 3 I
     constants: _FilterConstants = field(init=False, repr=False, compare=False)  # 0-d arrays, derived once
 
@@ -83,7 +84,8 @@ class EstimatorParams:
         """Q of a piecewise-constant white acceleration (per axis): q [[dt^4/4, dt^3/2], [dt^3/2, dt^2]]."""
         dt, q = self.dt_s, self.process_accel_m_s2**2
         block = q * np.array([[dt**4 / 4.0, dt**3 / 2.0], [dt**3 / 2.0, dt * dt]])
-        object.__setattr__(self, "cv_process_noise", np.kron(block, np.eye(3)))
+        # (1,6,6): the shape of P at B = 1 (an add of operands of one shape, ~0.3 us against ~0.7 us)
+        object.__setattr__(self, "cv_process_noise", np.kron(block, np.eye(3))[None])
         s2 = self.range_sigma_m * self.range_sigma_m
         object.__setattr__(
             self,
@@ -95,6 +97,7 @@ class EstimatorParams:
                 sigma_fourth_half=np.array(0.5 * s2 * s2),
                 gate_sq=np.array(self.gate_sigma**2),
                 step_limit=np.array(self.v_check_m_s * dt),
+                step_limit_sq_inside=np.array((self.v_check_m_s * dt) ** 2 * (1.0 - 1e-9)),
                 range_noise=self.range_sigma_m**2 * np.eye(2),
                 forgetting_factor=np.array(self.forgetting_factor),
             ),
@@ -121,7 +124,7 @@ class Observation:
     guardian_position_ned_m: Array  # (B,2,3)
     range_m: Array  # (B,2)
     range_valid: Array  # (B,2) bool
-    compensator_on: Array  # (B,) bool: guardians have spent k~ steps around Target 2 (TPE only)
+    compensator_on: Array | None  # (B,) bool, TPE only (None: kf/ekf): the guardians spent k~ steps round T2
 
 
 @dataclass(frozen=True)
@@ -291,9 +294,12 @@ def _finish_cv(
     if symmetrise:
         p = params.constants.half * (p + p.swapaxes(1, 2))
     c = params.constants
-    disp = clamp_norm(velocity * c.dt, c.step_limit)
+    disp = _displacement_m(c, velocity)
     if not all_true(state.initialised):
         disp = np.where(state.initialised[:, None], disp, 0.0)
+    rejected_count = state.rejected_count  # the same numbers when the gate refused nothing
+    if rejected is not None and any_true(rejected):
+        rejected_count = rejected_count + rejected
     state = build(
         EstimatorState,
         initialised=state.initialised,
@@ -304,7 +310,7 @@ def _finish_cv(
         centre_prev_ned_m=state.centre_prev_ned_m,
         centre_gap_steps=state.centre_gap_steps,
         displacement_m=disp,
-        rejected_count=state.rejected_count if rejected is None else state.rejected_count + rejected,
+        rejected_count=rejected_count,
     )
     return state, build(
         Estimate,
@@ -314,6 +320,20 @@ def _finish_cv(
         covariance=p,
         displacement_m=disp,
     )
+
+
+def _within_step_limit(c: _FilterConstants, step_m: Array) -> bool:
+    """Every per-step displacement a hair inside v_check t (NaN fails): clamp_norm would scale each by
+    exactly 1 (v_check t > 0 and finite, so (v_check t) / (v_check t) is 1)."""
+    return all_true(sq_norm(step_m) < c.step_limit_sq_inside)
+
+
+def _displacement_m(c: _FilterConstants, velocity: Array) -> Array:
+    """The displacement per step fed forward, v t clamped to v_check t (eq. (6c)'s saturation), (B,3)."""
+    step = velocity * c.dt
+    if _within_step_limit(c, step):  # the common case: nothing to clamp, clamp_norm's exact result
+        return step
+    return clamp_norm(step, c.step_limit)
 
 
 def _varpi_update(
@@ -411,31 +431,34 @@ def _range_update(
 
 def _start_cv_step(
     params: EstimatorParams, state: EstimatorState, obs: Observation
-) -> tuple[Array, Array, EstimatorState, Array]:
-    """Shared start of a kf/ekf step: which rows have both ranges, the ranges with invalid ones zeroed,
-    rows initialised from the intersection circle's centre on their first pair, and the rows that were
-    already live (they predict and update this step)."""
+) -> tuple[Array, EstimatorState, Array, Array]:
+    """Shared start of a kf/ekf step: the ranges with invalid ones zeroed, rows initialised from the
+    intersection circle's centre on their first pair, the rows that were already live (they predict) and
+    those of them with both ranges (they update: live & both)."""
     p = obs.guardian_position_ned_m
     valid = obs.range_valid
     if all_true(valid):  # the common case: both ranges in every row
+        if all_true(state.initialised):  # ... and every row live: all rows update
+            return obs.range_m, state, state.initialised, state.initialised
         both, rng = valid[:, 0], obs.range_m
     else:
         both = valid[:, 0] & valid[:, 1]
         rng = np.where(valid, obs.range_m, 0.0)
     if all_true(state.initialised):
-        return both, rng, state, state.initialised
+        return rng, state, state.initialised, state.initialised & both
     centre, _, _ = intersection_circle(p[:, 0], p[:, 1], rng[:, 0], rng[:, 1])
     state, fresh = _initialise(params, state, centre, both)
-    return both, rng, state, state.initialised & ~fresh
+    live = state.initialised & ~fresh
+    return rng, state, live, live & both
 
 
 def _kf_step(
     params: EstimatorParams, state: EstimatorState, obs: Observation
 ) -> tuple[EstimatorState, Estimate]:
     p = obs.guardian_position_ned_m
-    both, rng, state, live = _start_cv_step(params, state, obs)
+    rng, state, live, updating = _start_cv_step(params, state, obs)
     position, velocity, cov = _cv_predict(params, state, live)
-    position, velocity, cov, rejected = _varpi_update(params, position, velocity, cov, p, rng, live & both)
+    position, velocity, cov, rejected = _varpi_update(params, position, velocity, cov, p, rng, updating)
     return _finish_cv(params, state, position, velocity, cov, rejected, symmetrise=False)
 
 
@@ -451,7 +474,7 @@ def _ekf_step(
     """
     p = obs.guardian_position_ned_m
     valid = obs.range_valid
-    both, rng, state, live = _start_cv_step(params, state, obs)
+    rng, state, live, updating = _start_cv_step(params, state, obs)
     position, velocity, cov = _cv_predict(params, state, live)
     diag = cov.diagonal(0, 1, 2)
     pos_var = diag[:, 0] + diag[:, 1] + diag[:, 2]
@@ -462,9 +485,7 @@ def _ekf_step(
     r_pos, r_vel, r_cov, r_rej = _range_update(params, position, velocity, cov, rel, rng, usable)
     if all_true(settled):
         return _finish_cv(params, state, r_pos, r_vel, r_cov, r_rej, symmetrise=True)
-    w_pos, w_vel, w_cov, w_rej = _varpi_update(
-        params, position, velocity, cov, p, rng, live & both & ~settled
-    )
+    w_pos, w_vel, w_cov, w_rej = _varpi_update(params, position, velocity, cov, p, rng, updating & ~settled)
     s3 = settled[:, None]
     rejected = None if r_rej is None else np.where(settled, r_rej, w_rej)
     return _finish_cv(

@@ -87,16 +87,24 @@ class _StepConstants:
     two_accel_z: Array
     settle_z: Array
     # NED z band (a 1 um margin inside) where step 3 cannot act: every vertical speed step 2 allows can
-    # stop at the envelope (lo = -max climb, hi = max descent exactly)
-    z_free_top: Array
-    z_free_bottom: Array
+    # stop at the envelope (lo = -max climb, hi = max descent exactly), as (1,2,3) bounds on positions
+    # [-inf, -inf, top] <= p <= [inf, inf, bottom] (the shape of (B,2,3) at B = 1, as below)
+    position_free_low: Array
+    position_free_high: Array
     # steps 1-2's fast path: squared horizontal limits a hair inside, so a change or speed under them is
     # certain to give the full path's scale factor of exactly 1 (see safety_filter)
     accel_xy_sq_inside: Array
     speed_xy_sq_inside: Array
+    # ... and the vertical ones as (1,2,3) bounds on whole vectors (x, y: any number, their test is the one
+    # above): |change| <= [inf, inf, a_z dt], [-inf, -inf, -max climb] <= v <= [inf, inf, max descent]
+    # (the shape of (B,2,3) at B = 1: numpy's loop for operands of one shape, no broadcast)
+    change_within: Array
+    velocity_low: Array
+    velocity_high: Array
     # separation (step 4): guardians farther apart than sqrt(clear_sq) need nothing, see _separation
     clear_sq: Array
     min_separation_margin: Array  # d_min + 1e-9
+    every_row: Array  # (1, 1) True: guard 0 in every row (read only)
 
 
 @dataclass(frozen=True)
@@ -137,6 +145,8 @@ class SafetyLimits:
         if found is None:
             f = np.array
             up, down = self.max_speed_up_m_s, self.max_speed_down_m_s
+            z_free_top = -self.altitude_ceiling_m + self.altitude_braking_room_m(up, dt_s) + 1e-6
+            z_free_bottom = -self.altitude_floor_m - self.altitude_braking_room_m(down, dt_s) - 1e-6
             found = _StepConstants(
                 dt=f(dt_s),
                 one=f(1.0),
@@ -155,12 +165,16 @@ class SafetyLimits:
                 late_z=f(self.max_accel_z_m_s2 * (self.velocity_lag_s + 0.5 * dt_s)),
                 two_accel_z=f(2.0 * self.max_accel_z_m_s2),
                 settle_z=f(self._altitude_settle_s(dt_s)),
-                z_free_top=f(-self.altitude_ceiling_m + self.altitude_braking_room_m(up, dt_s) + 1e-6),
-                z_free_bottom=f(-self.altitude_floor_m - self.altitude_braking_room_m(down, dt_s) - 1e-6),
                 accel_xy_sq_inside=f((self.max_accel_xy_m_s2 * dt_s) ** 2 * (1.0 - 1e-9)),
                 speed_xy_sq_inside=f(self.max_speed_xy_m_s**2 * (1.0 - 1e-9)),
+                change_within=f([[[math.inf, math.inf, self.max_accel_z_m_s2 * dt_s]] * 2]),
+                velocity_low=f([[[-math.inf, -math.inf, -up]] * 2]),
+                velocity_high=f([[[math.inf, math.inf, down]] * 2]),
+                position_free_low=f([[[-math.inf, -math.inf, z_free_top]] * 2]),
+                position_free_high=f([[[math.inf, math.inf, z_free_bottom]] * 2]),
                 clear_sq=f(self._separation_clear_m(dt_s) * self._separation_clear_m(dt_s)),
                 min_separation_margin=f(self.min_separation_m + 1e-9),
+                every_row=np.ones((1, 1), dtype=bool),
             )
             self._constants[dt_s] = found
         return found
@@ -172,28 +186,29 @@ def _horizontal_scale(vx: Array, vy: Array, limit: Array, c: _StepConstants) -> 
 
 
 def _within_accel_and_speed(
-    c: _StepConstants, raw: Array, prev: Array, change: Array
-) -> tuple[Array | None, Array | None, Array | None]:
+    c: _StepConstants, prev: Array, change: Array
+) -> tuple[Array | None, Array | None]:
     """Steps 1-2 when neither can act (the common tick): every change inside the acceleration step and
     every resulting speed inside the limits, with the horizontal tests a hair inside so that the full
-    path's scale factors would be exactly 1. Returns (v (B,2,3), vz (B,2), flags (B,2) int64, all zero),
-    bit-identical to the full path's (``prev + change``, as it computes them), or (None, None, None)."""
+    path's scale factors would be exactly 1. Returns (v (B,2,3), flags (B,2) int64, all zero),
+    bit-identical to the full path's (``prev + change``, as it computes them), or (None, None)."""
     change_xy = change[..., :2]
     if not all_true(np.vecdot(change_xy, change_xy) <= c.accel_xy_sq_inside):
-        return None, None, None  # tested first: where a limit acts, it is mostly this one
+        return None, None  # tested first: where a limit acts, it is mostly this one
     v = prev + change
-    vz = v[..., 2]
-    dz = change[..., 2]
-    calm = (
-        (np.vecdot(v[..., :2], v[..., :2]) <= c.speed_xy_sq_inside)
-        & (dz >= c.neg_dz_max)
-        & (dz <= c.dz_max)
-        & (vz >= c.neg_up)
-        & (vz <= c.down)
-    )
-    if not all_true(calm):
-        return None, None, None
-    return v, vz, np.zeros(vz.shape, dtype=np.int64)
+    v_xy = v[..., :2]
+    if not all_true(np.vecdot(v_xy, v_xy) <= c.speed_xy_sq_inside):
+        return None, None
+    # -a_z dt <= dz <= a_z dt and -max climb <= vz <= max descent (NaN fails)
+    if not all_true((np.abs(change) <= c.change_within) & (v >= c.velocity_low) & (v <= c.velocity_high)):
+        return None, None
+    return v, np.zeros(v.shape[:-1], dtype=np.int64)
+
+
+def _within_altitude_band(c: _StepConstants, position_ned_m: Array) -> bool:
+    """Every guardian in the NED z band where step 3 cannot act (a NaN x or y fails the test too and takes
+    the full path, which reads z alone and leaves the command as it is)."""
+    return all_true((position_ned_m >= c.position_free_low) & (position_ned_m <= c.position_free_high))
 
 
 def safety_filter(
@@ -214,12 +229,18 @@ def safety_filter(
     raw, prev = velocity_raw_ned_m_s, velocity_prev_ned_m_s
     separation_braked = None
     guarded = limits.min_separation_m > 0.0
-    baseline = position_ned_m[:, 0] - position_ned_m[:, 1] if guarded else None  # (B,3) guardian 2 -> 1
+    baseline = baseline_xy_sq = None
+    if guarded:
+        baseline = position_ned_m[:, 0] - position_ned_m[:, 1]  # (B,3) guardian 2 -> 1
+        baseline_xy = baseline[:, :2]
+        baseline_xy_sq = np.vecdot(baseline_xy, baseline_xy)  # (B,) horizontal distance squared
     if limits.separation_braking and guarded and (braking_rows is None or any_true(braking_rows)):
-        rows = np.ones((1, 1), dtype=bool) if braking_rows is None else braking_rows[:, None]
-        raw, separation_braked = _separation_braking(limits, dt_s, raw, prev, position_ned_m, baseline, rows)
+        rows = c.every_row if braking_rows is None else braking_rows[:, None]
+        raw, separation_braked = _separation_braking(
+            limits, dt_s, raw, prev, position_ned_m, baseline_xy_sq, rows
+        )
     change = raw - prev
-    v, vz, flags = _within_accel_and_speed(c, raw, prev, change)
+    v, flags = _within_accel_and_speed(c, prev, change)
     if v is None:
         # 1. acceleration
         dx, dy, dz = change[..., 0], change[..., 1], change[..., 2]
@@ -235,13 +256,13 @@ def safety_filter(
         np.multiply(vy, scale_s, out=v[..., 1])
         vz_acc = prev[..., 2] + dz_lim
         vz = np.minimum(np.maximum(vz_acc, c.neg_up), c.down)
+        v[..., 2] = vz
         flags = ((scale_s < c.one) | (vz != vz_acc)) * c.flag_speed + accel_acted  # int64; FLAG_ACCEL = 1
     # 3. altitude envelope: -ceiling <= z + vz dt <= -floor, and the speed towards either can stop there
-    z = position_ned_m[..., 2]
-    if all_true((z >= c.z_free_top) & (z <= c.z_free_bottom)):  # the common case: nothing to do
-        v[..., 2] = vz
+    if _within_altitude_band(c, position_ned_m):  # the common case: nothing to do
         any_altitude = False
     else:
+        z, vz = position_ned_m[..., 2], v[..., 2]
         below_ceiling_m, above_floor_m = z - c.neg_ceiling, c.neg_floor - z
         climb_stop = stopping_speed_m_s(np.maximum(below_ceiling_m, 0.0), c.late_z, c.two_accel_z)
         descent_stop = stopping_speed_m_s(np.maximum(above_floor_m, 0.0), c.late_z, c.two_accel_z)
@@ -256,7 +277,7 @@ def safety_filter(
         else:  # outside the envelope: head back at the fastest allowed vertical speed
             outside_fix = np.where(z > -limits.altitude_floor_m, c.neg_up, c.down)
             vz_new = np.where(inside, np.minimum(np.maximum(vz, lo), hi), outside_fix)
-        altitude_acted = np.abs(vz_new - vz) > c.tol  # before the write: vz may be a view of v
+        altitude_acted = np.abs(vz_new - vz) > c.tol  # before the write: vz is a view of v
         v[..., 2] = vz_new
         any_altitude = any_true(altitude_acted)
         if any_altitude:
@@ -264,7 +285,7 @@ def safety_filter(
     # 4. separation between the two guardians (linear prediction over one step)
     separation_acted = False
     if guarded:
-        v, separation_acted = _separation(limits, dt_s, c, v, baseline, flags)
+        v, separation_acted = _separation(limits, dt_s, c, v, baseline, baseline_xy_sq, flags)
     if separation_braked is not None:
         flags |= np.where(separation_braked, FLAG_SEPARATION, 0)
     if not (separation_acted or any_altitude):
@@ -285,7 +306,7 @@ def _separation_braking(
     raw: Array,
     prev: Array,
     position_ned_m: Array,
-    baseline_ned_m: Array,
+    baseline_xy_sq_m2: Array,
     rows: Array,
 ) -> tuple[Array, Array | None]:
     """Guard 0: each guardian brakes its approach to the other (at the other's previous command) in time
@@ -293,16 +314,15 @@ def _separation_braking(
 
     Guard 4 alone looks one step ahead with the command, which a vehicle closing fast
     cannot follow: in a take-down the guardians crossed at 6 m/s and came within 0.5 m (mock lag 0.25 s,
-    3 m/s^2). Returns (raw command, acted (B,2) or None when the guardians are too far apart to matter).
+    3 m/s^2). ``baseline_xy_sq_m2`` (B,): the guardians' horizontal distance squared. Returns (raw command,
+    acted (B,2) or None when the guardians are too far apart to matter).
     """
-    baseline_xy = baseline_ned_m[:, :2]
-    dist_sq = np.vecdot(baseline_xy, baseline_xy)  # horizontal
     # Farther apart than the stopping distance at the fastest closing the previous commands allow: nothing.
     closing_bound = 2.0 * math.sqrt(float(sq_norm(prev).max()))
     accel = limits.max_accel_xy_m_s2
     reach = closing_bound * closing_bound / (2.0 * accel) + closing_bound * (limits.velocity_lag_s + dt_s)
     clear = limits.min_separation_m + reach + 1e-6
-    if all_true(dist_sq > clear * clear):
+    if all_true(baseline_xy_sq_m2 > clear * clear):
         return raw, None
     other = slice(None, None, -1)
     v, acted = braked_approach_velocity_ned_m_s(
@@ -322,11 +342,22 @@ def _separation_braking(
 
 
 def _separation(
-    limits: SafetyLimits, dt_s: float, c: _StepConstants, v: Array, delta: Array, flags: Array
+    limits: SafetyLimits,
+    dt_s: float,
+    c: _StepConstants,
+    v: Array,
+    delta: Array,
+    delta_xy_sq: Array,
+    flags: Array,
 ) -> tuple[Array, bool]:
-    """Step 4; ``delta`` (B,3) is guardian 1's position minus guardian 2's."""
+    """Step 4; ``delta`` (B,3) is guardian 1's position minus guardian 2's, ``delta_xy_sq`` (B,) its
+    horizontal part squared."""
+    # Guardians farther apart than SafetyLimits._separation_clear_m need nothing (the common case); the
+    # horizontal distance is the first test (a lower bound of the distance: the clearance's 1e-6 m margin
+    # covers the rounding), the distance the second.
+    if all_true(delta_xy_sq > c.clear_sq):
+        return v, False
     dist_sq = sq_norm(delta)
-    # Guardians farther apart than SafetyLimits._separation_clear_m need nothing (the common case).
     if all_true(dist_sq > c.clear_sq):
         return v, False
     dist = np.sqrt(dist_sq)
@@ -398,7 +429,7 @@ def _slide_past(v: Array, n: Array, rate: Array, needed: Array, brake: Array) ->
 
 
 def _beyond_reach(
-    distance_sq_m2: Array,
+    outward_m: Array,
     clearance_m: float,
     velocity_ned_m_s: Array,
     velocity_prev_ned_m_s: Array,
@@ -410,11 +441,12 @@ def _beyond_reach(
     closing speed (now and at the previous command) is at most ``|v| + |v_obstacle|`` (Cauchy-Schwarz),
     and each guardian is farther than ``clearance_m`` plus the stopping distance at that speed
     (``v^2 / 2a + v late``, the inverse of :func:`stopping_speed_m_s`), so the brake cannot act (NaN
-    anywhere fails the test). A batch of thousands rarely passes it and takes the full path."""
+    anywhere fails the test; the 1e-6 m margin covers the rounding of the squared distance ``outward_m``
+    gives). A batch of thousands rarely passes it and takes the full path."""
     speed_sq = np.maximum(sq_norm(velocity_ned_m_s), sq_norm(velocity_prev_ned_m_s))
     closing_bound = np.sqrt(speed_sq) + np.sqrt(sq_norm(obstacle_velocity_ned_m_s))  # (B,2)
     room_m = closing_bound * (closing_bound / (2.0 * accel_m_s2) + late_s) + (clearance_m + 1e-6)
-    return all_true(distance_sq_m2 > room_m * room_m)
+    return all_true(np.vecdot(outward_m, outward_m) > room_m * room_m)
 
 
 def braked_approach_velocity_ned_m_s(
@@ -454,10 +486,9 @@ def braked_approach_velocity_ned_m_s(
     about the true Target 2 up to the estimation error.
     """
     outward = position_ned_m[..., :2] - obstacle_position_ned_m[..., :2]  # (B,2,2) obstacle -> guardian
-    distance_sq = outward[..., 0] ** 2 + outward[..., 1] ** 2
     late_s = lag_s + 0.5 * dt_s
     if all_true(active) and _beyond_reach(
-        distance_sq,
+        outward,
         clearance_m,
         velocity_ned_m_s,
         velocity_prev_ned_m_s,
@@ -465,8 +496,8 @@ def braked_approach_velocity_ned_m_s(
         accel_m_s2,
         late_s,
     ):  # the common case (a batch of one, far from the obstacle): nothing can act
-        return velocity_ned_m_s, np.zeros(distance_sq.shape, dtype=bool)
-    distance = np.sqrt(distance_sq)
+        return velocity_ned_m_s, np.zeros(outward.shape[:-1], dtype=bool)
+    distance = np.sqrt(outward[..., 0] ** 2 + outward[..., 1] ** 2)
     unit = outward / np.maximum(distance, 1e-9)[..., None]
     obstacle_xy = obstacle_velocity_ned_m_s[..., :2]
 

@@ -6,10 +6,14 @@ import dataclasses
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
+from companion import core
 from companion.core import CoreInputs, core_step, make_core_params, make_initial_state
+from companion.estimators import Estimate
 from companion.mission import load_mission
-from companion.zones import MONITOR, TAKEDOWN
+from companion.zones import MONITOR, PROTECT, TAKEDOWN
 
 
 def _inputs(k, p, t2, t1, authorised, valid=None):
@@ -202,3 +206,123 @@ def test_a_far_target_with_an_unsettled_estimate_next_to_target1_is_not_engaged(
     assert out.target_distance_m[0] < 15.0  # the estimate alone would escalate ...
     assert out.zone[0] == 1  # ... the ranges' lower bound keeps Omega1
     assert _first_zone_for_a_far_target(["zones.range_lower_bound=false"]).zone[0] == TAKEDOWN  # the paper
+
+
+# The step's fast paths give exactly what the full paths give.
+CONSTANTS = make_core_params(load_mission("realistic")).constants
+
+
+@pytest.fixture(scope="module")
+def monkeypatch_module():
+    """A monkeypatch for use inside hypothesis examples (function-scoped fixtures are not reset per
+    example)."""
+    with pytest.MonkeyPatch.context() as patch:
+        yield patch
+
+
+# NED z around the two lines (out of reach below floor - r_bar, back above floor - r_bar / 2), the lines
+# themselves and NaN
+z_near_the_floor = st.one_of(
+    st.floats(-6.0, 0.0),
+    st.sampled_from([float(CONSTANTS.reach_z_ned_m), float(CONSTANTS.reach_back_z_ned_m), float("nan")]),
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    rows=st.lists(
+        st.tuples(z_near_the_floor, st.integers(0, 300), st.booleans(), st.booleans()), min_size=1, max_size=5
+    )
+)
+def test_the_within_reach_shortcut_changes_nothing(rows, monkeypatch_module) -> None:
+    z, previous, valid, protect = (np.array(column) for column in zip(*rows, strict=True))
+    previous = previous.astype(np.int64)
+    position = np.zeros((len(rows), 3))
+    position[:, 2] = z
+    zeros = np.zeros_like(position)
+    est = Estimate(valid, position, zeros, np.zeros((len(rows), 6, 6)), zeros)
+    fast = core._steps_out_of_reach(CONSTANTS, previous, est, protect)
+    with monkeypatch_module.context() as m:
+        m.setattr(core, "_within_reach", lambda *a: False)
+        full = core._steps_out_of_reach(CONSTANTS, previous, est, protect)
+    np.testing.assert_array_equal(fast, full)
+    assert fast.dtype == full.dtype == np.int64
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    rows=st.lists(
+        st.tuples(st.sampled_from([PROTECT, MONITOR, TAKEDOWN]), st.booleans()), min_size=1, max_size=5
+    )
+)
+def test_the_flown_zone_is_the_decided_zone_less_the_held_rows(rows) -> None:
+    # with or without rows in Omega3 (the shortcut when there are none): held = Omega3 and not authorised,
+    # flown = zone - held (int64), in the take-down = flown Omega3
+    zone = np.array([r[0] for r in rows], dtype=np.int64)
+    authorised = np.array([r[1] for r in rows])
+    held, flown, in_takedown, any_takedown = core._flown_zone(CONSTANTS, zone, authorised)
+    expected_held = (zone == TAKEDOWN) & ~authorised
+    np.testing.assert_array_equal(held, expected_held)
+    np.testing.assert_array_equal(flown, zone - expected_held)
+    np.testing.assert_array_equal(in_takedown, zone - expected_held == TAKEDOWN)
+    assert held.dtype == in_takedown.dtype == bool and flown.dtype == np.int64
+    assert any_takedown == bool(np.any(in_takedown))
+
+
+def _record_fields(obj, prefix=""):
+    if dataclasses.is_dataclass(obj):
+        for f in dataclasses.fields(obj):
+            if f.init:
+                yield from _record_fields(getattr(obj, f.name), prefix + f.name + ".")
+    else:
+        yield prefix, obj
+
+
+# Known, on main as well: guard 0's shortcut (safety._separation_braking) judges the guardians clear from the
+# previous commands alone (twice the batch's fastest), while the brake it skips acts on the law's command;
+# with the tpe here the law asks row 4's guardian for 21 m/s towards its peer at step 48: alone the shortcut
+# skips the brake, in the batch (a faster row elsewhere) the brake runs and takes it to 0.6 m/s.
+GUARD0_SHORTCUT_NOT_EXACT = pytest.mark.xfail(
+    strict=True, reason="guard 0's clear test bounds the previous commands, not the law's command it brakes"
+)
+
+
+@pytest.mark.parametrize("kind", ["kf", "ekf", pytest.param("tpe", marks=GUARD0_SHORTCUT_NOT_EXACT)])
+def test_each_row_of_a_mixed_batch_is_bit_for_bit_the_row_flown_alone(kind: str) -> None:
+    # A batch of rows in different situations takes the step's full paths; each row alone takes the
+    # shortcuts of a batch of one (one zone, nothing acting): the same numbers in every field of the state
+    # and the outputs, every tick.
+    m = load_mission("realistic", [f"estimator.kind={kind}"])
+    params = make_core_params(m)
+    # far (Omega1, approaching), in z3 (Omega2), in z2 (Omega3), near the floor, in z2 not authorised
+    t2 = np.array(
+        [[60.0, 40.0, -20.0], [20.0, 10.0, -8.0], [8.0, 3.0, -10.0], [20.0, 10.0, -1.0], [9.0, -4.0, -9.0]]
+    )
+    t2_velocity = np.zeros_like(t2)
+    t2_velocity[0], t2_velocity[2], t2_velocity[3] = [-1.0, -0.5, 0.1], [0.2, 0.0, 0.0], [0.0, 0.3, 0.0]
+    authorised = np.array([True, True, True, True, False])
+    b = len(t2)
+    p = np.array([m.guardians.start_ned_m] * b, float)
+    rng = np.random.default_rng(5)
+    batch_state = make_initial_state(params, b)
+    solo_states = [make_initial_state(params, 1) for _ in range(b)]
+    for k in range(300):
+        ranges = np.linalg.norm(p - t2[:, None, :], axis=-1) + rng.normal(0.0, 0.05, (b, 2))
+        valid = rng.random((b, 2)) > 0.05
+        t1 = np.full((b, 3), 0.02 * k)
+        inputs = CoreInputs(k, p.copy(), ranges, valid, t1, authorised)
+        batch_state, batch_out = core_step(params, batch_state, inputs)
+        batch_fields = list(_record_fields(batch_state)) + list(_record_fields(batch_out))
+        for i in range(b):
+            row = slice(i, i + 1)
+            solo_inputs = CoreInputs(k, p[row].copy(), ranges[row], valid[row], t1[row], authorised[row])
+            solo_states[i], solo_out = core_step(params, solo_states[i], solo_inputs)
+            solo_fields = list(_record_fields(solo_states[i])) + list(_record_fields(solo_out))
+            for (name, whole), (_, alone) in zip(batch_fields, solo_fields, strict=True):
+                if isinstance(whole, np.ndarray):
+                    assert whole.dtype == alone.dtype, (k, i, name)
+                    np.testing.assert_array_equal(whole[row], alone, err_msg=f"step {k} row {i} {name}")
+                else:
+                    assert whole == alone, (k, i, name)
+        p = p + params.dt_s * batch_out.velocity_setpoint_ned_m_s
+        t2 = t2 + params.dt_s * t2_velocity

@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
+from companion import estimators
 from companion.encirclement import OrbitParams, guardian_offsets_ned_m
 from companion.estimators import EstimatorParams, Observation, estimator_step, make_estimator_state
+from companion.geometry import clamp_norm
 
 DT = 0.1
 ORBIT = OrbitParams(-0.001, (math.pi / 40) / DT, (math.pi / 8) / DT, 0.3, math.pi)  # the paper's orbit
@@ -104,15 +109,20 @@ def test_missing_ranges_mean_predict_only() -> None:
 
 @pytest.mark.parametrize("kind", ["kf", "ekf"])
 def test_gate_refuses_a_gross_outlier(kind: str) -> None:
+    # an outlier in row 0 of two: counted there only, the estimate kept; a clean step counts nothing
     params = _params(kind, 0.05, gate_sigma=4.0)
-    state, _est = _run(params, 60, 1, 0.05)
-    p = _guardians(60, 1)
+    state, _est = _run(params, 60, 2, 0.05)
+    before = state.rejected_count.copy()
+    p = _guardians(60, 2)
     ranges = np.linalg.norm(p - TARGET, axis=-1)
-    ranges[0, 0] += 5.0
-    obs = Observation(p, ranges, np.ones((1, 2), bool), np.zeros(1, bool))
-    state2, est2 = estimator_step(params, state, obs)
-    assert state2.rejected_count[0] >= 1
+    outlier = ranges.copy()
+    outlier[0, 0] += 5.0
+    state2, est2 = estimator_step(params, state, Observation(p, outlier, np.ones((2, 2), bool), None))
+    assert state2.rejected_count[0] >= before[0] + 1 and state2.rejected_count[1] == before[1]
     assert np.linalg.norm(est2.position_ned_m[0] - TARGET) < 0.1
+    state3, _est = estimator_step(params, state2, Observation(p, ranges, np.ones((2, 2), bool), None))
+    np.testing.assert_array_equal(state3.rejected_count, state2.rejected_count)
+    assert state3.rejected_count.dtype == np.int64
 
 
 def test_tpe_compensator_moves_the_prediction_only_when_switched_on() -> None:
@@ -126,3 +136,50 @@ def test_tpe_compensator_moves_the_prediction_only_when_switched_on() -> None:
         _, est = estimator_step(params, state, obs)
         assert est.displacement_m[0, 0] == pytest.approx(expect, abs=1e-6)
 
+
+
+@pytest.fixture(scope="module")
+def monkeypatch_module():
+    """A monkeypatch for use inside hypothesis examples (function-scoped fixtures are not reset per
+    example)."""
+    with pytest.MonkeyPatch.context() as patch:
+        yield patch
+
+
+# speeds around v_check = 2 m/s (|v| t on either side of v_check t), exactly on it, and NaN
+speed_near_v_check = st.one_of(st.floats(-2.5, 2.5), st.sampled_from([2.0, -2.0, 0.0, -0.0, float("nan")]))
+
+
+@settings(max_examples=300, deadline=None)
+@given(rows=st.lists(st.tuples(*[speed_near_v_check] * 3), min_size=1, max_size=5))
+def test_the_unclamped_displacement_shortcut_changes_nothing(rows, monkeypatch_module) -> None:
+    c = _params("kf", 0.05).constants
+    velocity = np.array(rows, float)
+    fast = estimators._displacement_m(c, velocity)
+    with monkeypatch_module.context() as m:
+        m.setattr(estimators, "_within_step_limit", lambda *a: False)
+        full = estimators._displacement_m(c, velocity)
+    np.testing.assert_array_equal(fast, full)
+    np.testing.assert_array_equal(np.signbit(fast), np.signbit(full))
+    np.testing.assert_array_equal(full, clamp_norm(velocity * c.dt, c.step_limit))
+
+
+@settings(max_examples=200, deadline=None)
+@given(rows=st.lists(st.tuples(st.booleans(), st.booleans(), st.booleans()), min_size=1, max_size=4))
+def test_the_step_start_zeroes_missing_ranges_and_updates_live_rows_with_both(rows) -> None:
+    # the shortcut (both ranges everywhere, every row live) and the full path alike: the ranges with missing
+    # ones zeroed, live = initialised before this step, updating = live with both ranges
+    valid = np.array([r[:2] for r in rows])
+    initialised = np.array([r[2] for r in rows])
+    params = _params("kf", 0.05)
+    state = make_estimator_state(params, len(rows))
+    state = dataclasses.replace(state, initialised=initialised)
+    p = _guardians(3, len(rows))
+    ranges = np.linalg.norm(p - TARGET, axis=-1)
+    obs = Observation(p, ranges, valid, None)
+    rng, state2, live, updating = estimators._start_cv_step(params, state, obs)
+    np.testing.assert_array_equal(rng, np.where(valid, ranges, 0.0))
+    np.testing.assert_array_equal(live, initialised)
+    np.testing.assert_array_equal(updating, initialised & valid[:, 0] & valid[:, 1])
+    np.testing.assert_array_equal(state2.initialised, initialised | (valid[:, 0] & valid[:, 1]))
+    assert live.dtype == updating.dtype == bool

@@ -5,6 +5,9 @@ from __future__ import annotations
 import itertools
 
 import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from companion.zones import MONITOR, PROTECT, TAKEDOWN, ZoneParams, decide_zone, raw_zone
 
@@ -23,6 +26,31 @@ def _run(distances, params=P, valid=True):
 def test_raw_zone_matches_the_paper_boundaries() -> None:
     d = np.array([25.0, 20.0, 19.99, 12.0, 11.99, 4.0, 1.0])
     assert raw_zone(d, P).tolist() == [1, 1, 2, 2, 3, 3, 3]
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    d=st.lists(
+        st.one_of(
+            st.floats(-5.0, 30.0), st.sampled_from([12.0, 20.0, np.nextafter(12.0, 0.0), np.nan, np.inf])
+        ),
+        min_size=1,
+        max_size=6,
+    )
+)
+def test_raw_zone_is_one_plus_the_boundaries_beyond_the_distance(d) -> None:
+    # the search gives exactly 1 + [d < z3] + [d < z2] (int64), on the boundaries, for NaN and infinities
+    distance = np.array(d)
+    expected = 1 + (distance < P.z3_m).astype(np.int64) + (distance < P.z2_m)
+    zone = raw_zone(distance, P)
+    np.testing.assert_array_equal(zone, expected)
+    assert zone.dtype == np.int64
+    np.testing.assert_array_equal(raw_zone(-distance, P), 1 + (-distance < P.z3_m) + (-distance < P.z2_m))
+
+
+def test_zone_boundaries_out_of_order_are_refused() -> None:
+    with pytest.raises(ValueError, match="z2_m"):
+        ZoneParams(4.0, 20.0, 12.0, 1.0, 5, True)
 
 
 def test_noisy_distance_at_a_boundary_does_not_chatter() -> None:
@@ -53,3 +81,42 @@ def test_takedown_latches() -> None:
 
 def test_no_estimate_means_protect() -> None:
     assert _run([1.0, 1.0], valid=False) == [PROTECT, PROTECT]
+
+
+def _decide_zone_reference(params, previous, steps, d, valid):
+    """The rules in one formula for every row: escalate at once, de-escalate to the zone of d less the
+    hysteresis after the dwell, Omega3 final with the latch, Omega1 without an estimate."""
+    d = np.where(valid, d, np.inf)
+    escalated = 1 + (d < params.z3_m).astype(np.int64) + (d < params.z2_m)
+    d_less = d - params.hysteresis_m
+    relaxed = 1 + (d_less < params.z3_m).astype(np.int64) + (d_less < params.z2_m)
+    may_leave = (steps >= params.min_dwell_steps) & ~(params.latch_takedown & (previous == TAKEDOWN))
+    zone = np.maximum(escalated, np.where(may_leave, np.minimum(relaxed, previous), previous))
+    return zone, (steps + 1) * (zone == previous)
+
+
+@settings(max_examples=400, deadline=None)
+@given(
+    rows=st.lists(
+        st.tuples(
+            st.sampled_from([PROTECT, MONITOR, TAKEDOWN]),
+            st.integers(0, 8),
+            st.one_of(st.floats(0.0, 25.0), st.sampled_from([12.0, 13.0, 20.0, 21.0, np.nan])),
+            st.booleans(),
+        ),
+        min_size=1,
+        max_size=4,
+    ),
+    latch=st.booleans(),
+)
+def test_the_zone_decision_shortcuts_give_the_rules_for_every_row(rows, latch) -> None:
+    # the shortcuts (Omega3 latched everywhere, no row changing zone, none de-escalating) and the full
+    # path alike give the rules' zone and dwell count (int64) in every row
+    params = ZoneParams(4.0, 12.0, 20.0, 1.0, 5, latch)
+    previous, steps, d, valid = (np.array(column) for column in zip(*rows, strict=True))
+    previous, steps = previous.astype(np.int64), steps.astype(np.int64)
+    zone, new_steps = decide_zone(params, previous, steps, d, valid)
+    expected_zone, expected_steps = _decide_zone_reference(params, previous, steps, d, valid)
+    np.testing.assert_array_equal(zone, expected_zone)
+    np.testing.assert_array_equal(new_steps, expected_steps)
+    assert zone.dtype == new_steps.dtype == np.int64
