@@ -300,6 +300,23 @@ def safety_filter(
     return v, flags
 
 
+def _guardians_beyond_reach(
+    limits: SafetyLimits, dt_s: float, raw: Array, prev: Array, baseline_xy_sq_m2: Array
+) -> bool:
+    """Guard 0 cannot act: every pair is farther apart than the stopping distance at the fastest closing
+    the commands allow. A guardian closes at most at its own speed (the law's command or its previous one,
+    the larger) plus the other's previous command: the bound braked_approach_velocity_ned_m_s's own test
+    uses per guardian, taken here over the batch (a bound on the previous commands alone let a row flown
+    alone skip the brake that the same row in a batch got)."""
+    prev_sq = sq_norm(prev)
+    prev_max_sq = float(prev_sq.max())
+    closing_bound = math.sqrt(max(float(sq_norm(raw).max()), prev_max_sq)) + math.sqrt(prev_max_sq)
+    accel = limits.max_accel_xy_m_s2
+    reach = closing_bound * closing_bound / (2.0 * accel) + closing_bound * (limits.velocity_lag_s + dt_s)
+    clear = limits.min_separation_m + reach + 1e-6
+    return all_true(baseline_xy_sq_m2 > clear * clear)
+
+
 def _separation_braking(
     limits: SafetyLimits,
     dt_s: float,
@@ -317,13 +334,9 @@ def _separation_braking(
     3 m/s^2). ``baseline_xy_sq_m2`` (B,): the guardians' horizontal distance squared. Returns (raw command,
     acted (B,2) or None when the guardians are too far apart to matter).
     """
-    # Farther apart than the stopping distance at the fastest closing the previous commands allow: nothing.
-    closing_bound = 2.0 * math.sqrt(float(sq_norm(prev).max()))
-    accel = limits.max_accel_xy_m_s2
-    reach = closing_bound * closing_bound / (2.0 * accel) + closing_bound * (limits.velocity_lag_s + dt_s)
-    clear = limits.min_separation_m + reach + 1e-6
-    if all_true(baseline_xy_sq_m2 > clear * clear):
+    if _guardians_beyond_reach(limits, dt_s, raw, prev, baseline_xy_sq_m2):
         return raw, None
+    accel = limits.max_accel_xy_m_s2
     other = slice(None, None, -1)
     v, acted = braked_approach_velocity_ned_m_s(
         raw,

@@ -278,16 +278,7 @@ def _record_fields(obj, prefix=""):
         yield prefix, obj
 
 
-# Known, on main as well: guard 0's shortcut (safety._separation_braking) judges the guardians clear from the
-# previous commands alone (twice the batch's fastest), while the brake it skips acts on the law's command;
-# with the tpe here the law asks row 4's guardian for 21 m/s towards its peer at step 48: alone the shortcut
-# skips the brake, in the batch (a faster row elsewhere) the brake runs and takes it to 0.6 m/s.
-GUARD0_SHORTCUT_NOT_EXACT = pytest.mark.xfail(
-    strict=True, reason="guard 0's clear test bounds the previous commands, not the law's command it brakes"
-)
-
-
-@pytest.mark.parametrize("kind", ["kf", "ekf", pytest.param("tpe", marks=GUARD0_SHORTCUT_NOT_EXACT)])
+@pytest.mark.parametrize("kind", ["kf", "ekf", "tpe"])
 def test_each_row_of_a_mixed_batch_is_bit_for_bit_the_row_flown_alone(kind: str) -> None:
     # A batch of rows in different situations takes the step's full paths; each row alone takes the
     # shortcuts of a batch of one (one zone, nothing acting): the same numbers in every field of the state
