@@ -99,8 +99,15 @@ class EstimatorSection:
     initial_position_sigma_m: float = _f("m", 0.0, 1e4, lo_open=True, default=30.0)
     # kf/ekf prior standard deviation of Target 2's velocity
     initial_velocity_sigma_m_s: float = _f("m/s", 0.0, 1e3, lo_open=True, default=5.0)
-    gate_sigma: float = _f("sigma", 0.0, 1e3, default=0.0)  # kf/ekf innovation gate; 0 = off
+    # kf/ekf innovation gate; 0 = off. With it on, a range is used only within reach of one of its sensor's
+    # two previous readings (at v_check_m_s plus the guardians' speed limit), against gross outliers
+    gate_sigma: float = _f("sigma", 0.0, 1e3, default=0.0)
     ekf_switch_sigma_m: float = _f("m", 0.0, 1e4, lo_open=True, default=0.3)  # ekf: varpi until this sigma
+    # kf/ekf with the gate on: start again from the current range pair once the gate has refused this many
+    # updates in a row (a lock-out: the estimate drifted off and good ranges look like outliers); 0 = never.
+    # A range suddenly and lastingly off (a sensor fault) is then followed instead of ending in the
+    # estimator-diverged failsafe (failsafe.max_rejected_ticks)
+    gate_lockout_ticks: int = _f("ticks", 0.0, 1e4, default=0)
 
 
 @dataclass(frozen=True)
