@@ -60,7 +60,8 @@ class _FilterConstants:
     step_limit: Array  # v_check t
     range_noise: Array  # sigma^2 I (2x2), the EKF's measurement covariance R
     forgetting_factor: Array  # gamma_1 (TPE)
-    range_step_bound_m: tuple[Array, Array]  # the range screen's bound one and two steps back
+    range_step_m: Array  # the range screen: how far a range may move per step (rate bound times t)
+    range_noise_m: Array  # and gate_sigma standard deviations of the difference of two readings
     lockout_steps: Array  # gate_lockout_steps (int64)
 
 
@@ -78,7 +79,7 @@ class EstimatorParams:
     initial_velocity_sigma_m_s: float
     gate_sigma: float
     ekf_switch_sigma_m: float = 0.3  # ekf: range updates once the position sigma is below this
-    range_rate_bound_m_s: float = 0.0  # kf/ekf range screen: |d range / dt| bound (0 = screen off)
+    range_rate_bound_m_s: float = 0.0  # kf/ekf gate on: the range screen's |d range / dt| bound (0 = off)
     gate_lockout_steps: int = 0  # kf/ekf: restart after this many gate refusals in a row (0 = never)
     cv_process_noise: Array = field(init=False, repr=False, compare=False)  # Q, derived once
     tpe_velocity_covariance: Array = field(init=False, repr=False, compare=False)  # v_check^2 / 3 I
@@ -102,12 +103,26 @@ class EstimatorParams:
                 step_limit=np.array(self.v_check_m_s * dt),
                 range_noise=self.range_sigma_m**2 * np.eye(2),
                 forgetting_factor=np.array(self.forgetting_factor),
-                range_step_bound_m=_range_step_bounds(self),
+                range_step_m=np.array(self.range_rate_bound_m_s * dt),
+                range_noise_m=np.array(self.gate_sigma * math.sqrt(2.0) * self.range_sigma_m),
                 lockout_steps=np.array(self.gate_lockout_steps, dtype=np.int64),
             ),
         )
         object.__setattr__(self, "tpe_velocity_covariance", np.eye(3) * (self.v_check_m_s**2 / 3.0))
 
+
+
+@dataclass(frozen=True)
+class RangeHistory:
+    """Each sensor's last two readings (used or not), kept across steps without one: the range screen."""
+
+    last_m: Array  # (B,2) the last reading (NaN: none yet)
+    last_age_steps: Array  # (B,2) steps from it to the previous step (float)
+    before_m: Array  # (B,2) the reading before it
+    before_age_steps: Array  # (B,2)
+    last_confirmed: Array  # (B,2) bool: the last reading was within reach of one of the two before it
+    before_confirmed: Array  # (B,2) bool
+    jumped: Array  # (B,) bool: a sensor jumped (see _screen_ranges) since the last accepted update
 
 
 @dataclass(frozen=True)
@@ -121,8 +136,7 @@ class EstimatorState:
     centre_gap_steps: Array  # (B,) steps since centre_prev was measured
     displacement_m: Array  # (B,3) per-step displacement used in the last prediction
     rejected_count: Array  # (B,) innovations refused by the gate so far
-    range_prev_m: Array  # (B,2) the raw ranges of the previous step (NaN: none), for the range screen
-    range_prev2_m: Array  # (B,2) the raw ranges two steps back
+    ranges_seen: RangeHistory  # each sensor's last two readings (the range screen, kf/ekf with the gate)
     refused_in_row: Array  # (B,) gate refusals since the last accepted update (steps without one: kept)
 
 
@@ -157,8 +171,15 @@ def make_estimator_state(params: EstimatorParams, batch: int) -> EstimatorState:
         centre_gap_steps=np.zeros(batch, dtype=np.int64),
         displacement_m=z3.copy(),
         rejected_count=np.zeros(batch, dtype=np.int64),
-        range_prev_m=np.full((batch, 2), np.nan),
-        range_prev2_m=np.full((batch, 2), np.nan),
+        ranges_seen=RangeHistory(
+            np.full((batch, 2), np.nan),
+            np.zeros((batch, 2)),
+            np.full((batch, 2), np.nan),
+            np.zeros((batch, 2)),
+            np.zeros((batch, 2), dtype=bool),
+            np.zeros((batch, 2), dtype=bool),
+            np.zeros(batch, dtype=bool),
+        ),
         refused_in_row=np.zeros(batch, dtype=np.int64),
     )
 
@@ -256,8 +277,7 @@ def _tpe_step(
         centre_gap_steps=gap * ~(upd | fresh),  # 0 where measured (or started), else one more
         displacement_m=disp_out,
         rejected_count=state.rejected_count,
-        range_prev_m=state.range_prev_m,
-        range_prev2_m=state.range_prev2_m,
+        ranges_seen=state.ranges_seen,
         refused_in_row=state.refused_in_row,
 
     )
@@ -322,8 +342,7 @@ def _finish_cv(
         centre_gap_steps=state.centre_gap_steps,
         displacement_m=disp,
         rejected_count=state.rejected_count if rejected is None else state.rejected_count + rejected,
-        range_prev_m=state.range_prev_m,
-        range_prev2_m=state.range_prev2_m,
+        ranges_seen=state.ranges_seen,
         refused_in_row=state.refused_in_row,
 
     )
@@ -507,44 +526,60 @@ _STEPS = {"tpe": _tpe_step, "kf": _kf_step, "ekf": _ekf_step}
 # covariance is large (from the start, or after a restart) and one of them can throw the estimate so far
 # that the gate then refuses every good pair for good (a lock-out: 47 % of `guardian sim dryrun` runs
 # with 25 % outliers of sigma 30 m missed). So a range is screened against its own sensor's previous raw
-# readings first. A lock-out can also restart the row from the current pair (``gate_lockout_steps``, off
-# by default: a range that is suddenly and lastingly off, a sensor fault, looks the same to the filter,
-# and the restart would hide it from the service's estimator-health failsafe).
+# readings first, and a lock-out restarts the row from the current pair (``gate_lockout_steps``) unless
+# a sensor jumped (a fault the service's estimator-health failsafe is there for).
 
 
 def _with(state: EstimatorState, **fields: Array) -> EstimatorState:
     return build(EstimatorState, **(state.__dict__ | fields))
 
 
-def _range_step_bounds(params: EstimatorParams) -> tuple[Array, Array]:
-    """How far a range may move in one and in two steps: the range-rate bound times the time, plus
-    ``gate_sigma`` standard deviations of the difference of two noisy readings (sqrt(2) sigma)."""
-    noise_m = params.gate_sigma * math.sqrt(2.0) * params.range_sigma_m
-    step_m = params.range_rate_bound_m_s * params.dt_s
-    return np.array(step_m + noise_m), np.array(2.0 * step_m + noise_m)
-
-
 def _screen_ranges(
-    state: EstimatorState, obs: Observation, bounds: tuple[Array, Array]
-) -> tuple[Array, Array]:
-    """A range is used only when it is within reach of one of its sensor's two previous raw readings (used
-    or not), or when there are none: (raw ranges, NaN where missing (B,2); used (B,2) bool). Compared
-    with raw readings, not with the last one used, the screen cannot lock out: of three good readings in
-    a row the last is used."""
-    raw = np.where(obs.range_valid, obs.range_m, np.nan)
-    used = (np.abs(raw - state.range_prev_m) <= bounds[0]) | (np.abs(raw - state.range_prev2_m) <= bounds[1])
-    unknown = np.isnan(state.range_prev_m) & np.isnan(state.range_prev2_m)  # nothing to compare with
-    return raw, used | (unknown & obs.range_valid)
+    params: EstimatorParams, seen: RangeHistory, obs: Observation
+) -> tuple[Array, Array, RangeHistory]:
+    """Which ranges to use (B,2), which show a jump (B,2), and the history with this step's readings.
+
+    A range is used when it is within reach of one of its sensor's two previous readings (used or not;
+    at the range-rate bound over the steps since each: it is confirmed), or when its sensor has none
+    (the first reading). Compared with raw readings, not with the last one used, the screen cannot lock
+    out: of three good readings in a row the last is used. A jump is a confirmed reading next to one
+    that was not, after one that was: a range that became suddenly and lastingly different (an outlier
+    is not confirmed, and a good reading after one is confirmed by the reading before it)."""
+    c = params.constants
+    valid = obs.range_valid
+    raw = np.where(valid, obs.range_m, np.nan)
+    last_age = seen.last_age_steps + 1.0
+    before_age = seen.before_age_steps + 1.0
+    near_last = np.abs(raw - seen.last_m) <= last_age * c.range_step_m + c.range_noise_m
+    confirmed = near_last | (np.abs(raw - seen.before_m) <= before_age * c.range_step_m + c.range_noise_m)
+    jump = near_last & ~seen.last_confirmed & seen.before_confirmed
+    first = np.isnan(seen.last_m) & valid  # nothing to compare with
+    if all_true(valid):
+        zero = last_age * 0.0
+        seen = RangeHistory(raw, zero, seen.last_m, last_age, confirmed, seen.last_confirmed, seen.jumped)
+    else:
+        seen = RangeHistory(
+            np.where(valid, raw, seen.last_m),
+            np.where(valid, 0.0, last_age),
+            np.where(valid, seen.last_m, seen.before_m),
+            np.where(valid, last_age, before_age),
+            np.where(valid, confirmed, seen.last_confirmed),
+            np.where(valid, seen.last_confirmed, seen.before_confirmed),
+            seen.jumped,
+        )
+    return confirmed | first, jump, seen
 
 
 def _restart_locked_out(params: EstimatorParams, state: EstimatorState, both: Array) -> EstimatorState:
     """Rows whose gate refused ``gate_lockout_steps`` updates in a row (and each further multiple) start
-    again from this step's pair, as at the start; the restart counts as one more refusal."""
+    again from this step's pair, as at the start, unless a sensor jumped since the last accepted update
+    (a range suddenly and lastingly off is a fault, not a drifted prediction: the refusals then run on
+    into the service's estimator-health failsafe). The restart counts as one more refusal."""
     count = state.refused_in_row
     k = params.constants.lockout_steps
     if not any_true(count >= k):
         return state
-    locked = both & (count >= k) & (count % k == 0)
+    locked = both & (count >= k) & (count % k == 0) & ~state.ranges_seen.jumped
     if not any_true(locked):
         return state
     return _with(state, initialised=state.initialised & ~locked, refused_in_row=count + locked)
@@ -553,24 +588,32 @@ def _restart_locked_out(params: EstimatorParams, state: EstimatorState, both: Ar
 def _robust_cv_step(
     params: EstimatorParams, state: EstimatorState, obs: Observation
 ) -> tuple[EstimatorState, Estimate]:
-    """A kf/ekf step behind the range screen (and the lock-out restart when asked for); counts the gate's
-    refusals in a row (steps without a pair neither add nor reset)."""
-    raw, used = _screen_ranges(state, obs, params.constants.range_step_bound_m)
-    both = used[:, 0] & used[:, 1]
+    """A kf/ekf step with the gate on: behind the range screen (a range-rate bound given) and the lock-out
+    restart (when asked for); counts the gate's refusals in a row (steps without a pair neither add nor
+    reset: the service's estimator-health failsafe reads the count)."""
+    seen = state.ranges_seen
+    if params.range_rate_bound_m_s > 0.0:
+        used, jump, seen = _screen_ranges(params, seen, obs)
+        obs = build(Observation, **(obs.__dict__ | {"range_valid": used}))
+        if any_true(jump):
+            seen = replace(seen, jumped=seen.jumped | jump[:, 0] | jump[:, 1])
+            state = _with(state, ranges_seen=seen)
+    both = obs.range_valid[:, 0] & obs.range_valid[:, 1]
     if params.gate_lockout_steps > 0:
         state = _restart_locked_out(params, state, both)
-    screened = build(Observation, **(obs.__dict__ | {"range_valid": used}))
-    new_state, est = _STEPS[params.kind](params, state, screened)
+    new_state, est = _STEPS[params.kind](params, state, obs)
     refused = new_state.rejected_count > state.rejected_count
     attempted = both & state.initialised
     count = np.where(refused, state.refused_in_row + 1, np.where(attempted, 0, state.refused_in_row))
-    return _with(new_state, range_prev_m=raw, range_prev2_m=state.range_prev_m, refused_in_row=count), est
+    if any_true(seen.jumped):  # cleared by an accepted update
+        seen = replace(seen, jumped=seen.jumped & ~(attempted & ~refused))
+    return _with(new_state, ranges_seen=seen, refused_in_row=count), est
 
 
 def estimator_step(
     params: EstimatorParams, state: EstimatorState, obs: Observation
 ) -> tuple[EstimatorState, Estimate]:
     """One estimation step for the whole batch; returns the new state and the estimate."""
-    if params.kind == "tpe" or params.gate_sigma <= 0.0 or params.range_rate_bound_m_s <= 0.0:
+    if params.kind == "tpe" or params.gate_sigma <= 0.0:
         return _STEPS[params.kind](params, state, obs)
     return _robust_cv_step(params, state, obs)

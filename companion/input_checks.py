@@ -7,7 +7,8 @@
   for a real sensor; ``failsafe.implausible_ticks`` implausible returns in a row raise RANGE_IMPLAUSIBLE.
 * Estimator health: the estimate is diverged when it is not finite, when the position standard deviation
   sqrt(trace P_pos) exceeds ``failsafe.max_position_sigma_m``, or when the estimator's innovation gate
-  refused ``failsafe.max_rejected_ticks`` steps in a row (innovations out of bounds).
+  refused ``failsafe.max_rejected_ticks`` updates in a row (innovations out of bounds; ticks without a
+  range pair do not break the run).
 * Geofence: a cylinder about the mission origin, radius ``failsafe.geofence_radius_m`` and height
   ``failsafe.geofence_max_altitude_m`` (mission frame, NED: the height is -z).
 """
@@ -59,16 +60,19 @@ class RangePlausibility:
 @dataclass
 class EstimatorHealth:
     limits: FailsafeSection
-    last_rejected_count: int = 0
     rejected_in_row: int = 0
     position_sigma_m: float = math.nan
 
     def update(
-        self, valid: bool, position_ned_m: np.ndarray, covariance: np.ndarray, rejected_count: int
+        self, valid: bool, position_ned_m: np.ndarray, covariance: np.ndarray, refused_in_row: int
     ) -> bool:
-        """One estimator step (batch row 0 already taken); True while the estimate is healthy."""
-        self.rejected_in_row = self.rejected_in_row + 1 if rejected_count > self.last_rejected_count else 0
-        self.last_rejected_count = rejected_count
+        """One estimator step (batch row 0 already taken); True while the estimate is healthy.
+
+        ``refused_in_row`` is the estimator's count of gate refusals since its last accepted update
+        (``EstimatorState.refused_in_row``): a step without a range pair neither adds to it nor resets
+        it. Counted per tick here instead, a lock-out under 25 % outliers (about every other tick without
+        a pair) never got past 11 of 40 while the gate refused 40 pairs in a row."""
+        self.rejected_in_row = refused_in_row
         if not valid:
             self.position_sigma_m = math.nan
             return True  # no estimate yet (no return so far): nothing can have diverged
@@ -81,7 +85,6 @@ class EstimatorHealth:
         )
 
     def reset(self) -> None:
-        self.last_rejected_count = 0
         self.rejected_in_row = 0
 
 

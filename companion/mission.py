@@ -104,10 +104,9 @@ class EstimatorSection:
     gate_sigma: float = _f("sigma", 0.0, 1e3, default=0.0)
     ekf_switch_sigma_m: float = _f("m", 0.0, 1e4, lo_open=True, default=0.3)  # ekf: varpi until this sigma
     # kf/ekf with the gate on: start again from the current range pair once the gate has refused this many
-    # updates in a row (a lock-out: the estimate drifted off and good ranges look like outliers); 0 = never.
-    # A range suddenly and lastingly off (a sensor fault) is then followed instead of ending in the
-    # estimator-diverged failsafe (failsafe.max_rejected_ticks)
-    gate_lockout_ticks: int = _f("ticks", 0.0, 1e4, default=0)
+    # updates in a row (a lock-out: the estimate drifted off and good ranges look like outliers), unless a
+    # range jumped and stayed (a fault: failsafe.max_rejected_ticks ends it); 0 = never
+    gate_lockout_ticks: int = _f("ticks", 0.0, 1e4, default=10)
 
 
 @dataclass(frozen=True)
@@ -332,7 +331,8 @@ class FailsafeSection:
     min_range_quality: int = _f("percent", 0.0, 100.0, default=0)
     implausible_ticks: int = _f("ticks", 1.0, 1e4, default=10)  # consecutive implausible -> failsafe
     max_position_sigma_m: float = _f("m", 0.0, 1e5, lo_open=True, default=200.0)  # sqrt(trace P_pos)
-    max_rejected_ticks: int = _f("ticks", 1.0, 1e4, default=40)  # consecutive gated innovations
+    # the gate refused this many updates in a row (ticks without a range pair do not break the run)
+    max_rejected_ticks: int = _f("ticks", 1.0, 1e4, default=40)
 
 
 @dataclass(frozen=True)

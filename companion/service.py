@@ -754,7 +754,7 @@ class GuardianService:
                     bool(est.valid[0]),
                     est.position_ned_m[0],
                     est.covariance[0],
-                    int(self.core_state.estimator.rejected_count[0]),
+                    int(self.core_state.estimator.refused_in_row[0]),
                 )
         self._note_reach(out)
         zone = Zone(int(out.zone[0])) if out is not None and bool(out.target2.valid[0]) else Zone.NONE

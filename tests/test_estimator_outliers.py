@@ -34,7 +34,7 @@ def _params(kind: str = "kf", **kw) -> EstimatorParams:
         initial_velocity_sigma_m_s=3.0,
         gate_sigma=4.0,
         range_rate_bound_m_s=13.3,  # v_check + the dry run's guardian speed limit (core.make_core_params)
-        gate_lockout_steps=10,
+        gate_lockout_steps=10,  # the mission default
     )
     base.update(kw)
     return EstimatorParams(**base)
@@ -80,13 +80,14 @@ MOVING = (-1.2, -0.8, 0.4)  # 1.5 m/s
 def test_a_quarter_of_gross_outliers_neither_wrecks_nor_locks_out_the_estimate(kind, velocity) -> None:
     """100 runs of 30 s with 25 % of the ranges off by N(0, 30 m), static and 1.5 m/s targets: every run
     ends within 1 m, 95 % stay within 1 m for the last 10 s (a restart after a lock-out is a short
-    excursion). With the gate alone (no screen) more than a third of the runs end over 10 m off."""
+    excursion). With the gate alone (no screen, no restart) over a third of the runs end 10 m off."""
     _, errors = _fly(_params(kind), 600, 100, 0.25, velocity, seed=4)
     worst_last_10_s = errors[400:].max(axis=0)
     assert errors[-1].max() < 1.0
     assert np.mean(worst_last_10_s < 1.0) >= 0.95
     assert np.median(worst_last_10_s) < 0.6
-    _, unscreened = _fly(_params(kind, range_rate_bound_m_s=0.0), 600, 100, 0.25, velocity, seed=4)
+    gate_alone = _params(kind, range_rate_bound_m_s=0.0, gate_lockout_steps=0)
+    _, unscreened = _fly(gate_alone, 600, 100, 0.25, velocity, seed=4)
     assert (unscreened[-1] > 10.0).sum() >= 35
 
 
@@ -99,17 +100,18 @@ def test_without_outliers_the_screen_changes_little() -> None:
 
 def test_the_screen_uses_a_reading_confirmed_by_one_of_the_two_before_and_cannot_lock_out() -> None:
     """70 (nothing to compare with: used), 10 (70 before it, nothing two back: refused), 10.01 (confirmed
-    by 10), 40 (refused), 10.03 (confirmed two back by 10.01), 10.02: an outlier does not lock out."""
-    params = _params(gate_lockout_steps=0)
-    state = make_estimator_state(params, 1)
+    by 10), 40 (refused), 10.03 (confirmed two back by 10.01), a gap, 10.02 (confirmed by 10.03 two
+    steps back): an outlier, even the first reading, does not lock the screen out."""
+    params = _params()
+    seen = make_estimator_state(params, 1).ranges_seen
     p = _guardians(0, START, 1)
     used = []
-    for value in (70.0, 10.0, 10.01, 40.0, 10.03, 10.02):
-        obs = Observation(p, np.array([[value, 10.0]]), np.ones((1, 2), bool), np.zeros(1, bool))
-        _, ok = _screen_ranges(state, obs, params.constants.range_step_bound_m)
+    for value in (70.0, 10.0, 10.01, 40.0, 10.03, math.nan, 10.02):
+        valid = np.array([[not math.isnan(value), True]])
+        obs = Observation(p, np.array([[value, 10.0]]), valid, np.zeros(1, bool))
+        ok, _, seen = _screen_ranges(params, seen, obs)
         used.append(bool(ok[0, 0]))
-        state, _ = estimator_step(params, state, obs)
-    assert used == [True, False, True, False, True, True]
+    assert used == [True, False, True, False, True, False, True]
 
 
 def _thrown_off(state):
@@ -153,3 +155,22 @@ def test_steps_without_a_pair_neither_add_to_nor_reset_the_refusal_count() -> No
         state, _ = estimator_step(params, state, Observation(p, ranges, valid, np.zeros(1, bool)))
         counts.append(int(state.refused_in_row[0]))
     assert counts == [1, 1, 2, 2, 3, 3]
+
+
+@pytest.mark.parametrize("gap_steps", [0, 8])
+def test_a_range_that_jumps_and_stays_off_is_not_restarted_on(gap_steps: int) -> None:
+    """One sensor suddenly reads 8 m long for good (a fault; ``gap_steps`` refused by the service's own
+    range check first, as at 20 m/s): no restart, the refusals run on past the health failsafe's 40."""
+    params = _params()
+    state, _ = _fly(params, 300, 1, 0.0, seed=8)
+    counts = []
+    for k in range(300, 300 + gap_steps + 60):
+        t2 = _target(k, np.zeros(3))
+        p = _guardians(k, t2, 1)
+        ranges = np.linalg.norm(p - t2, axis=-1) + np.array([[8.0, 0.0]])
+        valid = np.array([[k >= 300 + gap_steps, True]])
+        state, est = estimator_step(params, state, Observation(p, ranges, valid, np.zeros(1, bool)))
+        counts.append(int(state.refused_in_row[0]))
+    assert state.ranges_seen.jumped[0]
+    assert max(counts) >= 40 and counts == sorted(counts)  # never reset: no restart, nothing accepted
+    assert np.linalg.norm(est.position_ned_m[0] - _target(300 + gap_steps + 59, np.zeros(3))) < 1.0

@@ -39,10 +39,10 @@ def test_estimator_health() -> None:
     assert health.update(True, p, cov, 0) and health.position_sigma_m == math.sqrt(3)
     assert not health.update(True, p, cov * 1e6, 0)  # sigma beyond max_position_sigma_m
     assert not health.update(True, p * math.nan, cov, 0)
-    for rejected in (1, 2):
-        assert health.update(True, p, cov, rejected)
-    assert not health.update(True, p, cov, 3)  # the gate refused three steps in a row
-    assert health.update(True, p, cov, 3)  # an accepted step resets the run
+    for refused in (1, 2, 2):  # the estimator's count (a step without a pair keeps it)
+        assert health.update(True, p, cov, refused)
+    assert not health.update(True, p, cov, 3)  # the gate refused three updates in a row
+    assert health.update(True, p, cov, 0)  # an accepted update resets the run
 
 
 def test_geofence_is_a_cylinder_about_the_origin() -> None:
