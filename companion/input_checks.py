@@ -2,9 +2,13 @@
 
 * Range plausibility: a RANGE datagram with a return is implausible when its value is beyond
   ``failsafe.max_range_m``, its quality is below ``failsafe.min_range_quality``, or it jumps from the
-  previous accepted return faster than ``failsafe.max_range_rate_m_s`` (plus 6 sigma of the sensor noise).
-  An implausible range is not given to the estimator (it predicts only that step). One outlier is normal
-  for a real sensor; ``failsafe.implausible_ticks`` implausible returns in a row raise RANGE_IMPLAUSIBLE.
+  previous accepted return faster than ``failsafe.max_range_rate_m_s`` (plus 6 sigma of the sensor noise)
+  and from the return before it (used or not): two returns in a row that agree are used, so an outlier
+  that was accepted (the first return after a reset has nothing to be compared with) cannot refuse the good
+  returns after it (with 25 % outliers of 30 m it did, for up to 1.5 s: a range-implausible failsafe at
+  take-off in 3 of 6 dry runs). An implausible range is not given to the estimator (it predicts only that
+  step). One outlier is normal for a real sensor; ``failsafe.implausible_ticks`` implausible returns in a
+  row raise RANGE_IMPLAUSIBLE.
 * Estimator health: the estimate is diverged when it is not finite, when the position standard deviation
   sqrt(trace P_pos) exceeds ``failsafe.max_position_sigma_m``, or when the estimator's innovation gate
   refused ``failsafe.max_rejected_ticks`` updates in a row (innovations out of bounds; ticks without a
@@ -31,14 +35,20 @@ class RangePlausibility:
     last_time_s: float = math.nan
     implausible_in_row: int = 0
     implausible_total: int = 0
+    previous_m: float = math.nan  # the previous return within the range and quality limits, used or not
+    previous_time_s: float = math.nan
 
     def check(self, range_m: float, measured_time_s: float, quality: int) -> bool:
         """Check one new return (call once per datagram); True when it may be used."""
         lim = self.limits
         ok = 0.0 <= range_m <= lim.max_range_m and quality >= lim.min_range_quality
         if ok and math.isfinite(self.last_range_m):
-            dt_s = max(0.0, measured_time_s - self.last_time_s)
-            ok = abs(range_m - self.last_range_m) <= lim.max_range_rate_m_s * dt_s + 6.0 * self.range_sigma_m
+            previous_m, previous_time_s = self.previous_m, self.previous_time_s
+            self.previous_m, self.previous_time_s = range_m, measured_time_s
+            ok = self._within_reach(range_m, measured_time_s, self.last_range_m, self.last_time_s) or (
+                math.isfinite(previous_m)
+                and self._within_reach(range_m, measured_time_s, previous_m, previous_time_s)
+            )
         if ok:
             self.last_range_m, self.last_time_s = range_m, measured_time_s
             self.implausible_in_row = 0
@@ -47,6 +57,10 @@ class RangePlausibility:
             self.implausible_total += 1
         return ok
 
+    def _within_reach(self, range_m: float, time_s: float, from_m: float, from_time_s: float) -> bool:
+        dt_s = max(0.0, time_s - from_time_s)
+        return abs(range_m - from_m) <= self.limits.max_range_rate_m_s * dt_s + 6.0 * self.range_sigma_m
+
     @property
     def plausible(self) -> bool:
         """False once ``implausible_ticks`` returns in a row were implausible (until a plausible one)."""
@@ -54,6 +68,7 @@ class RangePlausibility:
 
     def reset(self) -> None:
         self.last_range_m = self.last_time_s = math.nan
+        self.previous_m = self.previous_time_s = math.nan
         self.implausible_in_row = 0
 
 

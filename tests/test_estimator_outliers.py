@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from test_estimators import _params as estimator_params
 
 from companion.estimators import (
     EstimatorParams,
@@ -21,14 +22,10 @@ START = np.array([30.0, 10.0, -12.0])
 
 
 def _params(kind: str = "kf", **kw) -> EstimatorParams:
-    base = dict(
-        kind=kind,
+    """The dry run's kf/ekf settings (missions/dryrun.toml) at 20 Hz."""
+    dryrun = dict(
         dt_s=DT,
-        range_sigma_m=SIGMA,
         v_check_m_s=3.0,
-        forgetting_factor=0.45,
-        compensator_delay_steps=0,
-        rls_initial_gain=1.0,
         process_accel_m_s2=0.3,
         initial_position_sigma_m=50.0,
         initial_velocity_sigma_m_s=3.0,
@@ -36,8 +33,7 @@ def _params(kind: str = "kf", **kw) -> EstimatorParams:
         range_rate_bound_m_s=13.3,  # v_check + the dry run's guardian speed limit (core.make_core_params)
         gate_lockout_steps=10,  # the mission default
     )
-    base.update(kw)
-    return EstimatorParams(**base)
+    return estimator_params(kind, SIGMA, **(dryrun | kw))
 
 
 def _target(k: int, velocity_ned_m_s: np.ndarray) -> np.ndarray:

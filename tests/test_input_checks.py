@@ -26,6 +26,20 @@ def test_one_outlier_is_dropped_but_only_a_run_of_them_is_implausible() -> None:
     assert check.check(51.0, 0.6, 100) and check.plausible
 
 
+def test_an_accepted_outlier_does_not_refuse_the_good_returns_after_it() -> None:
+    """The first return after a reset (nothing to compare with) is 22 m long, as in a dry run with 25 %
+    outliers: the next good return is refused, the one after agrees with it and is used, and the check
+    stays plausible (it used to refuse good returns for 1.1 s: a range-implausible failsafe)."""
+    check = RangePlausibility(LIMITS, range_sigma_m=0.05)
+    assert check.check(96.8, 0.0, 100)
+    verdicts = [check.check(74.8 + 0.01 * i, 0.05 * (i + 1), 100) for i in range(10)]
+    assert verdicts == [False] + [True] * 9
+    assert check.plausible and check.implausible_in_row == 0 and check.implausible_total == 1
+    assert not check.check(40.0, 0.55, 100) and check.check(74.91, 0.6, 100)  # an outlier is still refused
+    check.reset()
+    assert math.isnan(check.previous_m)
+
+
 def test_low_quality_is_implausible() -> None:
     check = RangePlausibility(FailsafeSection(min_range_quality=50), range_sigma_m=0.05)
     assert not check.check(10.0, 0.0, 49) and check.check(10.0, 0.1, 50)
