@@ -19,7 +19,9 @@ Three estimators share one state layout and one step signature:
 Every estimator starts at the intersection-circle centre of its first valid range pair, predicts only
 when a range is missing, and returns :class:`Estimate` (position, velocity, 6x6 covariance and the
 per-step displacement the controller feeds forward). ``kf``/``ekf`` can gate innovations at
-``gate_sigma`` standard deviations (0 = off) against gross outliers.
+``gate_sigma`` standard deviations (0 = off) against gross outliers; with the gate on, each range is also
+screened against its sensor's previous readings and a gate lock-out restarts the row (see "gross
+outliers" below).
 """
 
 from __future__ import annotations
