@@ -80,9 +80,9 @@ class EstimatorParams:
     initial_position_sigma_m: float
     initial_velocity_sigma_m_s: float
     gate_sigma: float
-    ekf_switch_sigma_m: float = 0.3  # ekf: range updates once the position sigma is below this
     range_rate_bound_m_s: float = 0.0  # kf/ekf gate on: the range screen's |d range / dt| bound (0 = off)
     gate_lockout_steps: int = 0  # kf/ekf: restart after this many gate refusals in a row (0 = never)
+    ekf_switch_sigma_m: float = 0.3  # ekf: range updates once the position sigma is below this
     cv_process_noise: Array = field(init=False, repr=False, compare=False)  # Q, derived once
     tpe_velocity_covariance: Array = field(init=False, repr=False, compare=False)  # v_check^2 / 3 I
     constants: _FilterConstants = field(init=False, repr=False, compare=False)  # 0-d arrays, derived once
@@ -342,11 +342,10 @@ def _finish_cv(
         rls_info=state.rls_info,
         centre_prev_ned_m=state.centre_prev_ned_m,
         centre_gap_steps=state.centre_gap_steps,
-        displacement_m=disp,
-        rejected_count=state.rejected_count if rejected is None else state.rejected_count + rejected,
         ranges_seen=state.ranges_seen,
         refused_in_row=state.refused_in_row,
-
+        displacement_m=disp,
+        rejected_count=state.rejected_count if rejected is None else state.rejected_count + rejected,
     )
     return state, build(
         Estimate,
