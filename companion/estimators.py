@@ -569,14 +569,21 @@ def _screen_ranges(
     is not confirmed, and a good reading after one is confirmed by the reading before it)."""
     c = params.constants
     valid = obs.range_valid
-    raw = np.where(valid, obs.range_m, np.nan)
+    every_valid = all_true(valid)
+    raw = obs.range_m if every_valid else np.where(valid, obs.range_m, np.nan)
     last_age = seen.last_age_steps + 1.0
-    before_age = seen.before_age_steps + 1.0
     near_last = np.abs(raw - seen.last_m) <= last_age * c.range_step_m + c.range_noise_m
-    confirmed = near_last | (np.abs(raw - seen.before_m) <= before_age * c.range_step_m + c.range_noise_m)
-    jump = near_last & ~seen.last_confirmed & seen.before_confirmed
+    if all_true(near_last):  # the common step: every reading within reach of the last one
+        confirmed = near_last
+    else:
+        before_age = seen.before_age_steps + 1.0
+        confirmed = near_last | (np.abs(raw - seen.before_m) <= before_age * c.range_step_m + c.range_noise_m)
+    if all_true(seen.last_confirmed):  # no jump without an unconfirmed reading last
+        jump = ~seen.last_confirmed
+    else:
+        jump = near_last & ~seen.last_confirmed & seen.before_confirmed
     first = np.isnan(seen.last_m) & valid  # nothing to compare with
-    if all_true(valid):
+    if every_valid:
         zero = last_age * 0.0
         seen = RangeHistory(raw, zero, seen.last_m, last_age, confirmed, seen.last_confirmed, seen.jumped)
     else:
@@ -584,7 +591,7 @@ def _screen_ranges(
             np.where(valid, raw, seen.last_m),
             np.where(valid, 0.0, last_age),
             np.where(valid, seen.last_m, seen.before_m),
-            np.where(valid, last_age, before_age),
+            np.where(valid, last_age, seen.before_age_steps + 1.0),
             np.where(valid, confirmed, seen.last_confirmed),
             np.where(valid, seen.last_confirmed, seen.before_confirmed),
             seen.jumped,
@@ -626,7 +633,10 @@ def _robust_cv_step(
     new_state, est = _STEPS[params.kind](params, state, obs)
     refused = new_state.rejected_count > state.rejected_count
     attempted = both & state.initialised
-    count = np.where(refused, state.refused_in_row + 1, np.where(attempted, 0, state.refused_in_row))
+    if all_true(attempted) and not any_true(refused):  # every row updated: none refused in a row
+        count = state.refused_in_row * 0
+    else:
+        count = np.where(refused, state.refused_in_row + 1, np.where(attempted, 0, state.refused_in_row))
     if any_true(seen.jumped):  # cleared by an accepted update
         seen = replace(seen, jumped=seen.jumped & ~(attempted & ~refused))
     return _with(new_state, ranges_seen=seen, refused_in_row=count), est

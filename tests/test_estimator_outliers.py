@@ -170,3 +170,68 @@ def test_a_range_that_jumps_and_stays_off_is_not_restarted_on(gap_steps: int) ->
     assert state.ranges_seen.jumped[0]
     assert max(counts) >= 40 and counts == sorted(counts)  # never reset: no restart, nothing accepted
     assert np.linalg.norm(est.position_ned_m[0] - _target(300 + gap_steps + 59, np.zeros(3))) < 1.0
+
+
+def _screen_by_the_rules(params, seen, obs):
+    """_screen_ranges's rules written out without its shortcuts: (used, jump, history)."""
+    c = params.constants
+    valid = obs.range_valid
+    raw = np.where(valid, obs.range_m, np.nan)
+    last_age, before_age = seen.last_age_steps + 1.0, seen.before_age_steps + 1.0
+    near_last = np.abs(raw - seen.last_m) <= last_age * c.range_step_m + c.range_noise_m
+    near_before = np.abs(raw - seen.before_m) <= before_age * c.range_step_m + c.range_noise_m
+    confirmed = near_last | near_before
+    jump = near_last & ~seen.last_confirmed & seen.before_confirmed
+    used = confirmed | (np.isnan(seen.last_m) & valid)
+    history = (
+        np.where(valid, raw, seen.last_m),
+        np.where(valid, 0.0, last_age),
+        np.where(valid, seen.last_m, seen.before_m),
+        np.where(valid, last_age, before_age),
+        np.where(valid, confirmed, seen.last_confirmed),
+        np.where(valid, seen.last_confirmed, seen.before_confirmed),
+    )
+    return used, jump, history
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_the_screen_shortcuts_follow_its_rules(seed: int) -> None:
+    # random histories (NaN: no reading yet, ages, confirmed or not) and readings near, off or missing,
+    # one row at a time (the shortcuts of a batch of one) and as one batch of 200
+    rng = np.random.default_rng(seed)
+    params = _params()
+    b = 200
+    last = rng.uniform(5.0, 40.0, (b, 2))
+    last[rng.random((b, 2)) < 0.1] = np.nan
+    seen = make_estimator_state(params, b).ranges_seen
+    seen = type(seen)(
+        last_m=last,
+        last_age_steps=rng.integers(0, 4, (b, 2)).astype(float),
+        before_m=last + rng.normal(0.0, 2.0, (b, 2)),
+        before_age_steps=rng.integers(1, 6, (b, 2)).astype(float),
+        last_confirmed=rng.random((b, 2)) < 0.8,
+        before_confirmed=rng.random((b, 2)) < 0.8,
+        jumped=rng.random(b) < 0.1,
+    )
+    near = np.nan_to_num(last, nan=20.0) + rng.normal(0.0, 0.2, (b, 2))
+    ranges = np.where(rng.random((b, 2)) < 0.2, near + rng.normal(0.0, 30.0, (b, 2)), near)
+    valid = rng.random((b, 2)) > 0.1
+    p = np.zeros((b, 2, 3))
+    obs = Observation(guardian_position_ned_m=p, range_m=ranges, range_valid=valid, compensator_on=None)
+    want_used, want_jump, want_history = _screen_by_the_rules(params, seen, obs)
+    for rows in [slice(None)] + [slice(i, i + 1) for i in range(b)]:
+        sub = type(seen)(**{k: v[rows] for k, v in seen.__dict__.items()})
+        sub_obs = Observation(p[rows], ranges[rows], valid[rows], None)
+        used, jump, history = _screen_ranges(params, sub, sub_obs)
+        np.testing.assert_array_equal(used, want_used[rows])
+        np.testing.assert_array_equal(jump, want_jump[rows])
+        got = (
+            history.last_m,
+            history.last_age_steps,
+            history.before_m,
+            history.before_age_steps,
+            history.last_confirmed,
+            history.before_confirmed,
+        )
+        for g, w in zip(got, want_history, strict=True):
+            np.testing.assert_array_equal(g, w[rows])
