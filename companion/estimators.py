@@ -585,7 +585,16 @@ def _screen_ranges(
     first = np.isnan(seen.last_m) & valid  # nothing to compare with
     if every_valid:
         zero = last_age * 0.0
-        seen = RangeHistory(raw, zero, seen.last_m, last_age, confirmed, seen.last_confirmed, seen.jumped)
+        seen = build(
+            RangeHistory,
+            last_m=raw,
+            last_age_steps=zero,
+            before_m=seen.last_m,
+            before_age_steps=last_age,
+            last_confirmed=confirmed,
+            before_confirmed=seen.last_confirmed,
+            jumped=seen.jumped,
+        )
     else:
         seen = RangeHistory(
             np.where(valid, raw, seen.last_m),
