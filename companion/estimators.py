@@ -573,16 +573,20 @@ def _screen_ranges(
     raw = obs.range_m if every_valid else np.where(valid, obs.range_m, np.nan)
     last_age = seen.last_age_steps + 1.0
     near_last = np.abs(raw - seen.last_m) <= last_age * c.range_step_m + c.range_noise_m
-    if all_true(near_last):  # the common step: every reading within reach of the last one
-        confirmed = near_last
+    if all_true(near_last):  # the common step: every reading (so every one valid) near the last one
+        confirmed = used = near_last
     else:
         before_age = seen.before_age_steps + 1.0
         confirmed = near_last | (np.abs(raw - seen.before_m) <= before_age * c.range_step_m + c.range_noise_m)
+        used = None
     if all_true(seen.last_confirmed):  # no jump without an unconfirmed reading last
         jump = ~seen.last_confirmed
     else:
         jump = near_last & ~seen.last_confirmed & seen.before_confirmed
-    first = np.isnan(seen.last_m) & valid  # nothing to compare with
+    if used is None:
+        used = confirmed | (np.isnan(seen.last_m) & valid)  # or nothing to compare with: the first reading
+    elif every_valid:
+        used = valid  # all true, as near_last: the observation stands as it is
     if every_valid:
         zero = last_age * 0.0
         seen = build(
@@ -605,7 +609,7 @@ def _screen_ranges(
             np.where(valid, seen.last_confirmed, seen.before_confirmed),
             seen.jumped,
         )
-    return confirmed | first, jump, seen
+    return used, jump, seen
 
 
 def _restart_locked_out(params: EstimatorParams, state: EstimatorState, both: Array) -> EstimatorState:
@@ -632,7 +636,8 @@ def _robust_cv_step(
     seen = state.ranges_seen
     if params.range_rate_bound_m_s > 0.0:
         used, jump, seen = _screen_ranges(params, seen, obs)
-        obs = build(Observation, **(obs.__dict__ | {"range_valid": used}))
+        if used is not obs.range_valid:
+            obs = build(Observation, **(obs.__dict__ | {"range_valid": used}))
         if any_true(jump):
             seen = replace(seen, jumped=seen.jumped | jump[:, 0] | jump[:, 1])
             state = _with(state, ranges_seen=seen)
@@ -640,14 +645,16 @@ def _robust_cv_step(
     if params.gate_lockout_steps > 0:
         state = _restart_locked_out(params, state, both)
     new_state, est = _STEPS[params.kind](params, state, obs)
-    refused = new_state.rejected_count > state.rejected_count
     attempted = both & state.initialised
-    if all_true(attempted) and not any_true(refused):  # every row updated: none refused in a row
+    if new_state.rejected_count is state.rejected_count and all_true(attempted):
+        refused = None  # the gate refused nothing and every row updated: none refused in a row
         count = state.refused_in_row * 0
     else:
+        refused = new_state.rejected_count > state.rejected_count
         count = np.where(refused, state.refused_in_row + 1, np.where(attempted, 0, state.refused_in_row))
     if any_true(seen.jumped):  # cleared by an accepted update
-        seen = replace(seen, jumped=seen.jumped & ~(attempted & ~refused))
+        accepted = attempted if refused is None else attempted & ~refused
+        seen = replace(seen, jumped=seen.jumped & ~accepted)
     return _with(new_state, ranges_seen=seen, refused_in_row=count), est
 
 
