@@ -116,7 +116,6 @@ class EstimatorParams:
         object.__setattr__(self, "tpe_velocity_covariance", np.eye(3) * (self.v_check_m_s**2 / 3.0))
 
 
-
 @dataclass(frozen=True)
 class RangeHistory:
     """Each sensor's last two readings (used or not), kept across steps without one: the range screen."""
@@ -230,6 +229,7 @@ def _estimate(params: EstimatorParams, state: EstimatorState, covariance: Array)
 
 # --------------------------------------------------------------------------- TPE (paper)
 
+
 def _tpe_step(
     params: EstimatorParams, state: EstimatorState, obs: Observation
 ) -> tuple[EstimatorState, Estimate]:
@@ -284,7 +284,6 @@ def _tpe_step(
         rejected_count=state.rejected_count,
         ranges_seen=state.ranges_seen,
         refused_in_row=state.refused_in_row,
-
     )
     var_w = varpi_variance(np.maximum(d1, 1.0), np.maximum(d2, 1.0), params.range_sigma_m)
     eta = np.linalg.inv(rls_info)
@@ -299,9 +298,7 @@ def _tpe_step(
 # and sums over the three axes added left to right (bit-identical to the explicit x0*y0 + x1*y1 + x2*y2).
 
 
-def _cv_predict(
-    params: EstimatorParams, state: EstimatorState, live: Array
-) -> tuple[Array, Array, Array]:
+def _cv_predict(params: EstimatorParams, state: EstimatorState, live: Array) -> tuple[Array, Array, Array]:
     """x(k|k-1) = F x, P(k|k-1) = F P F^T + Q for a constant-velocity target; returns (s, v, P)."""
     dt = params.constants.dt
     velocity = state.velocity_ned_m_s
@@ -558,8 +555,9 @@ def _with(state: EstimatorState, **fields: Array) -> EstimatorState:
 
 def _screen_ranges(
     params: EstimatorParams, seen: RangeHistory, obs: Observation
-) -> tuple[Array, Array, RangeHistory]:
-    """Which ranges to use (B,2), which show a jump (B,2), and the history with this step's readings.
+) -> tuple[Array, Array | None, RangeHistory]:
+    """Which ranges to use (B,2), which show a jump (B,2; None: none), and the history with this step's
+    readings.
 
     A range is used when it is within reach of one of its sensor's two previous readings (used or not;
     at the range-rate bound over the steps since each: it is confirmed), or when its sensor has none
@@ -579,10 +577,8 @@ def _screen_ranges(
         before_age = seen.before_age_steps + 1.0
         confirmed = near_last | (np.abs(raw - seen.before_m) <= before_age * c.range_step_m + c.range_noise_m)
         used = None
-    if all_true(seen.last_confirmed):  # no jump without an unconfirmed reading last
-        jump = ~seen.last_confirmed
-    else:
-        jump = near_last & ~seen.last_confirmed & seen.before_confirmed
+    # no jump (None) without an unconfirmed reading last
+    jump = None if all_true(seen.last_confirmed) else near_last & ~seen.last_confirmed & seen.before_confirmed
     if used is None:
         used = confirmed | (np.isnan(seen.last_m) & valid)  # or nothing to compare with: the first reading
     elif every_valid:
@@ -638,7 +634,7 @@ def _robust_cv_step(
         used, jump, seen = _screen_ranges(params, seen, obs)
         if used is not obs.range_valid:
             obs = build(Observation, **(obs.__dict__ | {"range_valid": used}))
-        if any_true(jump):
+        if jump is not None and any_true(jump):
             seen = replace(seen, jumped=seen.jumped | jump[:, 0] | jump[:, 1])
             state = _with(state, ranges_seen=seen)
     both = obs.range_valid[:, 0] & obs.range_valid[:, 1]

@@ -224,7 +224,9 @@ def test_the_screen_shortcuts_follow_its_rules(seed: int) -> None:
         sub_obs = Observation(p[rows], ranges[rows], valid[rows], None)
         used, jump, history = _screen_ranges(params, sub, sub_obs)
         np.testing.assert_array_equal(used, want_used[rows])
-        np.testing.assert_array_equal(jump, want_jump[rows])
+        np.testing.assert_array_equal(
+            np.zeros((len(used), 2), bool) if jump is None else jump, want_jump[rows]
+        )
         got = (
             history.last_m,
             history.last_age_steps,
