@@ -15,6 +15,7 @@ centimetres. So:
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass
 
@@ -56,3 +57,35 @@ class OwnRangeHistory:
             return None
         best = min(self._samples, key=lambda s: abs(s.measured_time_s - time_s))
         return best if abs(best.measured_time_s - time_s) <= max_skew_s else None
+
+
+@dataclass(frozen=True)
+class RangePair:
+    """What one tick hands the estimator from the two guardians' ranges."""
+
+    own: RangeSample | None  # our range this tick (None: ours dropped out or failed its check)
+    use_peer: bool  # the peer's range goes in too
+    skew_s: float  # own minus peer measurement time when paired (NaN otherwise)
+
+
+def pair_ranges(
+    history: OwnRangeHistory, own_valid: bool, peer_time_s: float | None, now_s: float, max_skew_s: float
+) -> RangePair:
+    """Pair the peer's range (measured at ``peer_time_s`` on the local clock; None: no valid fresh one)
+    with our own range measured nearest to it, within ``max_skew_s``.
+
+    Without a valid own range this tick the peer's goes in alone when it was measured within
+    ``max_skew_s`` of now: the estimator still hears Target 2 (it predicts on one range, and the take-down
+    holds its r3 countdown only on a tick with no return at all; a dropout of ours flew the radius out to
+    r2 for a tick, 2 % of ticks in the dry run). An older peer range is unused.
+    """
+    if not own_valid:
+        fresh = peer_time_s is not None and abs(now_s - peer_time_s) <= max_skew_s
+        return RangePair(None, fresh, math.nan)
+    latest = history.latest()
+    if peer_time_s is None:
+        return RangePair(latest, False, math.nan)
+    paired = history.nearest(peer_time_s, max_skew_s)
+    if paired is None:
+        return RangePair(latest, False, math.nan)
+    return RangePair(paired, True, paired.measured_time_s - peer_time_s)

@@ -83,7 +83,7 @@ from companion.mission import Mission
 from companion.operator import LatchedCommands, OperatorError, OperatorServer
 from companion.orbit_clock import SharedStepClock
 from companion.peer_separation import FLAG_PEER_SEPARATION, PeerReport, peer_separation_velocity_ned_m_s
-from companion.range_history import OwnRangeHistory, RangeSample, position_at
+from companion.range_history import OwnRangeHistory, RangeSample, pair_ranges, position_at
 from companion.statemachine import (
     MISSION_INPUT_STATES,
     SAFETY_STATES,
@@ -544,13 +544,10 @@ class GuardianService:
                 )
         own_fresh = own is not None and ages["range"] <= self.mission.failsafe.range_timeout_s
         own_valid = own_fresh and own.payload.valid and self._own_range_ok
-        own_sample = self._own_ranges.latest() if own_valid else None
         # peer
         peer_rec = self.peer_link.latest(Kind.PEER_STATE) if self.peer_link else None
         peer: PeerState | None = peer_rec.payload if peer_rec is not None else None
         peer_fresh = peer is not None and ages["peer"] <= self.mission.failsafe.peer_timeout_s
-        peer_range_ok = False
-        skew_s = math.nan
         if peer is not None:
             if peer is not self._peer_payload:
                 self._peer_payload = peer
@@ -563,16 +560,14 @@ class GuardianService:
                 self._peer_position_wall_s = offset.peer_to_local_s(position_time_s, now_wall)
             if MissionState(peer.mission_state) in PEER_HAS_EPOCH:
                 self.step_clock.observe_peer(peer_rec.datagram.header.timestamp_s, peer.orbit_step)
-            if own_valid and peer.range_valid and peer_fresh:
-                # pair the peer's range with our range measured nearest to it (both with their positions)
-                offset = self.peer_link.clock_offset(self.config.peer_id)
-                peer_time_s = offset.peer_to_local_s(peer.range_time_s, now_wall)
-                max_skew_s = self.mission.links.max_range_pair_skew_s
-                paired = self._own_ranges.nearest(peer_time_s, max_skew_s)
-                if paired is not None:
-                    own_sample = paired
-                    skew_s = paired.measured_time_s - peer_time_s
-                    peer_range_ok = True
+        peer_time_s = None  # the peer's range on our clock, when it has a valid one and is heard
+        if peer is not None and peer.range_valid and peer_fresh:
+            offset = self.peer_link.clock_offset(self.config.peer_id)
+            peer_time_s = offset.peer_to_local_s(peer.range_time_s, now_wall)
+        # both ranges with the positions they were measured from (companion.range_history)
+        max_skew_s = self.mission.links.max_range_pair_skew_s
+        pair = pair_ranges(self._own_ranges, own_valid, peer_time_s, now_wall, max_skew_s)
+        own_sample = pair.own
         # Target 1, extrapolated to now
         t1_rec = self.target1_link.latest(Kind.TARGET1) if self.target1_link else None
         target1 = None
@@ -584,8 +579,8 @@ class GuardianService:
             "ages": ages,
             "own_range_m": own_sample.range_m if own_sample is not None else math.nan,
             "own_position_ned_m": self._position_ned_m if own_sample is None else own_sample.position_ned_m,
-            "peer_range_m": float(peer.range_m) if peer_range_ok and peer is not None else math.nan,
-            "range_skew_s": skew_s,
+            "peer_range_m": float(peer.range_m) if pair.use_peer and peer is not None else math.nan,
+            "range_skew_s": pair.skew_s,
             "peer": peer,
             "peer_fresh": peer_fresh,
             "target1": target1,

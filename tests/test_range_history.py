@@ -4,7 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from companion.range_history import MAX_EXTRAPOLATION_S, OwnRangeHistory, RangeSample, position_at
+from companion.range_history import (
+    MAX_EXTRAPOLATION_S,
+    OwnRangeHistory,
+    RangeSample,
+    pair_ranges,
+    position_at,
+)
 
 
 def test_position_is_extrapolated_at_constant_velocity() -> None:
@@ -26,3 +32,29 @@ def test_nearest_sample_within_the_skew_bound() -> None:
     assert history.nearest(10.02, max_skew_s=0.02) is None  # that sample fell out of the history
     assert history.nearest(11.0, max_skew_s=0.25) is None
     assert OwnRangeHistory().nearest(0.0, 1.0) is None
+
+
+def _history() -> OwnRangeHistory:
+    history = OwnRangeHistory()
+    for i in range(5):  # 20 Hz from t = 10.0 to 10.2
+        history.add(RangeSample(10.0 + 0.05 * i, 5.0 + i, np.full(3, float(i))))
+    return history
+
+
+def test_a_peer_range_is_paired_with_the_own_range_measured_nearest_to_it() -> None:
+    pair = pair_ranges(_history(), True, 10.06, now_s=10.21, max_skew_s=0.25)
+    assert pair.use_peer and pair.own.range_m == 6.0 and np.isclose(pair.skew_s, -0.01)
+    alone = pair_ranges(_history(), True, None, now_s=10.21, max_skew_s=0.25)  # no peer range: ours alone
+    assert not alone.use_peer and alone.own.range_m == 9.0 and np.isnan(alone.skew_s)
+    unpaired = pair_ranges(_history(), True, 9.0, now_s=10.21, max_skew_s=0.25)  # too old to pair
+    assert not unpaired.use_peer and unpaired.own.range_m == 9.0
+
+
+def test_without_an_own_range_a_recent_peer_range_goes_in_alone() -> None:
+    # our return dropped out this tick: the core still hears Target 2 through the peer's range
+    pair = pair_ranges(_history(), False, 10.18, now_s=10.21, max_skew_s=0.25)
+    assert pair.own is None and pair.use_peer
+    stale = pair_ranges(_history(), False, 9.9, now_s=10.21, max_skew_s=0.25)  # older than a pair may be
+    assert stale.own is None and not stale.use_peer
+    none = pair_ranges(_history(), False, None, now_s=10.21, max_skew_s=0.25)
+    assert none.own is None and not none.use_peer
