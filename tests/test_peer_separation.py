@@ -121,7 +121,9 @@ def test_a_lagging_vehicle_keeps_clear_of_a_peer_that_ignores_it(
 
 @pytest.mark.parametrize(
     "case, loss, seed",
-    [("parked", 0.0, 3), ("straight", 0.3, 7)],
+    # seeds where the vehicles do come closer than the minimum without the guard (on dryrun.toml with
+    # vertical_amplitude_target2 = 0.2; at 0.08 seeds 3 and 7 were such cases)
+    [("parked", 0.0, 4), ("straight", 0.3, 4)],
 )
 def test_two_cores_on_stale_views_keep_the_vehicles_apart_with_the_guard(
     case: str, loss: float, seed: int
