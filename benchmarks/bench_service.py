@@ -79,9 +79,13 @@ OVERRIDES = [
 ]
 
 
-def service_scheduling(realtime_priority: int | None, nice: int | None):
+REALTIME_POLICIES = {"fifo": os.SCHED_FIFO, "rr": os.SCHED_RR}
+
+
+def service_scheduling(realtime_priority: int | None, nice: int | None, realtime_policy: str = "fifo"):
     """preexec_fn (or None): the service process (and every thread it starts, MAVSDK's too) under SCHED_FIFO
-    ``realtime_priority`` and/or at niceness ``nice`` (the deploy unit's ``Nice=``)."""
+    or SCHED_RR (``realtime_policy``) ``realtime_priority``, as the deploy unit's ``CPUSchedulingPolicy=``
+    and ``CPUSchedulingPriority=`` set it before the exec, and/or at niceness ``nice`` (``Nice=``)."""
     if realtime_priority is None and nice is None:
         return None
 
@@ -89,20 +93,20 @@ def service_scheduling(realtime_priority: int | None, nice: int | None):
         if nice is not None:
             os.setpriority(os.PRIO_PROCESS, 0, nice)
         if realtime_priority is not None:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(realtime_priority))
+            os.sched_setscheduler(0, REALTIME_POLICIES[realtime_policy], os.sched_param(realtime_priority))
 
     return apply
 
 
-def check_scheduling_allowed(realtime_priority: int | None, nice: int | None) -> None:
+def check_scheduling_allowed(realtime_priority: int | None, nice: int | None, realtime_policy: str) -> None:
     try:
-        preexec = service_scheduling(realtime_priority, nice)
+        preexec = service_scheduling(realtime_priority, nice, realtime_policy)
         subprocess.run([sys.executable, "-c", "pass"], check=True, preexec_fn=preexec)
     except (OSError, subprocess.SubprocessError) as error:
         raise SystemExit(
             f"bench: --realtime-priority {realtime_priority} / --nice {nice}: cannot start a process so "
-            f"here ({error}); SCHED_FIFO and a negative niceness need CAP_SYS_NICE (or RLIMIT_RTPRIO / "
-            "RLIMIT_NICE); priorities are 1..99, niceness -20..19"
+            f"here ({error}); SCHED_FIFO / SCHED_RR and a negative niceness need CAP_SYS_NICE (or "
+            "RLIMIT_RTPRIO / RLIMIT_NICE); priorities are 1..99, niceness -20..19"
         ) from None
 
 
@@ -184,7 +188,11 @@ async def baseline(
 
 
 async def run(
-    seconds: float, rate_hz: float, realtime_priority: int | None = None, nice: int | None = None
+    seconds: float,
+    rate_hz: float,
+    realtime_priority: int | None = None,
+    nice: int | None = None,
+    realtime_policy: str = "fifo",
 ) -> dict:
     tmp = Path(tempfile.mkdtemp(prefix="gbench"))
     key = os.urandom(32)
@@ -257,7 +265,7 @@ async def run(
                     *cmd,
                     stdout=subprocess.DEVNULL,
                     stderr=subprocess.PIPE,
-                    preexec_fn=service_scheduling(realtime_priority, nice),
+                    preexec_fn=service_scheduling(realtime_priority, nice, realtime_policy),
                 )
             )
         adapter = AutopilotAdapter(f"udpin://127.0.0.1:{client_ports[2]}")
@@ -308,6 +316,7 @@ async def run(
         "rate_hz": rate_hz,
         "window_s": round(span, 2),
         "realtime_priority": realtime_priority,
+        "realtime_policy": realtime_policy if realtime_priority is not None else None,
         "nice": nice,
         "services": {},
     }
@@ -421,10 +430,14 @@ def wire_figures(records: list[dict], receipts: Receipts, mono_to_wall_s: float)
     }
 
 
+def _policy_name(priority: int | None, realtime_policy: str | None) -> str:
+    return "SCHED_OTHER" if priority is None else f"SCHED_{(realtime_policy or 'fifo').upper()} {priority}"
+
+
 def print_run(result: dict) -> None:
     b, bw = result["baseline_setpoint_to_mock_ms"], result["baseline_setpoint_to_wire_ms"]
     priority, nice = result["realtime_priority"], result.get("nice")
-    policy = "SCHED_OTHER" if priority is None else f"SCHED_FIFO {priority}"
+    policy = _policy_name(priority, result.get("realtime_policy"))
     policy += ", nice 0 (default)" if nice is None else f", nice {nice}"
     print(
         f"bench_service: {result['window_s']} s window, mission rate {result['rate_hz']:g} Hz, "
@@ -513,6 +526,12 @@ def main() -> None:
         "is other load on the machine",
     )
     parser.add_argument(
+        "--realtime-policy",
+        choices=sorted(REALTIME_POLICIES),
+        default="fifo",
+        help="with --realtime-priority: SCHED_FIFO (default) or SCHED_RR; the deploy unit sets rr 10",
+    )
+    parser.add_argument(
         "--nice",
         type=int,
         metavar="N",
@@ -527,10 +546,10 @@ def main() -> None:
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     if args.realtime_priority is not None or args.nice is not None:
-        check_scheduling_allowed(args.realtime_priority, args.nice)
-    configs = [(args.realtime_priority, args.nice)]
+        check_scheduling_allowed(args.realtime_priority, args.nice, args.realtime_policy)
+    configs = [(args.realtime_priority, args.nice, args.realtime_policy)]
     if args.alternate:
-        configs = [(None, None), *configs]
+        configs = [(None, None, "fifo"), *configs]
     results: dict[tuple, list[dict]] = {config: [] for config in configs}
     for _ in range(args.repeat):
         for config in configs:
@@ -541,12 +560,12 @@ def main() -> None:
     for runs in results.values():
         for result in runs:
             print_run(result)
-    for (priority, nice), runs in results.items():
+    for (priority, nice, realtime_policy), runs in results.items():
         if len(runs) < 2 and len(results) < 2:
             continue
         m = summary(runs)
         print(
-            f"services SCHED_{'OTHER' if priority is None else f'FIFO {priority}'}, nice {nice or 0}: "
+            f"services {_policy_name(priority, realtime_policy)}, nice {nice or 0}: "
             f"median of {m['runs']} runs (guardians averaged per run): range -> wire "
             f"p50 {m['range_to_wire_p50_ms']:.3f} ms, p99 {m['range_to_wire_p99_ms']:.3f} ms; "
             f"baseline call -> wire p50 {m['baseline_wire_p50_ms']:.3f} ms, "
