@@ -41,7 +41,7 @@ from companion.geometry import (
     varpi,
     varpi_variance,
 )
-from companion.records import build
+from companion.records import build, rebuild
 
 Array = np.ndarray
 
@@ -65,6 +65,7 @@ class _FilterConstants:
     forgetting_factor: Array  # gamma_1 (TPE)
     range_step_m: Array  # the range screen: how far a range may move per step (rate bound times t)
     range_noise_m: Array  # and gate_sigma standard deviations of the difference of two readings
+    range_one_step_reach_m: Array  # 1.0 * range_step_m + range_noise_m: the reach one step after a reading
     lockout_steps: Array  # gate_lockout_steps (int64)
 
 
@@ -110,6 +111,10 @@ class EstimatorParams:
                 forgetting_factor=np.array(self.forgetting_factor),
                 range_step_m=np.array(self.range_rate_bound_m_s * dt),
                 range_noise_m=np.array(self.gate_sigma * math.sqrt(2.0) * self.range_sigma_m),
+                range_one_step_reach_m=np.array(
+                    1.0 * (self.range_rate_bound_m_s * dt)
+                    + self.gate_sigma * math.sqrt(2.0) * self.range_sigma_m
+                ),
                 lockout_steps=np.array(self.gate_lockout_steps, dtype=np.int64),
             ),
         )
@@ -549,10 +554,6 @@ _STEPS = {"tpe": _tpe_step, "kf": _kf_step, "ekf": _ekf_step}
 # a sensor jumped (a fault the service's estimator-health failsafe is there for).
 
 
-def _with(state: EstimatorState, **fields: Array) -> EstimatorState:
-    return build(EstimatorState, **(state.__dict__ | fields))
-
-
 def _screen_ranges(
     params: EstimatorParams, seen: RangeHistory, obs: Observation
 ) -> tuple[Array, Array | None, RangeHistory]:
@@ -570,7 +571,10 @@ def _screen_ranges(
     every_valid = all_true(valid)
     raw = obs.range_m if every_valid else np.where(valid, obs.range_m, np.nan)
     last_age = seen.last_age_steps + 1.0
-    near_last = np.abs(raw - seen.last_m) <= last_age * c.range_step_m + c.range_noise_m
+    every_last_fresh = every_valid and not any_true(seen.last_age_steps)  # each last reading a step ago
+    # (the common step: last_age is 1.0 everywhere, and 1.0 * step + noise is the precomputed reach)
+    reach = c.range_one_step_reach_m if every_last_fresh else last_age * c.range_step_m + c.range_noise_m
+    near_last = np.abs(raw - seen.last_m) <= reach
     if all_true(near_last):  # the common step: every reading (so every one valid) near the last one
         confirmed = used = near_last
     else:
@@ -584,7 +588,8 @@ def _screen_ranges(
     elif every_valid:
         used = valid  # all true, as near_last: the observation stands as it is
     if every_valid:
-        zero = last_age * 0.0
+        # ages 0.0 (the last ages themselves when they are: arrays of the state are never written to)
+        zero = seen.last_age_steps if every_last_fresh else last_age * 0.0
         seen = build(
             RangeHistory,
             last_m=raw,
@@ -608,19 +613,22 @@ def _screen_ranges(
     return used, jump, seen
 
 
-def _restart_locked_out(params: EstimatorParams, state: EstimatorState, both: Array) -> EstimatorState:
+def _restart_locked_out(params: EstimatorParams, state: EstimatorState, both: Array | None) -> EstimatorState:
     """Rows whose gate refused ``gate_lockout_steps`` updates in a row (and each further multiple) start
-    again from this step's pair, as at the start, unless a sensor jumped since the last accepted update
-    (a range suddenly and lastingly off is a fault, not a drifted prediction: the refusals then run on
-    into the service's estimator-health failsafe). The restart counts as one more refusal."""
+    again from this step's pair (``both``: the rows with one; None: every row), as at the start, unless a
+    sensor jumped since the last accepted update (a range suddenly and lastingly off is a fault, not a
+    drifted prediction: the refusals then run on into the service's estimator-health failsafe). The
+    restart counts as one more refusal."""
     count = state.refused_in_row
     k = params.constants.lockout_steps
     if not any_true(count >= k):
         return state
-    locked = both & (count >= k) & (count % k == 0) & ~state.ranges_seen.jumped
+    locked = (count >= k) & (count % k == 0) & ~state.ranges_seen.jumped
+    if both is not None:
+        locked &= both
     if not any_true(locked):
         return state
-    return _with(state, initialised=state.initialised & ~locked, refused_in_row=count + locked)
+    return rebuild(state, initialised=state.initialised & ~locked, refused_in_row=count + locked)
 
 
 def _robust_cv_step(
@@ -635,23 +643,25 @@ def _robust_cv_step(
         if used is not obs.range_valid:
             obs = build(Observation, **(obs.__dict__ | {"range_valid": used}))
         if jump is not None and any_true(jump):
-            seen = replace(seen, jumped=seen.jumped | jump[:, 0] | jump[:, 1])
-            state = _with(state, ranges_seen=seen)
-    both = obs.range_valid[:, 0] & obs.range_valid[:, 1]
+            seen = rebuild(seen, jumped=seen.jumped | jump[:, 0] | jump[:, 1])
+            state = rebuild(state, ranges_seen=seen)
+    valid = obs.range_valid
+    both = None if all_true(valid) else valid[:, 0] & valid[:, 1]  # rows with a pair (None: every row)
     if params.gate_lockout_steps > 0:
         state = _restart_locked_out(params, state, both)
     new_state, est = _STEPS[params.kind](params, state, obs)
-    attempted = both & state.initialised
+    attempted = state.initialised if both is None else both & state.initialised
     if new_state.rejected_count is state.rejected_count and all_true(attempted):
         refused = None  # the gate refused nothing and every row updated: none refused in a row
-        count = state.refused_in_row * 0
+        in_row = state.refused_in_row  # 0 in every row as * 0 gives it (state arrays are never written to)
+        count = in_row if not any_true(in_row) else in_row * 0
     else:
         refused = new_state.rejected_count > state.rejected_count
         count = np.where(refused, state.refused_in_row + 1, np.where(attempted, 0, state.refused_in_row))
     if any_true(seen.jumped):  # cleared by an accepted update
         accepted = attempted if refused is None else attempted & ~refused
-        seen = replace(seen, jumped=seen.jumped & ~accepted)
-    return _with(new_state, ranges_seen=seen, refused_in_row=count), est
+        seen = rebuild(seen, jumped=seen.jumped & ~accepted)
+    return rebuild(new_state, ranges_seen=seen, refused_in_row=count), est
 
 
 def estimator_step(

@@ -308,9 +308,10 @@ def _guardians_beyond_reach(
     the larger) plus the other's previous command: the bound braked_approach_velocity_ned_m_s's own test
     uses per guardian, taken here over the batch (a bound on the previous commands alone let a row flown
     alone skip the brake that the same row in a batch got)."""
-    prev_sq = sq_norm(prev)
-    prev_max_sq = float(prev_sq.max())
-    closing_bound = math.sqrt(max(float(sq_norm(raw).max()), prev_max_sq)) + math.sqrt(prev_max_sq)
+    largest = np.maximum.reduce  # over the whole batch (ndarray.max, without its Python layer)
+    prev_max_sq = float(largest(sq_norm(prev), axis=None))
+    raw_max_sq = float(largest(sq_norm(raw), axis=None))
+    closing_bound = math.sqrt(max(raw_max_sq, prev_max_sq)) + math.sqrt(prev_max_sq)
     accel = limits.max_accel_xy_m_s2
     reach = closing_bound * closing_bound / (2.0 * accel) + closing_bound * (limits.velocity_lag_s + dt_s)
     clear = limits.min_separation_m + reach + 1e-6

@@ -71,6 +71,41 @@ def test_step_records_are_whole_frozen_dataclasses(kind: str) -> None:
             record.__setattr__(names[0], None)
 
 
+def _arrays(record, prefix=""):
+    """Every array of a (nested) record, by dotted field name."""
+    if dataclasses.is_dataclass(record):
+        for f in dataclasses.fields(record):
+            yield from _arrays(getattr(record, f.name), prefix + f.name + ".")
+    elif isinstance(record, np.ndarray):
+        yield prefix, record
+
+
+@pytest.mark.parametrize("kind", ["tpe", "kf", "ekf"])
+def test_the_step_writes_into_none_of_its_state_or_inputs(kind: str) -> None:
+    """core_step is pure: a state or inputs record is left as it was (later states share its arrays where
+    the values are unchanged, and the service runs steps on copies of neither). Dropouts, outliers and a
+    take-down exercise the slow paths as well as the fast ones."""
+    m = load_mission("realistic", [f"estimator.kind={kind}"])
+    params = make_core_params(m)
+    rng = np.random.default_rng(3)
+    batch = 3
+    state = make_initial_state(params, batch)
+    p = np.broadcast_to(np.asarray(m.guardians.start_ned_m), (batch, 2, 3)).copy()
+    t1, t2 = np.zeros((batch, 3)), np.array([[0.0, 8.0, -12.0], [20.0, 10.0, -8.0], [3.0, -9.0, -6.0]])
+    for k in range(400):
+        inputs = _inputs(k, p, t2, t1, True, valid=rng.random((batch, 2)) > 0.1)
+        outlier = rng.random((batch, 2)) < 0.05
+        noisy = inputs.range_m + np.where(outlier, rng.normal(0.0, 20.0, (batch, 2)), 0.0)
+        inputs = dataclasses.replace(inputs, range_m=noisy)
+        before = {name: a.copy() for name, a in (*_arrays(state, "state."), *_arrays(inputs, "inputs."))}
+        new_state, out = core_step(params, state, inputs)
+        for name, a in (*_arrays(state, "state."), *_arrays(inputs, "inputs.")):
+            assert np.array_equal(a, before[name], equal_nan=True), f"step {k}: {name} written to"
+        state = new_state
+        p = p + params.dt_s * out.velocity_setpoint_ned_m_s
+    assert set(np.unique(state.zone)) >= {TAKEDOWN}
+
+
 def test_a_batch_row_does_not_depend_on_the_others() -> None:
     m = load_mission("realistic")
     params = make_core_params(m)
