@@ -31,14 +31,17 @@ Measures, in one run:
 ``--nice N`` runs the two services at niceness N (a negative N needs CAP_SYS_NICE; a unit's ``Nice=``
 would set it): the mocks and the world stay at the default. Measured 2026-12-13 with ``--nice -10
 --alternate``: no gain (range -> wire p99 3.33 ms niced against 2.90 ms default, medians of 2 each,
-alternating), so the deploy unit does not set it. ``--realtime-priority
-N`` runs the services under SCHED_FIFO N (needs CAP_SYS_NICE; the deploy unit sets RestrictRealtime=yes,
-so this is a measurement of how much of the tail is the machine's other load, not the deployed
-configuration). ``--repeat K`` runs K times and prints the medians; ``--alternate`` alternates runs
-with and without ``--nice`` / ``--realtime-priority`` and prints both medians.
+alternating), so the deploy unit does not set it. ``--realtime-priority N`` runs the services under
+SCHED_FIFO N, or SCHED_RR N with ``--realtime-policy rr`` (needs CAP_SYS_NICE), set before the exec as
+systemd does: ``--realtime-priority 10 --realtime-policy rr`` is the deployed configuration (the unit's
+``CPUSchedulingPolicy=rr``, ``CPUSchedulingPriority=10``; docs/deploy.md, "Real-time scheduling"), and
+no flag is what ``guardian run`` started by hand gets. The mocks and the world stay at the default
+(PX4 runs on its own flight controller). ``--repeat K`` runs K times and prints the medians;
+``--alternate`` alternates runs with and without ``--nice`` / ``--realtime-priority`` and prints both
+medians.
 
 Usage: ``python benchmarks/bench_service.py [--seconds 20] [--rate 50] [--repeat 1] [--nice N]
-[--realtime-priority N] [--alternate] [--json]``. Prints the figures.
+[--realtime-priority N [--realtime-policy fifo|rr]] [--alternate] [--json]``. Prints the figures.
 """
 
 from __future__ import annotations

@@ -196,6 +196,15 @@ def test_unit_runs_unprivileged_and_hardened() -> None:
     assert unit_values("Service", "PrivateDevices") in ([], ["no"])
 
 
+def test_unit_runs_the_service_round_robin_real_time_and_the_process_cannot_change_it() -> None:
+    """The deployed scheduling that benchmarks/bench_service.py --realtime-priority 10 --realtime-policy rr
+    measures (set by systemd before the exec, inherited by every thread; children get SCHED_OTHER)."""
+    assert unit_values("Service", "CPUSchedulingPolicy") == ["rr"]
+    assert unit_values("Service", "CPUSchedulingPriority") == ["10"]
+    assert unit_values("Service", "CPUSchedulingResetOnFork") == ["yes"]
+    assert unit_values("Service", "RestrictRealtime") == ["yes"]
+
+
 def guardian_commands(text: str, *, markdown: bool = True) -> list[list[str]]:
     """Every `guardian SUB ...` command line: in a Markdown file's code spans and blocks, or anywhere in a
     shell script (continuation lines joined, comments dropped)."""
