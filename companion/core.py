@@ -188,18 +188,22 @@ class CoreOutputs:
     offset_next_ned_m: Array  # (B,2,3) o_i(k+1): where each guardian should be relative to the centre
 
 
-def _range_lower_bound_m(params: CoreParams, p: Array, virtual_t1: Array, inputs: CoreInputs) -> Array:
+def _range_lower_bound_m(
+    params: CoreParams, p: Array, virtual_t1: Array, range_m: Array, used: Array
+) -> Array:
     """Beyond the paper: |s2 - v| >= rho_i - |p_i - v| for each guardian i (triangle inequality), less a
-    noise margin; (B,), -inf where neither range is valid.
+    noise margin; (B,), -inf where neither range is ``used`` (the estimator's ``ranges_used``: behind the
+    range screen, so a gross outlier cannot throw the zone out for a tick: the raw ranges of a dry run
+    with 25 % outliers of sigma 30 m made 5.7 zone switches a run against 2.0 without the bound).
 
     The estimate of a new Target 2 starts at the centre of the first range pair's circle, on the line
     between the guardians: with them on either side of Target 1 that is next to Target 1 however far the
     target is, and escalation is immediate (Omega3 latched: guardians left Target 1 to meet a target 60 m
     out in the soak). The ranges themselves say how far it is at least, whatever the estimate."""
     to_virtual_m = np.sqrt(sq_norm(p - virtual_t1[:, None, :]))  # (B,2)
-    bound = inputs.range_m - to_virtual_m
-    if not all_true(inputs.range_valid):
-        bound = np.where(inputs.range_valid, bound, -np.inf)
+    bound = range_m - to_virtual_m
+    if not all_true(used):
+        bound = np.where(used, bound, -np.inf)
     return np.maximum(bound[:, 0], bound[:, 1]) - params.constants.range_margin_m
 
 
@@ -369,8 +373,9 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
     virtual_t1 = t1 - params.height_offset_ned_m
     distance = np.sqrt(sq_norm(est.position_ned_m - virtual_t1))
     zone_distance = distance
-    if params.zone_range_margin_m is not None and any_true(inputs.range_valid):
-        zone_distance = np.maximum(distance, _range_lower_bound_m(params, p, virtual_t1, inputs))
+    if params.zone_range_margin_m is not None and any_true(est.ranges_used):
+        bound = _range_lower_bound_m(params, p, virtual_t1, inputs.range_m, est.ranges_used)
+        zone_distance = np.maximum(distance, bound)
     zone, steps_in_zone = decide_zone(params.zones, state.zone, state.steps_in_zone, zone_distance, est.valid)
     held, flown, in_takedown, takedown_rows = _flown_zone(c, zone, inputs.engagement_authorised)
     protect = flown == c.protect

@@ -164,6 +164,9 @@ class Estimate:
     velocity_ned_m_s: Array  # (B,3)
     covariance: Array  # (B,6,6) [position, velocity]
     displacement_m: Array  # (B,3) per-step displacement fed forward by the controller (clamped)
+    # (B,2) bool: the ranges this step took, the valid ones behind the range screen (kf/ekf with the gate;
+    # otherwise every valid one). What the rest of the step may trust of the raw ranges.
+    ranges_used: Array
 
 
 def make_estimator_state(params: EstimatorParams, batch: int) -> EstimatorState:
@@ -221,7 +224,9 @@ def _initialise(
     return state, fresh
 
 
-def _estimate(params: EstimatorParams, state: EstimatorState, covariance: Array) -> Estimate:
+def _estimate(
+    params: EstimatorParams, state: EstimatorState, covariance: Array, ranges_used: Array
+) -> Estimate:
     return build(
         Estimate,
         valid=state.initialised,
@@ -229,6 +234,7 @@ def _estimate(params: EstimatorParams, state: EstimatorState, covariance: Array)
         velocity_ned_m_s=state.velocity_ned_m_s,
         covariance=covariance,
         displacement_m=state.displacement_m,
+        ranges_used=ranges_used,
     )
 
 
@@ -295,7 +301,7 @@ def _tpe_step(
     cov = np.zeros((p.shape[0], 6, 6))
     cov[:, :3, :3] = var_w[:, None, None] * eta  # stand-in: var(varpi) eta_1
     cov[:, 3:, 3:] = params.tpe_velocity_covariance
-    return state, _estimate(params, state, cov)
+    return state, _estimate(params, state, cov, obs.range_valid)
 
 
 # --------------------------------------------------------------------------- constant-velocity filters
@@ -331,6 +337,7 @@ def _finish_cv(
     p: Array,
     rejected: Array | None,
     symmetrise: bool,
+    ranges_used: Array,
 ) -> tuple[EstimatorState, Estimate]:
     if symmetrise:
         p = params.constants.half * (p + p.swapaxes(1, 2))
@@ -362,6 +369,7 @@ def _finish_cv(
         velocity_ned_m_s=velocity,
         covariance=p,
         displacement_m=disp,
+        ranges_used=ranges_used,
     )
 
 
@@ -502,7 +510,7 @@ def _kf_step(
     rng, state, live, updating = _start_cv_step(params, state, obs)
     position, velocity, cov = _cv_predict(params, state, live)
     position, velocity, cov, rejected = _varpi_update(params, position, velocity, cov, p, rng, updating)
-    return _finish_cv(params, state, position, velocity, cov, rejected, symmetrise=False)
+    return _finish_cv(params, state, position, velocity, cov, rejected, False, obs.range_valid)
 
 
 def _ekf_step(
@@ -527,7 +535,7 @@ def _ekf_step(
     settled = usable[:, 0] | usable[:, 1]
     r_pos, r_vel, r_cov, r_rej = _range_update(params, position, velocity, cov, rel, rng, usable)
     if all_true(settled):
-        return _finish_cv(params, state, r_pos, r_vel, r_cov, r_rej, symmetrise=True)
+        return _finish_cv(params, state, r_pos, r_vel, r_cov, r_rej, True, valid)
     w_pos, w_vel, w_cov, w_rej = _varpi_update(params, position, velocity, cov, p, rng, updating & ~settled)
     s3 = settled[:, None]
     rejected = None if r_rej is None else np.where(settled, r_rej, w_rej)
@@ -538,7 +546,8 @@ def _ekf_step(
         np.where(s3, r_vel, w_vel),
         np.where(settled[:, None, None], r_cov, w_cov),
         rejected,
-        symmetrise=True,
+        True,
+        valid,
     )
 
 

@@ -243,6 +243,27 @@ def test_a_far_target_with_an_unsettled_estimate_next_to_target1_is_not_engaged(
     assert _first_zone_for_a_far_target(["zones.range_lower_bound=false"]).zone[0] == TAKEDOWN  # the paper
 
 
+def test_a_gross_outlier_does_not_throw_the_zone_out_through_the_range_bound() -> None:
+    """The zone's range bound takes the ranges behind the estimator's range screen: one range 60 m long on
+    a settled Omega2 orbit, whose raw bound alone would put Target 2 beyond z3 (Omega1), leaves the zone."""
+    m = load_mission("realistic", ["estimator.kind=kf"])
+    params = make_core_params(m)
+    t2_start = (20.0, 10.0, -8.0)  # about 22 m from Target 1's virtual point: Omega2, dwell long over
+    state, outs = _fly(m, 400, authorised=True, t2_start=t2_start)
+    assert outs[-1].zone[0] == MONITOR
+    p = outs[-1].orbit_centre_ned_m[:, None, :] + outs[-1].offset_next_ned_m  # on the orbit
+    inputs = _inputs(400, p, np.array([t2_start]), np.zeros((1, 3)), True)
+    outlier = inputs.range_m.copy()
+    outlier[0, 0] += 60.0
+    inputs = dataclasses.replace(inputs, range_m=outlier)
+    virtual_t1 = np.zeros((1, 3)) - params.height_offset_ned_m
+    raw_bound = core._range_lower_bound_m(params, p, virtual_t1, outlier, np.ones((1, 2), bool))
+    assert raw_bound[0] > m.zones.z3_m + m.zones.hysteresis_m  # the raw ranges would leave Omega2
+    _, out = core_step(params, state, inputs)
+    assert out.target2.ranges_used[0].tolist() == [False, True]  # the screen refused it ...
+    assert out.zone[0] == MONITOR  # ... and the zone stayed
+
+
 # The step's fast paths give exactly what the full paths give.
 CONSTANTS = make_core_params(load_mission("realistic")).constants
 
@@ -275,7 +296,7 @@ def test_the_within_reach_shortcut_changes_nothing(rows, monkeypatch_module) -> 
     position = np.zeros((len(rows), 3))
     position[:, 2] = z
     zeros = np.zeros_like(position)
-    est = Estimate(valid, position, zeros, np.zeros((len(rows), 6, 6)), zeros)
+    est = Estimate(valid, position, zeros, np.zeros((len(rows), 6, 6)), zeros, np.ones((len(rows), 2), bool))
     fast = core._steps_out_of_reach(CONSTANTS, previous, est, protect)
     with monkeypatch_module.context() as m:
         m.setattr(core, "_within_reach", lambda *a: False)
