@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from hypothesis import given
 from hypothesis import strategies as st
 
-from companion.frames import MissionFrame
+from companion.frames import MissionFrame, _ecef_xyz, geodetic_to_ecef_m
 
 ZURICH = MissionFrame(47.3977, 8.5456, 488.0)
 
@@ -46,3 +48,25 @@ def test_vectorised_over_leading_axes() -> None:
     out = ZURICH.to_ned_m(lats, np.full((4, 2), 8.5456), np.full((4, 2), 490.0))
     assert out.shape == (4, 2, 3)
     assert np.allclose(out[..., 2], -2.0)
+
+
+@given(
+    lat=st.floats(-89, 89), lon=st.floats(-180, 180), alt=st.floats(-500, 10_000),
+    dlat=st.floats(-0.1, 0.1), dlon=st.floats(-0.1, 0.1),
+)  # fmt: skip
+def test_one_sample_of_floats_matches_the_array_path(
+    lat: float, lon: float, alt: float, dlat: float, dlon: float
+) -> None:
+    """One sample given as floats takes the math path (the service, every tick): the same formula as the
+    array path, so ECEF within 1 ulp (sin/cos/sqrt of libm against numpy's) and NED within what 1 ulp of
+    ECEF (~1e-9 m) makes of it; on this machine's builds the two agree to the bit."""
+    frame = MissionFrame(lat, lon, 100.0)
+    point = (min(max(lat + dlat, -90.0), 90.0), lon + dlon, alt)
+    np.testing.assert_array_max_ulp(
+        np.array(_ecef_xyz(*point, math)), geodetic_to_ecef_m(*(np.array([v]) for v in point))[0], maxulp=1
+    )
+    one = frame.to_ned_m(*point)
+    as_arrays = frame.to_ned_m(*(np.array([v]) for v in point))[0]
+    assert isinstance(one, np.ndarray) and one.shape == (3,)
+    np.testing.assert_allclose(one, as_arrays, rtol=0.0, atol=1e-8)
+    np.testing.assert_allclose(frame.to_ned_m(*(np.float64(v) for v in point)), one, rtol=0.0, atol=1e-8)
