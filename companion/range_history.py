@@ -52,11 +52,17 @@ class OwnRangeHistory:
         return self._samples[-1] if self._samples else None
 
     def nearest(self, time_s: float, max_skew_s: float) -> RangeSample | None:
-        """The sample measured nearest ``time_s``, if within ``max_skew_s`` of it."""
-        if not self._samples:
+        """The sample measured nearest ``time_s`` (the first of equals), if within ``max_skew_s`` of it."""
+        samples = iter(self._samples)
+        best = next(samples, None)
+        if best is None:
             return None
-        best = min(self._samples, key=lambda s: abs(s.measured_time_s - time_s))
-        return best if abs(best.measured_time_s - time_s) <= max_skew_s else None
+        best_gap = abs(best.measured_time_s - time_s)
+        for sample in samples:  # min(key=...) without a call per sample
+            gap = abs(sample.measured_time_s - time_s)
+            if gap < best_gap:
+                best, best_gap = sample, gap
+        return best if best_gap <= max_skew_s else None
 
 
 @dataclass(frozen=True)

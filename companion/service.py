@@ -234,6 +234,7 @@ class GuardianService:
         self._position_finite = False  # all of _position_ned_m is finite
         self._position_sample: Any = None  # the telemetry sample _position_ned_m was converted from
         self._position_wall_s = -math.inf  # local wall time of that telemetry sample
+        self._velocity_sample: Any = None  # the telemetry sample _velocity_ned_m_s was made from
         self._own_ranges = OwnRangeHistory()
         self._fresh_own_range = False  # this tick consumed a new own range: tell the peer at once
         self._velocity_ned_m_s = np.zeros(3)
@@ -523,10 +524,12 @@ class GuardianService:
                 self._position_ned_m = self.frame.to_ned_m(
                     position.latitude_deg, position.longitude_deg, position.absolute_altitude_m
                 )
-                self._position_finite = bool(np.isfinite(self._position_ned_m).all())
+                north, east, down = self._position_ned_m.tolist()
+                self._position_finite = math.isfinite(north) and math.isfinite(east) and math.isfinite(down)
             self._position_wall_s = now_wall - ages["position"]
         velocity = tel.value("velocity_ned")
-        if velocity is not None:
+        if velocity is not None and velocity is not self._velocity_sample:  # likewise, once per sample
+            self._velocity_sample = velocity
             self._velocity_ned_m_s = np.array([velocity.north_m_s, velocity.east_m_s, velocity.down_m_s])
         # own range: check each new datagram once; keep it with where we were when it was measured
         own = self.range_link.latest(Kind.RANGE) if self.range_link else None
@@ -548,22 +551,21 @@ class GuardianService:
         peer_rec = self.peer_link.latest(Kind.PEER_STATE) if self.peer_link else None
         peer: PeerState | None = peer_rec.payload if peer_rec is not None else None
         peer_fresh = peer is not None and ages["peer"] <= self.mission.failsafe.peer_timeout_s
+        peer_time_s = None  # the peer's range on our clock, when it has a valid one and is heard
         if peer is not None:
+            offset = self.peer_link.clock_offset(self.config.peer_id)
+            header = peer_rec.datagram.header
             if peer is not self._peer_payload:
                 self._peer_payload = peer
                 self._peer_position_ned_m = np.array(peer.position_ned_m)
                 self._peer_velocity_ned_m_s = np.array(peer.velocity_ned_m_s)
                 # the peer's position is where it was at its range's time (or when it sent the report)
-                header = peer_rec.datagram.header
                 position_time_s = peer.range_time_s if peer.range_valid else header.timestamp_s
-                offset = self.peer_link.clock_offset(self.config.peer_id)
                 self._peer_position_wall_s = offset.peer_to_local_s(position_time_s, now_wall)
-            if MissionState(peer.mission_state) in PEER_HAS_EPOCH:
-                self.step_clock.observe_peer(peer_rec.datagram.header.timestamp_s, peer.orbit_step)
-        peer_time_s = None  # the peer's range on our clock, when it has a valid one and is heard
-        if peer is not None and peer.range_valid and peer_fresh:
-            offset = self.peer_link.clock_offset(self.config.peer_id)
-            peer_time_s = offset.peer_to_local_s(peer.range_time_s, now_wall)
+            if peer.mission_state in PEER_HAS_EPOCH:  # an int: MissionState hashes and compares as one
+                self.step_clock.observe_peer(header.timestamp_s, peer.orbit_step)
+            if peer.range_valid and peer_fresh:
+                peer_time_s = offset.peer_to_local_s(peer.range_time_s, now_wall)
         # both ranges with the positions they were measured from (companion.range_history)
         max_skew_s = self.mission.links.max_range_pair_skew_s
         pair = pair_ranges(self._own_ranges, own_valid, peer_time_s, now_wall, max_skew_s)
@@ -574,7 +576,9 @@ class GuardianService:
         if t1_rec is not None:
             t1 = t1_rec.payload
             lead_s = min(max(0.0, now_wall - t1.fix_time_s), self.mission.failsafe.target1_timeout_s)
-            target1 = np.array(t1.position_ned_m) + lead_s * np.array(t1.velocity_ned_m_s)
+            # on floats: the same products and sums as on arrays, one numpy call instead of four
+            (pn, pe, pd), (vn, ve, vd) = t1.position_ned_m, t1.velocity_ned_m_s
+            target1 = np.array([pn + lead_s * vn, pe + lead_s * ve, pd + lead_s * vd])
         return {
             "ages": ages,
             "own_range_m": own_sample.range_m if own_sample is not None else math.nan,

@@ -79,3 +79,25 @@ def test_pairing_moves_the_peer_range_time_onto_our_clock() -> None:
     assert (pair.own_range_m, pair.peer_range_m) == (30.0, 31.0) and math.isclose(pair.uncertainty_s, 0.002)
     unknown = pair_ranges(30.0, 100.0, 31.0, 100.37, ClockOffsetEstimator())
     assert unknown.uncertainty_s == math.inf and math.isclose(unknown.skew_s, -0.37)
+
+
+def test_best_is_the_first_minimum_delay_recent_sample_whatever_was_asked_before() -> None:
+    """``best`` keeps its choice for the same samples and ``now_s`` (a tick asks twice): it must still
+    be the plain definition after adds, other times, ageing out and a changed ``max_sample_age_s``."""
+    rng = random.Random(11)
+    est = ClockOffsetEstimator(window=6, max_sample_age_s=5.0)
+
+    def plain(now_s: float | None):  # the definition: first of the minimum delay among the recent
+        recent = [s for s in est._samples if now_s is None or now_s - s.measured_at_s <= est.max_sample_age_s]
+        return min(recent, key=lambda s: s.delay_s) if recent else None
+
+    for i in range(200):
+        if rng.random() < 0.3:
+            delay = rng.choice((0.002, 0.004, 0.004, 0.01))  # ties: the first of equals is kept
+            t1 = float(i // 4)
+            est.add(t1, t1 + 0.5, t1 + 0.5, t1 + delay)
+        if i == 120:
+            est.max_sample_age_s = 2.0
+        now = rng.choice((None, i / 4.0, i / 4.0 + 3.0, i / 4.0 - 1.0))
+        for _ in range(2):
+            assert est.best(now) is plain(now)

@@ -58,3 +58,12 @@ def test_without_an_own_range_a_recent_peer_range_goes_in_alone() -> None:
     assert stale.own is None and not stale.use_peer
     none = pair_ranges(_history(), False, None, now_s=10.21, max_skew_s=0.25)
     assert none.own is None and not none.use_peer
+
+
+def test_nearest_takes_the_first_of_equally_near_samples() -> None:
+    history = OwnRangeHistory()
+    for i, t in enumerate((10.0, 10.25, 10.5, 10.25)):  # exact in binary: the ties are exact
+        history.add(RangeSample(t, float(i), np.zeros(3)))
+    assert history.nearest(10.375, max_skew_s=0.2).range_m == 1.0  # 10.25 and 10.5 tie: the first
+    assert history.nearest(10.25, max_skew_s=0.0).range_m == 1.0
+    assert history.nearest(9.0, max_skew_s=0.5) is None

@@ -29,6 +29,9 @@ class ClockOffsetEstimator:
     def __init__(self, window: int = 16, max_sample_age_s: float = 60.0) -> None:
         self._samples: deque[OffsetSample] = deque(maxlen=window)
         self.max_sample_age_s = max_sample_age_s
+        self._added = 0  # samples added so far (the samples change only when it does)
+        self._best_key: tuple[int, float | None, float] | None = None  # what _best was chosen for
+        self._best: OffsetSample | None = None
 
     def add(self, t1_s: float, t2_s: float, t3_s: float, t4_s: float) -> OffsetSample | None:
         """Add one exchange; returns the sample, or None if the times are inconsistent (negative delay)."""
@@ -38,14 +41,23 @@ class ClockOffsetEstimator:
             return None
         sample = OffsetSample(offset_s, delay_s, t4_s)
         self._samples.append(sample)
+        self._added += 1
         return sample
 
     def best(self, now_s: float | None = None) -> OffsetSample | None:
-        """The minimum-delay sample among the recent ones (younger than ``max_sample_age_s`` if ``now_s``)."""
-        samples = [
-            s for s in self._samples if now_s is None or now_s - s.measured_at_s <= self.max_sample_age_s
-        ]
-        return min(samples, key=lambda s: s.delay_s) if samples else None
+        """The minimum-delay sample among the recent ones (younger than ``max_sample_age_s`` if ``now_s``;
+        the first of equals). Kept for the same samples and ``now_s``: a tick asks twice."""
+        key = (self._added, now_s, self.max_sample_age_s)
+        if key == self._best_key:
+            return self._best
+        best: OffsetSample | None = None
+        for s in self._samples:
+            if (now_s is None or now_s - s.measured_at_s <= self.max_sample_age_s) and (
+                best is None or s.delay_s < best.delay_s
+            ):
+                best = s
+        self._best_key, self._best = key, best
+        return best
 
     def offset_s(self, now_s: float | None = None) -> float | None:
         """Peer clock minus our clock, or None before the first exchange."""
