@@ -68,22 +68,28 @@ def peer_separation_velocity_ned_m_s(
     if limits.min_separation_m <= 0.0:
         return v.copy(), False
     age = min(max(float(peer.age_s), 0.0), max_age_s)
-    peer_now = np.asarray(peer.position_ned_m, dtype=float) + age * np.asarray(peer.velocity_ned_m_s)
+    peer_p = np.asarray(peer.position_ned_m, dtype=float)
+    peer_v = np.asarray(peer.velocity_ned_m_s, dtype=float)
     clearance = limits.min_separation_m + peer_margin_m(limits, age, base_margin_m)
     # Farther than the stopping distance (and the last stretch) at the fastest closing this command, the
     # last one and the peer's velocity allow: nothing to do (the common case, away from the take-down).
+    # On floats (the same operations as on the arrays, without numpy's cost per call on 2 values).
+    vn, ve, _ = v.tolist()
     prev = np.asarray(velocity_prev_ned_m_s, dtype=float)
-    peer_v = np.asarray(peer.velocity_ned_m_s, dtype=float)
-    own_speed = max(math.hypot(v[0], v[1]), math.hypot(prev[0], prev[1]))
-    closing_bound = own_speed + math.hypot(peer_v[0], peer_v[1])
+    prev_n, prev_e, _ = prev.tolist()
+    (peer_n, peer_e, _), (peer_vn, peer_ve, _) = peer_p.tolist(), peer_v.tolist()
+    own_n, own_e = float(own_position_ned_m[0]), float(own_position_ned_m[1])
+    own_speed = max(math.hypot(vn, ve), math.hypot(prev_n, prev_e))
+    closing_bound = own_speed + math.hypot(peer_vn, peer_ve)
     lag = limits.velocity_lag_s
     reach = max(
         closing_bound * closing_bound / (2.0 * limits.max_accel_xy_m_s2) + closing_bound * (lag + dt_s),
         closing_bound * (4.0 * lag + dt_s),
     )
-    gap = own_position_ned_m[:2] - peer_now[:2]
-    if math.hypot(float(gap[0]), float(gap[1])) > clearance + reach + 1e-6:
+    gap_n, gap_e = own_n - (peer_n + age * peer_vn), own_e - (peer_e + age * peer_ve)
+    if math.hypot(gap_n, gap_e) > clearance + reach + 1e-6:
         return v.copy(), False
+    peer_now = peer_p + age * peer_v
     braked, acted = braked_approach_velocity_ned_m_s(
         v[None, :],
         prev[None, :],
@@ -101,7 +107,7 @@ def peer_separation_velocity_ned_m_s(
     speed_xy = math.hypot(float(out[0]), float(out[1]))
     if speed_xy > limits.max_speed_xy_m_s:  # the recession may add to a command at the limit
         out[:2] *= limits.max_speed_xy_m_s / speed_xy
-    return out, bool(acted[0]) or not np.array_equal(out, braked[0])
+    return out, bool(acted[0]) or out.tolist() != braked[0].tolist()  # np.array_equal, without its cost
 
 
 def _settle(
