@@ -91,8 +91,16 @@ class EstimatorHealth:
         if not valid:
             self.position_sigma_m = math.nan
             return True  # no estimate yet (no return so far): nothing can have diverged
-        self.position_sigma_m = float(np.sqrt(max(0.0, float(covariance[:3, :3].trace()))))
-        finite = bool(np.isfinite(position_ned_m).all() and np.isfinite(covariance).all())
+        # trace of the position block, summed in the order ndarray.trace sums it; math.sqrt = np.sqrt here
+        item = covariance.item
+        self.position_sigma_m = math.sqrt(max(0.0, item(0, 0) + item(1, 1) + item(2, 2)))
+        north, east, down = position_ned_m.tolist()
+        finite = (
+            math.isfinite(north)
+            and math.isfinite(east)
+            and math.isfinite(down)
+            and np.count_nonzero(np.isfinite(covariance)) == covariance.size
+        )
         return (
             finite
             and self.position_sigma_m <= self.limits.max_position_sigma_m
@@ -104,5 +112,5 @@ class EstimatorHealth:
 
 
 def inside_geofence(position_ned_m: np.ndarray, limits: FailsafeSection) -> bool:
-    north, east, down = (float(v) for v in position_ned_m)
+    north, east, down = position_ned_m.tolist()
     return math.hypot(north, east) <= limits.geofence_radius_m and -down <= limits.geofence_max_altitude_m

@@ -241,6 +241,7 @@ class GuardianService:
         self._peer_position_ned_m: np.ndarray | None = None
         self._peer_velocity_ned_m_s = np.zeros(3)
         self._peer_payload: PeerState | None = None  # the PEER_STATE those two arrays came from
+        self._peer_view_of: tuple[PeerState | None, PeerView | None] = (None, None)  # (payload, its view)
         self._peer_position_wall_s = -math.inf  # local wall time of _peer_position_ned_m
         self._peer_separation_total = 0  # ticks whose setpoint the peer-separation guard changed
         self._notice: str | None = None  # why the guardians do not close in (status "notice"), or None
@@ -418,6 +419,16 @@ class GuardianService:
             "range": self.range_link.age_s(Kind.RANGE, now) if self.range_link else math.inf,
             "target1": self.target1_link.age_s(Kind.TARGET1, now) if self.target1_link else math.inf,
         }
+
+    def _peer_view(self, peer: PeerState | None) -> PeerView | None:
+        """The state machine's view of a PEER_STATE, made once per report (it is immutable)."""
+        if peer is None:
+            return None
+        payload, view = self._peer_view_of
+        if payload is not peer:
+            view = PeerView.from_wire(peer.mission_state, peer.desired_state, peer.zone)
+            self._peer_view_of = (peer, view)
+        return view
 
     def _own_position_at(self, wall_time_s: float) -> np.ndarray:
         """Our position (mission frame) extrapolated from the latest telemetry to ``wall_time_s``."""
@@ -599,15 +610,15 @@ class GuardianService:
         positions = np.zeros((1, 2, 3))
         positions[0, row] = inp["own_position_ned_m"]  # where we were when our range was measured
         positions[0, 1 - row] = self._peer_position_ned_m  # the peer sends its own, likewise
-        ranges = np.zeros((1, 2))
-        ranges[0, row] = inp["own_range_m"]
-        ranges[0, 1 - row] = inp["peer_range_m"]
-        valid = np.isfinite(ranges)
+        # the two ranges on floats (a missing one is NaN: invalid, and 0 in range_m)
+        own_m, peer_m = inp["own_range_m"], inp["peer_range_m"]
+        own_ok, peer_ok = math.isfinite(own_m), math.isfinite(peer_m)
+        own_m, peer_m = (own_m if own_ok else 0.0), (peer_m if peer_ok else 0.0)
         inputs = CoreInputs(
             step=step,
             guardian_position_ned_m=positions,
-            range_m=np.where(valid, ranges, 0.0),
-            range_valid=valid,
+            range_m=np.array([[own_m, peer_m] if row == 0 else [peer_m, own_m]]),
+            range_valid=np.array([[own_ok, peer_ok] if row == 0 else [peer_ok, own_ok]]),
             target1_position_ned_m=inp["target1"][None, :],
             engagement_authorised=np.array([engaged]),
         )
@@ -792,7 +803,7 @@ class GuardianService:
             range_age_s=ages["range"],
             range_plausible=self.range_check.plausible,
             zone=zone,
-            peer=PeerView.from_wire(peer.mission_state, peer.desired_state, peer.zone) if peer else None,
+            peer=self._peer_view(peer),
             closest_range_m=min(ranges) if ranges else math.nan,
             start=pending.start,
             abort=pending.abort,
@@ -809,7 +820,7 @@ class GuardianService:
         velocity: tuple[float, float, float] | None = None
         yaw_deg = 0.0
         if out is not None and decision.command is VehicleCommand.OFFBOARD:
-            velocity = tuple(_vec(out.velocity_setpoint_ned_m_s[0, self.config.row]))  # type: ignore[assignment]
+            velocity = tuple(out.velocity_setpoint_ned_m_s[0, self.config.row].tolist())  # type: ignore[assignment]
             yaw_deg = float(out.yaw_deg[0, self.config.row])
         elif out is not None:
             self._fly_from_measured_velocity()
@@ -894,7 +905,7 @@ class GuardianService:
         if out is not None:
             record.update(
                 target2_estimate_ned_m=out.target2.position_ned_m[0] if bool(out.target2.valid[0]) else None,
-                covariance_trace=float(np.trace(out.target2.covariance[0])),
+                covariance_trace=float(out.target2.covariance[0].trace()),  # np.trace, without its wrapper
                 velocity_raw_ned_m_s=out.velocity_raw_ned_m_s[0, row],
                 velocity_setpoint_ned_m_s=out.velocity_setpoint_ned_m_s[0, row],
                 orbit_phase_rad=out.orbit_phase_rad,

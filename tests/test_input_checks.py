@@ -59,6 +59,23 @@ def test_estimator_health() -> None:
     assert health.update(True, p, cov, 0)  # an accepted update resets the run
 
 
+def test_estimator_health_sigma_is_the_numpy_trace_to_the_bit_and_any_non_finite_value_counts() -> None:
+    """The update sums the position block's diagonal on floats: the same order as ndarray.trace (a
+    different order differs in about one case in five over this dynamic range)."""
+    rng = np.random.default_rng(4)
+    health = EstimatorHealth(FailsafeSection(max_position_sigma_m=1e300))
+    for _ in range(2000):
+        a = rng.normal(size=(6, 6)) * rng.lognormal(0.0, 4.0, 6)
+        cov = a @ a.T
+        assert health.update(True, np.zeros(3), cov, 0)
+        assert health.position_sigma_m == float(np.sqrt(max(0.0, float(cov[:3, :3].trace()))))
+    for bad in (math.nan, math.inf, -math.inf):
+        cov = np.eye(6)
+        cov[4, 5] = bad  # off the position block too
+        assert not health.update(True, np.zeros(3), cov, 0)
+        assert not health.update(True, np.array([0.0, bad, 0.0]), np.eye(6), 0)
+
+
 def test_geofence_is_a_cylinder_about_the_origin() -> None:
     fence = FailsafeSection(geofence_radius_m=100.0, geofence_max_altitude_m=50.0)
     assert inside_geofence(np.array([60.0, 79.0, -49.0]), fence)
