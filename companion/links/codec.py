@@ -113,6 +113,7 @@ KIND_OF: dict[type, Kind] = {
     Target1: Kind.TARGET1,
     Range: Kind.RANGE,
 }
+KIND_OF_CODE: dict[int, Kind] = {k.value: k for k in Kind}  # Kind(code) without the enum call
 DATAGRAM_SIZE: dict[Kind, int] = {k: HEADER.size + f.size + MAC_SIZE for k, f in PAYLOAD_FORMATS.items()}
 MIN_DATAGRAM_SIZE = min(DATAGRAM_SIZE.values())
 MAX_DATAGRAM_SIZE = max(DATAGRAM_SIZE.values())
@@ -191,8 +192,21 @@ def _payload_from_fields(kind: Kind, f: tuple) -> Payload:
     return Range(range_m=f[0], measured_time_s=f[1], valid=f[2] == 1, quality=f[3])
 
 
+def keyed_mac(key: bytes) -> hmac.HMAC:
+    """HMAC-SHA256 keyed with ``key``, nothing hashed yet: a receiver keeps one per key and MACs each
+    datagram on a copy of it (:func:`mac_with`), which skips the key schedule (half the cost)."""
+    return hmac.new(key, digestmod=hashlib.sha256)
+
+
+def mac_with(keyed: hmac.HMAC, signed_part: bytes) -> bytes:
+    """HMAC-SHA256 of ``signed_part`` under the key of ``keyed`` (left as it was)."""
+    mac = keyed.copy()
+    mac.update(signed_part)
+    return mac.digest()
+
+
 def compute_mac(key: bytes, signed_part: bytes) -> bytes:
-    return hmac.new(key, signed_part, hashlib.sha256).digest()
+    return mac_with(keyed_mac(key), signed_part)
 
 
 def encode(payload: Payload, *, sender_id: int, sequence: int, timestamp_s: float, key: bytes) -> bytes:

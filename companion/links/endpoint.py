@@ -125,7 +125,7 @@ class LinkEndpoint(asyncio.DatagramProtocol):
         if datagram is None:
             return
         received = Received(datagram, mono_s, wall_s, addr, kernel_s)
-        kind = Kind(datagram.header.kind)
+        kind = codec.KIND_OF_CODE[datagram.header.kind]  # the validator has checked it
         current = self._latest.get(kind)
         if (
             current is None

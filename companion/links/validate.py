@@ -85,10 +85,6 @@ class ReplayWindow:
             self.bitmap |= 1 << (self.highest - sequence)
 
 
-def _finite(*values: float) -> bool:
-    return all(math.isfinite(v) for v in values)
-
-
 def check_values(payload: codec.Payload, limits: ValueLimits) -> tuple[Rejection, str] | None:
     """A (reason, field) for the first non-finite or out-of-range value, else None."""
     checks: list[tuple[str, tuple[float, ...], float]] = []
@@ -122,7 +118,7 @@ def check_values(payload: codec.Payload, limits: ValueLimits) -> tuple[Rejection
             return Rejection.OUT_OF_RANGE, "quality"
         checks = [("measured_time_s", (payload.measured_time_s,), math.inf)]
         if payload.valid:
-            if not _finite(payload.range_m):
+            if not math.isfinite(payload.range_m):
                 return Rejection.NON_FINITE, "range_m"
             if not 0.0 <= payload.range_m <= limits.max_range_m:
                 return Rejection.OUT_OF_RANGE, "range_m"
@@ -134,11 +130,13 @@ def check_values(payload: codec.Payload, limits: ValueLimits) -> tuple[Rejection
         ]
     elif not isinstance(payload, Ping):
         return Rejection.UNKNOWN_KIND, type(payload).__name__
-    for name, values, top in checks:
-        if not _finite(*values):
-            return Rejection.NON_FINITE, name
-        if any(abs(v) > top for v in values):
-            return Rejection.OUT_OF_RANGE, name
+    for name, values, top in checks:  # per field: all finite, then all within the bound
+        for v in values:
+            if not math.isfinite(v):
+                return Rejection.NON_FINITE, name
+        for v in values:
+            if abs(v) > top:
+                return Rejection.OUT_OF_RANGE, name
     return None
 
 
@@ -151,6 +149,8 @@ class DatagramValidator:
         self.rejected: Counter[Rejection] = Counter()
         self.last_rejection: dict[Rejection, str] = {}
         self._windows: dict[int, ReplayWindow] = {}
+        # one keyed HMAC per accepted key, copied per datagram (codec.mac_with): the same MAC, cheaper
+        self._keyed_macs = tuple(codec.keyed_mac(k) for k in config.keys.accepted_keys)
 
     def _reject(self, reason: Rejection, detail: str) -> None:
         self.rejected[reason] += 1
@@ -177,9 +177,8 @@ class DatagramValidator:
         if header.version != codec.VERSION:
             self._reject(Rejection.UNKNOWN_VERSION, f"version {header.version}")
             return None
-        try:
-            kind = Kind(header.kind)
-        except ValueError:
+        kind = codec.KIND_OF_CODE.get(header.kind)
+        if kind is None:
             self._reject(Rejection.UNKNOWN_KIND, f"kind {header.kind}")
             return None
         if size != codec.DATAGRAM_SIZE[kind]:
@@ -188,7 +187,7 @@ class DatagramValidator:
             )
             return None
         signed, mac = bytes(data[: -codec.MAC_SIZE]), bytes(data[-codec.MAC_SIZE :])
-        if not any(hmac.compare_digest(codec.compute_mac(k, signed), mac) for k in cfg.keys.accepted_keys):
+        if not any(hmac.compare_digest(codec.mac_with(k, signed), mac) for k in self._keyed_macs):
             self._reject(Rejection.BAD_MAC, f"{kind.name} from sender {header.sender_id}")
             return None
         if header.sender_id not in cfg.allowed_senders:
@@ -216,7 +215,9 @@ class DatagramValidator:
         if bad is not None:
             self._reject(bad[0], f"{kind.name}.{bad[1]}")
             return None
-        window = self._windows.setdefault(header.sender_id, ReplayWindow(cfg.replay_window))
+        window = self._windows.get(header.sender_id)
+        if window is None:
+            window = self._windows[header.sender_id] = ReplayWindow(cfg.replay_window)
         replay = window.check(header.sequence)
         if replay is not None:
             self._reject(replay, f"sequence {header.sequence} from sender {header.sender_id}")
