@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import math
 
 import pytest
@@ -227,3 +229,12 @@ def test_unknown_flag_bits_and_non_boolean_valid_byte_are_rejected() -> None:
     body = bytearray(sign(peer_state())[:-32])
     body[-1] |= 0x80  # an unknown PEER_STATE flag bit
     rejected_as(bytes(body) + codec.compute_mac(KEY, bytes(body)), Rejection.OUT_OF_RANGE)
+
+
+def test_mac_on_a_copy_of_a_keyed_hmac_is_the_one_shot_hmac_sha256_and_leaves_it_keyed() -> None:
+    keyed = codec.keyed_mac(KEY)
+    for message in (b"", b"GD" + bytes(60), bytes(range(200))):
+        expected = hmac.new(KEY, message, hashlib.sha256).digest()
+        assert codec.mac_with(keyed, message) == expected  # and again: the template is not consumed
+        assert codec.mac_with(keyed, message) == expected == codec.compute_mac(KEY, message)
+    assert codec.mac_with(codec.keyed_mac(OTHER_KEY), b"x") != codec.mac_with(keyed, b"x")
