@@ -281,11 +281,17 @@ class AutopilotAdapter:
 
     async def set_velocity_ned(self, velocity_ned_m_s: tuple[float, float, float], yaw_deg: float) -> None:
         """Stream one offboard velocity setpoint (NED, m/s) with a yaw (deg, from north)."""
-        north, east, down = (float(v) for v in velocity_ned_m_s)
-        if not all(math.isfinite(v) for v in (north, east, down, yaw_deg)):
-            raise AutopilotError(f"refusing non-finite setpoint {velocity_ned_m_s!r}, yaw {yaw_deg!r}")
-        setpoint = self._velocity_ned_yaw(north, east, down, float(yaw_deg))
+        setpoint = self._setpoint(velocity_ned_m_s, yaw_deg)
         await self._command("set velocity setpoint", lambda: self._offboard.set_velocity_ned(setpoint))
+
+    def _setpoint(self, velocity_ned_m_s: tuple[float, float, float], yaw_deg: float) -> Any:
+        """MAVSDK's VelocityNedYaw of a finite setpoint; AutopilotError (nothing sent) if it is not."""
+        north, east, down = velocity_ned_m_s
+        north, east, down = float(north), float(east), float(down)
+        finite = math.isfinite(north) and math.isfinite(east) and math.isfinite(down)
+        if not (finite and math.isfinite(yaw_deg)):
+            raise AutopilotError(f"refusing non-finite setpoint {velocity_ned_m_s!r}, yaw {yaw_deg!r}")
+        return self._velocity_ned_yaw(north, east, down, float(yaw_deg))
 
     def set_velocity_ned_now(self, velocity_ned_m_s: tuple[float, float, float], yaw_deg: float) -> None:
         """The same setpoint without the executor hop of ``mavsdk.asyncio`` (it only queues a message).
@@ -294,10 +300,7 @@ class AutopilotAdapter:
         vehicle, so calling the blocking plugin from the loop thread is short and saves the thread
         hand-off (the control loop's latency path). Raises AutopilotError like the async call.
         """
-        north, east, down = (float(v) for v in velocity_ned_m_s)
-        if not all(math.isfinite(v) for v in (north, east, down, yaw_deg)):
-            raise AutopilotError(f"refusing non-finite setpoint {velocity_ned_m_s!r}, yaw {yaw_deg!r}")
-        setpoint = self._velocity_ned_yaw(north, east, down, float(yaw_deg))
+        setpoint = self._setpoint(velocity_ned_m_s, yaw_deg)
         try:
             self._offboard._plugin.set_velocity_ned(setpoint)
         except Exception as error:
