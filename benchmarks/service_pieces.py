@@ -1,6 +1,6 @@
 """The service's per-tick path outside ``core_step``, piece by piece, warm: one service against fakes.
 
-    python benchmarks/service_pieces.py [--ticks 600] [--against TREE] [--json] [--trace FILE]
+    python benchmarks/service_pieces.py [--ticks 600] [--against TREE [--repeat K]] [--json] [--trace FILE]
 
 Builds one ``GuardianService`` (drone 1, the ``dryrun`` mission) with nothing opened: its three links are
 ``LinkEndpoint``\\ s without a socket (datagrams go in through ``datagram_received``), its autopilot a
@@ -24,8 +24,9 @@ bounds of what a tick costs after 20 ms idle; a piece's change is what to read, 
 ``--against TREE`` runs the same script on the ``companion`` package of another tree (e.g. an export of
 the baseline commit: ``git archive BASE companion | tar -x -C /tmp/base``) in a subprocess and prints
 both side by side, then compares the two replays' flight-log records (timing fields left out) and
-setpoints: identical, or the largest difference in ulps. ``--trace FILE`` writes this run's records and
-setpoints as JSON.
+setpoints: identical, or the largest difference in ulps; ``--repeat K`` runs each side K times, alternating,
+and prints the medians (the machine is shared: single runs scatter by tens of percent). ``--trace FILE``
+writes this run's records and setpoints as JSON.
 """
 
 from __future__ import annotations
@@ -451,22 +452,41 @@ def main() -> int:
     parser.add_argument("--against", type=Path, help="a tree whose companion package is the baseline")
     parser.add_argument("--json", action="store_true", help="print this run as JSON (figures and trace)")
     parser.add_argument("--trace", type=Path, help="write this run's records and setpoints here (JSON)")
+    parser.add_argument(
+        "--repeat", type=int, default=1, help="with --against: K runs of each, alternating, medians printed"
+    )
     args = parser.parse_args()
     base = None
     if args.against is not None:
-        env = {**os.environ, "GUARDIAN_TREE": str(args.against.resolve())}
-        done = subprocess.run(
-            [sys.executable, __file__, "--ticks", str(args.ticks), "--json"],
-            env=env, capture_output=True, text=True, check=True,
-        )  # fmt: skip
-        base = json.loads(done.stdout)
-    mine = measure(args.ticks)
+        runs: dict[str, list[dict[str, Any]]] = {"base": [], "mine": []}
+        trees = {"base": args.against.resolve(), "mine": Path(__file__).resolve().parents[1]}
+        for _ in range(args.repeat):  # alternating, each in a fresh process: the machine's load shifts
+            for side, tree in trees.items():
+                if side == "mine" and args.repeat == 1:
+                    runs[side].append(measure(args.ticks))
+                    continue
+                done = subprocess.run(
+                    [sys.executable, __file__, "--ticks", str(args.ticks), "--json"],
+                    env={**os.environ, "GUARDIAN_TREE": str(tree)},
+                    capture_output=True, text=True, check=True,
+                )  # fmt: skip
+                runs[side].append(json.loads(done.stdout))
+        base, mine = (
+            {**r[0], "figures": {k: statistics.median(x["figures"][k] for x in r) for k in r[0]["figures"]}}
+            for r in (runs["base"], runs["mine"])
+        )
+    else:
+        mine = measure(args.ticks)
     if args.trace is not None:
         args.trace.write_text(json.dumps(mine["trace"]))
     if args.json:
         print(json.dumps(mine))
         return 0
-    print(f"service per-tick pieces, warm (us per call, best of 5), {args.ticks} ticks of dryrun replayed")
+    runs_note = f", median of {args.repeat} alternating runs" if args.against and args.repeat > 1 else ""
+    print(
+        f"service per-tick pieces, warm (us per call, best of 5{runs_note}), "
+        f"{args.ticks} ticks of dryrun replayed"
+    )
     print(f"   states {mine['states']}; {mine['stages_ticks']} ticks with stages; separation guard acted "
           f"{mine['separation_acted']} times")  # fmt: skip
     header = f"   {'piece':<40}" + (f"{'before':>10}{'after':>10}{'change':>9}" if base else f"{'us':>10}")
