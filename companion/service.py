@@ -234,12 +234,14 @@ class GuardianService:
         self._position_finite = False  # all of _position_ned_m is finite
         self._position_sample: Any = None  # the telemetry sample _position_ned_m was converted from
         self._position_wall_s = -math.inf  # local wall time of that telemetry sample
+        self._velocity_sample: Any = None  # the telemetry sample _velocity_ned_m_s was made from
         self._own_ranges = OwnRangeHistory()
         self._fresh_own_range = False  # this tick consumed a new own range: tell the peer at once
         self._velocity_ned_m_s = np.zeros(3)
         self._peer_position_ned_m: np.ndarray | None = None
         self._peer_velocity_ned_m_s = np.zeros(3)
         self._peer_payload: PeerState | None = None  # the PEER_STATE those two arrays came from
+        self._peer_view_of: tuple[PeerState | None, PeerView | None] = (None, None)  # (payload, its view)
         self._peer_position_wall_s = -math.inf  # local wall time of _peer_position_ned_m
         self._peer_separation_total = 0  # ticks whose setpoint the peer-separation guard changed
         self._notice: str | None = None  # why the guardians do not close in (status "notice"), or None
@@ -418,6 +420,16 @@ class GuardianService:
             "target1": self.target1_link.age_s(Kind.TARGET1, now) if self.target1_link else math.inf,
         }
 
+    def _peer_view(self, peer: PeerState | None) -> PeerView | None:
+        """The state machine's view of a PEER_STATE, made once per report (it is immutable)."""
+        if peer is None:
+            return None
+        payload, view = self._peer_view_of
+        if payload is not peer:
+            view = PeerView.from_wire(peer.mission_state, peer.desired_state, peer.zone)
+            self._peer_view_of = (peer, view)
+        return view
+
     def _own_position_at(self, wall_time_s: float) -> np.ndarray:
         """Our position (mission frame) extrapolated from the latest telemetry to ``wall_time_s``."""
         return position_at(self._position_ned_m, self._velocity_ned_m_s, self._position_wall_s, wall_time_s)
@@ -523,10 +535,12 @@ class GuardianService:
                 self._position_ned_m = self.frame.to_ned_m(
                     position.latitude_deg, position.longitude_deg, position.absolute_altitude_m
                 )
-                self._position_finite = bool(np.isfinite(self._position_ned_m).all())
+                north, east, down = self._position_ned_m.tolist()
+                self._position_finite = math.isfinite(north) and math.isfinite(east) and math.isfinite(down)
             self._position_wall_s = now_wall - ages["position"]
         velocity = tel.value("velocity_ned")
-        if velocity is not None:
+        if velocity is not None and velocity is not self._velocity_sample:  # likewise, once per sample
+            self._velocity_sample = velocity
             self._velocity_ned_m_s = np.array([velocity.north_m_s, velocity.east_m_s, velocity.down_m_s])
         # own range: check each new datagram once; keep it with where we were when it was measured
         own = self.range_link.latest(Kind.RANGE) if self.range_link else None
@@ -548,22 +562,21 @@ class GuardianService:
         peer_rec = self.peer_link.latest(Kind.PEER_STATE) if self.peer_link else None
         peer: PeerState | None = peer_rec.payload if peer_rec is not None else None
         peer_fresh = peer is not None and ages["peer"] <= self.mission.failsafe.peer_timeout_s
+        peer_time_s = None  # the peer's range on our clock, when it has a valid one and is heard
         if peer is not None:
+            offset = self.peer_link.clock_offset(self.config.peer_id)
+            header = peer_rec.datagram.header
             if peer is not self._peer_payload:
                 self._peer_payload = peer
                 self._peer_position_ned_m = np.array(peer.position_ned_m)
                 self._peer_velocity_ned_m_s = np.array(peer.velocity_ned_m_s)
                 # the peer's position is where it was at its range's time (or when it sent the report)
-                header = peer_rec.datagram.header
                 position_time_s = peer.range_time_s if peer.range_valid else header.timestamp_s
-                offset = self.peer_link.clock_offset(self.config.peer_id)
                 self._peer_position_wall_s = offset.peer_to_local_s(position_time_s, now_wall)
-            if MissionState(peer.mission_state) in PEER_HAS_EPOCH:
-                self.step_clock.observe_peer(peer_rec.datagram.header.timestamp_s, peer.orbit_step)
-        peer_time_s = None  # the peer's range on our clock, when it has a valid one and is heard
-        if peer is not None and peer.range_valid and peer_fresh:
-            offset = self.peer_link.clock_offset(self.config.peer_id)
-            peer_time_s = offset.peer_to_local_s(peer.range_time_s, now_wall)
+            if peer.mission_state in PEER_HAS_EPOCH:  # an int: MissionState hashes and compares as one
+                self.step_clock.observe_peer(header.timestamp_s, peer.orbit_step)
+            if peer.range_valid and peer_fresh:
+                peer_time_s = offset.peer_to_local_s(peer.range_time_s, now_wall)
         # both ranges with the positions they were measured from (companion.range_history)
         max_skew_s = self.mission.links.max_range_pair_skew_s
         pair = pair_ranges(self._own_ranges, own_valid, peer_time_s, now_wall, max_skew_s)
@@ -574,7 +587,9 @@ class GuardianService:
         if t1_rec is not None:
             t1 = t1_rec.payload
             lead_s = min(max(0.0, now_wall - t1.fix_time_s), self.mission.failsafe.target1_timeout_s)
-            target1 = np.array(t1.position_ned_m) + lead_s * np.array(t1.velocity_ned_m_s)
+            # on floats: the same products and sums as on arrays, one numpy call instead of four
+            (pn, pe, pd), (vn, ve, vd) = t1.position_ned_m, t1.velocity_ned_m_s
+            target1 = np.array([pn + lead_s * vn, pe + lead_s * ve, pd + lead_s * vd])
         return {
             "ages": ages,
             "own_range_m": own_sample.range_m if own_sample is not None else math.nan,
@@ -595,15 +610,15 @@ class GuardianService:
         positions = np.zeros((1, 2, 3))
         positions[0, row] = inp["own_position_ned_m"]  # where we were when our range was measured
         positions[0, 1 - row] = self._peer_position_ned_m  # the peer sends its own, likewise
-        ranges = np.zeros((1, 2))
-        ranges[0, row] = inp["own_range_m"]
-        ranges[0, 1 - row] = inp["peer_range_m"]
-        valid = np.isfinite(ranges)
+        # the two ranges on floats (a missing one is NaN: invalid, and 0 in range_m)
+        own_m, peer_m = inp["own_range_m"], inp["peer_range_m"]
+        own_ok, peer_ok = math.isfinite(own_m), math.isfinite(peer_m)
+        own_m, peer_m = (own_m if own_ok else 0.0), (peer_m if peer_ok else 0.0)
         inputs = CoreInputs(
             step=step,
             guardian_position_ned_m=positions,
-            range_m=np.where(valid, ranges, 0.0),
-            range_valid=valid,
+            range_m=np.array([[own_m, peer_m] if row == 0 else [peer_m, own_m]]),
+            range_valid=np.array([[own_ok, peer_ok] if row == 0 else [peer_ok, own_ok]]),
             target1_position_ned_m=inp["target1"][None, :],
             engagement_authorised=np.array([engaged]),
         )
@@ -788,7 +803,7 @@ class GuardianService:
             range_age_s=ages["range"],
             range_plausible=self.range_check.plausible,
             zone=zone,
-            peer=PeerView.from_wire(peer.mission_state, peer.desired_state, peer.zone) if peer else None,
+            peer=self._peer_view(peer),
             closest_range_m=min(ranges) if ranges else math.nan,
             start=pending.start,
             abort=pending.abort,
@@ -805,7 +820,7 @@ class GuardianService:
         velocity: tuple[float, float, float] | None = None
         yaw_deg = 0.0
         if out is not None and decision.command is VehicleCommand.OFFBOARD:
-            velocity = tuple(_vec(out.velocity_setpoint_ned_m_s[0, self.config.row]))  # type: ignore[assignment]
+            velocity = tuple(out.velocity_setpoint_ned_m_s[0, self.config.row].tolist())  # type: ignore[assignment]
             yaw_deg = float(out.yaw_deg[0, self.config.row])
         elif out is not None:
             self._fly_from_measured_velocity()
@@ -890,7 +905,7 @@ class GuardianService:
         if out is not None:
             record.update(
                 target2_estimate_ned_m=out.target2.position_ned_m[0] if bool(out.target2.valid[0]) else None,
-                covariance_trace=float(np.trace(out.target2.covariance[0])),
+                covariance_trace=float(out.target2.covariance[0].trace()),  # np.trace, without its wrapper
                 velocity_raw_ned_m_s=out.velocity_raw_ned_m_s[0, row],
                 velocity_setpoint_ned_m_s=out.velocity_setpoint_ned_m_s[0, row],
                 orbit_phase_rad=out.orbit_phase_rad,
