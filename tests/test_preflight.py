@@ -261,15 +261,19 @@ async def _run_side_by_side(
     (False: no echo peer), ``home_ne_m`` (start position in the mission frame) and ``keys`` (the key
     preflight holds; the world signs with KEYS).
     """
-    ports = free_udp_ports(7 * len(cases))  # one call: ports from separate calls can repeat
-    missions = [test_mission(ports=ports[6 * i : 6 * i + 6]) for i in range(len(cases))]
-    client_ports = ports[6 * len(cases) :]
+    # one call for every port, the mocks' own included: ports from separate calls can repeat (a mock's
+    # bind port, picked by loopback_configs on its own, once took the world's echo-peer port in CI)
+    n = len(cases)
+    ports = free_udp_ports(8 * n)
+    missions = [test_mission(ports=ports[6 * i : 6 * i + 6]) for i in range(n)]
+    client_ports, bind_ports = ports[6 * n : 7 * n], ports[7 * n :]
     configs = []
     for i, (case, mission) in enumerate(zip(cases, missions, strict=True)):
         (config, _), = loopback_configs(
             1,
             instance=i,
             remote_port=client_ports[i],
+            bind_port=bind_ports[i],
             home=home_for(mission, case.get("home_ne_m", (-4.0, 0.0))),  # type: ignore[arg-type]
             params={**SAFE_PARAMS, **case.get("params", {})},  # type: ignore[dict-item]
             faults=case.get("faults", Faults()),
@@ -297,10 +301,10 @@ async def _run_side_by_side(
 
 @pytest.mark.slow
 async def test_good_setup_passes_every_check_through_the_cli(tmp_path: Path, capsys) -> None:
-    ports = free_udp_ports(7)
+    ports = free_udp_ports(8)  # the mock's bind port too: ports from separate calls can repeat
     mission = test_mission(ports=ports[:6])
     (config, _), = loopback_configs(
-        1, remote_port=ports[6], home=home_for(mission, (-4.0, 0.0)), params=SAFE_PARAMS
+        1, remote_port=ports[6], bind_port=ports[7], home=home_for(mission, (-4.0, 0.0)), params=SAFE_PARAMS
     )
     key = _key_file(tmp_path)
     links = [f"--set=links.{k}=[{ports[2 * i]},{ports[2 * i + 1]}]" for i, k in
@@ -378,10 +382,10 @@ async def test_each_bad_link_or_position_fails_its_own_check() -> None:
 
 @pytest.mark.slow
 async def test_key_file_readable_by_others_fails_and_skips_the_links(tmp_path: Path, capsys) -> None:
-    ports = free_udp_ports(7)
+    ports = free_udp_ports(8)  # the mock's bind port too: ports from separate calls can repeat
     mission = test_mission(ports=ports[:6])
     (config, _), = loopback_configs(
-        1, remote_port=ports[6], home=home_for(mission, (-4.0, 0.0)), params=SAFE_PARAMS
+        1, remote_port=ports[6], bind_port=ports[7], home=home_for(mission, (-4.0, 0.0)), params=SAFE_PARAMS
     )
     key = _key_file(tmp_path, 0o644)
     argv = ["preflight", "--mission", "realistic", "--drone", "1", "--autopilot", f"udpin://127.0.0.1:{ports[6]}",
