@@ -510,7 +510,9 @@ def _kf_step(
     rng, state, live, updating = _start_cv_step(params, state, obs)
     position, velocity, cov = _cv_predict(params, state, live)
     position, velocity, cov, rejected = _varpi_update(params, position, velocity, cov, p, rng, updating)
-    return _finish_cv(params, state, position, velocity, cov, rejected, False, obs.range_valid)
+    return _finish_cv(
+        params, state, position, velocity, cov, rejected, symmetrise=False, ranges_used=obs.range_valid
+    )
 
 
 def _ekf_step(
@@ -535,7 +537,7 @@ def _ekf_step(
     settled = usable[:, 0] | usable[:, 1]
     r_pos, r_vel, r_cov, r_rej = _range_update(params, position, velocity, cov, rel, rng, usable)
     if all_true(settled):
-        return _finish_cv(params, state, r_pos, r_vel, r_cov, r_rej, True, valid)
+        return _finish_cv(params, state, r_pos, r_vel, r_cov, r_rej, symmetrise=True, ranges_used=valid)
     w_pos, w_vel, w_cov, w_rej = _varpi_update(params, position, velocity, cov, p, rng, updating & ~settled)
     s3 = settled[:, None]
     rejected = None if r_rej is None else np.where(settled, r_rej, w_rej)
@@ -546,8 +548,8 @@ def _ekf_step(
         np.where(s3, r_vel, w_vel),
         np.where(settled[:, None, None], r_cov, w_cov),
         rejected,
-        True,
-        valid,
+        symmetrise=True,
+        ranges_used=valid,
     )
 
 
