@@ -15,7 +15,8 @@ COPY pyproject.toml README.md ./
 COPY companion ./companion
 COPY sitl ./sitl
 COPY missions ./missions
-RUN pip install --no-cache-dir .
+RUN pip install --no-cache-dir . \
+    && python -c "import companion.cv_filter"
 
 USER 10001:10001
 WORKDIR /home/guardian

@@ -1,6 +1,6 @@
 """Bitwise comparison of this tree's core_step with another checkout's (proof that a refactor kept the maths).
 
-    python benchmarks/core_equivalence.py DIR [--seed 0] [--steps 600]
+    python benchmarks/core_equivalence.py DIR [--seed 0] [--steps 600] [--tolerance TOL]
 
 DIR is a checkout of another commit (e.g. ``git worktree add /tmp/old <commit>``). Its ``companion``
 package is copied to a temporary directory as ``companion_ref`` (imports rewritten) so both run in this
@@ -8,11 +8,17 @@ process on the same inputs: 3 missions x 3 estimators x batches of 1 and 7, clos
 dropouts, outliers, late engagement and guardian pairs close enough for the separation limit. Every field
 of every state and output record (arrays: shape, dtype and values, NaN equal to NaN) must be identical.
 Prints the count of fields compared and of fields that differ, and which zones and safety flags were seen.
+``--tolerance TOL``: floating-point fields may differ by TOL (absolute, and relative to the reference's
+magnitude) instead of not at all, for a change that reorders the arithmetic (numpy's dot products fuse
+multiply-adds, the compiled kernels of companion.cv_filter do not); integer and boolean fields (zones,
+flags, counts, masks) must still be identical. Prints the largest float difference seen, absolute and
+relative.
 """
 
 from __future__ import annotations
 
 import argparse
+import collections
 import dataclasses
 import re
 import shutil
@@ -53,16 +59,36 @@ def _fields(obj, prefix=""):
         yield prefix, obj
 
 
-def _same(a, b) -> bool:
-    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+def _same(a, b, tolerance: float, largest: list[float]) -> bool:
+    """Identical (NaN equal to NaN); floats within ``tolerance`` when it is not 0. ``largest`` keeps the
+    largest float difference seen, [absolute, relative]."""
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray) or isinstance(a, float):
         a, b = np.asarray(a), np.asarray(b)
-        return a.shape == b.shape and a.dtype == b.dtype and np.array_equal(a, b, equal_nan=True)
+        if a.shape != b.shape or a.dtype != b.dtype:
+            return False
+        if tolerance == 0.0 or a.dtype.kind != "f":
+            return np.array_equal(a, b, equal_nan=True)
+        if not np.array_equal(np.isnan(a), np.isnan(b)) or not np.array_equal(np.isinf(a), np.isinf(b)):
+            return False
+        finite = np.isfinite(a)
+        if not np.array_equal(a[~finite], b[~finite], equal_nan=True):
+            return False
+        gap = np.abs(a[finite] - b[finite])
+        if gap.size:
+            largest[0] = max(largest[0], float(gap.max()))
+            largest[1] = max(largest[1], float((gap / np.maximum(np.abs(b[finite]), 1.0)).max()))
+        return bool(np.all(gap <= tolerance * np.maximum(np.abs(b[finite]), 1.0)))
     return a == b or (a != a and b != b)
 
 
-def compare(ref_core, ref_mission, seed: int, steps: int) -> tuple[int, int, set, set]:
+def compare(
+    ref_core, ref_mission, seed: int, steps: int, tolerance: float = 0.0
+) -> tuple[int, int, set, set, list[float], collections.Counter, int]:
     rng = np.random.default_rng(seed)
     checked = differ = 0
+    largest = [0.0, 0.0]
+    by_field: collections.Counter = collections.Counter()  # field name -> steps where it differs
+    flag_bits = 0  # the safety-flag bits that differ anywhere
     zones: set[int] = set()
     flags: set[int] = set()
     for mission_name in ("realistic", "paper", "dryrun"):
@@ -97,15 +123,18 @@ def compare(ref_core, ref_mission, seed: int, steps: int) -> tuple[int, int, set
                     ref_fields = list(_fields(s_ref)) + list(_fields(o_ref))
                     for (name_new, a), (name_ref, b) in zip(new_fields, ref_fields, strict=True):
                         checked += 1
-                        if name_new != name_ref or not _same(a, b):
+                        if name_new != name_ref or not _same(a, b, tolerance, largest):
                             differ += 1
+                            by_field[name_new.rstrip(".")] += 1
+                            if name_new.rstrip(".") == "safety_flags" and np.shape(a) == np.shape(b):
+                                flag_bits |= int(np.bitwise_or.reduce((np.asarray(a) ^ b).ravel()))
                             if differ <= 10:
                                 print(f"differs: {mission_name} {kind} B={batch} step {k}: {name_new}")
                     zones |= set(o_new.zone.tolist())
                     flags |= set(o_new.safety_flags.ravel().tolist())
                     p = p + p_new.dt_s * o_new.velocity_setpoint_ned_m_s
                     t2 = t2 + p_new.dt_s * v2
-    return checked, differ, zones, flags
+    return checked, differ, zones, flags, largest, by_field, flag_bits
 
 
 def main() -> int:
@@ -113,14 +142,25 @@ def main() -> int:
     parser.add_argument("reference", type=Path, help="checkout of the other commit")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--steps", type=int, default=600)
+    parser.add_argument("--tolerance", type=float, default=0.0, help="float fields may differ by this")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         ref_core, ref_mission = _import_reference(args.reference.resolve(), Path(tmp))
-        checked, differ, zones, flags = compare(ref_core, ref_mission, args.seed, args.steps)
+        checked, differ, zones, flags, largest, by_field, flag_bits = compare(
+            ref_core, ref_mission, args.seed, args.steps, args.tolerance
+        )
     print(
         f"{checked} fields compared (3 missions x 3 estimators x B in (1, 7) x {args.steps} steps, seed "
         f"{args.seed}): {differ} differ; zones seen {sorted(zones)}, safety flag values {sorted(flags)}"
     )
+    if args.tolerance:
+        print(
+            f"tolerance {args.tolerance:g}: largest float difference {largest[0]:.3g} absolute, "
+            f"{largest[1]:.3g} relative (to max(|reference|, 1))"
+        )
+    for name, count in by_field.most_common():
+        bits = f" (bits {flag_bits:#x})" if name == "safety_flags" else ""
+        print(f"   {name}: differs in {count} steps{bits}")
     return 1 if differ else 0
 
 

@@ -31,6 +31,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from companion.cv_filter import predict_rows, varpi_update_rows
 from companion.geometry import (
     all_true,
     any_true,
@@ -67,6 +68,10 @@ class _FilterConstants:
     range_noise_m: Array  # and gate_sigma standard deviations of the difference of two readings
     range_one_step_reach_m: Array  # 1.0 * range_step_m + range_noise_m: the reach one step after a reading
     lockout_steps: Array  # gate_lockout_steps (int64)
+    # the same numbers as Python floats, for the compiled kernels (companion.cv_filter)
+    sigma_sq_m2: float
+    sigma_fourth_half_m4: float
+    gate_sq_m2: float
 
 
 @dataclass(frozen=True)
@@ -116,6 +121,9 @@ class EstimatorParams:
                     + self.gate_sigma * math.sqrt(2.0) * self.range_sigma_m
                 ),
                 lockout_steps=np.array(self.gate_lockout_steps, dtype=np.int64),
+                sigma_sq_m2=s2,
+                sigma_fourth_half_m4=0.5 * s2 * s2,
+                gate_sq_m2=self.gate_sigma**2,
             ),
         )
         object.__setattr__(self, "tpe_velocity_covariance", np.eye(3) * (self.v_check_m_s**2 / 3.0))
@@ -311,21 +319,10 @@ def _tpe_step(
 
 def _cv_predict(params: EstimatorParams, state: EstimatorState, live: Array) -> tuple[Array, Array, Array]:
     """x(k|k-1) = F x, P(k|k-1) = F P F^T + Q for a constant-velocity target; returns (s, v, P)."""
-    dt = params.constants.dt
     velocity = state.velocity_ned_m_s
-    position = state.position_ned_m + dt * velocity
-    p = state.covariance
-    # F P F^T on the blocks (no BLAS call: a (B,36) x (36,36) product would start OpenBLAS threads at
-    # B = 1000 and oversubscribe the Monte Carlo workers), in place on views of one copy
-    p_pred = p.copy()
-    rows = p_pred[:, :3, :]
-    np.add(rows, dt * p[:, 3:, :], out=rows)  # F P
-    columns = p_pred[:, :, :3]
-    np.add(columns, dt * p_pred[:, :, 3:], out=columns)  # (F P) F^T
-    p_pred += params.cv_process_noise
-    if not all_true(live):
-        position = np.where(live[:, None], position, state.position_ned_m)
-        p_pred = np.where(live[:, None, None], p_pred, p)
+    position, p_pred = predict_rows(
+        state.position_ned_m, velocity, state.covariance, params.cv_process_noise[0], live, params.dt_s
+    )
     return position, velocity, p_pred
 
 
@@ -396,45 +393,25 @@ def _varpi_update(
     range_m: Array,
     upd: Array,
 ) -> tuple[Array, Array, Array, Array | None]:
-    """Kalman update on varpi = q12^T (p2 - s) + noise (linear: H = [-q12^T, 0]).
+    """Kalman update on varpi = q12^T (p2 - s) + noise (linear: H = [-q12^T, 0]) in the rows ``upd``.
 
     ``range_m`` (B,2) holds both ranges (any finite value where ``upd`` is false). Returns
     (position, velocity, P, rejected (B,) bool or None when the gate is off).
     """
     c = params.constants
-    p2 = p[:, 1]
-    # q21 = p2 - p1 = -q12 exactly, so H^T = -[q12, 0] = [q21, 0] and every "- q12 . x" below is the same
-    # float as "+ q21 . x" (IEEE negation is exact): one numpy call fewer than negating P H^T.
-    q21 = p2 - p[:, 0]
-    range_sq = range_m * range_m
-    d1_sq, d2_sq = range_sq[:, 0], range_sq[:, 1]
-    # varpi (eq. (4), notes item 2) minus its prediction q12^T (p2 - s)
-    innovation = c.half * (d1_sq - d2_sq - sq_norm(q21)) + dot3(q21, p2 - position)
-    ph = np.matvec(cov[:, :, :3], q21)  # P H^T with H = [-q12^T, 0]
-    # S = H P H^T + var(varpi), var(varpi) = sigma^2 (d1^2 + d2^2) + sigma^4 / 2 (paper-notes)
-    s = (c.sigma_sq * (d1_sq + d2_sq) + c.sigma_fourth_half) + dot3(q21, ph[:, :3])
-    rejected = None
-    if params.gate_sigma > 0.0:
-        rejected = upd & (innovation * innovation > c.gate_sq * s)  # bool per row (counts add as 0/1)
-        upd = upd ^ rejected  # upd & ~rejected: rejected rows are a subset of upd
-    gain = ph / s[:, None]
-    step = gain * innovation[:, None]
-    position_new = position + step[:, :3]
-    velocity_new = velocity + step[:, 3:]
-    # P - K S K^T = P - (P H^T)(P H^T)^T / S, formed symmetrically so P stays exactly symmetric (in one
-    # buffer: at B = 1000 three (B,6,6) temporaries cost more than the arithmetic)
-    cov_new = ph[:, :, None] * ph[:, None, :]
-    cov_new /= s[:, None, None]
-    np.subtract(cov, cov_new, out=cov_new)
-    if all_true(upd):
-        return position_new, velocity_new, cov_new, rejected
-    u3 = upd[:, None]
-    return (
-        np.where(u3, position_new, position),
-        np.where(u3, velocity_new, velocity),
-        np.where(upd[:, None, None], cov_new, cov),
-        rejected,
+    gate = params.gate_sigma > 0.0
+    position, velocity, cov, rejected = varpi_update_rows(
+        position,
+        velocity,
+        cov,
+        p,
+        range_m,
+        upd,
+        c.sigma_sq_m2,
+        c.sigma_fourth_half_m4,
+        c.gate_sq_m2 if gate else 0.0,
     )
+    return position, velocity, cov, rejected if gate else None
 
 
 _SIGN_2X2 = np.array([[1.0, -1.0], [-1.0, 1.0]])

@@ -161,7 +161,7 @@ def test_unit_runs_guardian_run_with_exactly_the_cli_flags() -> None:
 
 
 def test_unit_has_a_default_autopilot_url_and_a_per_drone_override() -> None:
-    (default,) = unit_values("Service", "Environment")
+    (default,) = [line for line in unit_values("Service", "Environment") if line.startswith("GUARDIAN_")]
     name, _, url = default.partition("=")
     assert name == "GUARDIAN_AUTOPILOT"
     assert re.fullmatch(r"serial:///dev/tty\w+:921600", url), url
@@ -203,6 +203,13 @@ def test_unit_runs_the_service_round_robin_real_time_and_the_process_cannot_chan
     assert unit_values("Service", "CPUSchedulingPriority") == ["10"]
     assert unit_values("Service", "CPUSchedulingResetOnFork") == ["yes"]
     assert unit_values("Service", "RestrictRealtime") == ["yes"]
+
+
+def test_unit_gives_the_compiled_kernels_a_writable_cache() -> None:
+    """ProtectSystem=strict and ProtectHome=yes leave numba no cache directory of its own: without one it
+    would compile the control step's kernels on every start, or refuse to import."""
+    assert unit_values("Service", "CacheDirectory") == ["guardian"]
+    assert "NUMBA_CACHE_DIR=/var/cache/guardian" in unit_values("Service", "Environment")
 
 
 def guardian_commands(text: str, *, markdown: bool = True) -> list[list[str]]:

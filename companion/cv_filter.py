@@ -1,0 +1,121 @@
+"""The constant-velocity filter's arithmetic, row by row in compiled loops (pure, no I/O).
+
+The ``kf`` and ``ekf`` estimators (:mod:`companion.estimators`) keep their logic in numpy and call these
+kernels for the per-row arithmetic of a step: the prediction and the ``varpi`` update. In numpy that
+arithmetic is some fifty calls on arrays of a few elements at a batch of one, each with a fixed cost of
+0.3-1 us; compiled, one call costs about 2 us whatever the batch. The kernels compute each element in the
+same order of operations as the numpy expressions they replace (noted per line), and the results are
+bit-identical to them (``benchmarks/core_equivalence.py``).
+
+Compiled by numba when the module is imported, for the one signature each (any memory layout), and
+cached on disk beside this file or in ``NUMBA_CACHE_DIR`` (the deployed unit sets one): an array of
+another dtype is refused with a TypeError instead of starting a compilation in flight.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+Array = np.ndarray
+
+_F1 = numba.float64[:]
+_F2 = numba.float64[:, :]
+_F3 = numba.float64[:, :, :]
+_B1 = numba.boolean[:]
+
+
+
+def _compile(signature: numba.core.typing.Signature):  # -> a decorator
+    """Compiled now, for this one signature only, and cached on disk."""
+    return numba.njit(signature, cache=True, nogil=True, error_model="numpy")
+
+
+@_compile(numba.types.Tuple((_F2, _F3))(_F2, _F2, _F3, _F2, _B1, numba.float64))
+def predict_rows(
+    position: Array, velocity: Array, cov: Array, process_noise: Array, live: Array, dt: float
+) -> tuple[Array, Array]:
+    """x(k|k-1) = F x, P(k|k-1) = F P F^T + Q for a constant-velocity target, in the rows ``live``
+    (the others keep x and P): (position (B,3), P (B,6,6)); the velocity does not change."""
+    batch = position.shape[0]
+    position_pred = np.empty((batch, 3))
+    cov_pred = np.empty((batch, 6, 6))
+    for b in range(batch):
+        if not live[b]:
+            position_pred[b] = position[b]
+            cov_pred[b] = cov[b]
+            continue
+        for i in range(3):
+            position_pred[b, i] = position[b, i] + dt * velocity[b, i]
+        for i in range(6):  # F P: the position rows gain dt times the velocity rows
+            for j in range(6):
+                cov_pred[b, i, j] = cov[b, i, j] + dt * cov[b, i + 3, j] if i < 3 else cov[b, i, j]
+        for i in range(6):  # (F P) F^T: the position columns gain dt times the velocity columns
+            for j in range(3):
+                cov_pred[b, i, j] = cov_pred[b, i, j] + dt * cov_pred[b, i, j + 3]
+        for i in range(6):
+            for j in range(6):
+                cov_pred[b, i, j] = cov_pred[b, i, j] + process_noise[i, j]
+    return position_pred, cov_pred
+
+
+@_compile(
+    numba.types.Tuple((_F2, _F2, _F3, _B1))(
+        _F2, _F2, _F3, _F3, _F2, _B1, numba.float64, numba.float64, numba.float64
+    )
+)
+def varpi_update_rows(
+    position: Array,
+    velocity: Array,
+    cov: Array,
+    guardians: Array,
+    range_m: Array,
+    update: Array,
+    sigma_sq: float,
+    sigma_fourth_half: float,
+    gate_sq: float,
+) -> tuple[Array, Array, Array, Array]:
+    """Kalman update on varpi = q12^T (p2 - s) + noise (linear: H = [-q12^T, 0]) in the rows ``update``,
+    an innovation beyond ``gate_sq`` times its variance refused (``gate_sq`` 0: no gate):
+    (position, velocity, P, refused (B,) bool); refused and other rows keep x and P.
+
+    ``guardians`` (B,2,3) are p1, p2; ``range_m`` (B,2) d1, d2 (any finite value where not updating).
+    """
+    batch = position.shape[0]
+    position_new = np.empty((batch, 3))
+    velocity_new = np.empty((batch, 3))
+    cov_new = np.empty((batch, 6, 6))
+    refused = np.zeros(batch, dtype=np.bool_)
+    ph = np.empty(6)
+    for b in range(batch):
+        # q21 = p2 - p1 = -q12, so H^T = [q21, 0] and "- q12 . x" is "+ q21 . x" (negation is exact)
+        q0 = guardians[b, 1, 0] - guardians[b, 0, 0]
+        q1 = guardians[b, 1, 1] - guardians[b, 0, 1]
+        q2 = guardians[b, 1, 2] - guardians[b, 0, 2]
+        d1_sq = range_m[b, 0] * range_m[b, 0]
+        d2_sq = range_m[b, 1] * range_m[b, 1]
+        # varpi (eq. (4), notes item 2) minus its prediction q12^T (p2 - s)
+        predicted = (
+            q0 * (guardians[b, 1, 0] - position[b, 0])
+            + q1 * (guardians[b, 1, 1] - position[b, 1])
+            + q2 * (guardians[b, 1, 2] - position[b, 2])
+        )
+        innovation = 0.5 * ((d1_sq - d2_sq) - (q0 * q0 + q1 * q1 + q2 * q2)) + predicted
+        for i in range(6):  # P H^T
+            ph[i] = cov[b, i, 0] * q0 + cov[b, i, 1] * q1 + cov[b, i, 2] * q2
+        # S = H P H^T + var(varpi), var(varpi) = sigma^2 (d1^2 + d2^2) + sigma^4 / 2 (paper-notes)
+        s = (sigma_sq * (d1_sq + d2_sq) + sigma_fourth_half) + (q0 * ph[0] + q1 * ph[1] + q2 * ph[2])
+        if update[b] and gate_sq > 0.0 and innovation * innovation > gate_sq * s:
+            refused[b] = True
+        if not update[b] or refused[b]:
+            position_new[b] = position[b]
+            velocity_new[b] = velocity[b]
+            cov_new[b] = cov[b]
+            continue
+        for i in range(3):  # x + K e, K = P H^T / S
+            position_new[b, i] = position[b, i] + (ph[i] / s) * innovation
+            velocity_new[b, i] = velocity[b, i] + (ph[i + 3] / s) * innovation
+        for i in range(6):  # P - K S K^T = P - (P H^T)(P H^T)^T / S: exactly symmetric
+            for j in range(6):
+                cov_new[b, i, j] = cov[b, i, j] - (ph[i] * ph[j]) / s
+    return position_new, velocity_new, cov_new, refused
