@@ -50,6 +50,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from companion.geometry import all_true, any_true, dot3, sq_norm
+from companion.safety_kernels import accel_and_speed_rows, braked_approach_rows, stopping_speed_m_s
 
 Array = np.ndarray
 
@@ -69,18 +70,12 @@ class _StepConstants:
     half of one with a Python float, and the filter runs every tick."""
 
     dt: Array
-    one: Array
-    tiny: Array
-    accel_xy: Array  # a_xy dt
     dz_max: Array  # a_z dt
-    neg_dz_max: Array
-    speed_xy: Array
     neg_up: Array  # -max climb (NED)
     down: Array
     neg_ceiling: Array  # NED z of the ceiling
     neg_floor: Array  # NED z of the floor
     tol: Array
-    flag_speed: Array
     flag_altitude: Array
     # step 3's stopping curve: a_z (lag + dt / 2) and 2 a_z; its last stretch: room / (4 lag + dt)
     late_z: Array
@@ -91,16 +86,6 @@ class _StepConstants:
     # [-inf, -inf, top] <= p <= [inf, inf, bottom] (the shape of (B,2,3) at B = 1, as below)
     position_free_low: Array
     position_free_high: Array
-    # steps 1-2's fast path: squared horizontal limits a hair inside, so a change or speed under them is
-    # certain to give the full path's scale factor of exactly 1 (see safety_filter)
-    accel_xy_sq_inside: Array
-    speed_xy_sq_inside: Array
-    # ... and the vertical ones as (1,2,3) bounds on whole vectors (x, y: any number, their test is the one
-    # above): |change| <= [inf, inf, a_z dt], [-inf, -inf, -max climb] <= v <= [inf, inf, max descent]
-    # (the shape of (B,2,3) at B = 1: numpy's loop for operands of one shape, no broadcast)
-    change_within: Array
-    velocity_low: Array
-    velocity_high: Array
     # separation (step 4): guardians farther apart than sqrt(clear_sq) need nothing, see _separation
     clear_sq: Array
     min_separation_margin: Array  # d_min + 1e-9
@@ -149,27 +134,16 @@ class SafetyLimits:
             z_free_bottom = -self.altitude_floor_m - self.altitude_braking_room_m(down, dt_s) - 1e-6
             found = _StepConstants(
                 dt=f(dt_s),
-                one=f(1.0),
-                tiny=f(1e-300),
-                accel_xy=f(self.max_accel_xy_m_s2 * dt_s),
                 dz_max=f(self.max_accel_z_m_s2 * dt_s),
-                neg_dz_max=f(-(self.max_accel_z_m_s2 * dt_s)),
-                speed_xy=f(self.max_speed_xy_m_s),
                 neg_up=f(-self.max_speed_up_m_s),
                 down=f(self.max_speed_down_m_s),
                 neg_ceiling=f(-self.altitude_ceiling_m),
                 neg_floor=f(-self.altitude_floor_m),
                 tol=f(_TOL),
-                flag_speed=f(FLAG_SPEED),
                 flag_altitude=f(FLAG_ALTITUDE),
                 late_z=f(self.max_accel_z_m_s2 * (self.velocity_lag_s + 0.5 * dt_s)),
                 two_accel_z=f(2.0 * self.max_accel_z_m_s2),
                 settle_z=f(self._altitude_settle_s(dt_s)),
-                accel_xy_sq_inside=f((self.max_accel_xy_m_s2 * dt_s) ** 2 * (1.0 - 1e-9)),
-                speed_xy_sq_inside=f(self.max_speed_xy_m_s**2 * (1.0 - 1e-9)),
-                change_within=f([[[math.inf, math.inf, self.max_accel_z_m_s2 * dt_s]] * 2]),
-                velocity_low=f([[[-math.inf, -math.inf, -up]] * 2]),
-                velocity_high=f([[[math.inf, math.inf, down]] * 2]),
                 position_free_low=f([[[-math.inf, -math.inf, z_free_top]] * 2]),
                 position_free_high=f([[[math.inf, math.inf, z_free_bottom]] * 2]),
                 clear_sq=f(self._separation_clear_m(dt_s) * self._separation_clear_m(dt_s)),
@@ -178,31 +152,6 @@ class SafetyLimits:
             )
             self._constants[dt_s] = found
         return found
-
-
-def _horizontal_scale(vx: Array, vy: Array, limit: Array, c: _StepConstants) -> Array:
-    """Factor in (0, 1] that scales horizontal vectors (components (B,2) each) to a norm <= limit."""
-    return np.minimum(c.one, limit / np.maximum(np.sqrt(vx * vx + vy * vy), c.tiny))
-
-
-def _within_accel_and_speed(
-    c: _StepConstants, prev: Array, change: Array
-) -> tuple[Array | None, Array | None]:
-    """Steps 1-2 when neither can act (the common tick): every change inside the acceleration step and
-    every resulting speed inside the limits, with the horizontal tests a hair inside so that the full
-    path's scale factors would be exactly 1. Returns (v (B,2,3), flags (B,2) int64, all zero),
-    bit-identical to the full path's (``prev + change``, as it computes them), or (None, None)."""
-    change_xy = change[..., :2]
-    if not all_true(np.vecdot(change_xy, change_xy) <= c.accel_xy_sq_inside):
-        return None, None  # tested first: where a limit acts, it is mostly this one
-    v = prev + change
-    v_xy = v[..., :2]
-    if not all_true(np.vecdot(v_xy, v_xy) <= c.speed_xy_sq_inside):
-        return None, None
-    # -a_z dt <= dz <= a_z dt and -max climb <= vz <= max descent (NaN fails)
-    if not all_true((np.abs(change) <= c.change_within) & (v >= c.velocity_low) & (v <= c.velocity_high)):
-        return None, None
-    return v, np.zeros(v.shape[:-1], dtype=np.int64)
 
 
 def _within_altitude_band(c: _StepConstants, position_ned_m: Array) -> bool:
@@ -239,25 +188,16 @@ def safety_filter(
         raw, separation_braked = _separation_braking(
             limits, dt_s, raw, prev, position_ned_m, baseline_xy_sq, rows
         )
-    change = raw - prev
-    v, flags = _within_accel_and_speed(c, prev, change)
-    if v is None:
-        # 1. acceleration
-        dx, dy, dz = change[..., 0], change[..., 1], change[..., 2]
-        scale_a = _horizontal_scale(dx, dy, c.accel_xy, c)
-        dz_lim = np.minimum(np.maximum(dz, c.neg_dz_max), c.dz_max)
-        accel_acted = (scale_a < c.one) | (dz_lim != dz)
-        # 2. speed (NED: negative vz climbs)
-        vx = prev[..., 0] + dx * scale_a
-        vy = prev[..., 1] + dy * scale_a
-        scale_s = _horizontal_scale(vx, vy, c.speed_xy, c)
-        v = np.empty(raw.shape)
-        np.multiply(vx, scale_s, out=v[..., 0])
-        np.multiply(vy, scale_s, out=v[..., 1])
-        vz_acc = prev[..., 2] + dz_lim
-        vz = np.minimum(np.maximum(vz_acc, c.neg_up), c.down)
-        v[..., 2] = vz
-        flags = ((scale_s < c.one) | (vz != vz_acc)) * c.flag_speed + accel_acted  # int64; FLAG_ACCEL = 1
+    # 1. acceleration, 2. speed (compiled per guardian: companion.safety_kernels)
+    v, flags = accel_and_speed_rows(
+        raw,
+        prev,
+        limits.max_accel_xy_m_s2 * dt_s,
+        limits.max_accel_z_m_s2 * dt_s,
+        limits.max_speed_xy_m_s,
+        limits.max_speed_up_m_s,
+        limits.max_speed_down_m_s,
+    )
     # 3. altitude envelope: -ceiling <= z + vz dt <= -floor, and the speed towards either can stop there
     if _within_altitude_band(c, position_ned_m):  # the common case: nothing to do
         any_altitude = False
@@ -411,15 +351,6 @@ def _separation(
     return v, True
 
 
-def stopping_speed_m_s(room_m: Array, late_m_s: Array | float, two_accel_m_s2: Array | float) -> Array:
-    """Beyond the paper: the fastest approach speed ``v`` from which steps of ``a dt`` stop a vehicle that
-    follows its setpoint ``lag`` late within ``room_m`` (>= 0): ``v^2 / 2a + v (lag + dt / 2) = room``,
-    with ``late_m_s = a (lag + dt / 2)`` and ``two_accel_m_s2 = 2a``; written as
-    ``2a room / (sqrt(late^2 + 2a room) + late)``, which does not cancel when ``a`` is huge."""
-    reach = two_accel_m_s2 * room_m
-    return reach / np.maximum(np.sqrt(late_m_s * late_m_s + reach) + late_m_s, 1e-300)
-
-
 def _slide_past(v: Array, n: Array, rate: Array, needed: Array, brake: Array) -> tuple[Array, Array]:
     """Beyond the paper: take the excess closing rate out of the horizontal components of the two
     velocities along the baseline (each guardian's own closing part, in proportion), keeping everything
@@ -442,27 +373,6 @@ def _slide_past(v: Array, n: Array, rate: Array, needed: Array, brake: Array) ->
     return v, rate + share * removable
 
 
-def _beyond_reach(
-    outward_m: Array,
-    clearance_m: float,
-    velocity_ned_m_s: Array,
-    velocity_prev_ned_m_s: Array,
-    obstacle_velocity_ned_m_s: Array,
-    accel_m_s2: float,
-    late_s: float,
-) -> bool:
-    """True when no guardian of the batch can be closing on its obstacle faster than it may: every
-    closing speed (now and at the previous command) is at most ``|v| + |v_obstacle|`` (Cauchy-Schwarz),
-    and each guardian is farther than ``clearance_m`` plus the stopping distance at that speed
-    (``v^2 / 2a + v late``, the inverse of :func:`stopping_speed_m_s`), so the brake cannot act (NaN
-    anywhere fails the test; the 1e-6 m margin covers the rounding of the squared distance ``outward_m``
-    gives). A batch of thousands rarely passes it and takes the full path."""
-    speed_sq = np.maximum(sq_norm(velocity_ned_m_s), sq_norm(velocity_prev_ned_m_s))
-    closing_bound = np.sqrt(speed_sq) + np.sqrt(sq_norm(obstacle_velocity_ned_m_s))  # (B,2)
-    room_m = closing_bound * (closing_bound / (2.0 * accel_m_s2) + late_s) + (clearance_m + 1e-6)
-    return all_true(np.vecdot(outward_m, outward_m) > room_m * room_m)
-
-
 def braked_approach_velocity_ned_m_s(
     velocity_ned_m_s: Array,
     velocity_prev_ned_m_s: Array,
@@ -477,8 +387,7 @@ def braked_approach_velocity_ned_m_s(
     lag_s: float = 0.0,
 ) -> tuple[Array, Array]:
     """Beyond the paper: keep each guardian ``clearance_m`` (horizontally) from an obstacle by braking its
-    approach in time. Returns (velocity (B,2,3), acted (B,2) bool); the velocity is the input array
-    itself when nothing can act (:func:`_beyond_reach`), a new array otherwise.
+    approach in time. Returns (velocity (B,2,3), acted (B,2) bool), both new arrays.
 
     Used for the clearance from Target 2 outside the take-down (``safety.target2_clearance_m``; the obstacle
     is the estimate of Target 2) and for the guardian separation (:func:`safety_filter`, guard 0; each
@@ -497,53 +406,26 @@ def braked_approach_velocity_ned_m_s(
     filtered command) exceeds the acceleration step ``a dt_s``, the brake gets the step first and the part
     across the line of sight what is left (the filter's acceleration limit scales the whole change, which
     would starve the brake). The guarantee is about the obstacle's given position: for Target 2 it holds
-    about the true Target 2 up to the estimation error.
+    about the true Target 2 up to the estimation error. The arithmetic runs per guardian in compiled code
+    (:func:`companion.safety_kernels.braked_approach_rows`).
     """
-    outward = position_ned_m[..., :2] - obstacle_position_ned_m[..., :2]  # (B,2,2) obstacle -> guardian
-    late_s = lag_s + 0.5 * dt_s
-    if all_true(active) and _beyond_reach(
-        outward,
+    def three_d(array: Array) -> Array:  # (..., 3) as (R, C, 3): (1, 3) -> (1, 1, 3)
+        return array if array.ndim == 3 else array.reshape(-1, 1, 3)
+
+    active = np.asarray(active)
+    velocity, acted = braked_approach_rows(
+        three_d(velocity_ned_m_s),
+        three_d(velocity_prev_ned_m_s),
+        three_d(position_ned_m),
+        three_d(obstacle_position_ned_m),
+        three_d(obstacle_velocity_ned_m_s),
+        active if active.ndim == 2 else active.reshape(-1, 1),
         clearance_m,
-        velocity_ned_m_s,
-        velocity_prev_ned_m_s,
-        obstacle_velocity_ned_m_s,
         accel_m_s2,
-        late_s,
-    ):  # the common case (a batch of one, far from the obstacle): nothing can act
-        return velocity_ned_m_s, np.zeros(outward.shape[:-1], dtype=bool)
-    distance = np.sqrt(outward[..., 0] ** 2 + outward[..., 1] ** 2)
-    unit = outward / np.maximum(distance, 1e-9)[..., None]
-    obstacle_xy = obstacle_velocity_ned_m_s[..., :2]
-
-    def closing_m_s(velocity_xy: Array) -> Array:  # > 0: approaching the obstacle
-        relative = velocity_xy - obstacle_xy
-        return -(relative[..., 0] * unit[..., 0] + relative[..., 1] * unit[..., 1])
-
-    closing = closing_m_s(velocity_ned_m_s[..., :2])
-    room = distance - clearance_m
-    late_m_s = accel_m_s2 * late_s
-    stop_speed = stopping_speed_m_s(np.maximum(room, 0.0), late_m_s, 2.0 * accel_m_s2)
-    allowed = np.where(room >= 0.0, stop_speed, -recovery_m_s)
-    excess = np.where(active, np.maximum(closing - allowed, 0.0), 0.0)
-    # Also when the command itself is calm but the previous one still closes too fast: the acceleration
-    # limit would take the change at a slant and brake too late.
-    acted = active & ((excess > 0.0) | (closing_m_s(velocity_prev_ned_m_s[..., :2]) > allowed))
-    velocity = velocity_ned_m_s.copy()
-    if not any_true(acted):
-        return velocity, acted
-    wanted_xy = velocity[..., :2] + unit * excess[..., None]
-    # The brake first: the change's component along the line of sight takes the acceleration step.
-    step = accel_m_s2 * dt_s
-    change = wanted_xy - velocity_prev_ned_m_s[..., :2]
-    change_radial = change[..., 0] * unit[..., 0] + change[..., 1] * unit[..., 1]
-    change_across = change - unit * change_radial[..., None]
-    radial = np.clip(change_radial, -step, step)
-    across_room = np.sqrt(np.maximum(step * step - radial * radial, 0.0))
-    across_norm = np.sqrt(change_across[..., 0] ** 2 + change_across[..., 1] ** 2)
-    across_scale = np.minimum(1.0, across_room / np.maximum(across_norm, 1e-12))
-    over = acted & (change[..., 0] ** 2 + change[..., 1] ** 2 > step * step)
-    limited_xy = (
-        velocity_prev_ned_m_s[..., :2] + unit * radial[..., None] + change_across * across_scale[..., None]
+        recovery_m_s,
+        dt_s,
+        lag_s,
     )
-    velocity[..., :2] = np.where(over[..., None], limited_xy, wanted_xy)
-    return velocity, acted
+    if velocity_ned_m_s.ndim == 3:
+        return velocity, acted
+    return velocity.reshape(velocity_ned_m_s.shape), acted.reshape(velocity_ned_m_s.shape[:-1])

@@ -14,10 +14,12 @@ from companion.safety import (
     FLAG_ACCEL_OVERRIDDEN,
     FLAG_ALTITUDE,
     FLAG_SEPARATION,
+    FLAG_SPEED,
     SafetyLimits,
     braked_approach_velocity_ned_m_s,
     safety_filter,
 )
+from companion.safety_kernels import accel_and_speed_rows
 from sitl.mock_autopilot.dynamics import AirframeState, FlightLimits, VelocityCommand, step_powered
 
 LIMITS = SafetyLimits(
@@ -353,7 +355,9 @@ slow = st.floats(-2.0, 2.0, allow_nan=False)
     t2_vel=st.tuples(slow, slow, st.just(0.0)),
     lag_s=st.sampled_from([0.0, 0.3]),
 )
-def test_the_clearance_shortcut_changes_nothing(p, v, prev, t2_vel, lag_s, monkeypatch_module) -> None:
+def test_the_compiled_brake_is_the_brake_written_in_numpy(p, v, prev, t2_vel, lag_s) -> None:
+    """braked_approach_velocity_ned_m_s (compiled per guardian, companion.safety_kernels) against the brake as
+    whole-array numpy (the form it had before), with the same operations in the same order."""
     args = (
         np.array([v], float),
         np.array([prev], float),
@@ -367,12 +371,57 @@ def test_the_clearance_shortcut_changes_nothing(p, v, prev, t2_vel, lag_s, monke
         DT,
         lag_s,
     )
-    fast_v, fast_acted = braked_approach_velocity_ned_m_s(*args)
-    with monkeypatch_module.context() as m:
-        m.setattr(safety, "_beyond_reach", lambda *a: False)
-        full_v, full_acted = braked_approach_velocity_ned_m_s(*args)
-    np.testing.assert_array_equal(fast_v, full_v)
-    np.testing.assert_array_equal(fast_acted, full_acted)
+    compiled_v, compiled_acted = braked_approach_velocity_ned_m_s(*args)
+    numpy_v, numpy_acted = _braked_approach_in_numpy(*args)
+    np.testing.assert_array_equal(compiled_acted, numpy_acted)
+    np.testing.assert_allclose(compiled_v, numpy_v, rtol=0.0, atol=1e-12)
+
+
+def _braked_approach_in_numpy(
+    velocity,
+    prev,
+    position,
+    obstacle,
+    obstacle_velocity,
+    active,
+    clearance_m,
+    accel_m_s2,
+    recovery_m_s,
+    dt_s,
+    lag_s,
+):
+    outward = position[..., :2] - obstacle[..., :2]
+    late_s = lag_s + 0.5 * dt_s
+    distance = np.sqrt(outward[..., 0] ** 2 + outward[..., 1] ** 2)
+    unit = outward / np.maximum(distance, 1e-9)[..., None]
+    obstacle_xy = obstacle_velocity[..., :2]
+
+    def closing_m_s(velocity_xy):
+        relative = velocity_xy - obstacle_xy
+        return -(relative[..., 0] * unit[..., 0] + relative[..., 1] * unit[..., 1])
+
+    closing = closing_m_s(velocity[..., :2])
+    room = distance - clearance_m
+    reach = 2.0 * accel_m_s2 * np.maximum(room, 0.0)
+    late_m_s = accel_m_s2 * late_s
+    stop_speed = reach / np.maximum(np.sqrt(late_m_s * late_m_s + reach) + late_m_s, 1e-300)
+    allowed = np.where(room >= 0.0, stop_speed, -recovery_m_s)
+    excess = np.where(active, np.maximum(closing - allowed, 0.0), 0.0)
+    acted = active & ((excess > 0.0) | (closing_m_s(prev[..., :2]) > allowed))
+    out = velocity.copy()
+    wanted_xy = velocity[..., :2] + unit * excess[..., None]
+    step = accel_m_s2 * dt_s
+    change = wanted_xy - prev[..., :2]
+    change_radial = change[..., 0] * unit[..., 0] + change[..., 1] * unit[..., 1]
+    change_across = change - unit * change_radial[..., None]
+    radial = np.clip(change_radial, -step, step)
+    across_room = np.sqrt(np.maximum(step * step - radial * radial, 0.0))
+    across_norm = np.sqrt(change_across[..., 0] ** 2 + change_across[..., 1] ** 2)
+    across_scale = np.minimum(1.0, across_room / np.maximum(across_norm, 1e-12))
+    over = acted & (change[..., 0] ** 2 + change[..., 1] ** 2 > step * step)
+    limited_xy = prev[..., :2] + unit * radial[..., None] + change_across * across_scale[..., None]
+    out[..., :2] = np.where(over[..., None], limited_xy, wanted_xy)
+    return out, acted
 
 
 @settings(max_examples=300, deadline=None)
@@ -381,11 +430,34 @@ def test_the_clearance_shortcut_changes_nothing(p, v, prev, t2_vel, lag_s, monke
     step=st.tuples(st.tuples(small, small, small), st.tuples(small, small, small)),
     p=st.tuples(pos, pos),
 )
-def test_the_calm_tick_shortcut_changes_nothing(raw, step, p, monkeypatch_module) -> None:
-    # prev within an acceleration step or so of raw: the shortcut is taken often, not always
+def test_the_compiled_steps_1_2_are_the_numpy_steps_1_2(raw, step, p) -> None:
+    # prev within an acceleration step or so of raw: the limits act often, not always
     prev = np.array([raw], float) - 0.12 * np.array([step], float)
-    args = (LIMITS, DT, np.array([raw], float), prev, np.array([p], float))
-    _shortcut_changes_nothing(monkeypatch_module, "_within_accel_and_speed", lambda *a: (None, None), args)
+    _compiled_steps_1_2_match_numpy(np.array([raw], float), prev)
+
+
+def _compiled_steps_1_2_match_numpy(raw, prev) -> None:
+    """companion.safety_kernels.accel_and_speed_rows against steps 1-2 as whole-array numpy (the form
+    they had before), the same operations in the same order: identical, NaN included."""
+    a_xy, a_z = LIMITS.max_accel_xy_m_s2 * DT, LIMITS.max_accel_z_m_s2 * DT
+    up, down, speed_xy = LIMITS.max_speed_up_m_s, LIMITS.max_speed_down_m_s, LIMITS.max_speed_xy_m_s
+
+    def scale(x, y, limit):
+        return np.minimum(1.0, limit / np.maximum(np.sqrt(x * x + y * y), 1e-300))
+
+    change = raw - prev
+    dx, dy, dz = change[..., 0], change[..., 1], change[..., 2]
+    scale_a = scale(dx, dy, a_xy)
+    dz_lim = np.minimum(np.maximum(dz, -a_z), a_z)
+    vx, vy = prev[..., 0] + dx * scale_a, prev[..., 1] + dy * scale_a
+    scale_s = scale(vx, vy, speed_xy)
+    vz_acc = prev[..., 2] + dz_lim
+    vz = np.minimum(np.maximum(vz_acc, -up), down)
+    expected_v = np.stack([vx * scale_s, vy * scale_s, vz], axis=-1)
+    expected_flags = ((scale_s < 1.0) | (vz != vz_acc)) * FLAG_SPEED + ((scale_a < 1.0) | (dz_lim != dz))
+    v, flags = accel_and_speed_rows(raw, prev, a_xy, a_z, speed_xy, up, down)
+    np.testing.assert_array_equal(v, expected_v)
+    np.testing.assert_array_equal(flags, expected_flags)
 
 
 @settings(max_examples=200, deadline=None)
@@ -395,14 +467,11 @@ def test_the_calm_tick_shortcut_changes_nothing(raw, step, p, monkeypatch_module
     vxy=st.tuples(slow, slow),
     p=st.tuples(pos, pos),
 )
-def test_the_calm_tick_shortcut_changes_nothing_at_the_vertical_limits(
-    vz, dz, vxy, p, monkeypatch_module
-) -> None:
+def test_the_compiled_steps_1_2_are_the_numpy_steps_1_2_at_the_vertical_limits(vz, dz, vxy, p) -> None:
     # vertical speeds and changes on, just inside and just outside the limits (a_z dt = 0.15 m/s)
     raw = np.array([[[*vxy, vz], [*vxy, -vz]]], float)
     prev = raw - np.array([0.0, 0.0, dz])
-    args = (LIMITS, DT, raw, prev, np.array([p], float))
-    _shortcut_changes_nothing(monkeypatch_module, "_within_accel_and_speed", lambda *a: (None, None), args)
+    _compiled_steps_1_2_match_numpy(raw, prev)
 
 
 # heights (NED z) around the band where step 3 cannot act (floor 3 m, ceiling 60 m) and beyond it

@@ -1,0 +1,171 @@
+"""The safety filter's per-guardian arithmetic in compiled loops (pure, no I/O).
+
+:func:`accel_and_speed_rows` is steps 1-2 of ``companion.safety.safety_filter`` (acceleration and speed
+limits), :func:`braked_approach_rows` the per-guardian loop behind
+``companion.safety.braked_approach_velocity_ned_m_s`` (guard 0 and the Target 2 clearance), and
+:func:`stopping_speed_m_s` a numpy ufunc (it broadcasts like one) that both the brake and step 3 use;
+``companion/safety.py`` says what each limit does and why. At a batch of one their numpy form was some
+sixty calls on arrays of two to six elements; compiled each is one call of 1-2 us. They compute each
+element with the operations of the numpy form in the same order (tests/test_safety.py compares the brake
+with it). Compiled by numba when the module is imported, for the one signature each (any memory layout),
+and cached on disk as :mod:`companion.cv_filter` is.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+Array = np.ndarray
+
+_F2 = numba.float64[:, :]
+_F3 = numba.float64[:, :, :]
+_B2 = numba.boolean[:, :]
+
+
+@numba.vectorize([numba.float64(numba.float64, numba.float64, numba.float64)], cache=True)
+def stopping_speed_m_s(room_m: float, late_m_s: float, two_accel_m_s2: float) -> float:
+    """Beyond the paper: the fastest approach speed ``v`` from which steps of ``a dt`` stop a vehicle that
+    follows its setpoint ``lag`` late within ``room_m`` (>= 0): ``v^2 / 2a + v (lag + dt / 2) = room``,
+    with ``late_m_s = a (lag + dt / 2)`` and ``two_accel_m_s2 = 2a``; written as
+    ``2a room / (sqrt(late^2 + 2a room) + late)``, which does not cancel when ``a`` is huge."""
+    reach = two_accel_m_s2 * room_m
+    return reach / max(math.sqrt(late_m_s * late_m_s + reach) + late_m_s, 1e-300)
+
+
+@numba.njit(inline="always")
+def _at_least(value: float, floor: float) -> float:
+    """np.maximum(value, floor) for a float: NaN stays NaN."""
+    return value if value >= floor or value != value else floor
+
+
+@numba.njit(inline="always")
+def _at_most(value: float, ceiling: float) -> float:
+    """np.minimum(value, ceiling) for a float: NaN stays NaN."""
+    return value if value <= ceiling or value != value else ceiling
+
+
+@numba.njit(inline="always")
+def _horizontal_scale(vx: float, vy: float, limit: float) -> float:
+    """The factor in (0, 1] that scales (vx, vy) to a norm <= limit."""
+    return _at_most(limit / _at_least(math.sqrt(vx * vx + vy * vy), 1e-300), 1.0)
+
+
+@numba.njit(
+    numba.types.Tuple((_F3, numba.int64[:, :]))(_F3, _F3, *([numba.float64] * 5)),
+    cache=True,
+    nogil=True,
+    error_model="numpy",
+)
+def accel_and_speed_rows(
+    velocity_raw: Array,
+    velocity_prev: Array,
+    accel_xy_step_m_s: float,
+    accel_z_step_m_s: float,
+    max_speed_xy_m_s: float,
+    max_speed_up_m_s: float,
+    max_speed_down_m_s: float,
+) -> tuple[Array, Array]:
+    """Steps 1-2 for (B,2,3) commands: the change from the previous command limited to the acceleration
+    steps (horizontal norm, vertical), then the speed limits (horizontal norm; NED z: climb is negative).
+    Returns (velocity (B,2,3), flags (B,2): FLAG_ACCEL (1) and FLAG_SPEED (2) where each acted)."""
+    rows, columns = velocity_raw.shape[0], velocity_raw.shape[1]
+    out = np.empty((rows, columns, 3))
+    flags = np.zeros((rows, columns), dtype=np.int64)
+    for r in range(rows):
+        for c in range(columns):
+            dx = velocity_raw[r, c, 0] - velocity_prev[r, c, 0]
+            dy = velocity_raw[r, c, 1] - velocity_prev[r, c, 1]
+            dz = velocity_raw[r, c, 2] - velocity_prev[r, c, 2]
+            scale_a = _horizontal_scale(dx, dy, accel_xy_step_m_s)
+            dz_limited = _at_most(_at_least(dz, -accel_z_step_m_s), accel_z_step_m_s)
+            vx = velocity_prev[r, c, 0] + dx * scale_a
+            vy = velocity_prev[r, c, 1] + dy * scale_a
+            scale_s = _horizontal_scale(vx, vy, max_speed_xy_m_s)
+            out[r, c, 0] = vx * scale_s
+            out[r, c, 1] = vy * scale_s
+            vz_accel = velocity_prev[r, c, 2] + dz_limited
+            vz = _at_most(_at_least(vz_accel, -max_speed_up_m_s), max_speed_down_m_s)
+            out[r, c, 2] = vz
+            accel_acted = scale_a < 1.0 or dz_limited != dz
+            speed_acted = scale_s < 1.0 or vz != vz_accel
+            flags[r, c] = 2 * speed_acted + accel_acted
+    return out, flags
+
+
+@numba.njit(
+    numba.types.Tuple((_F3, _B2))(
+        _F3, _F3, _F3, _F3, _F3, _B2, *([numba.float64] * 5)
+    ),
+    cache=True,
+    nogil=True,
+    error_model="numpy",
+)
+def braked_approach_rows(
+    velocity: Array,
+    velocity_prev: Array,
+    position: Array,
+    obstacle_position: Array,
+    obstacle_velocity: Array,
+    active: Array,
+    clearance_m: float,
+    accel_m_s2: float,
+    recovery_m_s: float,
+    dt_s: float,
+    lag_s: float,
+) -> tuple[Array, Array]:
+    """(velocity (R,C,3), acted (R,C)) of ``braked_approach_velocity_ned_m_s`` for (R,C,3) guardians;
+    ``obstacle_*`` (R or 1, C or 1, 3) and ``active`` (R or 1, C or 1) broadcast against them."""
+    rows, columns = velocity.shape[0], velocity.shape[1]
+    out = velocity.copy()
+    acted = np.zeros((rows, columns), dtype=np.bool_)
+    late_s = lag_s + 0.5 * dt_s
+    late_m_s = accel_m_s2 * late_s
+    step = accel_m_s2 * dt_s
+    for r in range(rows):
+        for c in range(columns):
+            if not active[r % active.shape[0], c % active.shape[1]]:
+                continue
+            ro, co = r % obstacle_position.shape[0], c % obstacle_position.shape[1]
+            out_x = position[r, c, 0] - obstacle_position[ro, co, 0]  # obstacle -> guardian
+            out_y = position[r, c, 1] - obstacle_position[ro, co, 1]
+            distance = math.sqrt(out_x * out_x + out_y * out_y)
+            unit_x = out_x / _at_least(distance, 1e-9)
+            unit_y = out_y / _at_least(distance, 1e-9)
+            rv, cv = r % obstacle_velocity.shape[0], c % obstacle_velocity.shape[1]
+            ob_vx, ob_vy = obstacle_velocity[rv, cv, 0], obstacle_velocity[rv, cv, 1]
+            # > 0: approaching the obstacle
+            closing = -((velocity[r, c, 0] - ob_vx) * unit_x + (velocity[r, c, 1] - ob_vy) * unit_y)
+            prev_x, prev_y = velocity_prev[r, c, 0], velocity_prev[r, c, 1]
+            closing_prev = -((prev_x - ob_vx) * unit_x + (prev_y - ob_vy) * unit_y)
+            room = distance - clearance_m
+            if room >= 0.0:
+                allowed = stopping_speed_m_s(_at_least(room, 0.0), late_m_s, 2.0 * accel_m_s2)
+            else:
+                allowed = -recovery_m_s
+            excess = _at_least(closing - allowed, 0.0)
+            # Also when the command itself is calm but the previous one still closes too fast: the
+            # acceleration limit would take the change at a slant and brake too late.
+            if not (excess > 0.0 or closing_prev > allowed):
+                continue
+            acted[r, c] = True
+            wanted_x = velocity[r, c, 0] + unit_x * excess
+            wanted_y = velocity[r, c, 1] + unit_y * excess
+            # The brake first: the change's component along the line of sight takes the acceleration step.
+            change_x = wanted_x - velocity_prev[r, c, 0]
+            change_y = wanted_y - velocity_prev[r, c, 1]
+            if not change_x * change_x + change_y * change_y > step * step:
+                out[r, c, 0], out[r, c, 1] = wanted_x, wanted_y
+                continue
+            change_radial = change_x * unit_x + change_y * unit_y
+            across_x = change_x - unit_x * change_radial
+            across_y = change_y - unit_y * change_radial
+            radial = min(_at_least(change_radial, -step), step)
+            across_room = math.sqrt(_at_least(step * step - radial * radial, 0.0))
+            across_norm = math.sqrt(across_x * across_x + across_y * across_y)
+            across_scale = min(1.0, across_room / _at_least(across_norm, 1e-12))
+            out[r, c, 0] = velocity_prev[r, c, 0] + unit_x * radial + across_x * across_scale
+            out[r, c, 1] = velocity_prev[r, c, 1] + unit_y * radial + across_y * across_scale
+    return out, acted
