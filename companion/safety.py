@@ -185,9 +185,7 @@ def safety_filter(
         baseline_xy_sq = np.vecdot(baseline_xy, baseline_xy)  # (B,) horizontal distance squared
     if limits.separation_braking and guarded and (braking_rows is None or any_true(braking_rows)):
         rows = c.every_row if braking_rows is None else braking_rows[:, None]
-        raw, separation_braked = _separation_braking(
-            limits, dt_s, raw, prev, position_ned_m, baseline_xy_sq, rows
-        )
+        raw, separation_braked = _separation_braking(limits, dt_s, raw, prev, position_ned_m, rows)
     # 1. acceleration, 2. speed (compiled per guardian: companion.safety_kernels)
     v, flags = accel_and_speed_rows(
         raw,
@@ -226,7 +224,7 @@ def safety_filter(
     separation_acted = False
     if guarded:
         v, separation_acted = _separation(limits, dt_s, c, v, baseline, baseline_xy_sq, flags)
-    if separation_braked is not None:
+    if separation_braked is not None and any_true(separation_braked):
         flags |= np.where(separation_braked, FLAG_SEPARATION, 0)
     if not (separation_acted or any_altitude):
         return v, flags  # step 2 alone cannot undo step 1 (projections), so nothing was overridden
@@ -240,43 +238,21 @@ def safety_filter(
     return v, flags
 
 
-def _guardians_beyond_reach(
-    limits: SafetyLimits, dt_s: float, raw: Array, prev: Array, baseline_xy_sq_m2: Array
-) -> bool:
-    """Guard 0 cannot act: every pair is farther apart than the stopping distance at the fastest closing
-    the commands allow. A guardian closes at most at its own speed (the law's command or its previous one,
-    the larger) plus the other's previous command: the bound braked_approach_velocity_ned_m_s's own test
-    uses per guardian, taken here over the batch (a bound on the previous commands alone let a row flown
-    alone skip the brake that the same row in a batch got)."""
-    largest = np.maximum.reduce  # over the whole batch (ndarray.max, without its Python layer)
-    prev_max_sq = float(largest(sq_norm(prev), axis=None))
-    raw_max_sq = float(largest(sq_norm(raw), axis=None))
-    closing_bound = math.sqrt(max(raw_max_sq, prev_max_sq)) + math.sqrt(prev_max_sq)
-    accel = limits.max_accel_xy_m_s2
-    reach = closing_bound * closing_bound / (2.0 * accel) + closing_bound * (limits.velocity_lag_s + dt_s)
-    clear = limits.min_separation_m + reach + 1e-6
-    return all_true(baseline_xy_sq_m2 > clear * clear)
-
-
 def _separation_braking(
     limits: SafetyLimits,
     dt_s: float,
     raw: Array,
     prev: Array,
     position_ned_m: Array,
-    baseline_xy_sq_m2: Array,
     rows: Array,
-) -> tuple[Array, Array | None]:
+) -> tuple[Array, Array]:
     """Guard 0: each guardian brakes its approach to the other (at the other's previous command) in time
     to stop ``min_separation_m`` apart (horizontally), with the acceleration limit and the vehicle lag.
 
     Guard 4 alone looks one step ahead with the command, which a vehicle closing fast
     cannot follow: in a take-down the guardians crossed at 6 m/s and came within 0.5 m (mock lag 0.25 s,
-    3 m/s^2). ``baseline_xy_sq_m2`` (B,): the guardians' horizontal distance squared. Returns (raw command,
-    acted (B,2) or None when the guardians are too far apart to matter).
+    3 m/s^2). Returns (the braked command, acted (B,2)).
     """
-    if _guardians_beyond_reach(limits, dt_s, raw, prev, baseline_xy_sq_m2):
-        return raw, None
     accel = limits.max_accel_xy_m_s2
     other = slice(None, None, -1)
     v, acted = braked_approach_velocity_ned_m_s(

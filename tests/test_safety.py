@@ -514,21 +514,6 @@ def test_the_horizontal_separation_shortcut_changes_nothing(
     _shortcut_changes_nothing(monkeypatch_module, "_separation", distance_alone, args)
 
 
-@settings(max_examples=300, deadline=None)
-@given(
-    raw=st.tuples(vec, vec),
-    prev=st.tuples(st.tuples(slow, slow, slow), st.tuples(slow, slow, slow)),
-    start=pos,
-    offset=st.tuples(st.floats(-40.0, 40.0), st.floats(-40.0, 40.0), st.floats(-3.0, 3.0)),
-    lag_s=st.sampled_from([0.0, 0.3]),
-)
-def test_the_guard0_shortcut_changes_nothing(raw, prev, start, offset, lag_s, monkeypatch_module) -> None:
-    # the law's command may be far faster than the previous one (a take-off, a zone switch): the shortcut's
-    # bound takes it in, so the brake it skips could not have acted
-    limits = dataclasses.replace(LIMITS, separation_braking=True, velocity_lag_s=lag_s)
-    p = np.array([[start, np.add(start, offset)]], float)
-    args = (limits, DT, np.array([raw], float), np.array([prev], float), p)
-    _shortcut_changes_nothing(monkeypatch_module, "_guardians_beyond_reach", lambda *a: False, args)
 
 
 def test_guard0_brakes_a_fast_command_at_the_peer_after_slow_ones() -> None:
