@@ -119,3 +119,69 @@ def varpi_update_rows(
             for j in range(6):
                 cov_new[b, i, j] = cov[b, i, j] - (ph[i] * ph[j]) / s
     return position_new, velocity_new, cov_new, refused
+
+
+_B2 = numba.boolean[:, :]
+
+
+@_compile(
+    numba.types.Tuple((_B2, numba.boolean, _F2, _F2, _F2, _F2, _B2, _B2, _B1))(
+        _F2, _B2, _F2, _F2, _F2, _F2, _B2, _B2, _B1, numba.float64, numba.float64
+    )
+)
+def screen_ranges_rows(
+    range_m: Array,
+    valid: Array,
+    last_m: Array,
+    last_age_steps: Array,
+    before_m: Array,
+    before_age_steps: Array,
+    last_confirmed: Array,
+    before_confirmed: Array,
+    jumped: Array,
+    range_step_m: float,
+    range_noise_m: float,
+) -> tuple[Array, bool, Array, Array, Array, Array, Array, Array, Array]:
+    """The range screen of ``companion.estimators._screen_ranges`` (which says what it does) for (B,2)
+    ranges and each sensor's last two readings: (used (B,2), whether a sensor jumped this step, and the
+    history with this step's readings: last_m, last_age_steps, before_m, before_age_steps,
+    last_confirmed, before_confirmed, jumped (B,)). A reading is within reach of an earlier one ``age``
+    steps before it when they differ by at most ``age * range_step_m + range_noise_m``."""
+    batch = range_m.shape[0]
+    used = np.zeros((batch, 2), dtype=np.bool_)
+    new_last_m, new_last_age = last_m.copy(), np.empty((batch, 2))
+    new_before_m, new_before_age = before_m.copy(), np.empty((batch, 2))
+    new_last_confirmed, new_before_confirmed = last_confirmed.copy(), before_confirmed.copy()
+    new_jumped = jumped.copy()
+    any_jump = False
+    for b in range(batch):
+        for i in range(2):
+            last_age = last_age_steps[b, i] + 1.0
+            before_age = before_age_steps[b, i] + 1.0
+            if not valid[b, i]:  # no reading: the history ages by a step
+                new_last_age[b, i] = last_age
+                new_before_age[b, i] = before_age
+                continue
+            reading = range_m[b, i]
+            near_last = abs(reading - last_m[b, i]) <= last_age * range_step_m + range_noise_m
+            near_before = abs(reading - before_m[b, i]) <= before_age * range_step_m + range_noise_m
+            confirmed = near_last or near_before
+            # used when confirmed, or with nothing to compare with (the first reading)
+            used[b, i] = confirmed or last_m[b, i] != last_m[b, i]
+            if near_last and not last_confirmed[b, i] and before_confirmed[b, i]:  # a jump
+                new_jumped[b] = True
+                any_jump = True
+            new_last_m[b, i], new_last_age[b, i] = reading, 0.0
+            new_before_m[b, i], new_before_age[b, i] = last_m[b, i], last_age
+            new_last_confirmed[b, i], new_before_confirmed[b, i] = confirmed, last_confirmed[b, i]
+    return (
+        used,
+        any_jump,
+        new_last_m,
+        new_last_age,
+        new_before_m,
+        new_before_age,
+        new_last_confirmed,
+        new_before_confirmed,
+        new_jumped,
+    )

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from companion.cv_filter import predict_rows, varpi_update_rows
+from companion.cv_filter import predict_rows, screen_ranges_rows, varpi_update_rows
 from companion.geometry import (
     all_true,
     any_true,
@@ -72,6 +72,8 @@ class _FilterConstants:
     sigma_sq_m2: float
     sigma_fourth_half_m4: float
     gate_sq_m2: float
+    range_step_m_float: float
+    range_noise_m_float: float
 
 
 @dataclass(frozen=True)
@@ -124,6 +126,8 @@ class EstimatorParams:
                 sigma_sq_m2=s2,
                 sigma_fourth_half_m4=0.5 * s2 * s2,
                 gate_sq_m2=self.gate_sigma**2,
+                range_step_m_float=self.range_rate_bound_m_s * dt,
+                range_noise_m_float=self.gate_sigma * math.sqrt(2.0) * self.range_sigma_m,
             ),
         )
         object.__setattr__(self, "tpe_velocity_covariance", np.eye(3) * (self.v_check_m_s**2 / 3.0))
@@ -140,6 +144,17 @@ class RangeHistory:
     last_confirmed: Array  # (B,2) bool: the last reading was within reach of one of the two before it
     before_confirmed: Array  # (B,2) bool
     jumped: Array  # (B,) bool: a sensor jumped (see _screen_ranges) since the last accepted update
+
+
+_RANGE_HISTORY_FIELDS = (
+    "last_m",
+    "last_age_steps",
+    "before_m",
+    "before_age_steps",
+    "last_confirmed",
+    "before_confirmed",
+    "jumped",
+)
 
 
 @dataclass(frozen=True)
@@ -544,9 +559,9 @@ _STEPS = {"tpe": _tpe_step, "kf": _kf_step, "ekf": _ekf_step}
 
 def _screen_ranges(
     params: EstimatorParams, seen: RangeHistory, obs: Observation
-) -> tuple[Array, Array | None, RangeHistory]:
-    """Which ranges to use (B,2), which show a jump (B,2; None: none), and the history with this step's
-    readings.
+) -> tuple[Array, bool, RangeHistory]:
+    """Which ranges to use (B,2), whether a sensor jumped this step, and the history with this step's
+    readings (``jumped`` set where one did).
 
     A range is used when it is within reach of one of its sensor's two previous readings (used or not;
     at the range-rate bound over the steps since each: it is confirmed), or when its sensor has none
@@ -555,50 +570,20 @@ def _screen_ranges(
     that was not, after one that was: a range that became suddenly and lastingly different (an outlier
     is not confirmed, and a good reading after one is confirmed by the reading before it)."""
     c = params.constants
-    valid = obs.range_valid
-    every_valid = all_true(valid)
-    raw = obs.range_m if every_valid else np.where(valid, obs.range_m, np.nan)
-    last_age = seen.last_age_steps + 1.0
-    every_last_fresh = every_valid and not any_true(seen.last_age_steps)  # each last reading a step ago
-    # (the common step: last_age is 1.0 everywhere, and 1.0 * step + noise is the precomputed reach)
-    reach = c.range_one_step_reach_m if every_last_fresh else last_age * c.range_step_m + c.range_noise_m
-    near_last = np.abs(raw - seen.last_m) <= reach
-    if all_true(near_last):  # the common step: every reading (so every one valid) near the last one
-        confirmed = used = near_last
-    else:
-        before_age = seen.before_age_steps + 1.0
-        confirmed = near_last | (np.abs(raw - seen.before_m) <= before_age * c.range_step_m + c.range_noise_m)
-        used = None
-    # no jump (None) without an unconfirmed reading last
-    jump = None if all_true(seen.last_confirmed) else near_last & ~seen.last_confirmed & seen.before_confirmed
-    if used is None:
-        used = confirmed | (np.isnan(seen.last_m) & valid)  # or nothing to compare with: the first reading
-    elif every_valid:
-        used = valid  # all true, as near_last: the observation stands as it is
-    if every_valid:
-        # ages 0.0 (the last ages themselves when they are: arrays of the state are never written to)
-        zero = seen.last_age_steps if every_last_fresh else last_age * 0.0
-        seen = build(
-            RangeHistory,
-            last_m=raw,
-            last_age_steps=zero,
-            before_m=seen.last_m,
-            before_age_steps=last_age,
-            last_confirmed=confirmed,
-            before_confirmed=seen.last_confirmed,
-            jumped=seen.jumped,
-        )
-    else:
-        seen = RangeHistory(
-            np.where(valid, raw, seen.last_m),
-            np.where(valid, 0.0, last_age),
-            np.where(valid, seen.last_m, seen.before_m),
-            np.where(valid, last_age, seen.before_age_steps + 1.0),
-            np.where(valid, confirmed, seen.last_confirmed),
-            np.where(valid, seen.last_confirmed, seen.before_confirmed),
-            seen.jumped,
-        )
-    return used, jump, seen
+    used, any_jump, *history = screen_ranges_rows(
+        obs.range_m,
+        obs.range_valid,
+        seen.last_m,
+        seen.last_age_steps,
+        seen.before_m,
+        seen.before_age_steps,
+        seen.last_confirmed,
+        seen.before_confirmed,
+        seen.jumped,
+        c.range_step_m_float,
+        c.range_noise_m_float,
+    )
+    return used, any_jump, build(RangeHistory, **dict(zip(_RANGE_HISTORY_FIELDS, history, strict=True)))
 
 
 def _restart_locked_out(params: EstimatorParams, state: EstimatorState, both: Array | None) -> EstimatorState:
@@ -627,11 +612,9 @@ def _robust_cv_step(
     reset: the service's estimator-health failsafe reads the count)."""
     seen = state.ranges_seen
     if params.range_rate_bound_m_s > 0.0:
-        used, jump, seen = _screen_ranges(params, seen, obs)
-        if used is not obs.range_valid:
-            obs = build(Observation, **(obs.__dict__ | {"range_valid": used}))
-        if jump is not None and any_true(jump):
-            seen = rebuild(seen, jumped=seen.jumped | jump[:, 0] | jump[:, 1])
+        used, any_jump, seen = _screen_ranges(params, seen, obs)
+        obs = build(Observation, **(obs.__dict__ | {"range_valid": used}))
+        if any_jump:
             state = rebuild(state, ranges_seen=seen)
     valid = obs.range_valid
     both = None if all_true(valid) else valid[:, 0] & valid[:, 1]  # rows with a pair (None: every row)

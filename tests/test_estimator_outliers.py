@@ -195,7 +195,7 @@ def _screen_by_the_rules(params, seen, obs):
 
 
 @pytest.mark.parametrize("seed", range(4))
-def test_the_screen_shortcuts_follow_its_rules(seed: int) -> None:
+def test_the_compiled_screen_follows_its_rules(seed: int) -> None:
     # random histories (NaN: no reading yet, ages, confirmed or not) and readings near, off or missing,
     # one row at a time (the shortcuts of a batch of one) and as one batch of 200
     rng = np.random.default_rng(seed)
@@ -222,11 +222,11 @@ def test_the_screen_shortcuts_follow_its_rules(seed: int) -> None:
     for rows in [slice(None)] + [slice(i, i + 1) for i in range(b)]:
         sub = type(seen)(**{k: v[rows] for k, v in seen.__dict__.items()})
         sub_obs = Observation(p[rows], ranges[rows], valid[rows], None)
-        used, jump, history = _screen_ranges(params, sub, sub_obs)
+        used, any_jump, history = _screen_ranges(params, sub, sub_obs)
         np.testing.assert_array_equal(used, want_used[rows])
-        np.testing.assert_array_equal(
-            np.zeros((len(used), 2), bool) if jump is None else jump, want_jump[rows]
-        )
+        assert any_jump == bool(want_jump[rows].any())
+        jumped = seen.jumped[rows] | want_jump[rows, 0] | want_jump[rows, 1]  # set where a sensor jumped
+        np.testing.assert_array_equal(history.jumped, jumped)
         got = (
             history.last_m,
             history.last_age_steps,
