@@ -11,7 +11,8 @@ one each costs ~0.1-1 us of fixed overhead, so it is the figure to drive the ste
 constructors the core calls (np.array, np.zeros, ...) and ``companion.geometry``'s direct count_nonzero,
 and passes plain arrays on, so the maths is unchanged. The state, the inputs and the derived arrays of the
 parameters (their 0-d constants included) are counted arrays, so a method of a parameter array called on
-the state is seen as well. Operations on Python floats are not numpy calls and are not counted. Python
+the state is seen as well. Operations on Python floats are not numpy calls and are not counted, nor are the
+calls of the compiled kernels (companion/cv_filter.py, companion/safety_kernels.py: 1-3 us each). Python
 function calls (numpy's own Python layers included) are counted with ``sys.setprofile`` on a plain step.
 ``--by-line`` lists where the numpy calls are made.
 """

@@ -31,7 +31,6 @@ import numpy as np
 from companion.encirclement import (
     OrbitParams,
     as_velocity_ned_m_s,
-    braking_limited_velocity_ned_m_s,
     guardian_unit_offsets_ned_m,
     r3_decrement_m,
     r3_next_m,
@@ -446,15 +445,10 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
             rows = protect[:, None, None]
             unit_now = np.where(rows, unit_t1[0], unit_now)
             unit_next = np.where(rows, unit_t1[1], unit_next)
-    offset_now = r_now * unit_now
-    offset_next = r_next * unit_next
-    centre_each = centre[:, None, :].repeat(2, 1)  # (B,2,3): p's shape, for the two differences below
-    relative = p - centre_each
-    v_raw = as_velocity_ned_m_s(params.orbit.alpha, dt, relative, offset_now, offset_next, centre_disp)
-    if params.braking_aware:
-        v_raw = braking_limited_velocity_ned_m_s(
-            v_raw, relative, offset_now, params.orbit.alpha, dt, params.safety.max_accel_xy_m_s2
-        )
+    braking_accel = params.safety.max_accel_xy_m_s2 if params.braking_aware else 0.0
+    v_raw, relative, offset_next = as_velocity_ned_m_s(
+        p, centre, centre_disp, r_now, r_next, unit_now, unit_next, params.orbit.alpha, dt, braking_accel
+    )
     clear_of_target2 = None
     if params.target2_clearance_m > 0.0:
         # in Omega1 Target 2 is beyond z3; Omega3 closes in
@@ -480,7 +474,7 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
     if clear_of_target2 is not None and any_true(clear_of_target2):
         flags |= np.where(clear_of_target2, FLAG_TARGET2_CLEARANCE, 0)
     if params.face_target:
-        to_centre = centre_each - p
+        to_centre = -relative  # centre - p, exactly
         yaw = np.degrees(np.arctan2(to_centre[..., 1], to_centre[..., 0]))
     else:
         # The attitude law u_bar = -Log(R)/t (geometry.attitude_rate_command_rad_s) drives R to I:

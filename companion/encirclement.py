@@ -15,9 +15,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
-
-from companion.geometry import all_true, sq_norm
 
 Array = np.ndarray
 
@@ -71,51 +70,71 @@ def guardian_offsets_ned_m(params: OrbitParams, radius_m: Array, time_s: float) 
     return np.asarray(radius_m, dtype=float)[..., None] * guardian_unit_offsets_ned_m(params, (time_s,))[0]
 
 
+_F3 = numba.float64[:, :, :]
+_F2 = numba.float64[:, :]
+
+
+@numba.njit(
+    numba.types.Tuple((_F3, _F3, _F3))(_F3, _F2, _F2, _F3, _F3, _F3, _F3, *([numba.float64] * 3)),
+    cache=True,
+    nogil=True,
+    error_model="numpy",
+)
 def as_velocity_ned_m_s(
-    alpha: float,
-    dt_s: float,
-    relative_position_m: Array,
-    offset_now_m: Array,
-    offset_next_m: Array,
+    position_ned_m: Array,
+    centre_ned_m: Array,
     centre_displacement_m: Array,
-) -> Array:
-    """u_i = ((alpha-1) q_i - alpha o_i(k) + o_i(k+1) + d) / t  (eqs. (9)-(11), notes item 5), (B,2,3)."""
-    return (
-        (alpha - 1.0) * relative_position_m
-        - alpha * offset_now_m
-        + offset_next_m
-        + centre_displacement_m[:, None, :]
-    ) / dt_s
-
-
-def braking_limited_velocity_ned_m_s(
-    velocity_ned_m_s: Array,
-    relative_position_m: Array,
-    offset_now_m: Array,
+    radius_now_m: Array,
+    radius_next_m: Array,
+    unit_now: Array,
+    unit_next: Array,
     alpha: float,
     dt_s: float,
-    accel_m_s2: float,
-) -> Array:
-    """Option beyond the paper (``control.braking_aware``): cap the feedback part of the AS law.
+    braking_accel_m_s2: float,
+) -> tuple[Array, Array, Array]:
+    """The AS law for (B,2,3) guardians around (B,3) centres, per guardian in a compiled loop:
+    ``u_i = ((alpha-1) q_i - alpha o_i(k) + o_i(k+1) + d) / t`` (eqs. (9)-(11), notes item 5) with
+    ``q_i = p_i - centre``, ``o_i = r_i * unit_i`` (``unit_*`` (B or 1, 2, 3) from
+    :func:`guardian_unit_offsets_ned_m`, ``radius_*_m`` (B,2,3) each guardian's radius repeated per axis)
+    and ``d`` the centre's displacement per step (B,3). Returns (u (B,2,3), q (B,2,3), o(k+1) (B,2,3)).
 
-    The law's feedback ``(alpha - 1) e / t`` (``e = q - o``) asks for speeds a vehicle with an acceleration
-    limit cannot stop from in time; behind the safety filter's acceleration limit that overshoots and
-    rings. Capping its magnitude at ``sqrt(2 a |e|)`` (the speed from which ``a`` stops within ``|e|``)
-    keeps the approach monotone. The feed-forward part (orbit motion and centre displacement) is kept.
+    ``braking_accel_m_s2`` > 0 (``control.braking_aware``, beyond the paper) caps the law's feedback part
+    ``(alpha - 1) e / t`` (``e = q - o``), which asks for speeds a vehicle with an acceleration limit
+    cannot stop from in time (behind the safety filter's acceleration limit that overshoots and rings),
+    at ``sqrt(2 a |e|)``, the speed from which ``a`` stops within ``|e|``: the approach stays monotone.
+    The feed-forward part (orbit motion and centre displacement) is kept. 0: the paper's law as it is.
     """
-    error = relative_position_m - offset_now_m
-    err_sq = sq_norm(error)
-    feedback_gain = (alpha - 1.0) / dt_s
-    # |gain| |e| <= sqrt(2 a |e|) exactly when |e| <= 2 a / gain^2: no cap anywhere (a guardian on its
-    # orbit, the common case); a hair inside that bound, so the shortcut never skips a cap below 1
-    uncapped_m = 2.0 * accel_m_s2 / (feedback_gain * feedback_gain) * (1.0 - 1e-9)
-    if all_true(err_sq < uncapped_m * uncapped_m):
-        return velocity_ned_m_s
-    err_norm = np.sqrt(err_sq)
-    feedback = error * feedback_gain
-    cap = np.sqrt((2.0 * accel_m_s2) * err_norm)
-    scale = np.minimum(1.0, cap / np.maximum(abs(feedback_gain) * err_norm, 1e-12))  # |feedback| = |gain| |e|
-    return velocity_ned_m_s - feedback * (1.0 - scale)[..., None]
+    rows = position_ned_m.shape[0]
+    velocity = np.empty((rows, 2, 3))
+    relative = np.empty((rows, 2, 3))
+    offset_next = np.empty((rows, 2, 3))
+    gain = (alpha - 1.0) / dt_s
+    # |gain| |e| <= sqrt(2 a |e|) exactly when |e| <= 2 a / gain^2: no cap (a guardian on its orbit)
+    uncapped_m = 2.0 * braking_accel_m_s2 / (gain * gain) * (1.0 - 1e-9)
+    error = np.empty(3)
+    for r in range(rows):
+        ru = r % unit_now.shape[0]
+        for i in range(2):
+            for axis in range(3):
+                q = position_ned_m[r, i, axis] - centre_ned_m[r, axis]
+                o_now = radius_now_m[r, i, axis] * unit_now[ru, i, axis]
+                o_next = radius_next_m[r, i, axis] * unit_next[ru, i, axis]
+                relative[r, i, axis] = q
+                offset_next[r, i, axis] = o_next
+                d = centre_displacement_m[r, axis]
+                velocity[r, i, axis] = ((alpha - 1.0) * q - alpha * o_now + o_next + d) / dt_s
+                error[axis] = q - o_now
+            if braking_accel_m_s2 <= 0.0:
+                continue
+            err_sq = error[0] * error[0] + error[1] * error[1] + error[2] * error[2]
+            if err_sq < uncapped_m * uncapped_m:
+                continue
+            err_norm = math.sqrt(err_sq)
+            cap = math.sqrt((2.0 * braking_accel_m_s2) * err_norm)
+            scale = min(1.0, cap / max(abs(gain) * err_norm, 1e-12))  # |feedback| = |gain| |e|
+            for axis in range(3):
+                velocity[r, i, axis] = velocity[r, i, axis] - (error[axis] * gain) * (1.0 - scale)
+    return velocity, relative, offset_next
 
 
 def r3_decrement_m(

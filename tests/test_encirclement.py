@@ -11,7 +11,6 @@ from hypothesis import strategies as st
 from companion.encirclement import (
     OrbitParams,
     as_velocity_ned_m_s,
-    braking_limited_velocity_ned_m_s,
     guardian_offsets_ned_m,
     guardian_unit_offsets_ned_m,
     r3_decrement_m,
@@ -20,6 +19,16 @@ from companion.encirclement import (
 from companion.geometry import shape_unit_ned
 
 DT = 0.1
+
+
+def _law(orbit, p, centre, radius, k, displacement, braking_accel_m_s2=0.0):
+    """The AS law's command at step k for guardians at p (1,2,3) around centre (1,3), radius (1,2)."""
+    unit_now, unit_next = guardian_unit_offsets_ned_m(orbit, (k * DT, (k + 1) * DT))
+    r = np.repeat(np.asarray(radius, float)[..., None], 3, axis=-1)
+    centre = np.asarray(centre, float)
+    step = np.asarray(displacement, float)
+    units = (unit_now, unit_next)
+    return as_velocity_ned_m_s(p, centre, step, r, r, *units, orbit.alpha, DT, braking_accel_m_s2)
 
 
 def test_as_law_error_shrinks_by_alpha_each_step_for_a_static_target() -> None:
@@ -31,9 +40,11 @@ def test_as_law_error_shrinks_by_alpha_each_step_for_a_static_target() -> None:
         errors = []
         for k in range(30):
             o_now = guardian_offsets_ned_m(orbit, radius, k * DT)
-            o_next = guardian_offsets_ned_m(orbit, radius, (k + 1) * DT)
             errors.append(np.linalg.norm(p - centre[:, None] - o_now, axis=-1)[0])
-            u = as_velocity_ned_m_s(alpha, DT, p - centre[:, None], o_now, o_next, np.zeros((1, 3)))
+            u, relative, o_next = _law(orbit, p, centre, radius, k, np.zeros((1, 3)))
+            np.testing.assert_array_equal(relative, p - centre[:, None])
+            o_next_expected = guardian_offsets_ned_m(orbit, radius, (k + 1) * DT)
+            np.testing.assert_allclose(o_next, o_next_expected, atol=1e-15)
             p = p + DT * u  # paper eq. (1) with R = I
         errors = np.array(errors)
         ratios = errors[1:12] / errors[:11]
@@ -55,9 +66,7 @@ def test_moving_centre_is_tracked_exactly_with_its_displacement_fed_forward() ->
     centre = np.zeros((1, 3))
     p = np.array([[[1.0, 1.0, 1.0], [-1.0, 2.0, 0.0]]])
     for k in range(20):
-        o_now = guardian_offsets_ned_m(orbit, np.array([[3.0, 3.0]]), k * DT)
-        o_next = guardian_offsets_ned_m(orbit, np.array([[3.0, 3.0]]), (k + 1) * DT)
-        u = as_velocity_ned_m_s(orbit.alpha, DT, p - centre[:, None], o_now, o_next, step)
+        u, _, _ = _law(orbit, p, centre, np.array([[3.0, 3.0]]), k, step)
         p, centre = p + DT * u, centre + step
     err = p - centre[:, None] - guardian_offsets_ned_m(orbit, np.array([[3.0, 3.0]]), 20 * DT)
     assert np.max(np.abs(err)) < 1e-9
@@ -98,11 +107,16 @@ def test_the_braking_cap_holds_the_feedback_at_the_stopping_speed(error, feed_fo
     gain = (alpha - 1.0) / dt_s
     offset_now = np.array([[[1.0, 2.0, -3.0], [-1.0, -2.0, 3.0]]])
     e = np.array([[error, error]], float)
-    law = np.array([[feed_forward, feed_forward]], float) + gain * e
-    capped = braking_limited_velocity_ned_m_s(law, offset_now + e, offset_now, alpha, dt_s, accel_m_s2)
+    ff = np.array([[feed_forward, feed_forward]], float)
+    # centre 0, radius 1, o(k+1) = o(k) + ff t: the law is gain e + ff (the feed-forward ff)
+    args = (offset_now + e, np.zeros((1, 3)), np.zeros((1, 3)), np.ones((1, 2, 3)), np.ones((1, 2, 3)))
+    units = (offset_now, offset_now + ff * dt_s)
+    law, _, _ = as_velocity_ned_m_s(*args, *units, alpha, dt_s, 0.0)
+    np.testing.assert_allclose(law, ff + gain * e, atol=1e-9)
+    capped, _, _ = as_velocity_ned_m_s(*args, *units, alpha, dt_s, accel_m_s2)
     e_norm = float(np.linalg.norm(error))
     expected = min(abs(gain) * e_norm, np.sqrt(2.0 * accel_m_s2 * e_norm))
-    np.testing.assert_allclose(np.linalg.norm(capped - np.array(feed_forward), axis=-1), expected, atol=1e-9)
+    np.testing.assert_allclose(np.linalg.norm(capped - law + gain * e, axis=-1), expected, atol=1e-9)
     if e_norm < 2.0 * accel_m_s2 / gain**2 * (1.0 - 1e-6):
         np.testing.assert_array_equal(capped, law)
 
