@@ -14,6 +14,8 @@ another dtype is refused with a TypeError instead of starting a compilation in f
 
 from __future__ import annotations
 
+import math
+
 import numba
 import numpy as np
 
@@ -31,6 +33,76 @@ def _compile(signature: numba.core.typing.Signature):  # -> a decorator
     return numba.njit(signature, cache=True, nogil=True, error_model="numpy")
 
 
+_row = numba.njit(inline="always")  # a per-row helper, compiled into the kernels that call it
+
+
+@_row
+def _predict_row(b, position, velocity, cov, process_noise, dt, position_pred, cov_pred):
+    """Row b of :func:`predict_rows` (a live row)."""
+    for i in range(3):
+        position_pred[b, i] = position[b, i] + dt * velocity[b, i]
+    for i in range(6):  # F P: the position rows gain dt times the velocity rows
+        for j in range(6):
+            cov_pred[b, i, j] = cov[b, i, j] + dt * cov[b, i + 3, j] if i < 3 else cov[b, i, j]
+    for i in range(6):  # (F P) F^T: the position columns gain dt times the velocity columns
+        for j in range(3):
+            cov_pred[b, i, j] = cov_pred[b, i, j] + dt * cov_pred[b, i, j + 3]
+    for i in range(6):
+        for j in range(6):
+            cov_pred[b, i, j] = cov_pred[b, i, j] + process_noise[i, j]
+
+
+@_row
+def _varpi_update_row(
+    b, position, velocity, cov, guardians, range_m, update, sigma_sq, sigma_fourth_half, gate_sq,
+    position_new, velocity_new, cov_new, refused, ph,
+):
+    """Row b of :func:`varpi_update_rows`; ``ph`` is a (6,) scratch array."""
+    # q21 = p2 - p1 = -q12, so H^T = [q21, 0] and "- q12 . x" is "+ q21 . x" (negation is exact)
+    q0 = guardians[b, 1, 0] - guardians[b, 0, 0]
+    q1 = guardians[b, 1, 1] - guardians[b, 0, 1]
+    q2 = guardians[b, 1, 2] - guardians[b, 0, 2]
+    d1_sq = range_m[b, 0] * range_m[b, 0]
+    d2_sq = range_m[b, 1] * range_m[b, 1]
+    # varpi (eq. (4), notes item 2) minus its prediction q12^T (p2 - s)
+    predicted = (
+        q0 * (guardians[b, 1, 0] - position[b, 0])
+        + q1 * (guardians[b, 1, 1] - position[b, 1])
+        + q2 * (guardians[b, 1, 2] - position[b, 2])
+    )
+    innovation = 0.5 * ((d1_sq - d2_sq) - (q0 * q0 + q1 * q1 + q2 * q2)) + predicted
+    for i in range(6):  # P H^T
+        ph[i] = cov[b, i, 0] * q0 + cov[b, i, 1] * q1 + cov[b, i, 2] * q2
+    # S = H P H^T + var(varpi), var(varpi) = sigma^2 (d1^2 + d2^2) + sigma^4 / 2 (paper-notes)
+    s = (sigma_sq * (d1_sq + d2_sq) + sigma_fourth_half) + (q0 * ph[0] + q1 * ph[1] + q2 * ph[2])
+    refused[b] = update[b] and gate_sq > 0.0 and innovation * innovation > gate_sq * s
+    if not update[b] or refused[b]:
+        position_new[b] = position[b]
+        velocity_new[b] = velocity[b]
+        cov_new[b] = cov[b]
+        return
+    for i in range(3):  # x + K e, K = P H^T / S
+        position_new[b, i] = position[b, i] + (ph[i] / s) * innovation
+        velocity_new[b, i] = velocity[b, i] + (ph[i + 3] / s) * innovation
+    for i in range(6):  # P - K S K^T = P - (P H^T)(P H^T)^T / S: exactly symmetric
+        for j in range(6):
+            cov_new[b, i, j] = cov[b, i, j] - (ph[i] * ph[j]) / s
+
+
+@_row
+def _displacement_row(b, velocity, initialised, dt, step_limit, step_limit_sq_inside, out):
+    """Row b of :func:`displacement_rows`."""
+    if not initialised[b]:
+        out[b] = 0.0
+        return
+    x, y, z = velocity[b, 0] * dt, velocity[b, 1] * dt, velocity[b, 2] * dt
+    norm_sq = x * x + y * y + z * z
+    scale = 1.0
+    if not norm_sq < step_limit_sq_inside:  # NaN too: clamp_norm's result
+        scale = step_limit / max(math.sqrt(norm_sq), step_limit)
+    out[b, 0], out[b, 1], out[b, 2] = x * scale, y * scale, z * scale
+
+
 @_compile(numba.types.Tuple((_F2, _F3))(_F2, _F2, _F3, _F2, _B1, numba.float64))
 def predict_rows(
     position: Array, velocity: Array, cov: Array, process_noise: Array, live: Array, dt: float
@@ -41,21 +113,11 @@ def predict_rows(
     position_pred = np.empty((batch, 3))
     cov_pred = np.empty((batch, 6, 6))
     for b in range(batch):
-        if not live[b]:
+        if live[b]:
+            _predict_row(b, position, velocity, cov, process_noise, dt, position_pred, cov_pred)
+        else:
             position_pred[b] = position[b]
             cov_pred[b] = cov[b]
-            continue
-        for i in range(3):
-            position_pred[b, i] = position[b, i] + dt * velocity[b, i]
-        for i in range(6):  # F P: the position rows gain dt times the velocity rows
-            for j in range(6):
-                cov_pred[b, i, j] = cov[b, i, j] + dt * cov[b, i + 3, j] if i < 3 else cov[b, i, j]
-        for i in range(6):  # (F P) F^T: the position columns gain dt times the velocity columns
-            for j in range(3):
-                cov_pred[b, i, j] = cov_pred[b, i, j] + dt * cov_pred[b, i, j + 3]
-        for i in range(6):
-            for j in range(6):
-                cov_pred[b, i, j] = cov_pred[b, i, j] + process_noise[i, j]
     return position_pred, cov_pred
 
 
@@ -88,37 +150,72 @@ def varpi_update_rows(
     refused = np.zeros(batch, dtype=np.bool_)
     ph = np.empty(6)
     for b in range(batch):
-        # q21 = p2 - p1 = -q12, so H^T = [q21, 0] and "- q12 . x" is "+ q21 . x" (negation is exact)
-        q0 = guardians[b, 1, 0] - guardians[b, 0, 0]
-        q1 = guardians[b, 1, 1] - guardians[b, 0, 1]
-        q2 = guardians[b, 1, 2] - guardians[b, 0, 2]
-        d1_sq = range_m[b, 0] * range_m[b, 0]
-        d2_sq = range_m[b, 1] * range_m[b, 1]
-        # varpi (eq. (4), notes item 2) minus its prediction q12^T (p2 - s)
-        predicted = (
-            q0 * (guardians[b, 1, 0] - position[b, 0])
-            + q1 * (guardians[b, 1, 1] - position[b, 1])
-            + q2 * (guardians[b, 1, 2] - position[b, 2])
-        )
-        innovation = 0.5 * ((d1_sq - d2_sq) - (q0 * q0 + q1 * q1 + q2 * q2)) + predicted
-        for i in range(6):  # P H^T
-            ph[i] = cov[b, i, 0] * q0 + cov[b, i, 1] * q1 + cov[b, i, 2] * q2
-        # S = H P H^T + var(varpi), var(varpi) = sigma^2 (d1^2 + d2^2) + sigma^4 / 2 (paper-notes)
-        s = (sigma_sq * (d1_sq + d2_sq) + sigma_fourth_half) + (q0 * ph[0] + q1 * ph[1] + q2 * ph[2])
-        if update[b] and gate_sq > 0.0 and innovation * innovation > gate_sq * s:
-            refused[b] = True
-        if not update[b] or refused[b]:
-            position_new[b] = position[b]
-            velocity_new[b] = velocity[b]
-            cov_new[b] = cov[b]
-            continue
-        for i in range(3):  # x + K e, K = P H^T / S
-            position_new[b, i] = position[b, i] + (ph[i] / s) * innovation
-            velocity_new[b, i] = velocity[b, i] + (ph[i + 3] / s) * innovation
-        for i in range(6):  # P - K S K^T = P - (P H^T)(P H^T)^T / S: exactly symmetric
-            for j in range(6):
-                cov_new[b, i, j] = cov[b, i, j] - (ph[i] * ph[j]) / s
+        _varpi_update_row(
+            b, position, velocity, cov, guardians, range_m, update, sigma_sq, sigma_fourth_half, gate_sq,
+            position_new, velocity_new, cov_new, refused, ph,
+        )  # fmt: skip
     return position_new, velocity_new, cov_new, refused
+
+
+@_compile(_F2(_F2, _B1, *([numba.float64] * 3)))
+def displacement_rows(
+    velocity: Array, initialised: Array, dt: float, step_limit: float, step_limit_sq_inside: float
+) -> Array:
+    """The displacement per step fed forward, v t clamped to v_check t (``step_limit``; eq. (6c)'s
+    saturation), 0 in rows not initialised, (B,3). A step under ``step_limit_sq_inside`` (the limit
+    squared a hair inside) is not scaled: (v_check t) / (v_check t) would be 1."""
+    out = np.empty((velocity.shape[0], 3))
+    for b in range(velocity.shape[0]):
+        _displacement_row(b, velocity, initialised, dt, step_limit, step_limit_sq_inside, out)
+    return out
+
+
+@_compile(
+    numba.types.Tuple((_F2, _F2, _F3, _B1, _F2))(
+        _F2, _F2, _F3, _F2, _B1, _B1, _F3, _F2, _B1, *([numba.float64] * 6)
+    )
+)
+def kf_rows(
+    position: Array,
+    velocity: Array,
+    cov: Array,
+    process_noise: Array,
+    live: Array,
+    update: Array,
+    guardians: Array,
+    range_m: Array,
+    initialised: Array,
+    dt: float,
+    sigma_sq: float,
+    sigma_fourth_half: float,
+    gate_sq: float,
+    step_limit: float,
+    step_limit_sq_inside: float,
+) -> tuple[Array, Array, Array, Array, Array]:
+    """One ``kf`` step after the start-up: :func:`predict_rows` in the rows ``live``, then
+    :func:`varpi_update_rows` in the rows ``update``, then :func:`displacement_rows`: (position,
+    velocity, P, refused, displacement)."""
+    batch = position.shape[0]
+    position_pred = np.empty((batch, 3))
+    cov_pred = np.empty((batch, 6, 6))
+    position_new = np.empty((batch, 3))
+    velocity_new = np.empty((batch, 3))
+    cov_new = np.empty((batch, 6, 6))
+    refused = np.zeros(batch, dtype=np.bool_)
+    displacement = np.empty((batch, 3))
+    ph = np.empty(6)
+    for b in range(batch):
+        if live[b]:
+            _predict_row(b, position, velocity, cov, process_noise, dt, position_pred, cov_pred)
+        else:
+            position_pred[b] = position[b]
+            cov_pred[b] = cov[b]
+        _varpi_update_row(
+            b, position_pred, velocity, cov_pred, guardians, range_m, update, sigma_sq, sigma_fourth_half,
+            gate_sq, position_new, velocity_new, cov_new, refused, ph,
+        )  # fmt: skip
+        _displacement_row(b, velocity_new, initialised, dt, step_limit, step_limit_sq_inside, displacement)
+    return position_new, velocity_new, cov_new, refused, displacement
 
 
 _B2 = numba.boolean[:, :]

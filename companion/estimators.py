@@ -31,7 +31,13 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from companion.cv_filter import predict_rows, screen_ranges_rows, varpi_update_rows
+from companion.cv_filter import (
+    displacement_rows,
+    kf_rows,
+    predict_rows,
+    screen_ranges_rows,
+    varpi_update_rows,
+)
 from companion.geometry import (
     all_true,
     any_true,
@@ -61,7 +67,6 @@ class _FilterConstants:
     sigma_fourth_half: Array  # sigma^4 / 2, as (0.5 sigma^2) sigma^2
     gate_sq: Array  # gate_sigma^2
     step_limit: Array  # v_check t
-    step_limit_sq_inside: Array  # (v_check t)^2 a hair inside: a step below it is not clamped
     range_noise: Array  # sigma^2 I (2x2), the EKF's measurement covariance R
     forgetting_factor: Array  # gamma_1 (TPE)
     range_step_m: Array  # the range screen: how far a range may move per step (rate bound times t)
@@ -74,6 +79,8 @@ class _FilterConstants:
     gate_sq_m2: float
     range_step_m_float: float
     range_noise_m_float: float
+    step_limit_m: float
+    step_limit_sq_inside_m2: float  # (v_check t)^2 a hair inside: a step below it is not clamped
 
 
 @dataclass(frozen=True)
@@ -113,7 +120,6 @@ class EstimatorParams:
                 sigma_fourth_half=np.array(0.5 * s2 * s2),
                 gate_sq=np.array(self.gate_sigma**2),
                 step_limit=np.array(self.v_check_m_s * dt),
-                step_limit_sq_inside=np.array((self.v_check_m_s * dt) ** 2 * (1.0 - 1e-9)),
                 range_noise=self.range_sigma_m**2 * np.eye(2),
                 forgetting_factor=np.array(self.forgetting_factor),
                 range_step_m=np.array(self.range_rate_bound_m_s * dt),
@@ -128,6 +134,8 @@ class EstimatorParams:
                 gate_sq_m2=self.gate_sigma**2,
                 range_step_m_float=self.range_rate_bound_m_s * dt,
                 range_noise_m_float=self.gate_sigma * math.sqrt(2.0) * self.range_sigma_m,
+                step_limit_m=self.v_check_m_s * dt,
+                step_limit_sq_inside_m2=(self.v_check_m_s * dt) ** 2 * (1.0 - 1e-9),
             ),
         )
         object.__setattr__(self, "tpe_velocity_covariance", np.eye(3) * (self.v_check_m_s**2 / 3.0))
@@ -144,17 +152,6 @@ class RangeHistory:
     last_confirmed: Array  # (B,2) bool: the last reading was within reach of one of the two before it
     before_confirmed: Array  # (B,2) bool
     jumped: Array  # (B,) bool: a sensor jumped (see _screen_ranges) since the last accepted update
-
-
-_RANGE_HISTORY_FIELDS = (
-    "last_m",
-    "last_age_steps",
-    "before_m",
-    "before_age_steps",
-    "last_confirmed",
-    "before_confirmed",
-    "jumped",
-)
 
 
 @dataclass(frozen=True)
@@ -350,13 +347,16 @@ def _finish_cv(
     rejected: Array | None,
     symmetrise: bool,
     ranges_used: Array,
+    displacement: Array | None = None,
 ) -> tuple[EstimatorState, Estimate]:
+    """The step's records; ``displacement`` (B,3): the one fed forward, when the step computed it."""
     if symmetrise:
         p = params.constants.half * (p + p.swapaxes(1, 2))
     c = params.constants
-    disp = _displacement_m(c, velocity)
-    if not all_true(state.initialised):
-        disp = np.where(state.initialised[:, None], disp, 0.0)
+    disp = displacement
+    if disp is None:
+        limits = (c.step_limit_m, c.step_limit_sq_inside_m2)
+        disp = displacement_rows(velocity, state.initialised, params.dt_s, *limits)
     rejected_count = state.rejected_count  # the same numbers when the gate refused nothing
     if rejected is not None and any_true(rejected):
         rejected_count = rejected_count + rejected
@@ -383,20 +383,6 @@ def _finish_cv(
         displacement_m=disp,
         ranges_used=ranges_used,
     )
-
-
-def _within_step_limit(c: _FilterConstants, step_m: Array) -> bool:
-    """Every per-step displacement a hair inside v_check t (NaN fails): clamp_norm would scale each by
-    exactly 1 (v_check t > 0 and finite, so (v_check t) / (v_check t) is 1)."""
-    return all_true(sq_norm(step_m) < c.step_limit_sq_inside)
-
-
-def _displacement_m(c: _FilterConstants, velocity: Array) -> Array:
-    """The displacement per step fed forward, v t clamped to v_check t (eq. (6c)'s saturation), (B,3)."""
-    step = velocity * c.dt
-    if _within_step_limit(c, step):  # the common case: nothing to clamp, clamp_norm's exact result
-        return step
-    return clamp_norm(step, c.step_limit)
 
 
 def _varpi_update(
@@ -500,10 +486,35 @@ def _kf_step(
 ) -> tuple[EstimatorState, Estimate]:
     p = obs.guardian_position_ned_m
     rng, state, live, updating = _start_cv_step(params, state, obs)
-    position, velocity, cov = _cv_predict(params, state, live)
-    position, velocity, cov, rejected = _varpi_update(params, position, velocity, cov, p, rng, updating)
+    c = params.constants
+    gate = params.gate_sigma > 0.0
+    position, velocity, cov, rejected, displacement = kf_rows(  # predict, update, displacement
+        state.position_ned_m,
+        state.velocity_ned_m_s,
+        state.covariance,
+        params.cv_process_noise[0],
+        live,
+        updating,
+        p,
+        rng,
+        state.initialised,
+        params.dt_s,
+        c.sigma_sq_m2,
+        c.sigma_fourth_half_m4,
+        c.gate_sq_m2 if gate else 0.0,
+        c.step_limit_m,
+        c.step_limit_sq_inside_m2,
+    )
     return _finish_cv(
-        params, state, position, velocity, cov, rejected, symmetrise=False, ranges_used=obs.range_valid
+        params,
+        state,
+        position,
+        velocity,
+        cov,
+        rejected if gate else None,
+        symmetrise=False,
+        ranges_used=obs.range_valid,
+        displacement=displacement,
     )
 
 
@@ -570,7 +581,7 @@ def _screen_ranges(
     that was not, after one that was: a range that became suddenly and lastingly different (an outlier
     is not confirmed, and a good reading after one is confirmed by the reading before it)."""
     c = params.constants
-    used, any_jump, *history = screen_ranges_rows(
+    used, any_jump, last_m, last_age, before_m, before_age, last_ok, before_ok, jumped = screen_ranges_rows(
         obs.range_m,
         obs.range_valid,
         seen.last_m,
@@ -583,7 +594,17 @@ def _screen_ranges(
         c.range_step_m_float,
         c.range_noise_m_float,
     )
-    return used, any_jump, build(RangeHistory, **dict(zip(_RANGE_HISTORY_FIELDS, history, strict=True)))
+    seen = build(
+        RangeHistory,
+        last_m=last_m,
+        last_age_steps=last_age,
+        before_m=before_m,
+        before_age_steps=before_age,
+        last_confirmed=last_ok,
+        before_confirmed=before_ok,
+        jumped=jumped,
+    )
+    return used, any_jump, seen
 
 
 def _restart_locked_out(params: EstimatorParams, state: EstimatorState, both: Array | None) -> EstimatorState:

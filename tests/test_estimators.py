@@ -11,6 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from companion import estimators
+from companion.cv_filter import displacement_rows
 from companion.encirclement import OrbitParams, guardian_offsets_ned_m
 from companion.estimators import EstimatorParams, Observation, estimator_step, make_estimator_state
 from companion.geometry import clamp_norm
@@ -151,17 +152,21 @@ speed_near_v_check = st.one_of(st.floats(-2.5, 2.5), st.sampled_from([2.0, -2.0,
 
 
 @settings(max_examples=300, deadline=None)
-@given(rows=st.lists(st.tuples(*[speed_near_v_check] * 3), min_size=1, max_size=5))
-def test_the_unclamped_displacement_shortcut_changes_nothing(rows, monkeypatch_module) -> None:
+@given(
+    rows=st.lists(st.tuples(*[speed_near_v_check] * 3), min_size=1, max_size=5),
+    live=st.lists(st.booleans(), min_size=5, max_size=5),
+)
+def test_the_displacement_is_v_t_clamped_to_v_check_t_in_initialised_rows(rows, live) -> None:
     c = _params("kf", 0.05).constants
     velocity = np.array(rows, float)
-    fast = estimators._displacement_m(c, velocity)
-    with monkeypatch_module.context() as m:
-        m.setattr(estimators, "_within_step_limit", lambda *a: False)
-        full = estimators._displacement_m(c, velocity)
-    np.testing.assert_array_equal(fast, full)
-    np.testing.assert_array_equal(np.signbit(fast), np.signbit(full))
-    np.testing.assert_array_equal(full, clamp_norm(velocity * c.dt, c.step_limit))
+    initialised = np.array(live[: len(rows)], bool)
+    dt = float(c.dt)
+    got = displacement_rows(velocity, initialised, dt, c.step_limit_m, c.step_limit_sq_inside_m2)
+    want = clamp_norm(velocity * c.dt, c.step_limit)  # eq. (6c)'s saturation
+    np.testing.assert_array_equal(got[~initialised], 0.0)
+    np.testing.assert_allclose(got[initialised], want[initialised], rtol=1e-15, atol=0.0)
+    unclamped = ((velocity * dt) ** 2).sum(axis=1) < c.step_limit_m**2 * (1.0 - 1e-9)
+    np.testing.assert_array_equal(got[initialised & unclamped], (velocity * dt)[initialised & unclamped])
 
 
 @settings(max_examples=200, deadline=None)
