@@ -16,7 +16,7 @@ COPY companion ./companion
 COPY sitl ./sitl
 COPY missions ./missions
 RUN pip install --no-cache-dir . \
-    && python -c "import companion.cv_filter"
+    && python -c "import companion.core"
 
 USER 10001:10001
 WORKDIR /home/guardian

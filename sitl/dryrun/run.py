@@ -162,7 +162,7 @@ class DryRun:
     def _start_services(self) -> None:
         # Compile the control step's kernels here first (or load them: a no-op once cached), so that the
         # two services load them from the cache instead of both compiling them at once on a new checkout.
-        import companion.cv_filter  # noqa: F401
+        import companion.core  # noqa: F401
 
         relay_ports = self.world.relay_ports
         self._port_reservation.release()  # the services bind them next
