@@ -218,6 +218,134 @@ def kf_rows(
     return position_new, velocity_new, cov_new, refused, displacement
 
 
+@_row
+def _range_update_row(
+    b, position, velocity, cov, guardians, range_m, use0, use1, range_sigma_sq, gate_sq,
+    position_new, velocity_new, cov_new, h, ph, gain,
+):
+    """EKF update of row b on the two raw ranges d_i = |p_i - s| (the ranges ``use0``, ``use1``; an unused
+    range's row of H is zero), an innovation beyond ``gate_sq`` times its variance refused: returns how
+    many were refused. ``h`` (2,3), ``ph`` (6,2), ``gain`` (6,2) are scratch arrays."""
+    use = (use0, use1)
+    innovation = np.empty(2)
+    refused = 0
+    for i in range(2):
+        rx = position[b, 0] - guardians[b, i, 0]  # s - p_i
+        ry = position[b, 1] - guardians[b, i, 1]
+        rz = position[b, 2] - guardians[b, i, 2]
+        predicted = math.sqrt(rx * rx + ry * ry + rz * rz)
+        scale = max(predicted, 1e-6)
+        h[i, 0], h[i, 1], h[i, 2] = rx / scale, ry / scale, rz / scale  # d|p_i - s| / ds; H = [h, 0]
+        innovation[i] = range_m[b, i] - predicted
+    for k in range(6):  # P H^T
+        for i in range(2):
+            ph[k, i] = cov[b, k, 0] * h[i, 0] + cov[b, k, 1] * h[i, 1] + cov[b, k, 2] * h[i, 2]
+    hph00 = h[0, 0] * ph[0, 0] + h[0, 1] * ph[1, 0] + h[0, 2] * ph[2, 0]  # H P H^T
+    hph01 = h[0, 0] * ph[0, 1] + h[0, 1] * ph[1, 1] + h[0, 2] * ph[2, 1]
+    hph10 = h[1, 0] * ph[0, 0] + h[1, 1] * ph[1, 0] + h[1, 2] * ph[2, 0]
+    hph11 = h[1, 0] * ph[0, 1] + h[1, 1] * ph[1, 1] + h[1, 2] * ph[2, 1]
+    u0, u1 = use
+    if gate_sq > 0.0:
+        if u0 and innovation[0] * innovation[0] > gate_sq * (hph00 + range_sigma_sq):
+            u0, refused = False, refused + 1
+        if u1 and innovation[1] * innovation[1] > gate_sq * (hph11 + range_sigma_sq):
+            u1, refused = False, refused + 1
+    m0, m1 = (1.0 if u0 else 0.0), (1.0 if u1 else 0.0)
+    for k in range(6):
+        ph[k, 0], ph[k, 1] = ph[k, 0] * m0, ph[k, 1] * m1
+    innovation[0], innovation[1] = innovation[0] * m0, innovation[1] * m1
+    # S = H P H^T + sigma^2 I and its closed-form inverse adj(S) / det(S)
+    s00, s01 = hph00 * (m0 * m0) + range_sigma_sq, hph01 * (m0 * m1)
+    s10, s11 = hph10 * (m1 * m0), hph11 * (m1 * m1) + range_sigma_sq
+    det = s00 * s11 - s01 * s10
+    i00, i01, i10, i11 = s11 / det, -s01 / det, -s10 / det, s00 / det
+    for k in range(6):  # K = P H^T S^-1
+        gain[k, 0] = ph[k, 0] * i00 + ph[k, 1] * i10
+        gain[k, 1] = ph[k, 0] * i01 + ph[k, 1] * i11
+    for k in range(3):
+        position_new[b, k] = position[b, k] + (gain[k, 0] * innovation[0] + gain[k, 1] * innovation[1])
+        step_v = gain[k + 3, 0] * innovation[0] + gain[k + 3, 1] * innovation[1]
+        velocity_new[b, k] = velocity[b, k] + step_v
+    for k in range(6):  # P - K S K^T
+        ks0 = gain[k, 0] * s00 + gain[k, 1] * s10
+        ks1 = gain[k, 0] * s01 + gain[k, 1] * s11
+        for j in range(6):
+            cov_new[b, k, j] = cov[b, k, j] - (ks0 * gain[j, 0] + ks1 * gain[j, 1])
+    return refused
+
+
+@_compile(
+    numba.types.Tuple((_F2, _F2, _F3, numba.int64[:], _F2))(
+        _F2, _F2, _F3, _F2, _B1, _B1, numba.boolean[:, :], _F3, _F2, _B1, *([numba.float64] * 7)
+    )
+)
+def ekf_rows(
+    position: Array,
+    velocity: Array,
+    cov: Array,
+    process_noise: Array,
+    live: Array,
+    update: Array,
+    valid: Array,
+    guardians: Array,
+    range_m: Array,
+    initialised: Array,
+    dt: float,
+    sigma_sq: float,
+    sigma_fourth_half: float,
+    gate_sq: float,
+    switch_sigma_sq: float,
+    step_limit: float,
+    step_limit_sq_inside: float,
+) -> tuple[Array, Array, Array, Array, Array]:
+    """One ``ekf`` step after the start-up (``companion.estimators._ekf_step`` says why it is so): the
+    prediction in the rows ``live``; then in a live row whose position variance is below
+    ``switch_sigma_sq`` the range update on its ``valid`` ranges whose guardian is beyond 3 sigma of the
+    estimate (``usable``), and where no range is usable the varpi update (in the rows ``update``); P
+    symmetrised; the displacement. Returns (position, velocity, P, refused count (B,), displacement)."""
+    batch = position.shape[0]
+    position_pred = np.empty((batch, 3))
+    cov_pred = np.empty((batch, 6, 6))
+    position_new = np.empty((batch, 3))
+    velocity_new = np.empty((batch, 3))
+    cov_new = np.empty((batch, 6, 6))
+    refused = np.zeros(batch, dtype=np.int64)
+    refused_varpi = np.zeros(batch, dtype=np.bool_)
+    displacement = np.empty((batch, 3))
+    h, ph2, gain, ph = np.empty((2, 3)), np.empty((6, 2)), np.empty((6, 2)), np.empty(6)
+    for b in range(batch):
+        if live[b]:
+            _predict_row(b, position, velocity, cov, process_noise, dt, position_pred, cov_pred)
+        else:
+            position_pred[b] = position[b]
+            cov_pred[b] = cov[b]
+        position_var = cov_pred[b, 0, 0] + cov_pred[b, 1, 1] + cov_pred[b, 2, 2]
+        usable = [False, False]
+        for i in range(2):
+            rx = position_pred[b, 0] - guardians[b, i, 0]
+            ry = position_pred[b, 1] - guardians[b, i, 1]
+            rz = position_pred[b, 2] - guardians[b, i, 2]
+            far = rx * rx + ry * ry + rz * rz >= 9.0 * position_var
+            usable[i] = valid[b, i] and far and position_var <= switch_sigma_sq and live[b]
+        if usable[0] or usable[1]:
+            refused[b] = _range_update_row(
+                b, position_pred, velocity, cov_pred, guardians, range_m, usable[0], usable[1],
+                sigma_sq, gate_sq, position_new, velocity_new, cov_new, h, ph2, gain,
+            )  # fmt: skip
+        else:
+            _varpi_update_row(
+                b, position_pred, velocity, cov_pred, guardians, range_m, update, sigma_sq, sigma_fourth_half,
+                gate_sq, position_new, velocity_new, cov_new, refused_varpi, ph,
+            )  # fmt: skip
+            refused[b] = 1 if refused_varpi[b] else 0
+        for i in range(6):  # P symmetrised: (P + P^T) / 2
+            for j in range(i, 6):
+                mean = 0.5 * (cov_new[b, i, j] + cov_new[b, j, i])
+                cov_new[b, i, j], cov_new[b, j, i] = mean, mean
+        _displacement_row(b, velocity_new, initialised, dt, step_limit, step_limit_sq_inside, displacement)
+    return position_new, velocity_new, cov_new, refused, displacement
+
+
 _B2 = numba.boolean[:, :]
 
 

@@ -31,20 +31,13 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from companion.cv_filter import (
-    displacement_rows,
-    kf_rows,
-    predict_rows,
-    screen_ranges_rows,
-    varpi_update_rows,
-)
+from companion.cv_filter import ekf_rows, kf_rows, screen_ranges_rows
 from companion.geometry import (
     all_true,
     any_true,
     clamp_norm,
     dot3,
     intersection_circle,
-    sq_norm,
     varpi,
     varpi_variance,
 )
@@ -58,27 +51,19 @@ _RLS_INFO_FLOOR = 1e-9 * np.eye(3)
 
 @dataclass(frozen=True)
 class _FilterConstants:
-    """The per-step numbers as 0-d arrays: a ufunc with a 0-d array operand costs about half of one with a
-    Python float, and the filters run every tick (the values are the same float64s)."""
+    """The per-step numbers: as 0-d arrays for the numpy steps (a ufunc with a 0-d array operand costs about
+    half of one with a Python float), as floats for the compiled kernels (companion.cv_filter)."""
 
     dt: Array  # t
-    half: Array  # 0.5
-    sigma_sq: Array  # sigma^2
-    sigma_fourth_half: Array  # sigma^4 / 2, as (0.5 sigma^2) sigma^2
-    gate_sq: Array  # gate_sigma^2
     step_limit: Array  # v_check t
-    range_noise: Array  # sigma^2 I (2x2), the EKF's measurement covariance R
     forgetting_factor: Array  # gamma_1 (TPE)
-    range_step_m: Array  # the range screen: how far a range may move per step (rate bound times t)
-    range_noise_m: Array  # and gate_sigma standard deviations of the difference of two readings
-    range_one_step_reach_m: Array  # 1.0 * range_step_m + range_noise_m: the reach one step after a reading
     lockout_steps: Array  # gate_lockout_steps (int64)
-    # the same numbers as Python floats, for the compiled kernels (companion.cv_filter)
+    # floats, for the compiled kernels
     sigma_sq_m2: float
     sigma_fourth_half_m4: float
     gate_sq_m2: float
-    range_step_m_float: float
-    range_noise_m_float: float
+    range_step_m: float  # the range screen: how far a range may move per step (rate bound times t)
+    range_noise_m: float  # and gate_sigma standard deviations of the difference of two readings
     step_limit_m: float
     step_limit_sq_inside_m2: float  # (v_check t)^2 a hair inside: a step below it is not clamped
 
@@ -115,25 +100,14 @@ class EstimatorParams:
             "constants",
             _FilterConstants(
                 dt=np.array(dt),
-                half=np.array(0.5),
-                sigma_sq=np.array(s2),
-                sigma_fourth_half=np.array(0.5 * s2 * s2),
-                gate_sq=np.array(self.gate_sigma**2),
                 step_limit=np.array(self.v_check_m_s * dt),
-                range_noise=self.range_sigma_m**2 * np.eye(2),
                 forgetting_factor=np.array(self.forgetting_factor),
-                range_step_m=np.array(self.range_rate_bound_m_s * dt),
-                range_noise_m=np.array(self.gate_sigma * math.sqrt(2.0) * self.range_sigma_m),
-                range_one_step_reach_m=np.array(
-                    1.0 * (self.range_rate_bound_m_s * dt)
-                    + self.gate_sigma * math.sqrt(2.0) * self.range_sigma_m
-                ),
                 lockout_steps=np.array(self.gate_lockout_steps, dtype=np.int64),
                 sigma_sq_m2=s2,
                 sigma_fourth_half_m4=0.5 * s2 * s2,
                 gate_sq_m2=self.gate_sigma**2,
-                range_step_m_float=self.range_rate_bound_m_s * dt,
-                range_noise_m_float=self.gate_sigma * math.sqrt(2.0) * self.range_sigma_m,
+                range_step_m=self.range_rate_bound_m_s * dt,
+                range_noise_m=self.gate_sigma * math.sqrt(2.0) * self.range_sigma_m,
                 step_limit_m=self.v_check_m_s * dt,
                 step_limit_sq_inside_m2=(self.v_check_m_s * dt) ** 2 * (1.0 - 1e-9),
             ),
@@ -329,15 +303,6 @@ def _tpe_step(
 # and sums over the three axes added left to right (bit-identical to the explicit x0*y0 + x1*y1 + x2*y2).
 
 
-def _cv_predict(params: EstimatorParams, state: EstimatorState, live: Array) -> tuple[Array, Array, Array]:
-    """x(k|k-1) = F x, P(k|k-1) = F P F^T + Q for a constant-velocity target; returns (s, v, P)."""
-    velocity = state.velocity_ned_m_s
-    position, p_pred = predict_rows(
-        state.position_ned_m, velocity, state.covariance, params.cv_process_noise[0], live, params.dt_s
-    )
-    return position, velocity, p_pred
-
-
 def _finish_cv(
     params: EstimatorParams,
     state: EstimatorState,
@@ -345,18 +310,10 @@ def _finish_cv(
     velocity: Array,
     p: Array,
     rejected: Array | None,
-    symmetrise: bool,
     ranges_used: Array,
-    displacement: Array | None = None,
+    disp: Array,
 ) -> tuple[EstimatorState, Estimate]:
-    """The step's records; ``displacement`` (B,3): the one fed forward, when the step computed it."""
-    if symmetrise:
-        p = params.constants.half * (p + p.swapaxes(1, 2))
-    c = params.constants
-    disp = displacement
-    if disp is None:
-        limits = (c.step_limit_m, c.step_limit_sq_inside_m2)
-        disp = displacement_rows(velocity, state.initialised, params.dt_s, *limits)
+    """The records of a kf/ekf step; ``disp`` (B,3): the displacement fed forward."""
     rejected_count = state.rejected_count  # the same numbers when the gate refused nothing
     if rejected is not None and any_true(rejected):
         rejected_count = rejected_count + rejected
@@ -383,79 +340,6 @@ def _finish_cv(
         displacement_m=disp,
         ranges_used=ranges_used,
     )
-
-
-def _varpi_update(
-    params: EstimatorParams,
-    position: Array,
-    velocity: Array,
-    cov: Array,
-    p: Array,
-    range_m: Array,
-    upd: Array,
-) -> tuple[Array, Array, Array, Array | None]:
-    """Kalman update on varpi = q12^T (p2 - s) + noise (linear: H = [-q12^T, 0]) in the rows ``upd``.
-
-    ``range_m`` (B,2) holds both ranges (any finite value where ``upd`` is false). Returns
-    (position, velocity, P, rejected (B,) bool or None when the gate is off).
-    """
-    c = params.constants
-    gate = params.gate_sigma > 0.0
-    position, velocity, cov, rejected = varpi_update_rows(
-        position,
-        velocity,
-        cov,
-        p,
-        range_m,
-        upd,
-        c.sigma_sq_m2,
-        c.sigma_fourth_half_m4,
-        c.gate_sq_m2 if gate else 0.0,
-    )
-    return position, velocity, cov, rejected if gate else None
-
-
-_SIGN_2X2 = np.array([[1.0, -1.0], [-1.0, 1.0]])
-
-
-def _range_update(
-    params: EstimatorParams,
-    position: Array,
-    velocity: Array,
-    cov: Array,
-    rel: Array,
-    range_m: Array,
-    use: Array,
-) -> tuple[Array, Array, Array, Array | None]:
-    """EKF update on the two raw ranges d_i = |p_i - s| (``rel`` = s - p_i, (B,2,3)).
-
-    Returns (position, velocity, P, rejected per row or None when the gate is off).
-    """
-    pred_range = np.sqrt(sq_norm(rel))
-    h_pos = rel / np.maximum(pred_range, 1e-6)[..., None]  # d|p_i - s| / ds; H = [h_pos, 0] (B,2,6)
-    innovation = range_m - pred_range
-    r = params.range_sigma_m**2
-    ph = cov[:, :, :3] @ h_pos.swapaxes(1, 2)  # P H^T (B,6,2)
-    hph = h_pos @ ph[:, :3, :]  # H P H^T (B,2,2)
-    rejected = None
-    if params.gate_sigma > 0.0:
-        s_diag = hph.diagonal(0, 1, 2) + r
-        bad = use & (innovation * innovation > params.constants.gate_sq * s_diag)
-        rejected = np.add(bad[:, 0], bad[:, 1], dtype=np.int64)  # ranges refused per row
-        use = use ^ bad  # use & ~bad
-    if not all_true(use):  # an unused range: its row of H is zero
-        m = use.astype(float)
-        ph = ph * m[:, None, :]
-        hph = hph * (m[:, :, None] * m[:, None, :])
-        innovation = innovation * m
-    s = hph + params.constants.range_noise
-    # closed-form 2x2 inverse: adj(S) / det(S)
-    det = s[:, 0, 0] * s[:, 1, 1] - s[:, 0, 1] * s[:, 1, 0]
-    s_inv = s[:, ::-1, ::-1].swapaxes(1, 2) * _SIGN_2X2 / det[:, None, None]
-    gain = ph @ s_inv  # (B,6,2)
-    step = np.matvec(gain, innovation)
-    cov = cov - gain @ s @ gain.swapaxes(1, 2)
-    return position + step[:, :3], velocity + step[:, 3:], cov, rejected
 
 
 def _start_cv_step(
@@ -512,9 +396,8 @@ def _kf_step(
         velocity,
         cov,
         rejected if gate else None,
-        symmetrise=False,
         ranges_used=obs.range_valid,
-        displacement=displacement,
+        disp=displacement,
     )
 
 
@@ -529,30 +412,37 @@ def _ekf_step(
     is left out; when neither range linearises, the varpi update is used.
     """
     p = obs.guardian_position_ned_m
-    valid = obs.range_valid
     rng, state, live, updating = _start_cv_step(params, state, obs)
-    position, velocity, cov = _cv_predict(params, state, live)
-    diag = cov.diagonal(0, 1, 2)
-    pos_var = diag[:, 0] + diag[:, 1] + diag[:, 2]
-    rel = position[:, None, :] - p
-    far = sq_norm(rel) >= 9.0 * pos_var[:, None]  # (B,2)
-    usable = valid & far & ((pos_var <= params.ekf_switch_sigma_m**2) & live)[:, None]
-    settled = usable[:, 0] | usable[:, 1]
-    r_pos, r_vel, r_cov, r_rej = _range_update(params, position, velocity, cov, rel, rng, usable)
-    if all_true(settled):
-        return _finish_cv(params, state, r_pos, r_vel, r_cov, r_rej, symmetrise=True, ranges_used=valid)
-    w_pos, w_vel, w_cov, w_rej = _varpi_update(params, position, velocity, cov, p, rng, updating & ~settled)
-    s3 = settled[:, None]
-    rejected = None if r_rej is None else np.where(settled, r_rej, w_rej)
+    c = params.constants
+    gate = params.gate_sigma > 0.0
+    position, velocity, cov, rejected, displacement = ekf_rows(
+        state.position_ned_m,
+        state.velocity_ned_m_s,
+        state.covariance,
+        params.cv_process_noise[0],
+        live,
+        updating,
+        obs.range_valid,
+        p,
+        rng,
+        state.initialised,
+        params.dt_s,
+        c.sigma_sq_m2,
+        c.sigma_fourth_half_m4,
+        c.gate_sq_m2 if gate else 0.0,
+        params.ekf_switch_sigma_m**2,
+        c.step_limit_m,
+        c.step_limit_sq_inside_m2,
+    )
     return _finish_cv(
         params,
         state,
-        np.where(s3, r_pos, w_pos),
-        np.where(s3, r_vel, w_vel),
-        np.where(settled[:, None, None], r_cov, w_cov),
-        rejected,
-        symmetrise=True,
-        ranges_used=valid,
+        position,
+        velocity,
+        cov,
+        rejected if gate else None,
+        ranges_used=obs.range_valid,
+        disp=displacement,
     )
 
 
@@ -591,8 +481,8 @@ def _screen_ranges(
         seen.last_confirmed,
         seen.before_confirmed,
         seen.jumped,
-        c.range_step_m_float,
-        c.range_noise_m_float,
+        c.range_step_m,
+        c.range_noise_m,
     )
     seen = build(
         RangeHistory,
