@@ -21,10 +21,10 @@ import numpy as np
 
 Array = np.ndarray
 
-_F1 = numba.float64[:]
 _F2 = numba.float64[:, :]
 _F3 = numba.float64[:, :, :]
 _B1 = numba.boolean[:]
+_B2 = numba.boolean[:, :]
 
 
 
@@ -170,54 +170,6 @@ def displacement_rows(
     return out
 
 
-@_compile(
-    numba.types.Tuple((_F2, _F2, _F3, _B1, _F2))(
-        _F2, _F2, _F3, _F2, _B1, _B1, _F3, _F2, _B1, *([numba.float64] * 6)
-    )
-)
-def kf_rows(
-    position: Array,
-    velocity: Array,
-    cov: Array,
-    process_noise: Array,
-    live: Array,
-    update: Array,
-    guardians: Array,
-    range_m: Array,
-    initialised: Array,
-    dt: float,
-    sigma_sq: float,
-    sigma_fourth_half: float,
-    gate_sq: float,
-    step_limit: float,
-    step_limit_sq_inside: float,
-) -> tuple[Array, Array, Array, Array, Array]:
-    """One ``kf`` step after the start-up: :func:`predict_rows` in the rows ``live``, then
-    :func:`varpi_update_rows` in the rows ``update``, then :func:`displacement_rows`: (position,
-    velocity, P, refused, displacement)."""
-    batch = position.shape[0]
-    position_pred = np.empty((batch, 3))
-    cov_pred = np.empty((batch, 6, 6))
-    position_new = np.empty((batch, 3))
-    velocity_new = np.empty((batch, 3))
-    cov_new = np.empty((batch, 6, 6))
-    refused = np.zeros(batch, dtype=np.bool_)
-    displacement = np.empty((batch, 3))
-    ph = np.empty(6)
-    for b in range(batch):
-        if live[b]:
-            _predict_row(b, position, velocity, cov, process_noise, dt, position_pred, cov_pred)
-        else:
-            position_pred[b] = position[b]
-            cov_pred[b] = cov[b]
-        _varpi_update_row(
-            b, position_pred, velocity, cov_pred, guardians, range_m, update, sigma_sq, sigma_fourth_half,
-            gate_sq, position_new, velocity_new, cov_new, refused, ph,
-        )  # fmt: skip
-        _displacement_row(b, velocity_new, initialised, dt, step_limit, step_limit_sq_inside, displacement)
-    return position_new, velocity_new, cov_new, refused, displacement
-
-
 @_row
 def _range_update_row(
     b, position, velocity, cov, guardians, range_m, use0, use1, range_sigma_sq, gate_sq,
@@ -276,10 +228,11 @@ def _range_update_row(
 
 @_compile(
     numba.types.Tuple((_F2, _F2, _F3, numba.int64[:], _F2))(
-        _F2, _F2, _F3, _F2, _B1, _B1, numba.boolean[:, :], _F3, _F2, _B1, *([numba.float64] * 7)
+        numba.boolean, _F2, _F2, _F3, _F2, _B1, _B1, _B2, _F3, _F2, _B1, *([numba.float64] * 7)
     )
 )
-def ekf_rows(
+def cv_rows(
+    range_update: bool,
     position: Array,
     velocity: Array,
     cov: Array,
@@ -298,11 +251,13 @@ def ekf_rows(
     step_limit: float,
     step_limit_sq_inside: float,
 ) -> tuple[Array, Array, Array, Array, Array]:
-    """One ``ekf`` step after the start-up (``companion.estimators._ekf_step`` says why it is so): the
-    prediction in the rows ``live``; then in a live row whose position variance is below
+    """One ``kf`` or ``ekf`` step after the start-up: the prediction in the rows ``live``, the update, the
+    displacement. Returns (position, velocity, P, refused count (B,), displacement).
+
+    ``kf`` (``range_update`` false): the varpi update in the rows ``update``. ``ekf``
+    (``companion.estimators._cv_step`` says why it is so): in a live row whose position variance is below
     ``switch_sigma_sq`` the range update on its ``valid`` ranges whose guardian is beyond 3 sigma of the
-    estimate (``usable``), and where no range is usable the varpi update (in the rows ``update``); P
-    symmetrised; the displacement. Returns (position, velocity, P, refused count (B,), displacement)."""
+    estimate, and where no range is usable the varpi update; then P symmetrised."""
     batch = position.shape[0]
     position_pred = np.empty((batch, 3))
     cov_pred = np.empty((batch, 6, 6))
@@ -319,14 +274,15 @@ def ekf_rows(
         else:
             position_pred[b] = position[b]
             cov_pred[b] = cov[b]
-        position_var = cov_pred[b, 0, 0] + cov_pred[b, 1, 1] + cov_pred[b, 2, 2]
         usable = [False, False]
-        for i in range(2):
-            rx = position_pred[b, 0] - guardians[b, i, 0]
-            ry = position_pred[b, 1] - guardians[b, i, 1]
-            rz = position_pred[b, 2] - guardians[b, i, 2]
-            far = rx * rx + ry * ry + rz * rz >= 9.0 * position_var
-            usable[i] = valid[b, i] and far and position_var <= switch_sigma_sq and live[b]
+        if range_update:
+            position_var = cov_pred[b, 0, 0] + cov_pred[b, 1, 1] + cov_pred[b, 2, 2]
+            for i in range(2):
+                rx = position_pred[b, 0] - guardians[b, i, 0]
+                ry = position_pred[b, 1] - guardians[b, i, 1]
+                rz = position_pred[b, 2] - guardians[b, i, 2]
+                far = rx * rx + ry * ry + rz * rz >= 9.0 * position_var
+                usable[i] = valid[b, i] and far and position_var <= switch_sigma_sq and live[b]
         if usable[0] or usable[1]:
             refused[b] = _range_update_row(
                 b, position_pred, velocity, cov_pred, guardians, range_m, usable[0], usable[1],
@@ -338,15 +294,14 @@ def ekf_rows(
                 gate_sq, position_new, velocity_new, cov_new, refused_varpi, ph,
             )  # fmt: skip
             refused[b] = 1 if refused_varpi[b] else 0
-        for i in range(6):  # P symmetrised: (P + P^T) / 2
-            for j in range(i, 6):
-                mean = 0.5 * (cov_new[b, i, j] + cov_new[b, j, i])
-                cov_new[b, i, j], cov_new[b, j, i] = mean, mean
+        if range_update:
+            for i in range(6):  # P symmetrised: (P + P^T) / 2
+                for j in range(i, 6):
+                    mean = 0.5 * (cov_new[b, i, j] + cov_new[b, j, i])
+                    cov_new[b, i, j], cov_new[b, j, i] = mean, mean
         _displacement_row(b, velocity_new, initialised, dt, step_limit, step_limit_sq_inside, displacement)
     return position_new, velocity_new, cov_new, refused, displacement
 
-
-_B2 = numba.boolean[:, :]
 
 
 @_compile(

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from companion.cv_filter import ekf_rows, kf_rows, screen_ranges_rows
+from companion.cv_filter import cv_rows, screen_ranges_rows
 from companion.geometry import (
     all_true,
     any_true,
@@ -303,45 +303,6 @@ def _tpe_step(
 # and sums over the three axes added left to right (bit-identical to the explicit x0*y0 + x1*y1 + x2*y2).
 
 
-def _finish_cv(
-    params: EstimatorParams,
-    state: EstimatorState,
-    position: Array,
-    velocity: Array,
-    p: Array,
-    rejected: Array | None,
-    ranges_used: Array,
-    disp: Array,
-) -> tuple[EstimatorState, Estimate]:
-    """The records of a kf/ekf step; ``disp`` (B,3): the displacement fed forward."""
-    rejected_count = state.rejected_count  # the same numbers when the gate refused nothing
-    if rejected is not None and any_true(rejected):
-        rejected_count = rejected_count + rejected
-    state = build(
-        EstimatorState,
-        initialised=state.initialised,
-        position_ned_m=position,
-        velocity_ned_m_s=velocity,
-        covariance=p,
-        rls_info=state.rls_info,
-        centre_prev_ned_m=state.centre_prev_ned_m,
-        centre_gap_steps=state.centre_gap_steps,
-        ranges_seen=state.ranges_seen,
-        refused_in_row=state.refused_in_row,
-        displacement_m=disp,
-        rejected_count=rejected_count,
-    )
-    return state, build(
-        Estimate,
-        valid=state.initialised,
-        position_ned_m=position,
-        velocity_ned_m_s=velocity,
-        covariance=p,
-        displacement_m=disp,
-        ranges_used=ranges_used,
-    )
-
-
 def _start_cv_step(
     params: EstimatorParams, state: EstimatorState, obs: Observation
 ) -> tuple[Array, EstimatorState, Array, Array]:
@@ -365,49 +326,14 @@ def _start_cv_step(
     return rng, state, live, live & both
 
 
-def _kf_step(
+def _cv_step(
     params: EstimatorParams, state: EstimatorState, obs: Observation
 ) -> tuple[EstimatorState, Estimate]:
-    p = obs.guardian_position_ned_m
-    rng, state, live, updating = _start_cv_step(params, state, obs)
-    c = params.constants
-    gate = params.gate_sigma > 0.0
-    position, velocity, cov, rejected, displacement = kf_rows(  # predict, update, displacement
-        state.position_ned_m,
-        state.velocity_ned_m_s,
-        state.covariance,
-        params.cv_process_noise[0],
-        live,
-        updating,
-        p,
-        rng,
-        state.initialised,
-        params.dt_s,
-        c.sigma_sq_m2,
-        c.sigma_fourth_half_m4,
-        c.gate_sq_m2 if gate else 0.0,
-        c.step_limit_m,
-        c.step_limit_sq_inside_m2,
-    )
-    return _finish_cv(
-        params,
-        state,
-        position,
-        velocity,
-        cov,
-        rejected if gate else None,
-        ranges_used=obs.range_valid,
-        disp=displacement,
-    )
+    """A kf or ekf step: the start-up, then prediction, update and displacement in one compiled kernel.
 
-
-def _ekf_step(
-    params: EstimatorParams, state: EstimatorState, obs: Observation
-) -> tuple[EstimatorState, Estimate]:
-    """Range EKF; the linear varpi update stands in while the position sigma exceeds the switch.
-
-    From a poor prior the range linearisation overshoots across the baseline (the ranges are flat to
-    first order there) and can lock onto a wrong point; the varpi update is linear and cannot. A range
+    The ekf is a range EKF, and the linear varpi update stands in while the position sigma exceeds the
+    switch. From a poor prior the range linearisation overshoots across the baseline (the ranges are flat
+    to first order there) and can lock onto a wrong point; the varpi update is linear and cannot. A range
     whose guardian is within 3 sigma of the estimate (a take-down at r_bar) does not linearise either and
     is left out; when neither range linearises, the varpi update is used.
     """
@@ -415,7 +341,8 @@ def _ekf_step(
     rng, state, live, updating = _start_cv_step(params, state, obs)
     c = params.constants
     gate = params.gate_sigma > 0.0
-    position, velocity, cov, rejected, displacement = ekf_rows(
+    position, velocity, cov, rejected, displacement = cv_rows(
+        params.kind == "ekf",
         state.position_ned_m,
         state.velocity_ned_m_s,
         state.covariance,
@@ -434,19 +361,35 @@ def _ekf_step(
         c.step_limit_m,
         c.step_limit_sq_inside_m2,
     )
-    return _finish_cv(
-        params,
-        state,
-        position,
-        velocity,
-        cov,
-        rejected if gate else None,
+    rejected_count = state.rejected_count  # the same numbers when the gate refused nothing
+    if gate and any_true(rejected):
+        rejected_count = rejected_count + rejected
+    state = build(
+        EstimatorState,
+        initialised=state.initialised,
+        position_ned_m=position,
+        velocity_ned_m_s=velocity,
+        covariance=cov,
+        rls_info=state.rls_info,
+        centre_prev_ned_m=state.centre_prev_ned_m,
+        centre_gap_steps=state.centre_gap_steps,
+        ranges_seen=state.ranges_seen,
+        refused_in_row=state.refused_in_row,
+        displacement_m=displacement,
+        rejected_count=rejected_count,
+    )
+    return state, build(
+        Estimate,
+        valid=state.initialised,
+        position_ned_m=position,
+        velocity_ned_m_s=velocity,
+        covariance=cov,
+        displacement_m=displacement,
         ranges_used=obs.range_valid,
-        disp=displacement,
     )
 
 
-_STEPS = {"tpe": _tpe_step, "kf": _kf_step, "ekf": _ekf_step}
+_STEPS = {"tpe": _tpe_step, "kf": _cv_step, "ekf": _cv_step}
 
 
 # --------------------------------------------------------------------------- gross outliers (kf/ekf)
