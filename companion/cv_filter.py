@@ -171,15 +171,24 @@ def displacement_rows(
 
 
 @_row
+def _linearises(b, i, position, guardians, valid, position_var, switch_sigma_sq, live):
+    """Row b's range i takes the EKF update: valid, the row live with its position variance below the
+    switch, and guardian i beyond 3 sigma of the estimate."""
+    rx = position[b, 0] - guardians[b, i, 0]
+    ry = position[b, 1] - guardians[b, i, 1]
+    rz = position[b, 2] - guardians[b, i, 2]
+    far = rx * rx + ry * ry + rz * rz >= 9.0 * position_var
+    return valid[b, i] and far and position_var <= switch_sigma_sq and live[b]
+
+
+@_row
 def _range_update_row(
     b, position, velocity, cov, guardians, range_m, use0, use1, range_sigma_sq, gate_sq,
-    position_new, velocity_new, cov_new, h, ph, gain,
+    position_new, velocity_new, cov_new, h, ph, gain, innovation,
 ):
     """EKF update of row b on the two raw ranges d_i = |p_i - s| (the ranges ``use0``, ``use1``; an unused
     range's row of H is zero), an innovation beyond ``gate_sq`` times its variance refused: returns how
-    many were refused. ``h`` (2,3), ``ph`` (6,2), ``gain`` (6,2) are scratch arrays."""
-    use = (use0, use1)
-    innovation = np.empty(2)
+    many were refused. ``h`` (2,3), ``ph`` (6,2), ``gain`` (6,2), ``innovation`` (2,) are scratch arrays."""
     refused = 0
     for i in range(2):
         rx = position[b, 0] - guardians[b, i, 0]  # s - p_i
@@ -196,7 +205,7 @@ def _range_update_row(
     hph01 = h[0, 0] * ph[0, 1] + h[0, 1] * ph[1, 1] + h[0, 2] * ph[2, 1]
     hph10 = h[1, 0] * ph[0, 0] + h[1, 1] * ph[1, 0] + h[1, 2] * ph[2, 0]
     hph11 = h[1, 0] * ph[0, 1] + h[1, 1] * ph[1, 1] + h[1, 2] * ph[2, 1]
-    u0, u1 = use
+    u0, u1 = use0, use1
     if gate_sq > 0.0:
         if u0 and innovation[0] * innovation[0] > gate_sq * (hph00 + range_sigma_sq):
             u0, refused = False, refused + 1
@@ -267,26 +276,23 @@ def cv_rows(
     refused = np.zeros(batch, dtype=np.int64)
     refused_varpi = np.zeros(batch, dtype=np.bool_)
     displacement = np.empty((batch, 3))
-    h, ph2, gain, ph = np.empty((2, 3)), np.empty((6, 2)), np.empty((6, 2)), np.empty(6)
+    h, ph2, gain = np.empty((2, 3)), np.empty((6, 2)), np.empty((6, 2))  # scratch
+    ph, innovation = np.empty(6), np.empty(2)
     for b in range(batch):
         if live[b]:
             _predict_row(b, position, velocity, cov, process_noise, dt, position_pred, cov_pred)
         else:
             position_pred[b] = position[b]
             cov_pred[b] = cov[b]
-        usable = [False, False]
+        usable0 = usable1 = False
         if range_update:
             position_var = cov_pred[b, 0, 0] + cov_pred[b, 1, 1] + cov_pred[b, 2, 2]
-            for i in range(2):
-                rx = position_pred[b, 0] - guardians[b, i, 0]
-                ry = position_pred[b, 1] - guardians[b, i, 1]
-                rz = position_pred[b, 2] - guardians[b, i, 2]
-                far = rx * rx + ry * ry + rz * rz >= 9.0 * position_var
-                usable[i] = valid[b, i] and far and position_var <= switch_sigma_sq and live[b]
-        if usable[0] or usable[1]:
+            usable0 = _linearises(b, 0, position_pred, guardians, valid, position_var, switch_sigma_sq, live)
+            usable1 = _linearises(b, 1, position_pred, guardians, valid, position_var, switch_sigma_sq, live)
+        if usable0 or usable1:
             refused[b] = _range_update_row(
-                b, position_pred, velocity, cov_pred, guardians, range_m, usable[0], usable[1],
-                sigma_sq, gate_sq, position_new, velocity_new, cov_new, h, ph2, gain,
+                b, position_pred, velocity, cov_pred, guardians, range_m, usable0, usable1,
+                sigma_sq, gate_sq, position_new, velocity_new, cov_new, h, ph2, gain, innovation,
             )  # fmt: skip
         else:
             _varpi_update_row(
