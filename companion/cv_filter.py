@@ -1,11 +1,18 @@
-"""The constant-velocity filter's arithmetic, row by row in compiled loops (pure, no I/O).
+"""The constant-velocity filter's arithmetic and the range screen, row by row in compiled loops (pure).
 
-The ``kf`` and ``ekf`` estimators (:mod:`companion.estimators`) keep their logic in numpy and call these
-kernels for the per-row arithmetic of a step: the prediction and the ``varpi`` update. In numpy that
-arithmetic is some fifty calls on arrays of a few elements at a batch of one, each with a fixed cost of
-0.3-1 us; compiled, one call costs about 2 us whatever the batch. The kernels compute each element in the
-same order of operations as the numpy expressions they replace (noted per line), and the results are
-bit-identical to them (``benchmarks/core_equivalence.py``).
+The ``kf`` and ``ekf`` estimators (:mod:`companion.estimators`) keep their logic (start-up, lock-out
+restarts, refusal counts) in numpy and run each step's arithmetic here: :func:`screen_ranges_rows` (the
+range screen) and :func:`cv_rows` (prediction, the varpi or range update, the displacement fed forward),
+which composes the per-row helpers that :func:`predict_rows`, :func:`varpi_update_rows` and
+:func:`displacement_rows` expose one by one (tests/test_cv_filter.py checks them against the matrix
+formulas). In numpy that arithmetic was about 110 calls on arrays of a few elements at a batch of one,
+each with a fixed cost of 0.3-1 us; a compiled call costs 1-4 us whatever the batch (most of it boxing
+the arrays it returns, ~0.4 us each).
+
+Each element is computed with the operations of the numpy form in the same order. numpy's dot products
+(``np.vecdot``, ``np.matvec``) fuse multiply-adds on this CPU and these loops do not, so results differ in
+the last bits: ``benchmarks/core_equivalence.py --tolerance 1e-9`` (486,000 fields, 3 missions x 3
+estimators) found every estimator field within 1e-9 and every zone identical.
 
 Compiled by numba when the module is imported, for the one signature each (any memory layout), and
 cached on disk beside this file or in ``NUMBA_CACHE_DIR`` (the deployed unit sets one): an array of
@@ -25,7 +32,6 @@ _F2 = numba.float64[:, :]
 _F3 = numba.float64[:, :, :]
 _B1 = numba.boolean[:]
 _B2 = numba.boolean[:, :]
-
 
 
 def _compile(signature: numba.core.typing.Signature):  # -> a decorator

@@ -374,7 +374,7 @@ def test_the_compiled_brake_is_the_brake_written_in_numpy(p, v, prev, t2_vel, la
     compiled_v, compiled_acted = braked_approach_velocity_ned_m_s(*args)
     numpy_v, numpy_acted = _braked_approach_in_numpy(*args)
     np.testing.assert_array_equal(compiled_acted, numpy_acted)
-    np.testing.assert_allclose(compiled_v, numpy_v, rtol=0.0, atol=1e-12)
+    np.testing.assert_array_equal(compiled_v, numpy_v)
 
 
 def _braked_approach_in_numpy(
