@@ -171,8 +171,9 @@ def safety_filter(
     """Filter both guardians' velocity commands; returns (velocity (B,2,3), flags (B,2) int).
     ``braking_rows`` (B,) bool: where guard 0 acts when ``limits.separation_braking`` (None: every row).
 
-    Written on (B,2) component arrays (one long inner loop each at B = 1000, where (B,2,2) views of a
-    (B,2,3) array would loop over pairs) with 0-d array constants (a batch of one: ~50 small numpy calls).
+    Guard 0, steps 1-2 and the brake run per guardian in compiled loops (companion.safety_kernels); steps
+    3-4 are written on (B,2) component arrays with 0-d array constants and shortcuts for the common tick
+    (nothing to do), which is what a batch of one mostly sees.
     """
     c = limits.step_constants(dt_s)
     raw, prev = velocity_raw_ned_m_s, velocity_prev_ned_m_s
