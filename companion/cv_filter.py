@@ -43,8 +43,12 @@ _row = numba.njit(inline="always")  # a per-row helper, compiled into the kernel
 
 
 @_row
-def _predict_row(b, position, velocity, cov, process_noise, dt, position_pred, cov_pred):
-    """Row b of :func:`predict_rows` (a live row)."""
+def _predict_row(b, live, position, velocity, cov, process_noise, dt, position_pred, cov_pred):
+    """Row b of :func:`predict_rows`: predicted when ``live[b]``, else x and P kept."""
+    if not live[b]:
+        position_pred[b] = position[b]
+        cov_pred[b] = cov[b]
+        return
     for i in range(3):
         position_pred[b, i] = position[b, i] + dt * velocity[b, i]
     for i in range(6):  # F P: the position rows gain dt times the velocity rows
@@ -119,11 +123,7 @@ def predict_rows(
     position_pred = np.empty((batch, 3))
     cov_pred = np.empty((batch, 6, 6))
     for b in range(batch):
-        if live[b]:
-            _predict_row(b, position, velocity, cov, process_noise, dt, position_pred, cov_pred)
-        else:
-            position_pred[b] = position[b]
-            cov_pred[b] = cov[b]
+        _predict_row(b, live, position, velocity, cov, process_noise, dt, position_pred, cov_pred)
     return position_pred, cov_pred
 
 
@@ -285,11 +285,7 @@ def cv_rows(
     h, ph2, gain = np.empty((2, 3)), np.empty((6, 2)), np.empty((6, 2))  # scratch
     ph, innovation = np.empty(6), np.empty(2)
     for b in range(batch):
-        if live[b]:
-            _predict_row(b, position, velocity, cov, process_noise, dt, position_pred, cov_pred)
-        else:
-            position_pred[b] = position[b]
-            cov_pred[b] = cov[b]
+        _predict_row(b, live, position, velocity, cov, process_noise, dt, position_pred, cov_pred)
         usable0 = usable1 = False
         if range_update:
             position_var = cov_pred[b, 0, 0] + cov_pred[b, 1, 1] + cov_pred[b, 2, 2]
