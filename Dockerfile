@@ -16,7 +16,7 @@ COPY companion ./companion
 COPY sitl ./sitl
 COPY missions ./missions
 RUN pip install --no-cache-dir . \
-    && python -c "import companion.core"
+    && python -c "import companion.core.step"
 
 USER 10001:10001
 WORKDIR /home/guardian

@@ -3,7 +3,7 @@
     python benchmarks/bench_core.py [--steps 5000] [--runs 2000] [--workers 2] [--repeat 3]
                                     [--idle-ms 20] [--idle-steps 300] [--reference DIR]
 
-1. One control step (estimator + zone + AS law + safety filter = ``companion.core.core_step``) for a
+1. One control step (estimator + zone + AS law + safety filter = ``companion.core.step.core_step``) for a
    batch of one, per estimator: p50/p99 in microseconds over ``--steps`` ticks of a closed loop, each
    figure the median over ``--repeat`` repetitions (interleaved). Wall-clock p99 is the figure the target
    is judged on; the on-CPU p99 beside it (``time.thread_time_ns``) leaves out the time the scheduler gave
@@ -45,9 +45,9 @@ HERE = Path(__file__).resolve()
 _CODE_DIR = sys.argv[sys.argv.index("--code-dir") + 1] if "--code-dir" in sys.argv else str(HERE.parents[1])
 sys.path.insert(0, _CODE_DIR)
 
-from companion.core import CoreInputs, core_step, make_core_params, make_initial_state  # noqa: E402
+from companion.core.step import CoreInputs, core_step, make_core_params, make_initial_state  # noqa: E402
 from companion.mission import load_mission  # noqa: E402
-from sitl.montecarlo import run_montecarlo, simulate_batch  # noqa: E402
+from sitl.sim.montecarlo import run_montecarlo, simulate_batch  # noqa: E402
 
 KINDS = ("kf", "tpe", "ekf")
 

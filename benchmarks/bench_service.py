@@ -61,15 +61,15 @@ from pathlib import Path
 
 import numpy as np
 
-from companion.autopilot import AutopilotAdapter
-from companion.frames import MissionFrame
+from companion.flight.autopilot import AutopilotAdapter
+from companion.flight.frames import MissionFrame
 from companion.links import LinkKeys
 from companion.links.kernel_time import kernel_receive_wall_s
+from companion.links.operator_socket import OperatorError, send_command, socket_path
 from companion.mission import load_mission
-from companion.operator import OperatorError, send_command, socket_path
 from sitl.mock_autopilot import GeodeticPoint, MockFleet, VehicleConfig
 from sitl.mock_autopilot.testing import free_udp_ports
-from sitl.scripted_world import GuardianSlot, ScriptedWorld
+from sitl.world.scripted import GuardianSlot, ScriptedWorld
 
 OVERRIDES = [
     'mission.engagement="auto"',

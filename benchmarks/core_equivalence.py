@@ -10,7 +10,7 @@ of every state and output record (arrays: shape, dtype and values, NaN equal to 
 Prints the count of fields compared and of fields that differ, and which zones and safety flags were seen.
 ``--tolerance TOL``: floating-point fields may differ by TOL (absolute, and relative to the reference's
 magnitude) instead of not at all, for a change that reorders the arithmetic (numpy's dot products fuse
-multiply-adds, the compiled kernels of companion.cv_filter do not); integer and boolean fields (zones,
+multiply-adds, the compiled kernels of companion.core.cv_filter do not); integer and boolean fields (zones,
 flags, counts, masks) must still be identical. Prints the largest float difference seen, absolute and
 relative.
 """
@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import collections
 import dataclasses
+import importlib
 import re
 import shutil
 import sys
@@ -30,7 +31,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from companion import core
+from companion.core import step as core
 from companion.mission import load_mission
 
 
@@ -45,8 +46,12 @@ def _import_reference(directory: Path, into: Path):
         text = re.sub(r"\bfrom companion import\b", "from companion_ref import", text)
         path.write_text(text)
     sys.path.insert(0, str(into))
-    import companion_ref.core as ref_core
     import companion_ref.mission as ref_mission
+
+    try:
+        ref_core = importlib.import_module("companion_ref.core.step")  # the layered layout
+    except ModuleNotFoundError:  # a tree from before it: the control step was companion/core.py
+        ref_core = importlib.import_module("companion_ref.core")
 
     return ref_core, ref_mission
 

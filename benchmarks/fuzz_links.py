@@ -1,7 +1,8 @@
 """Fuzz the three links over loopback UDP: >= 100,000 random and mutated datagrams per link.
 
 Each link (peer, Target 1, range feed) gets a fresh ``LinkEndpoint`` on 127.0.0.1 and a stream of cases
-from ``sitl.linkfuzz`` (10 % legitimate; the rest bit flips, truncations, extensions, random bytes, the
+from ``sitl.hardening.linkfuzz`` (10 % legitimate; the rest bit flips, truncations, extensions, random
+bytes, the
 wrong key, replays, out-of-range / non-finite values re-signed with the RIGHT key, spoofed senders, wrong
 kinds, versions, magic and timestamps). Printed per link: datagrams sent, legitimate, accepted, accepted
 forgeries (must be 0), rejections by reason (must equal, reason by reason, what each case must get),
@@ -21,7 +22,7 @@ import asyncio
 import json
 import sys
 
-from sitl.linkfuzz import LINKS, FuzzReport, fuzz_endpoint
+from sitl.hardening.linkfuzz import LINKS, FuzzReport, fuzz_endpoint
 
 
 def run(count: int, seed: int) -> list[FuzzReport]:

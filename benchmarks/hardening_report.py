@@ -1,10 +1,11 @@
 """The hardening table (docs/hardening.md): measures what is fast, reads what the long scripts wrote.
 
 Measured by this script, each time it runs:
-- link fuzzing over loopback UDP (``sitl.linkfuzz``): datagrams per link, accepted forgeries, rejections
-  counted against what was sent, crashes;
-- mission-file fuzzing (``sitl.inputfuzz.fuzz_missions``): random edits and garbled files, outcomes;
-- operator-socket fuzzing (``sitl.inputfuzz.fuzz_operator``): junk lines, oversized and slow clients;
+- link fuzzing over loopback UDP (``sitl.hardening.linkfuzz``): datagrams per link, accepted forgeries,
+  rejections counted against what was sent, crashes;
+- mission-file fuzzing (``sitl.hardening.inputfuzz.fuzz_missions``): random edits and garbled files, outcomes;
+- operator-socket fuzzing (``sitl.hardening.inputfuzz.fuzz_operator``): junk lines, oversized and slow
+  clients;
 - the flood on a link from another process (``benchmarks/link_flood.py``), unless ``--no-flood``.
 Read from the JSON the long scripts wrote, if given:
 - ``--matrix``: ``benchmarks/fault_matrix.py --json`` (faults x moments tried and passed);
@@ -25,8 +26,8 @@ from pathlib import Path
 
 import link_flood
 
-from sitl.inputfuzz import fuzz_missions, fuzz_operator
-from sitl.linkfuzz import LINKS, fuzz_endpoint
+from sitl.hardening.inputfuzz import fuzz_missions, fuzz_operator
+from sitl.hardening.linkfuzz import LINKS, fuzz_endpoint
 
 Row = tuple[str, str, bool | None]  # what, figures, passed (None: not a pass/fail figure)
 

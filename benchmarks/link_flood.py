@@ -2,7 +2,8 @@
 
 The range-feed endpoint runs in this process with a legitimate sender at ``--good-rate`` (20 Hz, the
 realistic mission's loop rate) and a stand-in control loop ticking at the same rate. An attacker process
-(``python -m sitl.linkattack``: replays of recorded datagrams, a wrong key, spoofed sender ids, garbage)
+(``python -m sitl.hardening.linkattack``: replays of recorded datagrams, a wrong key, spoofed sender ids,
+garbage)
 floods the port at 10x, 100x the good rate and unpaced. Printed per scenario: the flood rate achieved,
 datagrams the kernel dropped before the endpoint saw them, good datagrams sent / accepted, the good
 datagrams' send-to-accept latency, the receive path's cost per datagram (``datagram_received``,
@@ -29,7 +30,7 @@ from companion.links.codec import Kind
 from companion.links.endpoint import Signer, local_address, open_endpoint
 from companion.links.keys import LinkKeys
 from companion.links.validate import DatagramValidator
-from sitl.linkfuzz import FUZZ_KEY, LINKS, LinkFuzzer, valid_payload
+from sitl.hardening.linkfuzz import FUZZ_KEY, LINKS, LinkFuzzer, valid_payload
 
 KEYS = LinkKeys.single(FUZZ_KEY)
 
@@ -116,7 +117,8 @@ async def scenario(flood_rate_hz: float | None, seconds: float, good_rate_hz: fl
     attacker = None
     if flood_rate_hz is not None:
         attacker = subprocess.Popen(
-            [sys.executable, "-m", "sitl.linkattack", "--to", f"127.0.0.1:{port}", "--link", "range",
+            [sys.executable, "-m", "sitl.hardening.linkattack", "--to", f"127.0.0.1:{port}",
+             "--link", "range",
              "--modes", "replay,wrong_key,spoof,garbage", "--rate", str(flood_rate_hz),
              "--duration", str(seconds + 1.5), "--replay-file", str(workdir / "recorded.hex")],
             stdout=subprocess.PIPE, text=True,

@@ -8,11 +8,12 @@ one each costs ~0.1-1 us of fixed overhead, so it is the figure to drive the ste
 ``ndarray`` subclass that counts every ufunc call (operators included), every ``__array_function__`` call
 (np.where, np.linalg.solve, ...), indexing, item assignment, the methods the core calls (``copy``,
 ``astype``, ``swapaxes``, ``take``, ``searchsorted``, ``repeat``, ``reshape``, ``diagonal``), the array
-constructors the core calls (np.array, np.zeros, ...) and ``companion.geometry``'s direct count_nonzero,
+constructors the core calls (np.array, np.zeros, ...) and ``companion.core.geometry``'s direct count_nonzero,
 and passes plain arrays on, so the maths is unchanged. The state, the inputs and the derived arrays of the
 parameters (their 0-d constants included) are counted arrays, so a method of a parameter array called on
 the state is seen as well. Operations on Python floats are not numpy calls and are not counted, nor are the
-calls of the compiled kernels (companion/cv_filter.py, companion/safety_kernels.py: 1-3 us each). Python
+calls of the compiled kernels (companion/core/cv_filter.py, companion/core/safety_kernels.py: 1-3 us each).
+Python
 function calls (numpy's own Python layers included) are counted with ``sys.setprofile`` on a plain step.
 ``--by-line`` lists where the numpy calls are made.
 """
@@ -30,8 +31,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from companion import geometry
-from companion.core import CoreInputs, core_step, make_core_params, make_initial_state
+from companion.core import geometry
+from companion.core.step import CoreInputs, core_step, make_core_params, make_initial_state
 from companion.mission import load_mission
 
 _CONSTRUCTORS = ("array", "asarray", "zeros", "ones", "empty", "full", "eye")

@@ -15,7 +15,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from companion.mission import load_mission
-from sitl.montecarlo import run_montecarlo, summarise
+from sitl.sim.montecarlo import run_montecarlo, summarise
 
 S01 = ["sensor.range_sigma_m=0.01", "estimator.range_sigma_m=0.01"]
 S05 = ["sensor.range_sigma_m=0.05", "estimator.range_sigma_m=0.05"]

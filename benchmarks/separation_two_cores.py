@@ -1,7 +1,7 @@
-"""Separation and hits of two guardians' cores on lossy, stale views of each other (``sitl.two_cores``).
+"""Separation and hits of two guardians' cores on lossy, stale views of each other (``sitl.sim.two_cores``).
 
 Each case is a Target-2 path; each cell runs ``--seeds`` seeds at one packet-loss fraction, with and
-without the service's peer-separation guard (``companion.peer_separation``), on ``missions/dryrun.toml``
+without the service's peer-separation guard (``companion.core.peer_separation``), on ``missions/dryrun.toml``
 (``--set`` overrides). Printed per cell: the closest approach of the two vehicles over all seeds, the lowest
 height, hits / runs and the guard's ticks.
 
@@ -14,7 +14,7 @@ import argparse
 import time
 
 from companion.mission import load_mission
-from sitl.two_cores import parked, run_two_cores, straight
+from sitl.sim.two_cores import parked, run_two_cores, straight
 
 CASES = {
     "parked under the floor": (parked([10.0, 3.0, -2.0]), 1200),

@@ -50,9 +50,12 @@ sys.path.insert(0, os.environ.get("GUARDIAN_TREE") or str(Path(__file__).resolve
 
 import numpy as np
 
-import companion.service as service_module
-from companion.autopilot import OFFBOARD, Battery, GlobalPosition, Health, VelocityNed
-from companion.frames import MissionFrame
+import companion.flight.service as service_module
+from companion.core.statemachine import Facts, MissionState, PeerView, VehicleCommand
+from companion.flight.autopilot import OFFBOARD, Battery, GlobalPosition, Health, VelocityNed
+from companion.flight.frames import MissionFrame
+from companion.flight.service import GuardianService, ServiceConfig
+from companion.flight.vehicle_commander import VehicleCommander
 from companion.links import codec
 from companion.links.codec import Kind, PeerState, Range, Target1
 from companion.links.endpoint import Clocks, LinkEndpoint
@@ -64,9 +67,6 @@ from companion.links.validate import (
     target1_config,
 )
 from companion.mission import load_mission
-from companion.service import GuardianService, ServiceConfig
-from companion.statemachine import Facts, MissionState, PeerView, VehicleCommand
-from companion.vehicle_commander import VehicleCommander
 
 KEY = bytes(range(32))
 KEYS = LinkKeys.single(KEY)

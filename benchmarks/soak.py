@@ -151,7 +151,8 @@ def start_attackers(dry: DryRun, factor: float, modes: str, seconds: float) -> l
     out = []
     for drone in (1, 2):
         for link, port in (("range", dry.ports.range[drone - 1]), ("peer", dry.ports.peer[drone - 1])):
-            cmd = [sys.executable, "-m", "sitl.linkattack", "--to", f"127.0.0.1:{port}", "--link", link,
+            cmd = [sys.executable, "-m", "sitl.hardening.linkattack", "--to", f"127.0.0.1:{port}",
+                   "--link", link,
                    "--modes", modes, "--rate", rate, "--duration", str(seconds)]  # fmt: skip
             out.append((drone, subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)))
     return out
@@ -351,7 +352,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--minutes", type=float, default=30.0, help="mission duration after PROTECT began")
     parser.add_argument("--window-s", type=float, default=300.0)
     parser.add_argument("--flood-factor", type=float, default=10.0, help="0: no flood windows")
-    parser.add_argument("--modes", default="wrong_key,spoof,garbage", help="sitl.linkattack --modes")
+    parser.add_argument(
+        "--modes", default="wrong_key,spoof,garbage", help="sitl.hardening.linkattack --modes"
+    )
     parser.add_argument("--seed", type=int, default=0, help="the world's seed")
     parser.add_argument("--out", type=Path, help="the run's directory (default: a new temporary one)")
     parser.add_argument(

@@ -1,5 +1,5 @@
 """``python -m companion`` is the same as the ``guardian`` command."""
 
-from companion.cli import main
+from companion.commands.cli import main
 
 raise SystemExit(main())

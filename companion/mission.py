@@ -310,7 +310,7 @@ class FlightSection:
 
 @dataclass(frozen=True)
 class FailsafeSection:
-    """Input-age limits and failsafe thresholds (actions: companion.statemachine's table)."""
+    """Input-age limits and failsafe thresholds (actions: companion.core.statemachine's table)."""
 
     # peer state older than this: peer lost (RTL)
     peer_timeout_s: float = _f("s", 0.0, 60.0, lo_open=True, default=0.5)

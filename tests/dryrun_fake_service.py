@@ -19,10 +19,10 @@ import subprocess
 import sys
 import time
 
-from companion.flightlog import FlightLog
+from companion.flight.flightlog import FlightLog
 from companion.links import load_keys, open_endpoint, peer_link_config, range_feed_config, target1_config
+from companion.links.operator_socket import OperatorServer
 from companion.mission import apply_overrides, parse_override
-from companion.operator import OperatorServer
 
 
 def main() -> int:

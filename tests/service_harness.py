@@ -2,7 +2,7 @@
 
 * ``ServiceThread``: one ``GuardianService`` on its own event loop in its own thread (so freezing its loop
   does not freeze the mock, and the services do not share a loop with each other).
-* the scripted world (``sitl.scripted_world``) on the test's loop sends the ranges, Target 1 and, for a
+* the scripted world (``sitl.world.scripted``) on the test's loop sends the ranges, Target 1 and, for a
   lone service, plays its peer.
 """
 
@@ -20,14 +20,14 @@ from typing import Any
 
 import numpy as np
 
-from companion.frames import MissionFrame
+from companion.core.statemachine import MissionState
+from companion.flight.frames import MissionFrame
+from companion.flight.service import GuardianService, ServiceConfig, ServiceResult
 from companion.links import LinkKeys
+from companion.links.operator_socket import send_command, socket_path
 from companion.mission import Mission, load_mission
-from companion.operator import send_command, socket_path
-from companion.service import GuardianService, ServiceConfig, ServiceResult
-from companion.statemachine import MissionState
 from sitl.mock_autopilot import GeodeticPoint
-from sitl.scripted_world import FeedFaults, GuardianSlot, ScriptedWorld
+from sitl.world.scripted import FeedFaults, GuardianSlot, ScriptedWorld
 
 __all__ = ["FeedFaults", "GuardianSlot", "ScriptedWorld"]
 from sitl.mock_autopilot.testing import free_udp_ports

@@ -7,8 +7,8 @@ import math
 
 import pytest
 
-from companion.autopilot import HOLD, OFFBOARD, AutopilotAdapter, AutopilotError
-from companion.frames import MissionFrame
+from companion.flight.autopilot import HOLD, OFFBOARD, AutopilotAdapter, AutopilotError
+from companion.flight.frames import MissionFrame
 from sitl.mock_autopilot import FlightMode, MockFleet
 from sitl.mock_autopilot.testing import free_udp_ports, loopback_configs
 

@@ -1,4 +1,4 @@
-"""The control step API (companion.core): shapes, batching, engagement hold, dropouts, yaw."""
+"""The control step API (companion.core.step): shapes, batching, engagement hold, dropouts, yaw."""
 
 from __future__ import annotations
 
@@ -9,11 +9,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion import core
-from companion.core import CoreInputs, core_step, make_core_params, make_initial_state
-from companion.estimators import Estimate
+from companion.core import step as core
+from companion.core.estimators import Estimate
+from companion.core.step import CoreInputs, core_step, make_core_params, make_initial_state
+from companion.core.zones import MONITOR, PROTECT, TAKEDOWN
 from companion.mission import load_mission
-from companion.zones import MONITOR, PROTECT, TAKEDOWN
 
 
 def _inputs(k, p, t2, t1, authorised, valid=None):
@@ -58,7 +58,8 @@ def test_outputs_have_the_documented_shapes() -> None:
 
 @pytest.mark.parametrize("kind", ["tpe", "kf", "ekf"])
 def test_step_records_are_whole_frozen_dataclasses(kind: str) -> None:
-    """core_step builds its records without __init__ (companion.records.build): every field, still frozen,
+    """core_step builds its records without __init__ (companion.core.records.build): every field, still
+    frozen,
     equal to the same record built by __init__."""
     m = load_mission("realistic", [f"estimator.kind={kind}"])
     state, outs = _fly(m, 3, batch=2)

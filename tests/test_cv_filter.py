@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from companion.cv_filter import predict_rows, varpi_update_rows
+from companion.core.cv_filter import predict_rows, varpi_update_rows
 
 
 def _random_rows(rng: np.random.Generator, batch: int):

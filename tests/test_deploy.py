@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from companion.cli import build_parser
+from companion.commands.cli import build_parser
 
 ROOT = Path(__file__).resolve().parents[1]
 GUIDE = ROOT / "docs" / "deploy.md"
@@ -239,7 +239,7 @@ def test_every_guardian_command_in_the_docs_uses_the_cli_as_it_will_be() -> None
 
 
 def test_dry_run_script_calls_the_world_feed_as_agreed() -> None:
-    assert '-m sitl.world_feed --mission "$mission"' in DRY_RUN.read_text()
+    assert '-m sitl.world.px4_feed --mission "$mission"' in DRY_RUN.read_text()
 
 
 def sitl_params() -> dict[str, float]:

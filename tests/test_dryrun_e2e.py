@@ -4,7 +4,12 @@ state) and that nothing is left running or bound afterwards.
 
 The runs are whole `guardian dry-run` processes (as a user runs them). They start together at the first
 of these tests and run ``PARALLEL_RUNS`` at a time (each needs ~0.3 of a core); each test waits for its
-own run. Wall time of the whole module: see the report of issue 6 / README "Dry run".
+own run.
+
+The default run is the deployment's case: Guardian installed NON-editable (as a wheel would be) into an
+environment of its own, and ``guardian dry-run`` started from the repository root. The services it starts
+must import the installed package, not the source tree in the current directory (which has no
+``companion.missions``: the missions are mapped in only by the installer).
 """
 
 from __future__ import annotations
@@ -14,6 +19,8 @@ import os
 import socket
 import subprocess
 import sys
+import sysconfig
+import tempfile
 import uuid
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
@@ -31,16 +38,39 @@ pytestmark = pytest.mark.slow
 
 
 RUN_MARKER = "GUARDIAN_TEST_DRY_RUN"  # set in each run's environment; every process it starts inherits it
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def install_non_editable(into: Path) -> Path:
+    """A virtual environment at ``into`` with Guardian installed from ROOT as a regular (non-editable)
+    package, its dependencies taken from this environment (offline: a .pth line adds this environment's
+    site-packages, whose editable-install hook is not run from there). Returns its ``guardian`` script."""
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(into)], check=True)
+    python = into / "bin" / "python"
+    purelib = subprocess.run(
+        [str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+        capture_output=True, text=True, check=True,
+    ).stdout.strip()
+    Path(purelib, "guardian-test-deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
+    with tempfile.TemporaryDirectory() as build_dir:  # keep ROOT free of build/ and egg-info
+        subprocess.run(
+            [sys.executable, "-m", "pip", "--python", str(python), "install", "--quiet", "--no-deps",
+             "--no-build-isolation", "--no-cache-dir", str(ROOT)],
+            check=True, capture_output=True, text=True, env={**os.environ, "TMPDIR": build_dir},
+        )
+    return into / "bin" / "guardian"
 
 
 def _dry_run(name: str, out: Path) -> tuple[int, dict, str]:
-    argv = [sys.executable, "-m", "companion", "dry-run", "--json", "--out", str(out)]
-    if name != "default":
-        argv += ["--fault", name]
+    if name == "default":  # installed non-editable, run from the repository root
+        argv = [str(install_non_editable(out.parent / "installed-venv")), "dry-run"]
+    else:
+        argv = [sys.executable, "-m", "companion", "dry-run", "--fault", name]
+    argv += ["--json", "--out", str(out)]
     marker = f"{name}-{uuid.uuid4().hex}"
     env = {**os.environ, RUN_MARKER: marker}
     done = subprocess.run(
-        argv, capture_output=True, text=True, timeout=RUN_TIMEOUT_S, check=False, env=env
+        argv, capture_output=True, text=True, timeout=RUN_TIMEOUT_S, check=False, env=env, cwd=ROOT
     )
     summary_path = out / "summary.json"
     summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
@@ -111,6 +141,7 @@ def _assert_cleaned_up(summary: dict) -> None:
 
 
 def test_default_dry_run_intercepts_outside_z1_and_lands_both(dry_runs) -> None:
+    """The default mission, from a non-editable install started in the repository root."""
     status, summary, stderr = _result(dry_runs, "default")
     print(summary.get("report", ""))
     assert status == 0, f"{summary.get('result')} / {stderr}"

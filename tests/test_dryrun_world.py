@@ -22,7 +22,7 @@ from sitl.dryrun.keyfile import write_key_file
 from sitl.dryrun.ports import ServicePorts, ephemeral_low, service_overrides
 from sitl.dryrun.relay import PeerRelay
 from sitl.dryrun.scene import Scene, first_hit, target1_velocity_ned_m_s
-from sitl.world import target1_position_ned_m
+from sitl.world.model import target1_position_ned_m
 
 
 @pytest.fixture

@@ -1,4 +1,4 @@
-"""The AS law's convergence and the r3 radius law (companion.encirclement)."""
+"""The AS law's convergence and the r3 radius law (companion.core.encirclement)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.encirclement import (
+from companion.core.encirclement import (
     OrbitParams,
     as_velocity_ned_m_s,
     guardian_offsets_ned_m,
@@ -16,7 +16,7 @@ from companion.encirclement import (
     r3_decrement_m,
     r3_next_m,
 )
-from companion.geometry import shape_unit_ned
+from companion.core.geometry import shape_unit_ned
 
 DT = 0.1
 

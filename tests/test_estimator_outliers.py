@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from test_estimators import _params as estimator_params
 
-from companion.estimators import (
+from companion.core.estimators import (
     EstimatorParams,
     Observation,
     _screen_ranges,
@@ -50,7 +50,7 @@ def _guardians(k: int, target: np.ndarray, batch: int) -> np.ndarray:
 
 
 def _fly(params, steps, batch, outlier_p, velocity=(0.0, 0.0, 0.0), seed=0, state=None, start_step=0):
-    """Run ``steps`` steps with ``outlier_p`` of the ranges off by N(0, 30 m) (as sitl.world); returns
+    """Run ``steps`` steps with ``outlier_p`` of the ranges off by N(0, 30 m) (as sitl.world.model); returns
     (state, error per step (steps, batch))."""
     rng = np.random.default_rng(seed)
     v = np.asarray(velocity, dtype=float)

@@ -10,11 +10,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion import estimators
-from companion.cv_filter import displacement_rows
-from companion.encirclement import OrbitParams, guardian_offsets_ned_m
-from companion.estimators import EstimatorParams, Observation, estimator_step, make_estimator_state
-from companion.geometry import clamp_norm
+from companion.core import estimators
+from companion.core.cv_filter import displacement_rows
+from companion.core.encirclement import OrbitParams, guardian_offsets_ned_m
+from companion.core.estimators import EstimatorParams, Observation, estimator_step, make_estimator_state
+from companion.core.geometry import clamp_norm
 
 DT = 0.1
 ORBIT = OrbitParams(-0.001, (math.pi / 40) / DT, (math.pi / 8) / DT, 0.3, math.pi)  # the paper's orbit

@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.flightlog import FlightLog, read_log, to_jsonable
-from companion.statemachine import Decision, FailsafeReason, MissionState, VehicleCommand, Zone
+from companion.core.statemachine import Decision, FailsafeReason, MissionState, VehicleCommand, Zone
+from companion.flight.flightlog import FlightLog, read_log, to_jsonable
 
 
 def tick_record(k: int) -> dict[str, object]:
@@ -79,7 +79,7 @@ def test_a_crash_loses_at_most_the_tick_being_written(tmp_path: Path) -> None:
     path = tmp_path / "crash.jsonl"
     code = (
         "import os, sys\n"
-        "from companion.flightlog import FlightLog\n"
+        "from companion.flight.flightlog import FlightLog\n"
         f"log = FlightLog({str(path)!r})\n"
         "for k in range(50):\n"
         "    log.tick({'k': k})\n"

@@ -9,7 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from companion import __version__, cli
+from companion import __version__
+from companion.commands import cli
 
 ROOT = Path(__file__).resolve().parents[1]
 

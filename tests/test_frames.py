@@ -8,7 +8,7 @@ import numpy as np
 from hypothesis import given
 from hypothesis import strategies as st
 
-from companion.frames import MissionFrame, _ecef_xyz, geodetic_to_ecef_m
+from companion.flight.frames import MissionFrame, _ecef_xyz, geodetic_to_ecef_m
 
 ZURICH = MissionFrame(47.3977, 8.5456, 488.0)
 

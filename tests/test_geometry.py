@@ -1,10 +1,10 @@
-"""Identities of the range geometry and of SO(3) (companion.geometry)."""
+"""Identities of the range geometry and of SO(3) (companion.core.geometry)."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from companion import geometry as g
+from companion.core import geometry as g
 
 
 def _random_scene(rng: np.random.Generator, n: int = 200):

@@ -23,7 +23,15 @@ from companion.links.codec import Kind, decode_header
 from companion.links.endpoint import Signer, local_address, open_endpoint
 from companion.links.keys import LinkKeys
 from companion.links.validate import DatagramValidator, Rejection
-from sitl.linkfuzz import FUZZ_KEY, LINKS, REPLAY_REASONS, LinkFuzzer, forged, fuzz_endpoint, valid_payload
+from sitl.hardening.linkfuzz import (
+    FUZZ_KEY,
+    LINKS,
+    REPLAY_REASONS,
+    LinkFuzzer,
+    forged,
+    fuzz_endpoint,
+    valid_payload,
+)
 
 NOW_S = 1_765_000_000.0
 KEYS = LinkKeys.single(FUZZ_KEY)
@@ -99,7 +107,7 @@ def _attacker(port: int, link: str, modes: str, rate_hz: float, duration_s: floa
     cmd = [
         sys.executable,
         "-m",
-        "sitl.linkattack",
+        "sitl.hardening.linkattack",
         "--to",
         f"127.0.0.1:{port}",
         "--link",

@@ -25,7 +25,7 @@ from companion.mission import (
     parse_override,
     shipped_missions,
 )
-from sitl.inputfuzz import CONSISTENCY_MARKERS, fuzz_missions, key_paths, path_text
+from sitl.hardening.inputfuzz import CONSISTENCY_MARKERS, fuzz_missions, key_paths, path_text
 
 SHIPPED = {
     name: resources.files("companion.missions").joinpath(f"{name}.toml").read_text()

@@ -19,9 +19,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.operator import COMMANDS, MAX_REQUEST_BYTES, LatchedCommands, OperatorServer, parse_request
-from companion.statemachine import Facts, MissionState, MissionStateMachine
-from sitl.inputfuzz import exchange_raw, fuzz_operator, junk_request_lines
+from companion.core.statemachine import Facts, MissionState, MissionStateMachine
+from companion.links.operator_socket import (
+    COMMANDS,
+    MAX_REQUEST_BYTES,
+    LatchedCommands,
+    OperatorServer,
+    parse_request,
+)
+from sitl.hardening.inputfuzz import exchange_raw, fuzz_operator, junk_request_lines
 
 
 @pytest.fixture

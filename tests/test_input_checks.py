@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from companion.input_checks import EstimatorHealth, RangePlausibility, inside_geofence
+from companion.flight.input_checks import EstimatorHealth, RangePlausibility, inside_geofence
 from companion.mission import FailsafeSection
 
 LIMITS = FailsafeSection(

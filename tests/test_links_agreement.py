@@ -8,11 +8,11 @@ import time
 
 from links_helpers import KEY
 
+from companion.core.statemachine import Decision, Facts, MissionState, MissionStateMachine, PeerView, Zone
 from companion.links.codec import Kind, PeerState
 from companion.links.endpoint import LinkEndpoint, PeriodicSender, Signer, local_address, open_endpoint
 from companion.links.keys import LinkKeys
 from companion.links.validate import peer_link_config
-from companion.statemachine import Decision, Facts, MissionState, MissionStateMachine, PeerView, Zone
 
 KEYS = LinkKeys.single(KEY)
 

@@ -17,8 +17,8 @@ from companion.links import codec
 from companion.links.codec import Kind, Range
 from companion.links.endpoint import Clocks, Signer
 from companion.links.keys import LinkKeys
+from companion.links.range_driver import RangeDriver, RangeLineError, parse_range_line
 from companion.links.validate import DatagramValidator, ValidatorConfig
-from companion.range_driver import RangeDriver, RangeLineError, parse_range_line
 
 ROOT = Path(__file__).resolve().parents[1]
 DOC = (ROOT / "docs" / "range-feed.md").read_text()
@@ -93,7 +93,7 @@ def test_driver_refuses_an_unsafe_key_file_in_one_line(tmp_path: Path) -> None:
         [
             sys.executable,
             "-m",
-            "companion.range_driver",
+            "companion.links.range_driver",
             "--key",
             str(key),
             "--to",

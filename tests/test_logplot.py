@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from companion.cli import main
-from companion.flightlog import FlightLog
-from companion.logplot import estimation_error_m, load_series
+from companion.commands.cli import main
+from companion.flight.flightlog import FlightLog
+from companion.ops.logplot import estimation_error_m, load_series
 
 
 def _write_log(path, drone: int, with_truth: bool) -> None:

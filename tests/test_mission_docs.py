@@ -5,11 +5,12 @@ from __future__ import annotations
 import dataclasses
 import typing
 
-from companion import mission, mission_docs
+from companion import mission
+from companion.ops import mission_docs
 
 
 def test_reference_is_up_to_date() -> None:
-    assert mission_docs.main(["--check"]) == 0, "run: python -m companion.mission_docs"
+    assert mission_docs.main(["--check"]) == 0, "run: python -m companion.ops.mission_docs"
 
 
 def test_every_key_of_every_section_is_documented() -> None:

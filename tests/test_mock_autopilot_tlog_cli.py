@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from companion import cli
+from companion.commands import cli
 from sitl.mock_autopilot import mavlink2 as m
 from sitl.mock_autopilot.testing import FleetThread, PlainClient, free_udp_ports, loopback_configs, mavutil_v2
 

@@ -1,4 +1,4 @@
-"""Monte Carlo: fixed-seed regression per estimator, determinism across workers (sitl.montecarlo)."""
+"""Monte Carlo: fixed-seed regression per estimator, determinism across workers (sitl.sim.montecarlo)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from companion.mission import load_mission
-from sitl.montecarlo import run_montecarlo, summarise
+from sitl.sim.montecarlo import run_montecarlo, summarise
 
 # Recorded with: run_montecarlo(load_mission("paper", ["estimator.kind=" + kind]), 12, seed=7, workers=1).
 # A change of the algorithm that moves these numbers must be deliberate (re-record and say why).

@@ -7,7 +7,7 @@ import math
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.orbit_clock import SharedStepClock
+from companion.core.orbit_clock import SharedStepClock
 
 
 def test_k_counts_from_the_whole_second_of_takeoff() -> None:

@@ -1,7 +1,8 @@
-"""The service's non-cooperative separation guard (companion.peer_separation) and what it holds on vehicles.
+"""The service's non-cooperative separation guard (companion.core.peer_separation) and what it holds on
+vehicles.
 
 Unit behaviour of the guard; a hypothesis property on the mock PX4's airframe model (a peer that ignores
-us, reports lost at random); two guardians' cores on lossy, stale views of each other (sitl.two_cores):
+us, reports lost at random); two guardians' cores on lossy, stale views of each other (sitl.sim.two_cores):
 without the guard the vehicles come closer than the minimum, with it they do not.
 """
 
@@ -14,11 +15,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.core import make_core_params
+from companion.core.peer_separation import PeerReport, peer_margin_m, peer_separation_velocity_ned_m_s
+from companion.core.step import make_core_params
 from companion.mission import load_mission
-from companion.peer_separation import PeerReport, peer_margin_m, peer_separation_velocity_ned_m_s
 from sitl.mock_autopilot.dynamics import AirframeState, FlightLimits, VelocityCommand, step_powered
-from sitl.two_cores import parked, run_two_cores, straight
+from sitl.sim.two_cores import parked, run_two_cores, straight
 
 MISSION = load_mission("dryrun")
 PARAMS = make_core_params(MISSION)

@@ -18,12 +18,12 @@ from pathlib import Path
 import pytest
 from service_harness import KEY, KEYS, TEST_OVERRIDES, home_for, test_mission
 
-from companion import cli
-from companion.autopilot import Battery, GlobalPosition, GpsInfo, Health
-from companion.frames import MissionFrame
+from companion.commands import cli
+from companion.flight.autopilot import Battery, GlobalPosition, GpsInfo, Health
+from companion.flight.frames import MissionFrame
 from companion.links import LinkKeys
 from companion.mission import Mission
-from companion.preflight import (
+from companion.ops.preflight import (
     OFFBOARD_PARAM_RULES,
     AutopilotFacts,
     GatherConfig,
@@ -46,7 +46,7 @@ from companion.preflight import (
 )
 from sitl.mock_autopilot import Faults, MockFleet
 from sitl.mock_autopilot.testing import free_udp_ports, loopback_configs
-from sitl.scripted_world import FeedFaults, GuardianSlot, ScriptedWorld
+from sitl.world.scripted import FeedFaults, GuardianSlot, ScriptedWorld
 
 SAFE_PARAMS = {"COM_OF_LOSS_T": 0.5, "COM_OBL_RC_ACT": 5, "COM_RCL_EXCEPT": 0}
 RULES = {r.name: r for r in OFFBOARD_PARAM_RULES}
@@ -444,7 +444,7 @@ async def test_malformed_autopilot_url_is_a_failing_row(tmp_path: Path, capsys) 
 
 
 def test_serial_links_also_read_the_telem2_parameters() -> None:
-    from companion.preflight import params_to_read
+    from companion.ops.preflight import params_to_read
 
     offboard = [("COM_OF_LOSS_T", False), ("COM_OBL_RC_ACT", True), ("COM_RCL_EXCEPT", True)]
     assert params_to_read("udpin://0.0.0.0:14540") == offboard

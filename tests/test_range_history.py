@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from companion.range_history import (
+from companion.flight.range_history import (
     MAX_EXTRAPOLATION_S,
     OwnRangeHistory,
     RangeSample,

@@ -1,4 +1,4 @@
-"""Every limit of the safety filter under random inputs (companion.safety, hypothesis)."""
+"""Every limit of the safety filter under random inputs (companion.core.safety, hypothesis)."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion import safety
-from companion.safety import (
+from companion.core import safety
+from companion.core.safety import (
     FLAG_ACCEL_OVERRIDDEN,
     FLAG_ALTITUDE,
     FLAG_SEPARATION,
@@ -19,7 +19,7 @@ from companion.safety import (
     braked_approach_velocity_ned_m_s,
     safety_filter,
 )
-from companion.safety_kernels import accel_and_speed_rows
+from companion.core.safety_kernels import accel_and_speed_rows
 from sitl.mock_autopilot.dynamics import AirframeState, FlightLimits, VelocityCommand, step_powered
 
 LIMITS = SafetyLimits(
@@ -356,7 +356,8 @@ slow = st.floats(-2.0, 2.0, allow_nan=False)
     lag_s=st.sampled_from([0.0, 0.3]),
 )
 def test_the_compiled_brake_is_the_brake_written_in_numpy(p, v, prev, t2_vel, lag_s) -> None:
-    """braked_approach_velocity_ned_m_s (compiled per guardian, companion.safety_kernels) against the brake as
+    """braked_approach_velocity_ned_m_s (compiled per guardian, companion.core.safety_kernels) against the
+    brake as
     whole-array numpy (the form it had before), with the same operations in the same order."""
     args = (
         np.array([v], float),
@@ -437,7 +438,7 @@ def test_the_compiled_steps_1_2_are_the_numpy_steps_1_2(raw, step, p) -> None:
 
 
 def _compiled_steps_1_2_match_numpy(raw, prev) -> None:
-    """companion.safety_kernels.accel_and_speed_rows against steps 1-2 as whole-array numpy (the form
+    """companion.core.safety_kernels.accel_and_speed_rows against steps 1-2 as whole-array numpy (the form
     they had before), the same operations in the same order: identical, NaN included."""
     a_xy, a_z = LIMITS.max_accel_xy_m_s2 * DT, LIMITS.max_accel_z_m_s2 * DT
     up, down, speed_xy = LIMITS.max_speed_up_m_s, LIMITS.max_speed_down_m_s, LIMITS.max_speed_xy_m_s

@@ -22,8 +22,8 @@ from service_harness import (
     wait_for,
 )
 
-from companion.cli import main
-from companion.operator import OperatorError, send_command, socket_path
+from companion.commands.cli import main
+from companion.links.operator_socket import OperatorError, send_command, socket_path
 from sitl.mock_autopilot import FlightMode, MockFleet, VehicleConfig
 from sitl.mock_autopilot.testing import free_udp_ports
 

@@ -28,8 +28,8 @@ from service_harness import (
     wait_for,
 )
 
-from companion.service import ServiceConfig
-from companion.statemachine import FailsafeReason, MissionState
+from companion.core.statemachine import FailsafeReason, MissionState
+from companion.flight.service import ServiceConfig
 from sitl.mock_autopilot import FlightMode, MockFleet, MockVehicle, VehicleConfig
 from sitl.mock_autopilot.testing import free_udp_ports
 

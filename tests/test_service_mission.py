@@ -19,10 +19,10 @@ from service_harness import (
     wait_for,
 )
 
-from companion.flightlog import read_log
-from companion.logplot import plot_logs
-from companion.service import ServiceConfig
-from companion.statemachine import MissionState
+from companion.core.statemachine import MissionState
+from companion.flight.flightlog import read_log
+from companion.flight.service import ServiceConfig
+from companion.ops.logplot import plot_logs
 from sitl.mock_autopilot import MockFleet, VehicleConfig
 from sitl.mock_autopilot.testing import free_udp_ports
 

@@ -22,8 +22,8 @@ from service_harness import (
     wait_for,
 )
 
-from companion.service import ServiceConfig
-from companion.statemachine import MissionState
+from companion.core.statemachine import MissionState
+from companion.flight.service import ServiceConfig
 from sitl.mock_autopilot import FlightMode, MockFleet, VehicleConfig
 from sitl.mock_autopilot.testing import free_udp_ports
 

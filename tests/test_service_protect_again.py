@@ -7,10 +7,10 @@ import dataclasses
 
 import numpy as np
 
+from companion.core.statemachine import MissionState
+from companion.flight.service import GuardianService, ServiceConfig, state_machine_config
 from companion.links import LinkKeys
 from companion.mission import load_mission
-from companion.service import GuardianService, ServiceConfig, state_machine_config
-from companion.statemachine import MissionState
 
 KEYS = LinkKeys.single(bytes(range(32)))
 

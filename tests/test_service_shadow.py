@@ -11,11 +11,11 @@ from typing import Any
 import numpy as np
 from service_harness import KEYS
 
-from companion.core import SHADOW_DWELL_S
+from companion.core.statemachine import VehicleCommand, Zone
+from companion.core.step import SHADOW_DWELL_S
+from companion.flight.service import RETURN_CLEAR_M, RETURN_WAIT_MAX_S, GuardianService, ServiceConfig
 from companion.mission import load_mission
-from companion.service import RETURN_CLEAR_M, RETURN_WAIT_MAX_S, GuardianService, ServiceConfig
-from companion.statemachine import VehicleCommand, Zone
-from sitl.two_cores import parked, run_two_cores
+from sitl.sim.two_cores import parked, run_two_cores
 
 
 class _Events:

@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from companion import cli
+from companion.commands import cli
 
 KEYS = {
     "runs",

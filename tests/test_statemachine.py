@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.statemachine import (
+from companion.core.statemachine import (
     FAILSAFE_ACTION,
     Decision,
     Facts,

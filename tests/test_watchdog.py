@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from companion.watchdog import SetpointWatchdog
+from companion.flight.watchdog import SetpointWatchdog
 
 
 def test_no_trip_while_kicked() -> None:

@@ -1,4 +1,4 @@
-"""The world model (sitl.world): Target 1's path, Target 2's motion, the range sensor."""
+"""The world model (sitl.world.model): Target 1's path, Target 2's motion, the range sensor."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import numpy as np
 
 from companion.mission import load_mission
-from sitl.world import make_target2, measure_ranges, step_target2, target1_position_ned_m
+from sitl.world.model import make_target2, measure_ranges, step_target2, target1_position_ned_m
 
 
 def test_target1_drives_its_arc_at_constant_speed_on_the_ground() -> None:

@@ -1,4 +1,4 @@
-"""sitl.world_feed (the PX4 SITL world feeder) against two mock PX4s sending their telemetry to it."""
+"""sitl.world.px4_feed (the PX4 SITL world feeder) against two mock PX4s sending their telemetry to it."""
 
 from __future__ import annotations
 
@@ -7,14 +7,14 @@ import asyncio
 import numpy as np
 import pytest
 
-from companion.frames import MissionFrame
+from companion.flight.frames import MissionFrame
 from companion.links import Kind, LinkKeys, open_endpoint
 from companion.links.validate import range_feed_config, target1_config
 from companion.mission import load_mission
-from sitl import world_feed
 from sitl.dryrun.world import guardian_homes
 from sitl.mock_autopilot import MockFleet, VehicleConfig
 from sitl.mock_autopilot.testing import free_udp_ports
+from sitl.world import px4_feed as world_feed
 
 KEYS = LinkKeys.single(bytes(range(32)))
 

@@ -1,4 +1,4 @@
-"""Zone decision: paper boundaries, hysteresis, dwell and the take-down latch (companion.zones)."""
+"""Zone decision: paper boundaries, hysteresis, dwell and the take-down latch (companion.core.zones)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.zones import MONITOR, PROTECT, TAKEDOWN, ZoneParams, decide_zone, raw_zone
+from companion.core.zones import MONITOR, PROTECT, TAKEDOWN, ZoneParams, decide_zone, raw_zone
 
 P = ZoneParams(z1_m=4.0, z2_m=12.0, z3_m=20.0, hysteresis_m=1.0, min_dwell_steps=5, latch_takedown=True)
 

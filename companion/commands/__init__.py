@@ -1,1 +1,1 @@
-"""One module per ``guardian`` sub-command; see ``companion.cli``."""
+"""One module per ``guardian`` sub-command; see ``companion.commands.cli``."""

@@ -1,4 +1,4 @@
-"""``guardian engage``: talks to running services through companion.operator (see operator_common)."""
+"""``guardian engage``: talks to running services through the control socket (see operator_common)."""
 
 from __future__ import annotations
 

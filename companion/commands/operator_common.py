@@ -58,7 +58,7 @@ def describe(drone_id: int, command: str, reply: dict[str, Any]) -> str:
 
 
 def run_operator_command(command: str, args: argparse.Namespace) -> int:
-    from companion.operator import (
+    from companion.links.operator_socket import (
         OperatorError,
         default_socket_dir,
         running_services,

@@ -23,7 +23,7 @@ def register(subparsers: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from companion.logplot import LogPlotError, plot_logs
+    from companion.ops.logplot import LogPlotError, plot_logs
 
     try:
         out = plot_logs(args.logs, args.output)

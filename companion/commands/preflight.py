@@ -1,6 +1,6 @@
 """``guardian preflight``: check one drone before flight, without arming or changing anything.
 
-Prints one row per check (see companion.preflight) and exits 0 when none failed, 1 when one did.
+Prints one row per check (see companion.ops.preflight) and exits 0 when none failed, 1 when one did.
 A bad mission, key or URL is a failing row, never a traceback; the checks that need it are SKIP.
 """
 
@@ -68,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
 
     from companion.links.keys import KeyFileError, load_keys
     from companion.mission import MissionError, load_mission
-    from companion.preflight import GatherConfig, all_passed, as_json, evaluate, format_table, gather
+    from companion.ops.preflight import GatherConfig, all_passed, as_json, evaluate, format_table, gather
 
     mission = mission_error = None
     try:

@@ -1,7 +1,7 @@
-"""``guardian run``: run the guardian service of one drone (see companion.service).
+"""``guardian run``: run the guardian service of one drone (see companion.flight.service).
 
 Everything is checked before anything connects: a bad mission, key file, URL or drone number is one line on
-stderr and exit status 2, and nothing flies. Exit statuses otherwise: companion.service (0 landed and
+stderr and exit status 2, and nothing flies. Exit statuses otherwise: companion.flight.service (0 landed and
 disarmed, 1 stopped by a signal, 3 autopilot/link/socket set-up failed, 4 internal error).
 """
 
@@ -58,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
 
     import asyncio
 
-    from companion.service import GuardianService, ServiceConfig
+    from companion.flight.service import GuardianService, ServiceConfig
 
     config = ServiceConfig(
         mission=mission,

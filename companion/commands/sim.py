@@ -91,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
     except MissionError as exc:
         print(f"guardian sim: error: {exc}", file=sys.stderr)
         return 2
-    from sitl.montecarlo import run_montecarlo, summarise
+    from sitl.sim.montecarlo import run_montecarlo, summarise
 
     metrics, trace, elapsed = run_montecarlo(
         mission,
@@ -104,7 +104,7 @@ def run(args: argparse.Namespace) -> int:
     sys.stderr.write("\n")
     summary = summarise(metrics, mission, args.seed, elapsed)
     if args.plot:
-        from sitl.plot import plot_run
+        from sitl.sim.plot import plot_run
 
         try:
             plot_run(trace, mission, args.plot)

@@ -1,4 +1,4 @@
-"""``guardian start``: talks to running services through companion.operator (see operator_common)."""
+"""``guardian start``: talks to running services through the control socket (see operator_common)."""
 
 from __future__ import annotations
 

@@ -1,7 +1,10 @@
-"""Authenticated UDP links: peer guardian, Target-1 broadcast, range feed (see ``docs/range-feed.md``).
+"""The service's links: authenticated UDP datagrams (peer guardian, Target-1 broadcast, range feed; see
+``docs/range-feed.md``) and the operator's local control socket.
 
 ``codec`` packs/signs datagrams, ``validate`` checks them, ``keys`` loads the pre-shared keys, ``clock``
-estimates the peer's clock offset, ``endpoint`` is the asyncio shell (receive, latest value + age, send).
+estimates the peer's clock offset, ``endpoint`` is the asyncio shell (receive, latest value + age, send);
+``operator_socket`` is the Unix control socket (server and client); ``range_driver`` is the reference
+range-sensor driver that feeds the range link.
 """
 
 from companion.links.clock import ClockOffsetEstimator, RangePair, pair_ranges

@@ -60,9 +60,9 @@ class PeerState:
     range_time_s: float  # sender wall clock of that range measurement
     orbit_phase_rad: float
     orbit_step: int
-    mission_state: int  # companion.statemachine.MissionState value
+    mission_state: int  # companion.core.statemachine.MissionState value
     desired_state: int  # the state this guardian would move to if its peer agreed
-    zone: int  # companion.statemachine.Zone value
+    zone: int  # companion.core.statemachine.Zone value
     range_valid: bool
     engagement_authorised: bool
 

@@ -13,10 +13,10 @@ from collections import Counter
 from dataclasses import dataclass, field
 from enum import Enum
 
+from companion.core.statemachine import MissionState, Zone
 from companion.links import codec
 from companion.links.codec import Datagram, Kind, PeerState, Ping, Pong, Range, Target1
 from companion.links.keys import LinkKeys
-from companion.statemachine import MissionState, Zone
 
 
 class Rejection(Enum):

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from companion.flightlog import to_jsonable
+from companion.flight.flightlog import to_jsonable
 from companion.mission import Mission
 from sitl.dryrun.faults import FaultPlan, Outcome, expected_outcome_met
 from sitl.dryrun.records import read_jsonl, read_setpoint_receipts
@@ -49,8 +49,8 @@ class RunFacts:
 
 def sim_reference(mission: Mission, seed: int, runs: int = SIM_RUNS) -> dict[str, Any]:
     """`guardian sim MISSION --seed SEED --runs RUNS` in this process (one worker)."""
-    from sitl.montecarlo import run_montecarlo
-    from sitl.montecarlo import summarise as sim_summarise
+    from sitl.sim.montecarlo import run_montecarlo
+    from sitl.sim.montecarlo import summarise as sim_summarise
 
     metrics, _trace, elapsed = run_montecarlo(mission, runs, seed, workers=1)
     return sim_summarise(metrics, mission, seed, elapsed)

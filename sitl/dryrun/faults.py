@@ -1,5 +1,5 @@
 """Named ``--fault`` plans for the dry run, what each injects (in the mock or the world) and the safe
-state it must end in, from ``companion.statemachine``'s failsafe table:
+state it must end in, from ``companion.core.statemachine``'s failsafe table:
 
 =================== ========================================================================================
 name                injected

@@ -4,7 +4,7 @@ its range port) and the Target-1 broadcast (sender 200, TARGET1 to both Target-1
 Payload builders are pure; ``FeedSocket`` signs and sends them on one non-blocking UDP socket, with an
 optional injected loss fraction (counted). Ranges are computed by the caller from the vehicles' true
 positions in the mission frame and Target 2's true position; noise, dropouts and outliers come from
-``sitl.world.measure_ranges`` with the mission's sensor section.
+``sitl.world.model.measure_ranges`` with the mission's sensor section.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from companion.links.codec import Range, Target1
 from companion.links.endpoint import Signer
 from companion.links.keys import LinkKeys
 from companion.mission import SensorSection
-from sitl.world import measure_ranges
+from sitl.world.model import measure_ranges
 
 RANGE_SENDER_BASE = 100
 TARGET1_SENDER = 200

@@ -1,4 +1,4 @@
-"""Reading a service's flight log (JSON lines, ``companion.flightlog``) while it is being written."""
+"""Reading a service's flight log (JSON lines, ``companion.flight.flightlog``) while it is being written."""
 
 from __future__ import annotations
 

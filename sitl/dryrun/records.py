@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from companion.flightlog import read_log
+from companion.flight.flightlog import read_log
 
 
 def read_jsonl(path: str | Path) -> list[dict[str, Any]]:

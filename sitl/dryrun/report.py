@@ -5,7 +5,7 @@ Inputs (all times are wall clock, Unix seconds):
 
 - ``truth``: the world's records, each ``{"t_s", "story_t_s" (None before the story), "target1_ned_m",
   "target2_ned_m", "guardians": [{"ned_m", "velocity_ned_m_s", "mode", "armed", "landed"}, x2]}``
-- ``logs[i]``: guardian i+1's flight-log records (``companion.flightlog``: ticks and state events)
+- ``logs[i]``: guardian i+1's flight-log records (``companion.flight.flightlog``: ticks and state events)
 - ``receipts[i]``: ``(t_s, (vx, vy, vz))`` of every SET_POSITION_TARGET_LOCAL_NED the mock received
 
 Phases: a tick's phase is the core's decided zone (``zone``: PROTECT/MONITOR/TAKEDOWN = Ω1/Ω2/Ω3) while

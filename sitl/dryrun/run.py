@@ -21,8 +21,8 @@ from typing import Any
 import numpy as np
 
 from companion.links.keys import load_keys
+from companion.links.operator_socket import OperatorError
 from companion.mission import Mission
-from companion.operator import OperatorError
 from sitl.dryrun.analysis import RunFacts, analyse
 from sitl.dryrun.faults import FAULTS, HOLD_ABORT_AFTER_S, FaultPlan
 from sitl.dryrun.keyfile import write_key_file
@@ -162,7 +162,7 @@ class DryRun:
     def _start_services(self) -> None:
         # Compile the control step's kernels here first (or load them: a no-op once cached), so that the
         # two services load them from the cache instead of both compiling them at once on a new checkout.
-        import companion.core  # noqa: F401
+        import companion.core.step  # noqa: F401
 
         relay_ports = self.world.relay_ports
         self._port_reservation.release()  # the services bind them next

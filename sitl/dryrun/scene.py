@@ -1,4 +1,4 @@
-"""The dry run's world in real time: Target 1 and Target 2 (``sitl.world``, batch of one), the hit rule
+"""The dry run's world in real time: Target 1 and Target 2 (``sitl.world.model``, batch of one), the hit rule
 and Target 2's fall. Pure: the caller passes the time step and the guardians' true positions.
 
 Before the story starts (the guardians are still on the ground or climbing) both targets wait at their
@@ -20,7 +20,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from companion.mission import Mission, Target1Section
-from sitl.world import Target2State, make_target2, step_target2, target1_position_ned_m
+from sitl.world.model import Target2State, make_target2, step_target2, target1_position_ned_m
 
 GRAVITY_M_S2 = 9.80665
 

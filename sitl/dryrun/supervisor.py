@@ -20,9 +20,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from companion.operator import OperatorError, send_command, socket_path
+from companion.links.operator_socket import OperatorError, send_command, socket_path
 
-DEFAULT_SERVICE_COMMAND: tuple[str, ...] = (sys.executable, "-m", "companion", "run")
+# -P: the services import the installed Guardian, never a source tree in the current directory (a dry run
+# started from the repository root of a non-editable install would otherwise import ./companion).
+DEFAULT_SERVICE_COMMAND: tuple[str, ...] = (sys.executable, "-P", "-m", "companion", "run")
 
 
 def run_argv(

@@ -3,7 +3,7 @@ scene (Target 1, Target 2, the hit rule), a range sensor per guardian, the Targe
 peer relay, all on one asyncio loop; ``run()`` ticks it in real time at ``WORLD_RATE_HZ``.
 
 Each tick reads the vehicles' true global positions, converts them to the mission frame
-(``companion.frames.MissionFrame``), advances the scene, sends what is due and records the truth (one
+(``companion.flight.frames.MissionFrame``), advances the scene, sends what is due and records the truth (one
 JSON line per tick in ``world.jsonl``). The story (the targets' clock) starts when both vehicles fly
 OFFBOARD, i.e. both guardians have started protecting Target 1, as a ``guardian sim`` run starts with
 the guardians on their orbit.
@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.frames import MissionFrame
+from companion.flight.frames import MissionFrame
 from companion.links.keys import LinkKeys
 from companion.mission import Mission
 from sitl.dryrun.feeds import (

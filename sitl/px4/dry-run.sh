@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The dry run on the real autopilot code: PX4 SITL (SIH, headless) for each guardian, the world
-# feeder (Target 1 broadcast and range feeds, `python -m sitl.world_feed --mission FILE --key KEY`), and one
+# feeder (Target 1 broadcast and range feeds, `python -m sitl.world.px4_feed --mission FILE --key KEY`), and one
 # `guardian run` per drone against its PX4 instance. Ctrl-C (or any child ending) stops everything.
 # Untested on the machines this repository is built on (no PX4 checkout): see sitl/px4/README.md.
 #
@@ -45,12 +45,12 @@ require_cmd "$python" "set PYTHON to the interpreter of Guardian's virtual envir
 find_world_feed='
 import importlib.util, sys
 try:
-    found = importlib.util.find_spec("sitl.world_feed") is not None
+    found = importlib.util.find_spec("sitl.world.px4_feed") is not None
 except ImportError:
     found = False
 sys.exit(0 if found else 1)'
 "$python" -c "$find_world_feed" >/dev/null 2>&1 ||
-	die "module sitl.world_feed not importable with $python: install Guardian in that environment"
+	die "module sitl.world.px4_feed not importable with $python: install Guardian in that environment"
 if [[ -n "$key" ]]; then
 	[[ -r "$key" ]] || die "key file $key not readable"
 fi
@@ -71,9 +71,9 @@ for ((drone = 1; drone <= count; drone++)); do
 	configure_px4_instance "$drone" "$run_dir" "${CHILD_PIDS[-1]}"
 done
 
-"$python" -m sitl.world_feed --mission "$mission" --key "$key" </dev/null >"$run_dir/world_feed.log" 2>&1 &
+"$python" -m sitl.world.px4_feed --mission "$mission" --key "$key" </dev/null >"$run_dir/world_feed.log" 2>&1 &
 track_child "$!" "world feed"
-echo "world feed: python -m sitl.world_feed --mission $mission --key $key, log $run_dir/world_feed.log"
+echo "world feed: python -m sitl.world.px4_feed --mission $mission --key $key, log $run_dir/world_feed.log"
 
 for ((drone = 1; drone <= count; drone++)); do
 	url="udpin://0.0.0.0:$((GUARDIAN_OFFBOARD_PORT_BASE + drone - 1))"

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Self-test of the orchestration in px4-sih.sh and dry-run.sh, against stand-in programs: a fake PX4
-# build tree (bin/px4, bin/px4-param), a fake `guardian` and a fake `sitl.world_feed`, all in a
+# build tree (bin/px4, bin/px4-param), a fake `guardian` and a fake `sitl.world.px4_feed`, all in a
 # temporary directory. It checks the one-line prerequisite messages, what each PX4 instance is
 # started with, the parameters set after boot, and the ordered shutdown (Ctrl-C to the process group,
 # or a child exiting) with nothing left running. It says nothing about real PX4: the scripts have not
@@ -87,7 +87,9 @@ trap 'echo "guardian $drone INT" >>"$state/events"; exit 0' INT
 while :; do sleep 0.1; done
 EOF
 : >"$work/py/sitl/__init__.py"
-cat >"$work/py/sitl/world_feed.py" <<'EOF'
+mkdir -p "$work/py/sitl/world"
+: >"$work/py/sitl/world/__init__.py"
+cat >"$work/py/sitl/world/px4_feed.py" <<'EOF'
 """stand-in for the world feeder"""
 import os, signal, sys, time
 state = os.environ["GUARDIAN_SELFTEST_STATE"]
@@ -181,7 +183,7 @@ expect_prerequisite_message "px4 binary not built: run make px4_sitl_default in 
 expect_prerequisite_message "--count must be 1..10" env PX4_DIR="$px4_dir" "$here/px4-sih.sh" --count 11
 expect_prerequisite_message "--mission FILE is required" "${run_env[@]}" "$here/dry-run.sh"
 expect_prerequisite_message "--count must be 1..2" "${run_env[@]}" "$here/dry-run.sh" --mission "$work/mission.toml" --count 3
-expect_prerequisite_message "module sitl.world_feed not importable" \
+expect_prerequisite_message "module sitl.world.px4_feed not importable" \
 	env PATH="$work/bin:$PATH" PX4_DIR="$px4_dir" PYTHON="$work/bin/python-isolated" \
 	"$here/dry-run.sh" --mission "$work/mission.toml"
 expect_prerequisite_message "guardian not found" \

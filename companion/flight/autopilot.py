@@ -14,7 +14,7 @@ only what MAVSDK believes it asked for. Command acks can arrive before the heart
 so every mode change here waits for telemetry to show it (:meth:`AutopilotAdapter.wait_for_mode`).
 
 MAVSDK re-sends the last offboard setpoint at 20 Hz by itself: if the caller hangs, the vehicle keeps flying
-its last command. The service therefore runs its own setpoint watchdog (``companion.watchdog``) on top.
+its last command. The service therefore runs its own setpoint watchdog (``companion.flight.watchdog``) on top.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass
 from typing import Any
 
-from companion.telemetry_cache import LatestValues
+from companion.flight.telemetry_cache import LatestValues
 
 # Flight-mode names as Guardian uses them (MAVSDK's FlightMode enum names).
 OFFBOARD = "OFFBOARD"

@@ -16,7 +16,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from companion.geometry import sq_norm
+from companion.core.geometry import sq_norm
 from companion.mission import SensorSection, Target1Section, Target2Section
 
 Array = np.ndarray

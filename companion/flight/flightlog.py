@@ -126,7 +126,7 @@ class FlightLog:
         return ok
 
     def state_change(self, decision: Any, **fields: Any) -> bool:
-        """The event line for a ``companion.statemachine.Decision`` whose ``changed`` is set."""
+        """The event line for a ``companion.core.statemachine.Decision`` whose ``changed`` is set."""
         return self.event(
             "state",
             previous=decision.previous_state,

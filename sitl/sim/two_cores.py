@@ -4,7 +4,7 @@ What the flight service does on each drone, without the processes: guardian i ru
 of one with both rows) on its own fresh position and the peer's last report (position, velocity, range;
 each report lost with ``loss_fraction``, as are its own ranges and its setpoints, after which the vehicle
 keeps flying the last setpoint it got), flies its own row, optionally through the service's
-non-cooperative separation guard (``companion.peer_separation``), on the mock PX4's airframe model
+non-cooperative separation guard (``companion.core.peer_separation``), on the mock PX4's airframe model
 (``sitl.mock_autopilot.dynamics.step_powered``: first-order velocity lag, acceleration limits) at five
 substeps a tick. Target 2 follows a given path; a run ends at the first hit (a guardian within
 ``capture_radius_m`` of it). Much cheaper than a dry run for the separation in the take-down:
@@ -19,9 +19,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.core import CoreInputs, CoreOutputs, CoreState, core_step, make_core_params, make_initial_state
+from companion.core.peer_separation import PeerReport, peer_separation_velocity_ned_m_s
+from companion.core.step import (
+    CoreInputs,
+    CoreOutputs,
+    CoreState,
+    core_step,
+    make_core_params,
+    make_initial_state,
+)
 from companion.mission import Mission
-from companion.peer_separation import PeerReport, peer_separation_velocity_ned_m_s
 from sitl.mock_autopilot.dynamics import AirframeState, FlightLimits, VelocityCommand, step_powered
 
 SUBSTEPS = 5

@@ -20,9 +20,16 @@ import time
 from collections.abc import Awaitable, Callable
 from typing import Any
 
-from companion.autopilot import HOLD, LAND, OFFBOARD, RETURN_TO_LAUNCH, AutopilotAdapter, AutopilotError
-from companion.statemachine import VehicleCommand
-from companion.watchdog import SetpointWatchdog
+from companion.core.statemachine import VehicleCommand
+from companion.flight.autopilot import (
+    HOLD,
+    LAND,
+    OFFBOARD,
+    RETURN_TO_LAUNCH,
+    AutopilotAdapter,
+    AutopilotError,
+)
+from companion.flight.watchdog import SetpointWatchdog
 
 Vector3 = tuple[float, float, float]
 

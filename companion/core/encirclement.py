@@ -38,7 +38,7 @@ def guardian_unit_offsets_ned_m(
     for each time a (1, 2, 3) block, which broadcasts over a batch (B, 2, 3) and has its shape at B = 1.
 
     zeta(1, nu, k) = [sin(theta + phi), cos(theta + phi), -a cos(psi + phi)] in NED (eq. (1), see
-    :func:`companion.geometry.shape_unit_ned`) with the orbit angle ``theta = nu k pi`` and the vertical
+    :func:`companion.core.geometry.shape_unit_ned`) with the orbit angle ``theta = nu k pi`` and the vertical
     angle ``psi = k pi / 8`` from the per-second rates, advanced by each guardian's phase ``phi``
     (guardian 1: the formation phase, guardian 2: 0). The angles depend on the time alone, not on the
     batch: the control step computes them once per tick for its two times, in Python floats (the same

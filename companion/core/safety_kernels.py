@@ -1,15 +1,15 @@
 """The safety filter's per-guardian arithmetic in compiled loops (pure, no I/O).
 
-:func:`accel_and_speed_rows` is steps 1-2 of ``companion.safety.safety_filter`` (acceleration and speed
+:func:`accel_and_speed_rows` is steps 1-2 of ``companion.core.safety.safety_filter`` (acceleration and speed
 limits), :func:`braked_approach_rows` the per-guardian loop behind
-``companion.safety.braked_approach_velocity_ned_m_s`` (guard 0 and the Target 2 clearance), and
+``companion.core.safety.braked_approach_velocity_ned_m_s`` (guard 0 and the Target 2 clearance), and
 :func:`stopping_speed_m_s` a numpy ufunc (it broadcasts like one) that both the brake and step 3 use;
-``companion/safety.py`` says what each limit does and why. At a batch of one their numpy form was some
+``companion/core/safety.py`` says what each limit does and why. At a batch of one their numpy form was some
 sixty calls on arrays of two to six elements; compiled each is one call of 1-2 us. They compute each
 element with the operations of the numpy form in the same order and gives the same results
 (tests/test_safety.py compares steps 1-2 and the brake with it; the numpy form used no fused dot
 products here). Compiled by numba when the module is imported, for the one signature each (any memory layout),
-and cached on disk as :mod:`companion.cv_filter` is.
+and cached on disk as :mod:`companion.core.cv_filter` is.
 """
 
 from __future__ import annotations

@@ -31,8 +31,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from companion.cv_filter import cv_rows, screen_ranges_rows
-from companion.geometry import (
+from companion.core.cv_filter import cv_rows, screen_ranges_rows
+from companion.core.geometry import (
     all_true,
     any_true,
     clamp_norm,
@@ -41,7 +41,7 @@ from companion.geometry import (
     varpi,
     varpi_variance,
 )
-from companion.records import build, rebuild
+from companion.core.records import build, rebuild
 
 Array = np.ndarray
 
@@ -52,7 +52,7 @@ _RLS_INFO_FLOOR = 1e-9 * np.eye(3)
 @dataclass(frozen=True)
 class _FilterConstants:
     """The per-step numbers: as 0-d arrays for the numpy steps (a ufunc with a 0-d array operand costs about
-    half of one with a Python float), as floats for the compiled kernels (companion.cv_filter)."""
+    half of one with a Python float), as floats for the compiled kernels (companion.core.cv_filter)."""
 
     dt: Array  # t
     step_limit: Array  # v_check t

@@ -14,9 +14,9 @@ once per half period; by the loop's timer otherwise). A tick never awaits:
    ``links.max_range_pair_skew_s``); Target 1 (extrapolated to now by its velocity);
 2. from TAKEOFF to TAKEDOWN: ``core_step`` on a batch of one with both guardians' rows; this guardian
    flies its own row (``drone_id - 1``), through the non-cooperative separation guard
-   (``companion.peer_separation``: the peer's last PEER_STATE extrapolated by its age; the core's own
+   (``companion.core.peer_separation``: the peer's last PEER_STATE extrapolated by its age; the core's own
    guards assume both guardians fly this core's commands, which stale views break). k comes from
-   ``companion.orbit_clock`` (shared epoch). A Target 2 estimated more than r_bar under the altitude
+   ``companion.core.orbit_clock`` (shared epoch). A Target 2 estimated more than r_bar under the altitude
    floor is out of reach: the core shadows it from above and the status's ``notice`` (and an event
    line) say so;
 3. ``Facts`` -> ``MissionStateMachine.step`` -> ``Decision``;
@@ -54,8 +54,21 @@ from typing import Any
 
 import numpy as np
 
-from companion.autopilot import OFFBOARD, AutopilotAdapter, AutopilotError
-from companion.core import (
+from companion.core.orbit_clock import SharedStepClock
+from companion.core.peer_separation import FLAG_PEER_SEPARATION, PeerReport, peer_separation_velocity_ned_m_s
+from companion.core.statemachine import (
+    MISSION_INPUT_STATES,
+    SAFETY_STATES,
+    Decision,
+    Facts,
+    MissionState,
+    MissionStateMachine,
+    PeerView,
+    StateMachineConfig,
+    VehicleCommand,
+    Zone,
+)
+from companion.core.step import (
     SHADOW_DWELL_S,
     CoreInputs,
     CoreOutputs,
@@ -63,9 +76,13 @@ from companion.core import (
     make_core_params,
     make_initial_state,
 )
-from companion.flightlog import FlightLog
-from companion.frames import MissionFrame
-from companion.input_checks import EstimatorHealth, RangePlausibility, inside_geofence
+from companion.flight.autopilot import OFFBOARD, AutopilotAdapter, AutopilotError
+from companion.flight.flightlog import FlightLog
+from companion.flight.frames import MissionFrame
+from companion.flight.input_checks import EstimatorHealth, RangePlausibility, inside_geofence
+from companion.flight.range_history import OwnRangeHistory, RangeSample, pair_ranges, position_at
+from companion.flight.vehicle_commander import VehicleCommander
+from companion.flight.watchdog import SetpointWatchdog
 from companion.links import (
     Clocks,
     Kind,
@@ -79,25 +96,8 @@ from companion.links import (
     target1_config,
 )
 from companion.links.endpoint import LinkEndpoint, Received
+from companion.links.operator_socket import LatchedCommands, OperatorError, OperatorServer
 from companion.mission import Mission
-from companion.operator import LatchedCommands, OperatorError, OperatorServer
-from companion.orbit_clock import SharedStepClock
-from companion.peer_separation import FLAG_PEER_SEPARATION, PeerReport, peer_separation_velocity_ned_m_s
-from companion.range_history import OwnRangeHistory, RangeSample, pair_ranges, position_at
-from companion.statemachine import (
-    MISSION_INPUT_STATES,
-    SAFETY_STATES,
-    Decision,
-    Facts,
-    MissionState,
-    MissionStateMachine,
-    PeerView,
-    StateMachineConfig,
-    VehicleCommand,
-    Zone,
-)
-from companion.vehicle_commander import VehicleCommander
-from companion.watchdog import SetpointWatchdog
 
 EXIT_LANDED = 0
 EXIT_STOPPED = 1
@@ -577,7 +577,7 @@ class GuardianService:
                 self.step_clock.observe_peer(header.timestamp_s, peer.orbit_step)
             if peer.range_valid and peer_fresh:
                 peer_time_s = offset.peer_to_local_s(peer.range_time_s, now_wall)
-        # both ranges with the positions they were measured from (companion.range_history)
+        # both ranges with the positions they were measured from (companion.flight.range_history)
         max_skew_s = self.mission.links.max_range_pair_skew_s
         pair = pair_ranges(self._own_ranges, own_valid, peer_time_s, now_wall, max_skew_s)
         own_sample = pair.own
@@ -626,7 +626,7 @@ class GuardianService:
         return out
 
     def _keep_clear_of_peer(self, out: CoreOutputs, flown_before: np.ndarray, now_wall: float) -> CoreOutputs:
-        """The non-cooperative separation guard (``companion.peer_separation``) on this guardian's row:
+        """The non-cooperative separation guard (``companion.core.peer_separation``) on this guardian's row:
         the core's guards hold on the commands of one view, this one on the vehicles whatever the peer's
         core does. The guarded setpoint is what the core's acceleration limit starts from next tick."""
         if self._peer_position_ned_m is None or not self._position_finite:

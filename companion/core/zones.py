@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion.geometry import all_true
+from companion.core.geometry import all_true
 
 Array = np.ndarray
 

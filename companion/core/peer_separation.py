@@ -1,6 +1,6 @@
 """Beyond the paper: the non-cooperative separation guard each guardian's service applies to its own setpoint.
 
-The core's safety filter (``companion.safety``, guards 0 and 4) keeps the guardians apart on the
+The core's safety filter (``companion.core.safety``, guards 0 and 4) keeps the guardians apart on the
 commands *its* core computes for both of them. On the vehicles each guardian's service runs its own
 core on its own view (its fresh position, the peer's last PEER_STATE), and flies only its own row: under
 packet loss the two views differ, so neither core's cooperative guard describes what the other vehicle
@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.safety import SafetyLimits, braked_approach_velocity_ned_m_s
+from companion.core.safety import SafetyLimits, braked_approach_velocity_ned_m_s
 
 Array = np.ndarray
 
@@ -119,7 +119,7 @@ def _settle(
     peer_velocity_ned_m_s: Array,
     clearance_m: float,
 ) -> Array:
-    """The last stretch, as the altitude envelope's (``companion.safety`` step 3): a vehicle lagging its
+    """The last stretch, as the altitude envelope's (``companion.core.safety`` step 3): a vehicle lagging its
     setpoint by tau, led in at a closing speed proportional to the room, ``room / T``, overshoots unless
     ``T >= 4 tau``; the stopping curve alone (``room / (lag + dt / 2)`` near the clearance) let a
     lagging vehicle through it by 0.06 m. So the closing speed is also capped at ``room / (4 lag + dt)``

@@ -28,14 +28,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion.encirclement import (
+from companion.core.encirclement import (
     OrbitParams,
     as_velocity_ned_m_s,
     guardian_unit_offsets_ned_m,
     r3_decrement_m,
     r3_next_m,
 )
-from companion.estimators import (
+from companion.core.estimators import (
     Estimate,
     EstimatorParams,
     EstimatorState,
@@ -43,16 +43,16 @@ from companion.estimators import (
     estimator_step,
     make_estimator_state,
 )
-from companion.geometry import all_true, any_true, sq_norm
-from companion.mission import Mission
-from companion.records import build
-from companion.safety import (
+from companion.core.geometry import all_true, any_true, sq_norm
+from companion.core.records import build
+from companion.core.safety import (
     FLAG_TARGET2_CLEARANCE,
     SafetyLimits,
     braked_approach_velocity_ned_m_s,
     safety_filter,
 )
-from companion.zones import MONITOR, PROTECT, TAKEDOWN, ZoneParams, decide_zone
+from companion.core.zones import MONITOR, PROTECT, TAKEDOWN, ZoneParams, decide_zone
+from companion.mission import Mission
 
 Array = np.ndarray
 # Beyond the paper, a Target 2 out of reach (its estimate more than r_bar under the altitude floor): after
@@ -174,7 +174,7 @@ class CoreInputs:
 class CoreOutputs:
     velocity_setpoint_ned_m_s: Array  # (B,2,3) after the safety filter: what to send
     velocity_raw_ned_m_s: Array  # (B,2,3) the law (with braking and the Target-2 clearance) before the filter
-    safety_flags: Array  # (B,2) companion.safety FLAG_* bits
+    safety_flags: Array  # (B,2) companion.core.safety FLAG_* bits
     yaw_deg: Array  # (B,2) yaw setpoint, degrees from north
     zone: Array  # (B,) decided zone 1 protect / 2 monitor / 3 takedown
     flown_zone: Array  # (B,) zone whose law was flown

@@ -25,9 +25,9 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from companion.core.statemachine import Facts, MissionState, MissionStateMachine
+from companion.links.operator_socket import MAX_REQUEST_BYTES, LatchedCommands, OperatorServer
 from companion.mission import Mission, MissionError, load_mission, mission_from_dict, shipped_missions
-from companion.operator import MAX_REQUEST_BYTES, LatchedCommands, OperatorServer
-from companion.statemachine import Facts, MissionState, MissionStateMachine
 
 # A cross-key rule names the other key of the pair, not necessarily the edited one.
 CONSISTENCY_MARKERS = (

@@ -1,7 +1,7 @@
 """Closed-loop Monte Carlo of a whole mission (protect -> monitor -> take-down), batched and parallel.
 
-One scenario per batch row: the world (``sitl.world``) moves Target 1 and Target 2 and measures the
-ranges, the core (``companion.core.core_step``) estimates, decides and commands, and the guardians fly
+One scenario per batch row: the world (``sitl.world.model``) moves Target 1 and Target 2 and measures the
+ranges, the core (``companion.core.step.core_step``) estimates, decides and commands, and the guardians fly
 their filtered commands exactly (the paper's kinematics ``p+ = p + t u``). A run ends at capture (a
 guardian within ``sim.capture_radius_m`` of Target 2); it succeeds when Target 2 was still outside z1 of
 Target 1's virtual point at that moment.
@@ -27,11 +27,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion.core import CoreInputs, core_step, make_core_params, make_initial_state
-from companion.geometry import sq_norm
+from companion.core.geometry import sq_norm
+from companion.core.step import CoreInputs, core_step, make_core_params, make_initial_state
+from companion.core.zones import ZONE_NAMES
 from companion.mission import Mission
-from companion.zones import ZONE_NAMES
-from sitl.world import make_target2, measure_ranges, step_target2, target1_position_ned_m
+from sitl.world.model import make_target2, measure_ranges, step_target2, target1_position_ned_m
 
 CHUNK_RUNS = 1000
 PHASES = ("protect", "monitor", "takedown")

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion.frames import MissionFrame
+from companion.flight.frames import MissionFrame
 from companion.links import Clocks, Kind, LinkKeys, PeerState, Range, Signer, Target1, open_endpoint
 from companion.links.endpoint import LinkEndpoint
 from companion.links.validate import ValidatorConfig, peer_link_config

@@ -2,8 +2,8 @@
 
 Usage::
 
-    python -m companion.range_driver --key /etc/guardian/link.key --to 127.0.0.1:14601 --sender-id 101
-    python -m companion.range_driver ... --listen 127.0.0.1:9000   # text datagrams instead of stdin
+    python -m companion.links.range_driver --key /etc/guardian/link.key --to 127.0.0.1:14601 --sender-id 101
+    python -m companion.links.range_driver ... --listen 127.0.0.1:9000   # text datagrams instead of stdin
 
 Each input line is ``range_m`` or ``range_m quality`` (quality 0..100, default 100); ``nan``, ``none`` or
 ``-`` means the sensor has no return (sent with valid = 0). A line that is not a number is reported on
@@ -95,7 +95,7 @@ def _udp_lines(listen: tuple[str, int]) -> Iterable[str]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m companion.range_driver", description=__doc__.split("\n")[0]
+        prog="python -m companion.links.range_driver", description=__doc__.split("\n")[0]
     )
     parser.add_argument("--key", required=True, help="link key file (hex, mode 0600)")
     parser.add_argument(

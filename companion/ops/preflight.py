@@ -24,9 +24,9 @@ from enum import Enum
 
 import numpy as np
 
-from companion.autopilot import AutopilotAdapter, Battery, GlobalPosition, GpsInfo, Health
-from companion.frames import MissionFrame
-from companion.input_checks import RangePlausibility, inside_geofence
+from companion.flight.autopilot import AutopilotAdapter, Battery, GlobalPosition, GpsInfo, Health
+from companion.flight.frames import MissionFrame
+from companion.flight.input_checks import RangePlausibility, inside_geofence
 from companion.links import (
     Kind,
     LinkKeys,
@@ -397,7 +397,7 @@ def check_range_live(link: LinkFacts, facts: PreflightFacts, timeout_s: float) -
 
 
 def check_range_plausible(link: LinkFacts, mission: Mission) -> CheckResult:
-    """The service's own rule (companion.input_checks.RangePlausibility) over the returns heard.
+    """The service's own rule (companion.flight.input_checks.RangePlausibility) over the returns heard.
 
     FAIL when ``failsafe.implausible_ticks`` returns in a row were implausible (the service would raise
     RANGE_IMPLAUSIBLE) or when the newest return is implausible. No return at all (no Target 2 in
@@ -515,7 +515,7 @@ async def gather_autopilot(url: str, connect_timeout_s: float, until_monotonic_s
     """Connect, read the parameters, and wait for complete, healthy telemetry until the deadline (but at
     least ``TELEMETRY_GRACE_S`` after connecting). Read only: nothing is commanded or written. Any
     failure becomes ``AutopilotFacts.error`` (a row), never an exception."""
-    from companion.autopilot import AutopilotAdapter, AutopilotError
+    from companion.flight.autopilot import AutopilotAdapter, AutopilotError
 
     adapter = AutopilotAdapter(url)
     try:
@@ -530,7 +530,7 @@ async def gather_autopilot(url: str, connect_timeout_s: float, until_monotonic_s
 
 
 async def _query(adapter: AutopilotAdapter, until_monotonic_s: float) -> AutopilotFacts:
-    from companion.autopilot import AutopilotError
+    from companion.flight.autopilot import AutopilotError
 
     system_id = await adapter.system_id()
     params: dict[str, ParamReading] = {}
@@ -614,7 +614,7 @@ class _LinkSpec:
 
 
 def _link_specs(config: GatherConfig, mission: Mission, keys: LinkKeys) -> list[_LinkSpec]:
-    from companion.service import RANGE_SENDER_BASE, TARGET1_SENDER_ID  # the service's sender ids
+    from companion.flight.service import RANGE_SENDER_BASE, TARGET1_SENDER_ID  # the service's sender ids
 
     links, row = mission.links, config.drone_id - 1
     return [

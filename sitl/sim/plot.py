@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from companion.mission import Mission
-from sitl.montecarlo import Trace
+from sitl.sim.montecarlo import Trace
 
 _PHASE_COLOURS = {1: "#dff0d8", 2: "#fcf8e3", 3: "#f2dede"}
 

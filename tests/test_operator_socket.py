@@ -14,8 +14,9 @@ from typing import Any
 
 import pytest
 
-from companion import cli
-from companion.operator import (
+from companion.commands import cli
+from companion.core.statemachine import Facts, MissionState, MissionStateMachine
+from companion.links.operator_socket import (
     MAX_REQUEST_BYTES,
     LatchedCommands,
     OperatorError,
@@ -24,8 +25,7 @@ from companion.operator import (
     running_services,
     send_command,
 )
-from companion.statemachine import Facts, MissionState, MissionStateMachine
-from sitl.inputfuzz import exchange_raw
+from sitl.hardening.inputfuzz import exchange_raw
 
 
 @pytest.fixture

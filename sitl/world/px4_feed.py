@@ -10,7 +10,7 @@ port, TARGET1 from sender 200 to both Target-1 ports, as ``[links]`` in the miss
 
 The story starts when both guardians fly OFFBOARD, as in the dry run. Used by ``sitl/px4/dry-run.sh``:
 
-    python -m sitl.world_feed --mission FILE --key FILE [--mavlink udpin:0.0.0.0:14550] [--seed S]
+    python -m sitl.world.px4_feed --mission FILE --key FILE [--mavlink udpin:0.0.0.0:14550] [--seed S]
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 import sitl.mock_autopilot.mavlink  # noqa: F401  (sets MAVLink 2 before pymavlink loads)
-from companion.frames import MissionFrame
+from companion.flight.frames import MissionFrame
 from companion.links.keys import KeyFileError, LinkKeys, load_keys
 from companion.mission import Mission, MissionError, load_mission
 from sitl.dryrun.feeds import (
@@ -172,7 +172,7 @@ async def _serve(feed: WorldFeed) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m sitl.world_feed", description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(prog="python -m sitl.world.px4_feed", description=__doc__.split("\n")[0])
     parser.add_argument("--mission", required=True, help="mission file path or shipped mission name")
     parser.add_argument("--key", required=True, help="the link key file the guardians use")
     parser.add_argument("--mavlink", default=DEFAULT_MAVLINK_URL, help="PX4's ground-station stream")

@@ -32,7 +32,7 @@ Order and guarantees (NED, z down; altitudes are heights, positive up):
 Guards 0 and 4 hold on the commands of *one* core, which assumes both guardians fly what it computed. On
 the vehicles each guardian's service runs its own core on its own view (the peer's data stale under
 packet loss) and flies only its own row, so the service adds a non-cooperative guard on its own setpoint
-(:mod:`companion.peer_separation`: the peer where its last report puts it now, the stopping curve and
+(:mod:`companion.core.peer_separation`: the peer where its last report puts it now, the stopping curve and
 the last stretch of a lagging vehicle, a margin growing with the report's age): 12 packet-loss dry runs
 (10 % and 30 %, seeds 0-5) kept the vehicles 1.10-4.02 m apart, where this filter alone let them come
 within 0.55-0.83 m.
@@ -49,8 +49,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion.geometry import all_true, any_true, dot3, sq_norm
-from companion.safety_kernels import accel_and_speed_rows, braked_approach_rows, stopping_speed_m_s
+from companion.core.geometry import all_true, any_true, dot3, sq_norm
+from companion.core.safety_kernels import accel_and_speed_rows, braked_approach_rows, stopping_speed_m_s
 
 Array = np.ndarray
 
@@ -171,7 +171,7 @@ def safety_filter(
     """Filter both guardians' velocity commands; returns (velocity (B,2,3), flags (B,2) int).
     ``braking_rows`` (B,) bool: where guard 0 acts when ``limits.separation_braking`` (None: every row).
 
-    Guard 0, steps 1-2 and the brake run per guardian in compiled loops (companion.safety_kernels); steps
+    Guard 0, steps 1-2 and the brake run per guardian in compiled loops (companion.core.safety_kernels); steps
     3-4 are written on (B,2) component arrays with 0-d array constants and shortcuts for the common tick
     (nothing to do), which is what a batch of one mostly sees.
     """
@@ -187,7 +187,7 @@ def safety_filter(
     if limits.separation_braking and guarded and (braking_rows is None or any_true(braking_rows)):
         rows = c.every_row if braking_rows is None else braking_rows[:, None]
         raw, separation_braked = _separation_braking(limits, dt_s, raw, prev, position_ned_m, rows)
-    # 1. acceleration, 2. speed (compiled per guardian: companion.safety_kernels)
+    # 1. acceleration, 2. speed (compiled per guardian: companion.core.safety_kernels)
     v, flags = accel_and_speed_rows(
         raw,
         prev,
@@ -384,7 +384,7 @@ def braked_approach_velocity_ned_m_s(
     across the line of sight what is left (the filter's acceleration limit scales the whole change, which
     would starve the brake). The guarantee is about the obstacle's given position: for Target 2 it holds
     about the true Target 2 up to the estimation error. The arithmetic runs per guardian in compiled code
-    (:func:`companion.safety_kernels.braked_approach_rows`).
+    (:func:`companion.core.safety_kernels.braked_approach_rows`).
     """
     def three_d(array: Array) -> Array:  # (..., 3) as (R, C, 3): (1, 3) -> (1, 1, 3)
         return array if array.ndim == 3 else array.reshape(-1, 1, 3)

@@ -2,14 +2,14 @@
 
 Run it as a separate process against a link port on this machine (loopback only)::
 
-    python -m sitl.linkattack --to 127.0.0.1:PORT --link range --modes replay,wrong_key,spoof \\
+    python -m sitl.hardening.linkattack --to 127.0.0.1:PORT --link range --modes replay,wrong_key,spoof \\
         --rate 200 --duration 2 [--replay-file recorded.hex] [--key-file key]
 
 ``--modes`` are drawn round-robin: ``replay`` (datagrams recorded from the legitimate sender, one hex
 string per line in ``--replay-file``), ``wrong_key`` (well-formed, signed with a key of the attacker's
 own), ``spoof`` (another sender id; signed with ``--key-file`` if given — a key holder on the wrong port —
 else with the attacker's key), ``garbage`` (random bytes), ``fuzz`` (every bad category of
-``sitl.linkfuzz`` but replays: mutations, and out-of-range values re-signed with ``--key-file``).
+``sitl.hardening.linkfuzz`` but replays: mutations, and out-of-range values re-signed with ``--key-file``).
 ``--rate 0`` sends as fast as it can. On exit it prints one JSON line: datagrams sent per mode and the
 achieved rate.
 """
@@ -25,7 +25,7 @@ import sys
 import time
 
 from companion.links.keys import load_keys
-from sitl.linkfuzz import LINKS, LinkFuzzer
+from sitl.hardening.linkfuzz import LINKS, LinkFuzzer
 
 MODES = ("replay", "wrong_key", "spoof", "garbage", "fuzz")
 
@@ -38,7 +38,9 @@ def _address(text: str) -> tuple[str, int]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m sitl.linkattack", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m sitl.hardening.linkattack", description=__doc__.splitlines()[0]
+    )
     parser.add_argument("--to", type=_address, required=True, help="127.0.0.1:PORT of the link")
     parser.add_argument("--link", choices=sorted(LINKS), required=True)
     parser.add_argument("--modes", default=",".join(MODES), help=f"comma-separated, of {', '.join(MODES)}")

@@ -1,6 +1,6 @@
 """The constant-velocity filter's arithmetic and the range screen, row by row in compiled loops (pure).
 
-The ``kf`` and ``ekf`` estimators (:mod:`companion.estimators`) keep their logic (start-up, lock-out
+The ``kf`` and ``ekf`` estimators (:mod:`companion.core.estimators`) keep their logic (start-up, lock-out
 restarts, refusal counts) in numpy and run each step's arithmetic here: :func:`screen_ranges_rows` (the
 range screen) and :func:`cv_rows` (prediction, the varpi or range update, the displacement fed forward),
 which composes the per-row helpers that :func:`predict_rows`, :func:`varpi_update_rows` and
@@ -270,7 +270,7 @@ def cv_rows(
     displacement. Returns (position, velocity, P, refused count (B,), displacement).
 
     ``kf`` (``range_update`` false): the varpi update in the rows ``update``. ``ekf``
-    (``companion.estimators._cv_step`` says why it is so): in a live row whose position variance is below
+    (``companion.core.estimators._cv_step`` says why it is so): in a live row whose position variance is below
     ``switch_sigma_sq`` the range update on its ``valid`` ranges whose guardian is beyond 3 sigma of the
     estimate, and where no range is usable the varpi update; then P symmetrised."""
     batch = position.shape[0]
@@ -330,7 +330,7 @@ def screen_ranges_rows(
     range_step_m: float,
     range_noise_m: float,
 ) -> tuple[Array, bool, Array, Array, Array, Array, Array, Array, Array]:
-    """The range screen of ``companion.estimators._screen_ranges`` (which says what it does) for (B,2)
+    """The range screen of ``companion.core.estimators._screen_ranges`` (which says what it does) for (B,2)
     ranges and each sensor's last two readings: (used (B,2), whether a sensor jumped this step, and the
     history with this step's readings: last_m, last_age_steps, before_m, before_age_steps,
     last_confirmed, before_confirmed, jumped (B,)). A reading is within reach of an earlier one ``age``

@@ -1,6 +1,6 @@
 """Figures of flight logs (``guardian plot``): trajectories, estimation error, state and zone timeline.
 
-Reads the JSON-lines logs of ``companion.flightlog``. Target 2's truth is not known to a guardian; any
+Reads the JSON-lines logs of ``companion.flight.flightlog``. Target 2's truth is not known to a guardian; any
 record (in any of the given logs) with ``t_s`` and ``target2_truth_ned_m`` is taken as truth (the dry run's
 world log can write them), and the estimation error is drawn where it exists.
 """
@@ -16,8 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from companion.flightlog import read_log
-from companion.statemachine import MissionState, Zone
+from companion.core.statemachine import MissionState, Zone
+from companion.flight.flightlog import read_log
 
 
 class LogPlotError(ValueError):

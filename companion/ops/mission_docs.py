@@ -3,7 +3,7 @@
 Every key, its type, unit, default and allowed range come from ``companion.mission``'s dataclasses and their
 field metadata; each key's description is the comment written beside (or just above) its field in
 ``companion/mission.py``, and each section's from its class docstring. So the reference cannot drift from
-the schema: ``python -m companion.mission_docs`` rewrites it, ``--check`` fails when it is out of date
+the schema: ``python -m companion.ops.mission_docs`` rewrites it, ``--check`` fails when it is out of date
 (tests/test_mission_docs.py runs the check).
 """
 
@@ -22,7 +22,7 @@ from typing import Any
 
 from companion import mission as mission_module
 
-DEFAULT_OUTPUT = Path(__file__).resolve().parents[1] / "docs" / "missions.md"
+DEFAULT_OUTPUT = Path(__file__).resolve().parents[2] / "docs" / "missions.md"
 
 
 def _field_comments(cls: type) -> dict[str, str]:
@@ -105,7 +105,7 @@ def render() -> str:
     lines = [
         "# Mission file reference",
         "",
-        "Generated from the dataclasses in `companion/mission.py` by `python -m companion.mission_docs`;",
+        "Generated from the dataclasses in `companion/mission.py` by `python -m companion.ops.mission_docs`;",
         "do not edit by hand (a test fails when this file is out of date). Units are part of the key names;",
         "ranges are inclusive unless they open with `(`. Unknown keys, wrong types and out-of-range values",
         "are refused with the key path and the value before anything flies.",
@@ -134,7 +134,7 @@ def render() -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m companion.mission_docs", description=__doc__.split("\n")[0]
+        prog="python -m companion.ops.mission_docs", description=__doc__.split("\n")[0]
     )
     parser.add_argument(
         "--output", type=Path, default=DEFAULT_OUTPUT, help="where to write (docs/missions.md)"
@@ -147,7 +147,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.check:
         current = args.output.read_text(encoding="utf-8") if args.output.exists() else ""
         if current != text:
-            print(f"{args.output} is out of date: run python -m companion.mission_docs", file=sys.stderr)
+            print(f"{args.output} is out of date: run python -m companion.ops.mission_docs", file=sys.stderr)
             return 1
         return 0
     args.output.parent.mkdir(parents=True, exist_ok=True)

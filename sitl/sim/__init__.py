@@ -1,0 +1,1 @@
+"""The Monte Carlo simulator of whole missions (``guardian sim``) and its figures, batched and in-process."""
