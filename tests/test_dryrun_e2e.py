@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import socket
 import subprocess
 import sys
@@ -52,11 +53,21 @@ def install_non_editable(into: Path) -> Path:
         capture_output=True, text=True, check=True,
     ).stdout.strip()
     Path(purelib, "guardian-test-deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
-    with tempfile.TemporaryDirectory() as build_dir:  # keep ROOT free of build/ and egg-info
+    # built from a copy of the tree: ROOT gets no build/, and no stale build/ leaks into the package
+    with tempfile.TemporaryDirectory() as copy:
+        source = Path(copy, "guardian")
+        files = subprocess.run(
+            ["git", "ls-files", "--cached", "--others", "--exclude-standard"],
+            cwd=ROOT, capture_output=True, text=True, check=True,
+        ).stdout.splitlines()
+        for name in files:
+            if (ROOT / name).is_file():
+                (source / name).parent.mkdir(parents=True, exist_ok=True)
+                shutil.copy2(ROOT / name, source / name)
         subprocess.run(
             [sys.executable, "-m", "pip", "--python", str(python), "install", "--quiet", "--no-deps",
-             "--no-build-isolation", "--no-cache-dir", str(ROOT)],
-            check=True, capture_output=True, text=True, env={**os.environ, "TMPDIR": build_dir},
+             "--no-build-isolation", "--no-cache-dir", str(source)],
+            check=True, capture_output=True, text=True,
         )
     return into / "bin" / "guardian"
 
