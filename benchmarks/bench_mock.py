@@ -1,12 +1,21 @@
-"""Mock autopilot figures: setpoint call -> mock receipt latency at 50 Hz, CPU share per vehicle, achieved
-telemetry rates, for 1, 2 and 8 vehicles in one mock process.
+"""Mock autopilot figures: setpoint latency, CPU per vehicle and telemetry rates; MAVSDK's speed-factor limit.
 
-The mock fleet runs in a child process (so its CPU use is its own); this process runs one MAVSDK 4
-client per vehicle, each calling ``offboard.set_velocity_ned`` at 50 Hz with a sequence number encoded in
-the velocity. The child stamps each setpoint's arrival with CLOCK_MONOTONIC (shared by both processes)
-and reports, at the end, the arrival times, its CPU time and the telemetry it sent in the window.
+    .venv/bin/python benchmarks/bench_mock.py [--section load] [--seconds 10] [--counts 1,2,8]
+    .venv/bin/python benchmarks/bench_mock.py --section speed-limit [--factors 1,2,4,6,8,10,12,16,24]
 
-    .venv/bin/python benchmarks/bench_mock.py [--seconds 10] [--counts 1,2,8]
+``load`` (the default): setpoint call -> mock receipt latency at 50 Hz, CPU share per vehicle, achieved
+telemetry rates, for 1, 2 and 8 vehicles in one mock process. The mock fleet runs in a child process (so
+its CPU use is its own); this process runs one MAVSDK 4 client per vehicle, each calling
+``offboard.set_velocity_ned`` at 50 Hz with a sequence number encoded in the velocity. The child stamps
+each setpoint's arrival with CLOCK_MONOTONIC (shared by both processes) and reports, at the end, the
+arrival times, its CPU time and the telemetry it sent in the window.
+
+``speed-limit``: up to which clock speed factor (``--speed``) does a MAVSDK 4 client still fly the mock
+correctly? For each factor: connect, wait for health, arm, take off, OFFBOARD at 1 m/s north for 4 s of
+vehicle time (first with the client streaming at 50 Hz of real time, then with only MAVSDK's own 20 Hz
+re-send), stop offboard, land, wait for the auto-disarm. Prints, per factor, whether each step worked
+(``reached``), the real time it took, the achieved telemetry rates in vehicle time, and whether OFFBOARD
+was left for a failsafe.
 """
 
 from __future__ import annotations
@@ -184,10 +193,92 @@ async def parent(counts: list[int], seconds: float) -> None:
         print(f"    worst telemetry rate error {100 * r['worst_rate_error']:.1f} % (limit 5 %): {verdict}")
 
 
+# ----- section speed-limit ----------------------------------------------------------------------
+SPEED_LIMIT_RATES = ("ATTITUDE", "LOCAL_POSITION_NED", "HEARTBEAT")  # telemetry rates printed, vehicle time
+
+
+async def speed_limit_flight(speed: float, app_stream: bool) -> dict[str, object]:
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.action import ActionAsync
+    from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityNedYaw
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+    from sitl.mock_autopilot import FlightMode, MockFleet
+    from sitl.mock_autopilot.testing import loopback_configs
+
+    (config, port), = loopback_configs(1)
+    out: dict[str, object] = {"speed": speed, "app_stream": app_stream}
+    started = time.monotonic()
+    async with MockFleet([config], speed=speed) as fleet:
+        vehicle = fleet.vehicles[0]
+        cfg = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
+        async with Mavsdk(cfg) as drone:
+            await drone.add_any_connection(f"udpin://0.0.0.0:{port}")
+            system = await drone.first_autopilot(timeout_s=10)
+            action, offboard, tel = ActionAsync(system), OffboardAsync(system), TelemetryAsync(system)
+            step = "health"
+            try:
+                deadline = time.monotonic() + 10
+                while not (await tel.health()).is_armable:
+                    if time.monotonic() > deadline:
+                        raise TimeoutError("never armable")
+                    await asyncio.sleep(0.02)
+                step = "arm"
+                await action.arm()
+                step = "takeoff"
+                await action.takeoff()
+                await fleet.wait_until(lambda: vehicle.truth().mode is FlightMode.HOLD, 30, "takeoff")
+                step = "offboard start"
+                await offboard.set_velocity_ned(VelocityNedYaw(0, 0, 0, 0))
+                await offboard.start()
+                step = "offboard flight"
+                t0 = fleet.clock.now_s()
+                north0 = vehicle.truth().position_ned_m[0]
+                await offboard.set_velocity_ned(VelocityNedYaw(1.0, 0, 0, 0))
+                while fleet.clock.now_s() - t0 < 4.0:
+                    if app_stream:
+                        await offboard.set_velocity_ned(VelocityNedYaw(1.0, 0, 0, 0))
+                    await asyncio.sleep(0.02)
+                    if vehicle.truth().mode is not FlightMode.OFFBOARD:
+                        raise RuntimeError(f"left OFFBOARD: {vehicle.events[-1].text}")
+                out["north_m"] = round(vehicle.truth().position_ned_m[0] - north0, 2)
+                step = "offboard stop"
+                await offboard.stop()
+                step = "land"
+                await action.land()
+                await fleet.wait_until(lambda: not vehicle.truth().armed, 60, "disarm")
+                step = "done"
+            except Exception as error:  # the figure to report is which step broke
+                out["error"] = f"{type(error).__name__}: {error}"
+            out["reached"] = step
+        stats = vehicle.endpoint.stats
+        from sitl.mock_autopilot import mavlink2 as m
+
+        for name in SPEED_LIMIT_RATES:
+            message_id = getattr(m, f"MAVLINK_MSG_ID_{name}")
+            first, last = stats.first_sent_s.get(message_id), stats.last_sent_s.get(message_id)
+            if first is not None and last is not None and last > first:
+                out[f"{name}_hz"] = round((stats.sent[message_id] - 1) / (last - first), 1)
+    out["real_s"] = round(time.monotonic() - started, 1)
+    return out
+
+
+async def speed_limit(factors: list[float]) -> None:
+    print("MAVSDK 4 flying the mock at each clock speed factor (app_stream: the client re-sends at 50 Hz)")
+    for app_stream in (True, False):
+        for speed in factors:
+            result = await speed_limit_flight(speed, app_stream)
+            print(" ".join(f"{k}={v}" for k, v in result.items()), flush=True)
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--seconds", type=float, default=10.0)
-    p.add_argument("--counts", default="1,2,8")
+    p.add_argument("--section", choices=("load", "speed-limit"), default="load")
+    p.add_argument("--seconds", type=float, default=10.0, help="load: seconds per vehicle count")
+    p.add_argument("--counts", default="1,2,8", help="load: comma-separated vehicle counts")
+    p.add_argument(
+        "--factors", default="1,2,4,6,8,10,12,16,24", help="speed-limit: comma-separated speed factors"
+    )
     p.add_argument("--child", type=int)
     p.add_argument("--ports")
     p.add_argument("--out")
@@ -195,6 +286,8 @@ def main() -> None:
     if args.child:
         signal.signal(signal.SIGINT, signal.SIG_DFL)
         asyncio.run(child(args.child, [int(x) for x in args.ports.split(",")], args.seconds, args.out))
+    elif args.section == "speed-limit":
+        asyncio.run(speed_limit([float(f) for f in args.factors.split(",")]))
     else:
         asyncio.run(parent([int(c) for c in args.counts.split(",")], args.seconds))
 

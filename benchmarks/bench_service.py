@@ -29,9 +29,8 @@ Measures, in one run:
   -> mock receipt (user space, the earlier baseline).
 
 ``--nice N`` runs the two services at niceness N (a negative N needs CAP_SYS_NICE; a unit's ``Nice=``
-would set it): the mocks and the world stay at the default. Measured 2026-12-13 with ``--nice -10
---alternate``: no gain (range -> wire p99 3.33 ms niced against 2.90 ms default, medians of 2 each,
-alternating), so the deploy unit does not set it. ``--realtime-priority N`` runs the services under
+would set it): the mocks and the world stay at the default; it gained nothing (docs/performance.md), so
+the deploy unit does not set it. ``--realtime-priority N`` runs the services under
 SCHED_FIFO N, or SCHED_RR N with ``--realtime-policy rr`` (needs CAP_SYS_NICE), set before the exec as
 systemd does: ``--realtime-priority 10 --realtime-policy rr`` is the deployed configuration (the unit's
 ``CPUSchedulingPolicy=rr``, ``CPUSchedulingPriority=10``; docs/deploy.md, "Real-time scheduling"), and

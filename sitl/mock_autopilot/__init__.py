@@ -24,13 +24,13 @@ from sitl.mock_autopilot.params import PX4_PARAMS, ParamError
 from sitl.mock_autopilot.vehicle import PX4_SITL_HOME, MockVehicle, VehicleConfig, VehicleTruth
 
 SPEED_LIMIT_NOTE = """\
-Speed factor measured with MAVSDK 4.1 (benchmarks/speed_limit_mavsdk.py, 2-core machine, one vehicle):
-the whole mission (health, arm, takeoff, OFFBOARD 4 s, stop, land, auto-disarm) completes with every
-telemetry rate within 5 % of nominal in vehicle time up to x12. At x16 it still completes but ATTITUDE
-falls to ~45 Hz (-10 %, the 1 kHz real-time tick ceiling). At x24 OFFBOARD held only by MAVSDK's own
-20 Hz re-send fails safe: 1 / 20 Hz = 50 ms real > COM_OF_LOSS_T (1 s) / 24 = 42 ms. Rules: speed <
-COM_OF_LOSS_T / 0.05 s for MAVSDK's re-send alone, the application must stream setpoints faster than
-2 x speed Hz (real) to satisfy PX4's > 2 Hz rule in vehicle time, and command timeouts (MAVSDK: 0.5 s x 4,
+Speed factor measured with MAVSDK 4.1 (benchmarks/bench_mock.py --section speed-limit, 2-core machine,
+one vehicle): the whole mission (health, arm, takeoff, OFFBOARD 4 s, stop, land, auto-disarm) completes
+with every telemetry rate within 5 % of nominal in vehicle time up to x12. At x16 it still completes but
+ATTITUDE falls to ~45 Hz (-10 %, the 1 kHz real-time tick ceiling). At x24 OFFBOARD held only by MAVSDK's
+own 20 Hz re-send fails safe: 1 / 20 Hz = 50 ms real > COM_OF_LOSS_T (1 s) / 24 = 42 ms. Rules: speed <
+COM_OF_LOSS_T / 0.05 s for MAVSDK's re-send alone, the application must stream setpoints faster than 2 x
+speed Hz (real) to satisfy PX4's > 2 Hz rule in vehicle time, and command timeouts (MAVSDK: 0.5 s x 4,
 real time) stay real. Use <= x8 for margin on a loaded machine."""
 
 __all__ = [

@@ -8,7 +8,8 @@ non-cooperative separation guard (``companion.core.peer_separation``), on the mo
 (``sitl.mock_autopilot.dynamics.step_powered``: first-order velocity lag, acceleration limits) at five
 substeps a tick. Target 2 follows a given path; a run ends at the first hit (a guardian within
 ``capture_radius_m`` of it). Much cheaper than a dry run for the separation in the take-down:
-``benchmarks/separation_two_cores.py`` prints the table, tests/test_peer_separation.py asserts on it.
+``benchmarks/hardening_report.py --section separation`` prints the table, tests/test_peer_separation.py
+asserts on it.
 """
 
 from __future__ import annotations
