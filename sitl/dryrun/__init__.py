@@ -1,4 +1,4 @@
-"""`guardian dry-run`: the whole mission on one machine (see README "Dry run").
+"""`guardian dry-run`: the whole mission on one machine (see docs/dry-run.md).
 
 One job per module:
 
