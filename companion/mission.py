@@ -258,6 +258,12 @@ class SimSection:
     # dry run: a new Target 2 this long after each hit (from target2.start_ned_m about Target 1's
     # current position, with its jitter); 0 = never (guardian sim stops at the first capture)
     target2_respawn_s: float = _f("s", 0.0, 3600.0, default=0.0)
+    # how guardian sim flies the guardians: `px4` (PX4's velocity controller on a quadrotor airframe,
+    # sitl.multicopter) or `ideal` (exactly the commanded velocity, p += dt v: the paper's kinematics)
+    vehicle_model: str = _choice("px4", "ideal", default="px4")
+    # vehicle_model = "px4": PX4 parameters by their PX4 names ([sim.px4] MPC_XY_VEL_P_ACC = 2.0), over PX4's
+    # defaults; the simulator refuses unknown names and values outside PX4's ranges
+    px4: dict[str, float] = field(default_factory=dict)
 
 
 def _ports(default: tuple[int, int]):
@@ -365,6 +371,11 @@ def _convert(tp: Any, value: Any, path: str, meta: Mapping[str, Any]) -> Any:
         if not isinstance(value, dict):
             raise MissionError(f"{path} = {_fmt(value)}: expected a table [{path}]")
         return _build(tp, value, path)
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise MissionError(f"{path} = {_fmt(value)}: expected a table [{path}] of NAME = number")
+        item_type = typing.get_args(tp)[1]
+        return {str(k): _convert(item_type, v, f"{path}.{k}", {}) for k, v in value.items()}
     if origin is tuple:
         args = typing.get_args(tp)
         if not isinstance(value, list) or len(value) != len(args):

@@ -75,6 +75,12 @@ def format_table(summary: dict[str, Any]) -> str:
         ("T2 to T1 at capture", _fmt(summary["t2_to_t1_at_capture_m"], "m")),
         ("max speed command", _fmt(summary["max_speed_command_m_s"], "m/s")),
         ("zone switches (mean)", _fmt(summary["zone_switches"])),
+        ("vehicle model", summary["vehicle_model"]),
+        (
+            "guardian separation",
+            f"min {_fmt(summary['min_guardian_separation_m'], 'm')}; "
+            f"{summary['runs_under_min_separation']} runs under {summary['min_separation_limit_m']:g} m",
+        ),
         ("wall time", f"{summary['elapsed_s']:.2f} s ({summary['runs_per_s']:.0f} runs/s)"),
     ]
     width = max(len(name) for name, _ in rows)
@@ -91,8 +97,14 @@ def run(args: argparse.Namespace) -> int:
     except MissionError as exc:
         print(f"guardian sim: error: {exc}", file=sys.stderr)
         return 2
-    from sitl.sim.montecarlo import run_montecarlo, summarise
+    from sitl.multicopter.params import ParamError
+    from sitl.sim.montecarlo import run_montecarlo, summarise, vehicle_params
 
+    try:
+        vehicle_params(mission)
+    except ParamError as exc:
+        print(f"guardian sim: error: {exc}", file=sys.stderr)
+        return 2
     metrics, trace, elapsed = run_montecarlo(
         mission,
         args.runs,

@@ -57,6 +57,8 @@ def _type_name(tp: Any) -> str:
             return f"{len(items)} × {items[0]}"
         return "(" + ", ".join(items) + ")"
     names = {float: "number", bool: "boolean", str: "string", int: "integer"}
+    if origin is dict:
+        return f"table of NAME = {_type_name(typing.get_args(tp)[1])}"
     return names.get(tp, getattr(tp, "__name__", str(tp)))
 
 

@@ -2,7 +2,9 @@
 
 One scenario per batch row: the world (``sitl.world.model``) moves Target 1 and Target 2 and measures the
 ranges, the core (``companion.core.step.core_step``) estimates, decides and commands, and the guardians fly
-their filtered commands exactly (the paper's kinematics ``p+ = p + t u``). A run ends at capture (a
+their filtered commands: with ``sim.vehicle_model = "px4"`` on PX4's velocity controller and a quadrotor
+airframe (``sitl.multicopter.model``, substepped to at most ``MAX_STEP_S``, PX4 parameters from
+``[sim.px4]``), with ``"ideal"`` exactly (the paper's kinematics ``p+ = p + t u``). A run ends at capture (a
 guardian within ``sim.capture_radius_m`` of Target 2); it succeeds when Target 2 was still outside z1 of
 Target 1's virtual point at that moment.
 
@@ -13,7 +15,7 @@ seed) only, never on the number of worker processes.
 Metrics (per run, then summarised): T2 estimation error RMSE per decided zone; tracking error RMSE
 ``|p_i - centre - o_i|`` against the true centre (Target 1's virtual point in Omega1, Target 2 in
 Omega2/3), excluding ``sim.settle_s`` after each change of the flown zone; capture, success, time to
-capture, Target 2's distance to Target 1 at capture; maximum commanded speed; zone switches.
+capture, Target 2's distance to Target 1 at capture; maximum commanded speed; zone switches; the least distance between the two guardians.
 """
 
 from __future__ import annotations
@@ -31,6 +33,8 @@ from companion.core.geometry import sq_norm
 from companion.core.step import CoreInputs, core_step, make_core_params, make_initial_state
 from companion.core.zones import ZONE_NAMES
 from companion.mission import Mission
+from sitl.multicopter.model import MAX_STEP_S, make_state, step
+from sitl.multicopter.params import MulticopterParams
 from sitl.world.model import make_target2, measure_ranges, step_target2, target1_position_ned_m
 
 CHUNK_RUNS = 1000
@@ -51,6 +55,7 @@ class RunMetrics:
     trk_count: np.ndarray  # (B,2)
     max_speed_m_s: np.ndarray
     zone_switches: np.ndarray
+    min_separation_m: np.ndarray  # least distance between the two guardians while the run was active
 
     @staticmethod
     def concat(parts: list[RunMetrics]) -> RunMetrics:
@@ -76,6 +81,14 @@ class Trace:
     estimate_ned_m: list[np.ndarray] = field(default_factory=list)
 
 
+def vehicle_params(mission: Mission) -> MulticopterParams | None:
+    """The guardians' PX4 parameters (``[sim.px4]`` over PX4's defaults), None for ideal vehicles; raises
+    ``sitl.multicopter.params.ParamError`` for an unknown name or a value out of PX4's range."""
+    if mission.sim.vehicle_model != "px4":
+        return None
+    return MulticopterParams.from_px4(mission.sim.px4, "sim.px4.")
+
+
 def simulate_batch(
     mission: Mission,
     batch: int,
@@ -96,6 +109,9 @@ def simulate_batch(
     z1 = params.zones.z1_m
     state = make_initial_state(params, batch)
     p = np.broadcast_to(np.asarray(mission.guardians.start_ned_m, dtype=float), (batch, 2, 3)).copy()
+    px4 = vehicle_params(mission)
+    vehicles = None if px4 is None else make_state(p, px4)
+    substeps = max(1, math.ceil(dt / MAX_STEP_S - 1e-9))
     t2 = make_target2(mission.target2, batch, rng)
     auto = mission.mission.engagement == "auto"
     operator_delay_steps = round(mission.sim.operator_delay_s / dt)
@@ -112,6 +128,7 @@ def simulate_batch(
         trk_count=np.zeros((batch, 2), dtype=np.int64),
         max_speed_m_s=np.zeros(batch),
         zone_switches=np.zeros(batch, dtype=np.int64),
+        min_separation_m=np.full(batch, np.inf),
     )
     prev_zone = np.ones(batch, dtype=np.int64)
     prev_flown = np.ones(batch, dtype=np.int64)
@@ -152,7 +169,16 @@ def simulate_batch(
         speed = np.sqrt(np.maximum(speed_sq[:, 0], speed_sq[:, 1]))  # the faster guardian
         m.max_speed_m_s = np.where(active, np.maximum(m.max_speed_m_s, speed), m.max_speed_m_s)
         # The world moves one step.
-        p = np.where(active[:, None, None], p + dt * v, p)
+        if vehicles is None:
+            p = np.where(active[:, None, None], p + dt * v, p)
+            gap_sq = sq_norm(p[:, 0] - p[:, 1])
+        else:
+            gap_sq = np.full(batch, np.inf)
+            for _ in range(substeps):
+                vehicles = step(vehicles, v, px4, dt / substeps)
+                gap_sq = np.minimum(gap_sq, sq_norm(vehicles.position_ned_m[:, 0] - vehicles.position_ned_m[:, 1]))
+            p = np.where(active[:, None, None], vehicles.position_ned_m, p)
+        m.min_separation_m = np.where(active, np.minimum(m.min_separation_m, np.sqrt(gap_sq)), m.min_separation_m)
         t2 = step_target2(mission.target2, t2, s1, t, dt, rng)
         s1 = target1_position_ned_m(mission.target1, t + dt, batch)
         flown = out.flown_zone
@@ -323,10 +349,23 @@ def summarise(metrics: RunMetrics, mission: Mission, seed: int, elapsed_s: float
         "t2_to_t1_at_capture_m": _median(metrics.t2_to_t1_at_capture_m),
         "max_speed_command_m_s": float(np.max(metrics.max_speed_m_s)) if runs else 0.0,
         "zone_switches": float(np.mean(metrics.zone_switches)) if runs else 0.0,
+        "vehicle_model": mission.sim.vehicle_model,
+        "min_guardian_separation_m": float(np.min(metrics.min_separation_m)) if runs else None,
+        "runs_under_min_separation": int(np.sum(metrics.min_separation_m < mission.safety.min_separation_m)),
+        "min_separation_limit_m": mission.safety.min_separation_m,
         "elapsed_s": elapsed_s,
         "runs_per_s": runs / elapsed_s if elapsed_s > 0 else None,
         "statistic": "t2_error_rmse_m, tracking_error_rmse_m, time and distance: medians over runs",
     }
 
 
-__all__ = ["PHASES", "ZONE_NAMES", "RunMetrics", "Trace", "run_montecarlo", "simulate_batch", "summarise"]
+__all__ = [
+    "PHASES",
+    "ZONE_NAMES",
+    "RunMetrics",
+    "Trace",
+    "run_montecarlo",
+    "simulate_batch",
+    "summarise",
+    "vehicle_params",
+]
