@@ -6,8 +6,8 @@ shape: ``(N,)`` for N vehicles, ``(B, 2)`` for B runs of two guardians):
 1. The velocity setpoint is limited like ``PositionControl::_positionControl``
    (src/modules/mc_pos_control/PositionControl/PositionControl.cpp) does without a position setpoint:
    horizontal speed to MPC_XY_VEL_MAX (``ControlMath::constrainXY``), vertical to MPC_Z_VEL_MAX_UP/DN.
-2. ``PositionControl::_velocityControl``: acceleration setpoint = P * error + integral - D * (derivative of the
-   velocity, low-passed at MPC_VELD_LP: the ``BlockDerivative`` of ``MulticopterPositionControl::
+2. ``PositionControl::_velocityControl``: acceleration setpoint = P * error + integral - D * (derivative of
+   the velocity, low-passed at MPC_VELD_LP: the ``BlockDerivative`` of ``MulticopterPositionControl::
    set_vehicle_states``); ``_accelerationControl`` turns it into a thrust vector whose tilt is limited to
    MPC_TILTMAX_AIR (``ControlMath::limitTilt``) and whose collective thrust assumes MPC_THR_HOVER hovers; the
    vertical thrust is saturated to MPC_THR_MIN/MAX keeping MPC_THR_XY_MARG for the horizontal, the
@@ -44,7 +44,7 @@ _EZ = np.array([0.0, 0.0, 1.0])
 
 @dataclass(frozen=True)
 class Airframe:
-    """The physical vehicle (not PX4 parameters): mass, the thrust of all motors at full throttle, linear drag.
+    """The physical vehicle (not PX4 parameters): mass, all motors' thrust at full throttle, linear drag.
 
     The defaults: a 1.5 kg quadrotor that hovers at half thrust (PX4's MPC_THR_HOVER default) with a drag
     of 0.3 N per m/s of airspeed (0.2 /s)."""
@@ -75,7 +75,7 @@ class MulticopterState:
     position_ned_m: np.ndarray  # S + (3,)
     velocity_ned_m_s: np.ndarray  # S + (3,)
     acceleration_ned_m_s2: np.ndarray  # S + (3,)
-    thrust_ned: np.ndarray  # S + (3,) normalised thrust vector the motors produce (PX4's thrust setpoint sign)
+    thrust_ned: np.ndarray  # S + (3,) normalised thrust the motors produce (sign of PX4's thrust setpoint)
     velocity_integral_m_s2: np.ndarray  # S + (3,) PositionControl::_vel_int
     velocity_derivative_m_s2: np.ndarray  # S + (3,) PositionControl::_vel_dot (low-passed)
     previous_velocity_ned_m_s: np.ndarray  # S + (3,) the derivative's last input
@@ -168,10 +168,8 @@ def thrust_from_acceleration(accel_sp_ned_m_s2: np.ndarray, params: MulticopterP
     too_steep = cos_tilt < np.cos(tilt_max)
     horizontal = _norm_xy(body_z)
     direction = body_z[..., :2] / np.maximum(horizontal, 1e-12)[..., None]
-    limited = np.concatenate(
-        [direction * np.sin(tilt_max)[..., None], np.broadcast_to(np.cos(tilt_max), cos_tilt.shape)[..., None]],
-        axis=-1,
-    )
+    vertical = np.broadcast_to(np.cos(tilt_max), cos_tilt.shape)[..., None]
+    limited = np.concatenate([direction * np.sin(tilt_max)[..., None], vertical], axis=-1)
     body_z = np.where(too_steep[..., None], limited, body_z)
     hover = params.MPC_THR_HOVER
     collective = (a[..., 2] * (hover / GRAVITY_M_S2) - hover) / body_z[..., 2]
@@ -250,7 +248,8 @@ def step(
                 gust.shape
             )
         air = air - np.asarray(wind.velocity_ned_m_s, dtype=float) - gust
-    accel = thrust * (GRAVITY_M_S2 / airframe.hover_thrust) - (airframe.drag_n_per_m_s / airframe.mass_kg) * air
+    drag_per_s = airframe.drag_n_per_m_s / airframe.mass_kg
+    accel = thrust * (GRAVITY_M_S2 / airframe.hover_thrust) - drag_per_s * air
     accel[..., 2] += GRAVITY_M_S2
     velocity = state.velocity_ned_m_s + accel * dt_s
     position = state.position_ned_m + velocity * dt_s
@@ -292,7 +291,7 @@ def _step_yaw(
     yawspeed_sp_rad_s: np.ndarray | float | None,
     grounded: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """``AttitudeControl::update``'s yaw: rate = MC_YAW_P * error + feed-forward, limited to MC_YAWRATE_MAX."""
+    """``AttitudeControl::update``'s yaw: rate = MC_YAW_P * error + feed-forward, within MC_YAWRATE_MAX."""
     yaw = state.yaw_rad
     rate = np.zeros(yaw.shape) if yawspeed_sp_rad_s is None else np.broadcast_to(yawspeed_sp_rad_s, yaw.shape)
     if yaw_sp_rad is not None:
@@ -305,7 +304,7 @@ def _step_yaw(
 
 
 def step_unpowered(state: MulticopterState, dt_s: float, airframe: Airframe = Airframe()) -> MulticopterState:
-    """Motors stopped: free fall with the airframe's drag, at rest once on the ground; the controller is reset."""
+    """Motors stopped: free fall with the airframe's drag, at rest once on the ground; controller reset."""
     accel = -(airframe.drag_n_per_m_s / airframe.mass_kg) * state.velocity_ned_m_s
     accel[..., 2] += GRAVITY_M_S2
     accel = np.where(state.on_ground[..., None], 0.0, accel)

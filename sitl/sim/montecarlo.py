@@ -15,7 +15,8 @@ seed) only, never on the number of worker processes.
 Metrics (per run, then summarised): T2 estimation error RMSE per decided zone; tracking error RMSE
 ``|p_i - centre - o_i|`` against the true centre (Target 1's virtual point in Omega1, Target 2 in
 Omega2/3), excluding ``sim.settle_s`` after each change of the flown zone; capture, success, time to
-capture, Target 2's distance to Target 1 at capture; maximum commanded speed; zone switches; the least distance between the two guardians.
+capture, Target 2's distance to Target 1 at capture; maximum commanded speed; zone switches;
+the least distance between the two guardians.
 """
 
 from __future__ import annotations
@@ -176,9 +177,11 @@ def simulate_batch(
             gap_sq = np.full(batch, np.inf)
             for _ in range(substeps):
                 vehicles = step(vehicles, v, px4, dt / substeps)
-                gap_sq = np.minimum(gap_sq, sq_norm(vehicles.position_ned_m[:, 0] - vehicles.position_ned_m[:, 1]))
+                flown = vehicles.position_ned_m
+                gap_sq = np.minimum(gap_sq, sq_norm(flown[:, 0] - flown[:, 1]))
             p = np.where(active[:, None, None], vehicles.position_ned_m, p)
-        m.min_separation_m = np.where(active, np.minimum(m.min_separation_m, np.sqrt(gap_sq)), m.min_separation_m)
+        closest = np.minimum(m.min_separation_m, np.sqrt(gap_sq))
+        m.min_separation_m = np.where(active, closest, m.min_separation_m)
         t2 = step_target2(mission.target2, t2, s1, t, dt, rng)
         s1 = target1_position_ned_m(mission.target1, t + dt, batch)
         flown = out.flown_zone
