@@ -26,8 +26,13 @@ from sitl.mock_autopilot.params import (
     encode_int32_bytewise,
 )
 from sitl.mock_autopilot.telemetry import DEFAULT_RATES_HZ, MessageSchedule
+from sitl.multicopter import model as mc
 
 LIMITS = FlightLimits()
+TILT_ACCEL_M_S2 = 9.80665 * math.tan(math.radians(float(LIMITS.px4.MPC_TILTMAX_AIR)))  # level flight
+THRUST_ACCEL_XY_M_S2 = (
+    float(LIMITS.px4.MPC_THR_MAX) * 9.80665 / LIMITS.airframe.hover_thrust
+) * math.sin(math.radians(float(LIMITS.px4.MPC_TILTMAX_AIR)))
 OK = VehicleConditions()
 DT = 0.01
 
@@ -42,19 +47,37 @@ def airborne(z: float = -10.0) -> AirframeState:
     return AirframeState(position_ned_m=np.array([0.0, 0.0, z]), on_ground=False)
 
 
-def test_velocity_follows_a_first_order_lag() -> None:
-    state = fly(airborne(), (0.5, 0.0, 0.0), LIMITS.velocity_time_constant_s)  # small step: no accel limit
-    assert state.velocity_ned_m_s[0] == pytest.approx(0.5 * (1 - math.exp(-1)), abs=0.01)
+def test_velocity_follows_pxs_controller_through_the_shared_model() -> None:
+    """The airframe is sitl.multicopter's model as a batch of one (its step response follows from PX4's gains:
+    tests/test_multicopter.py). It was a first-order lag of 0.25 s; PX4's PID answers a small step in ~0.68 s
+    to 63 %, slower than its P term alone (1 / MPC_XY_VEL_P_ACC = 0.56 s), with a small overshoot."""
+    state, direct = airborne(), mc.make_state(np.array([[0.0, 0.0, -10.0]]), LIMITS.px4)
+    speeds = []
+    for _ in range(300):
+        state = step_powered(state, VelocityCommand((0.5, 0.0, 0.0)), LIMITS, DT)
+        direct = mc.step(direct, np.array([[0.5, 0.0, 0.0]]), LIMITS.px4, DT)
+        speeds.append(state.velocity_ned_m_s[0])
+    np.testing.assert_allclose(state.position_ned_m, direct.position_ned_m[0], atol=1e-12)
+    t63 = DT * (1 + int(np.argmax(np.array(speeds) >= 0.632 * 0.5)))
+    assert 1.0 / float(LIMITS.px4.MPC_XY_VEL_P_ACC) < t63 < 1.0
+    assert 0.5 < max(speeds) < 0.5 * 1.05
 
 
 def test_speed_and_acceleration_limits_hold() -> None:
-    state = fly(airborne(-50.0), (100.0, 0.0, -100.0), 10.0)
-    assert state.velocity_ned_m_s[0] == pytest.approx(LIMITS.xy_speed_max_m_s, abs=1e-6)
-    assert state.velocity_ned_m_s[2] == pytest.approx(-LIMITS.z_speed_max_up_m_s, abs=1e-6)
-    state = fly(airborne(-50.0), (0.0, 0.0, 100.0), 5.0)
-    assert state.velocity_ned_m_s[2] == pytest.approx(LIMITS.z_speed_max_down_m_s, abs=1e-6)
-    first = step_powered(airborne(), VelocityCommand((12.0, 12.0, 0.0)), LIMITS, DT)
-    assert math.hypot(*first.acceleration_ned_m_s2[:2]) == pytest.approx(LIMITS.xy_accel_max_m_s2)
+    # PX4 limits the setpoint; the flown velocity settles on it (one axis at a time: climbing with drag, PX4's
+    # horizontal anti-windup, fed 2 / P times the acceleration its a_z-coupled thrust adds, holds 0.16 m/s over)
+    state = fly(airborne(-50.0), (100.0, 0.0, 0.0), 10.0)  # the slow I term (0.4) takes up the drag
+    assert state.velocity_ned_m_s[0] == pytest.approx(LIMITS.xy_speed_max_m_s, abs=0.02)
+    state = fly(airborne(-50.0), (0.0, 0.0, -100.0), 10.0)
+    assert state.velocity_ned_m_s[2] == pytest.approx(-LIMITS.z_speed_max_up_m_s, abs=1e-3)
+    state = fly(airborne(-50.0), (0.0, 0.0, 100.0), 10.0)
+    assert state.velocity_ned_m_s[2] == pytest.approx(LIMITS.z_speed_max_down_m_s, abs=1e-3)
+    # no MPC_ACC_HOR in OFFBOARD: the tilt limit bounds the acceleration (it was capped at 3 m/s^2)
+    state, peak = airborne(), 0.0
+    for _ in range(200):
+        state = step_powered(state, VelocityCommand((12.0, 12.0, 0.0)), LIMITS, DT)
+        peak = max(peak, math.hypot(*state.acceleration_ned_m_s2[:2]))
+    assert 6.0 < peak <= TILT_ACCEL_M_S2 + 1e-9
 
 
 @settings(max_examples=50, deadline=None)
@@ -64,9 +87,12 @@ def test_no_command_breaks_the_limits(velocity: list[float], yaw: float) -> None
     for _ in range(50):
         state = step_powered(state, VelocityCommand(tuple(velocity), yaw_rad=yaw), LIMITS, 0.02)
         v = state.velocity_ned_m_s
-        assert math.hypot(v[0], v[1]) <= LIMITS.xy_speed_max_m_s + 1e-9
-        assert -LIMITS.z_speed_max_up_m_s - 1e-9 <= v[2] <= LIMITS.z_speed_max_down_m_s + 1e-9
-        assert math.hypot(*state.acceleration_ned_m_s2[:2]) <= LIMITS.xy_accel_max_m_s2 + 1e-9
+        # the setpoint is limited; the PI(D)'s overshoot (2 % horizontal, 3 % vertical: the step responses
+        # of tests/test_multicopter.py) may carry the flown velocity past it
+        assert math.hypot(v[0], v[1]) <= 1.05 * LIMITS.xy_speed_max_m_s
+        assert -1.05 * LIMITS.z_speed_max_up_m_s <= v[2] <= 1.05 * LIMITS.z_speed_max_down_m_s
+        # climbing, the tilted thrust may exceed g tan(tilt) sideways, never the tilt-limited full thrust
+        assert math.hypot(*state.acceleration_ned_m_s2[:2]) <= THRUST_ACCEL_XY_M_S2 + 1e-9
 
 
 def test_attitude_tilts_into_the_acceleration_for_the_heading() -> None:
@@ -89,10 +115,13 @@ def test_ground_contact_and_free_fall() -> None:
 
 
 def test_yaw_turns_at_the_yaw_rate_limit() -> None:
-    state = airborne()
-    for _ in range(100):
+    """PX4 turns at MC_YAW_P within MC_YAWRATE_MAX (200 deg/s; the mock turned at 45 deg/s)."""
+    state, rates = airborne(), []
+    for _ in range(200):
         state = step_powered(state, VelocityCommand((0, 0, 0), yaw_rad=math.pi / 2), LIMITS, DT)
-    assert state.yaw_rad == pytest.approx(LIMITS.yaw_rate_max_rad_s * 1.0, abs=1e-6)
+        rates.append(abs(state.yaw_rate_rad_s))
+    assert max(rates) == pytest.approx(LIMITS.yaw_rate_max_rad_s) == pytest.approx(math.radians(200.0))
+    assert state.yaw_rad == pytest.approx(math.pi / 2, abs=0.01)
 
 
 class Sim:
@@ -251,14 +280,18 @@ async def test_a_manual_fleet_only_moves_when_stepped() -> None:
 def test_wind_pushes_the_airframe_and_attitude_noise_shakes_it() -> None:
     from sitl.mock_autopilot import Wind
 
-    wind = Wind(accel_ned_m_s2=(0.4, 0.0, 0.0), attitude_noise_rad=0.01)
+    wind = Wind(velocity_ned_m_s=(3.0, 0.0, 0.0), attitude_noise_rad=0.01)
     rng = np.random.default_rng(1)
-    state, rolls = airborne(), []
-    for _ in range(500):
+    state, rolls, drift = airborne(), [], []
+    for _ in range(2000):
         state = step_powered(state, VelocityCommand((0.0, 0.0, 0.0)), LIMITS, DT, wind, rng)
         rolls.append(state.roll_rad)
-    # steady state of the lag loop: v = wind * tau downwind
-    assert state.velocity_ned_m_s[0] == pytest.approx(0.4 * LIMITS.velocity_time_constant_s, rel=0.05)
+        drift.append(state.velocity_ned_m_s[0])
+    # pushed downwind at first; PX4's velocity integrator (MPC_XY_VEL_I_ACC) takes the push out (the old
+    # first-order lag drifted at wind x tau for ever), leaning into the wind (nose up to push south)
+    assert max(drift) > 0.05
+    assert abs(state.velocity_ned_m_s[0]) < 0.01
+    assert state.pitch_rad > 0.0
     assert 0.005 < float(np.std(rolls)) < 0.02
 
 

@@ -66,7 +66,6 @@ class VehicleConfig:
     params: dict[str, float] = field(default_factory=dict)  # PX4 parameter overrides
     faults: Faults = field(default_factory=Faults)
     tlog_path: str | None = None
-    velocity_time_constant_s: float = 0.25
     wind: Wind | None = None
     battery_drain_per_s: float = 1.0 / 1200.0  # fraction of capacity per armed second (20 min)
     seed: int = 0
@@ -80,8 +79,6 @@ class VehicleConfig:
                 raise ValueError(f"{name}: {port!r} is not a UDP port")
         require_loopback(self.bind_host, "bind_host")
         require_loopback(self.remote_host, "remote_host")
-        if not self.velocity_time_constant_s > 0.0:
-            raise ValueError(f"velocity_time_constant_s: {self.velocity_time_constant_s!r} must be > 0")
 
     @property
     def system_id(self) -> int:
@@ -189,17 +186,8 @@ class MockVehicle:
         return max(0.0, 1.0 - self.config.battery_drain_per_s * self._armed_time_s)
 
     def limits(self) -> FlightLimits:
-        p = self.params
-        return FlightLimits(
-            xy_speed_max_m_s=p["MPC_XY_VEL_MAX"],
-            z_speed_max_up_m_s=p["MPC_Z_VEL_MAX_UP"],
-            z_speed_max_down_m_s=p["MPC_Z_VEL_MAX_DN"],
-            xy_accel_max_m_s2=p["MPC_ACC_HOR"],
-            z_accel_max_up_m_s2=p["MPC_ACC_UP_MAX"],
-            z_accel_max_down_m_s2=p["MPC_ACC_DOWN_MAX"],
-            yaw_rate_max_rad_s=math.radians(p["MPC_YAWRAUTO_MAX"]),
-            velocity_time_constant_s=self.config.velocity_time_constant_s,
-        )
+        """The multicopter model's PX4 parameters: this vehicle's values of those the store holds."""
+        return FlightLimits.from_px4(self.params.values)
 
     def truth(self) -> VehicleTruth:
         now = self._last_tick_s if self._last_tick_s is not None else 0.0
@@ -262,7 +250,7 @@ class MockVehicle:
         limits = self.limits()
         for _ in range(steps):
             if command is None:
-                self.airframe = step_unpowered(self.airframe, h)
+                self.airframe = step_unpowered(self.airframe, h, limits)
             else:
                 self.airframe = step_powered(self.airframe, command, limits, h, self.config.wind, self._rng)
 

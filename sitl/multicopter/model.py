@@ -59,6 +59,9 @@ class Airframe:
         return self.mass_kg * GRAVITY_M_S2 / self.max_thrust_n
 
 
+DEFAULT_AIRFRAME = Airframe()
+
+
 @dataclass(frozen=True)
 class Wind:
     """Mean wind (NED velocity of the air) and gusts: a first-order Gauss-Markov velocity per axis."""
@@ -346,6 +349,7 @@ def roll_pitch_rad(state: MulticopterState) -> tuple[np.ndarray, np.ndarray]:
 
 
 __all__ = [
+    "DEFAULT_AIRFRAME",
     "GRAVITY_M_S2",
     "MAX_STEP_S",
     "Airframe",
