@@ -17,7 +17,6 @@ from sitl.mock_autopilot.dynamics import (
     VelocityCommand,
     step_powered,
     step_unpowered,
-    tilt_from_acceleration,
 )
 from sitl.mock_autopilot.params import (
     ParamError,
@@ -64,8 +63,9 @@ def test_velocity_follows_pxs_controller_through_the_shared_model() -> None:
 
 
 def test_speed_and_acceleration_limits_hold() -> None:
-    # PX4 limits the setpoint; the flown velocity settles on it (one axis at a time: climbing with drag, PX4's
-    # horizontal anti-windup, fed 2 / P times the acceleration its a_z-coupled thrust adds, holds 0.16 m/s over)
+    # PX4 limits the setpoint; the flown velocity settles on it (one axis at a time: climbing with drag,
+    # PX4's horizontal anti-windup, fed 2 / P times the acceleration its a_z-coupled thrust adds, holds
+    # 0.16 m/s over)
     state = fly(airborne(-50.0), (100.0, 0.0, 0.0), 10.0)  # the slow I term (0.4) takes up the drag
     assert state.velocity_ned_m_s[0] == pytest.approx(LIMITS.xy_speed_max_m_s, abs=0.02)
     state = fly(airborne(-50.0), (0.0, 0.0, -100.0), 10.0)
@@ -96,13 +96,22 @@ def test_no_command_breaks_the_limits(velocity: list[float], yaw: float) -> None
 
 
 def test_attitude_tilts_into_the_acceleration_for_the_heading() -> None:
-    roll, pitch = tilt_from_acceleration(np.array([3.0, 0.0, 0.0]), 0.0)
+    def tilt_after(velocity, yaw: float) -> tuple[float, float]:
+        state = AirframeState(position_ned_m=np.array([0.0, 0.0, -10.0]), yaw_rad=yaw, on_ground=False)
+        for _ in range(30):
+            state = step_powered(state, VelocityCommand(velocity, yaw_rad=yaw), LIMITS, DT)
+        return state.roll_rad, state.pitch_rad
+
+    roll, pitch = tilt_after((3.0, 0.0, 0.0), 0.0)
     assert pitch < -0.2 and abs(roll) < 1e-9  # nose down to accelerate north
-    roll, pitch = tilt_from_acceleration(np.array([0.0, 3.0, 0.0]), 0.0)
+    roll, pitch = tilt_after((0.0, 3.0, 0.0), 0.0)
     assert roll > 0.2 and abs(pitch) < 1e-9  # right wing down to accelerate east
-    roll, pitch = tilt_from_acceleration(np.array([3.0, 0.0, 0.0]), math.pi / 2)
+    roll, pitch = tilt_after((3.0, 0.0, 0.0), math.pi / 2)
     assert roll < -0.2 and abs(pitch) < 1e-9  # facing east, north is to the left
-    assert math.tan(-tilt_from_acceleration(np.array([3.0, 0, 0]), 0.0)[1]) == pytest.approx(3.0 / 9.80665)
+    state = AirframeState(position_ned_m=np.array([0.0, 0.0, -10.0]), on_ground=False)
+    state = step_powered(state, VelocityCommand((3.0, 0.0, 0.0)), LIMITS, DT)
+    thrust = state.model.thrust_ned[0]
+    assert math.tan(-state.pitch_rad) == pytest.approx(thrust[0] / -thrust[2])  # the thrust axis
 
 
 def test_ground_contact_and_free_fall() -> None:

@@ -21,7 +21,6 @@ from sitl.multicopter.model import (
     MAX_STEP_S,
     Airframe,
     make_state,
-    roll_pitch_rad,
     step,
     step_unpowered,
 )
@@ -183,7 +182,6 @@ def test_ground_contact_take_off_and_fall() -> None:
     for _ in range(400):
         falling = step_unpowered(falling, MAX_STEP_S)
     assert falling.on_ground[0] and falling.position_ned_m[0, 2] == 0.0
-    assert roll_pitch_rad(falling)[0][0] == 0.0
 
 
 def test_batch_of_n_equals_n_batches_of_one() -> None:

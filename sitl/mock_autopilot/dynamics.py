@@ -115,7 +115,7 @@ def _model_state(state: AirframeState, limits: FlightLimits) -> mc.MulticopterSt
 def _airframe_state(
     before: AirframeState, after: mc.MulticopterState, dt_s: float, noise: tuple[float, float] = (0.0, 0.0)
 ) -> AirframeState:
-    roll, pitch = (float(a[0]) for a in mc.roll_pitch_rad(after))
+    roll, pitch = float(after.roll_rad[0]), float(after.pitch_rad[0])
     on_ground = bool(after.on_ground[0])
     if not on_ground:
         roll, pitch = roll + noise[0], pitch + noise[1]
@@ -132,15 +132,6 @@ def _airframe_state(
         on_ground=on_ground,
         model=after,
     )
-
-
-def tilt_from_acceleration(accel_ned_m_s2: np.ndarray, yaw_rad: float) -> tuple[float, float]:
-    """(roll, pitch) whose thrust axis (body -z) produces ``accel`` against gravity at heading ``yaw``."""
-    a = np.asarray(accel_ned_m_s2, dtype=float)
-    thrust = np.array([a[0], a[1], a[2] - GRAVITY_M_S2])  # specific thrust, the sign of PX4's setpoint
-    probe = mc.make_state(np.zeros((1, 3)), MulticopterParams.from_px4(), yaw_rad=yaw_rad, on_ground=False)
-    roll, pitch = mc.roll_pitch_rad(mc.MulticopterState(**{**probe.__dict__, "thrust_ned": thrust[None]}))
-    return float(roll[0]), float(pitch[0])
 
 
 def step_powered(

@@ -21,7 +21,7 @@ import dataclasses
 import difflib
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -92,6 +92,7 @@ class MulticopterParams:
     MC_ROLL_P: np.ndarray
     MC_YAW_P: np.ndarray
     MC_YAWRATE_MAX: np.ndarray
+    _packed: dict = field(default_factory=dict, init=False, repr=False, compare=False)  # shape -> matrix
 
     @staticmethod
     def from_px4(overrides: Mapping[str, float] | None = None, where: str = "") -> MulticopterParams:
@@ -101,6 +102,16 @@ class MulticopterParams:
         for name, value in (overrides or {}).items():
             values[name] = check_px4_param(name, value, where)
         return MulticopterParams(**{name: np.asarray(v, dtype=float) for name, v in values.items()})
+
+    def packed(self, batch_shape: tuple[int, ...]) -> np.ndarray:
+        """The parameters as one (prod(batch_shape), len(PX4_MC_PARAMS)) matrix, in PX4_MC_PARAMS order
+        (computed once per batch shape)."""
+        found = self._packed.get(batch_shape)
+        if found is None:
+            columns = [np.broadcast_to(getattr(self, name), batch_shape) for name in PX4_MC_PARAMS]
+            found = np.ascontiguousarray(np.stack(columns, axis=-1).reshape(-1, len(PX4_MC_PARAMS)))
+            self._packed[batch_shape] = found
+        return found
 
     def value(self, name: str) -> np.ndarray:
         """The array of the parameter ``name`` (checked like an override)."""
@@ -134,7 +145,7 @@ def check_px4_param(name: str, value: object, where: str = "") -> float:
 
 def stack_params(per_vehicle: Sequence[MulticopterParams]) -> MulticopterParams:
     """One batch of N vehicles (arrays of shape (N,)) from N single-vehicle parameter sets."""
-    names = [f.name for f in dataclasses.fields(MulticopterParams)]
+    names = [f.name for f in dataclasses.fields(MulticopterParams) if f.init]
     return MulticopterParams(**{n: np.array([np.asarray(getattr(p, n)) for p in per_vehicle]) for n in names})
 
 

@@ -1,0 +1,161 @@
+"""The compiled step of the multicopter model: PX4's velocity controller and the airframe, one vehicle per
+loop pass (numba; the maths of ``sitl.multicopter.model``, whose docstring gives the PX4 sources).
+
+Compiled when the module is imported, for its one signature, and cached on disk (``NUMBA_CACHE_DIR`` or
+beside this file), like ``companion.core.cv_filter``. Measured (benchmarks/bench_multicopter.py): the numpy
+version of this step cost about 0.8 ms per call for 1000 vehicles and 0.4 ms for one (the mock's case), so
+that guardian sim spent most of its time in the airframe and the mock could not hold its tick rate.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from sitl.multicopter.params import PX4_MC_PARAMS
+
+GRAVITY_M_S2 = 9.80665  # CONSTANTS_ONE_G
+PARAM_ORDER = tuple(PX4_MC_PARAMS)  # the columns of the packed parameter matrix
+(
+    XY_P, XY_I, XY_D, Z_P, Z_I, Z_D, XY_VEL_MAX, Z_VEL_UP, Z_VEL_DN, TILT_DEG, THR_MIN, THR_MAX, THR_HOVER,
+    THR_XY_MARG, VELD_LP, ROLL_P, YAW_P, YAWRATE_MAX_DEG,
+) = range(len(PARAM_ORDER))
+assert PARAM_ORDER[YAWRATE_MAX_DEG] == "MC_YAWRATE_MAX" and PARAM_ORDER[XY_P] == "MPC_XY_VEL_P_ACC"
+
+_F1 = numba.float64[:]
+_F2 = numba.float64[:, :]
+_B1 = numba.boolean[:]
+
+
+@numba.njit(inline="always")
+def _wrap_pi(angle: float) -> float:
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@numba.njit(
+    numba.types.Tuple((_F2, _F2, _F2, _F2, _F2, _F2, _F1, _F1, _B1, _F1, _F1))(
+        _F2, _F2, _F2, _F2, _F2, _F2, _F2, _F1, _F2, _F1, _F1, _F2, *([numba.float64] * 3)
+    ),
+    cache=True,
+)
+def step_vehicles(
+    position, velocity, thrust_prev, integral, vel_dot_prev, vel_prev, air_offset, yaw, vel_sp, yaw_sp,
+    yaw_ff, prm, hover_true, drag_per_s, dt,
+):
+    """One step of ``dt`` for n vehicles (rows). ``air_offset`` = wind + gust velocity; ``yaw_sp`` NaN holds
+    the yaw; ``prm`` (n, len(PARAM_ORDER)). Returns (position, velocity, acceleration, thrust, integral,
+    velocity derivative, yaw, yaw rate, on ground, roll, pitch). Roll and pitch (ZYX Euler angles) put the
+    body z axis along the thrust at the new yaw; level with no thrust."""
+    n = position.shape[0]
+    pos_o = np.empty((n, 3))
+    vel_o = np.empty((n, 3))
+    acc_o = np.empty((n, 3))
+    thr_o = np.empty((n, 3))
+    int_o = np.empty((n, 3))
+    vd_o = np.empty((n, 3))
+    yaw_o = np.empty(n)
+    rate_o = np.empty(n)
+    ground_o = np.empty(n, dtype=np.bool_)
+    roll_o = np.empty(n)
+    pitch_o = np.empty(n)
+    g = GRAVITY_M_S2
+    for i in range(n):
+        p = prm[i]
+        # PositionControl::_positionControl, velocity setpoint only: constrainXY, then the vertical limits
+        sx, sy, sz = vel_sp[i, 0], vel_sp[i, 1], vel_sp[i, 2]
+        speed = math.sqrt(sx * sx + sy * sy)
+        if speed > p[XY_VEL_MAX]:
+            scale = p[XY_VEL_MAX] / speed
+            sx *= scale
+            sy *= scale
+        sz = min(max(sz, -p[Z_VEL_UP]), p[Z_VEL_DN])
+        # MulticopterPositionControl::set_vehicle_states: BlockDerivative (MPC_VELD_LP low-pass)
+        b = 2.0 * math.pi * p[VELD_LP] * dt
+        alpha = b / (1.0 + b) if b > 0.0 else 1.0
+        vx, vy, vz = velocity[i, 0], velocity[i, 1], velocity[i, 2]
+        dx = alpha * (vx - vel_prev[i, 0]) / dt + (1.0 - alpha) * vel_dot_prev[i, 0]
+        dy = alpha * (vy - vel_prev[i, 1]) / dt + (1.0 - alpha) * vel_dot_prev[i, 1]
+        dz = alpha * (vz - vel_prev[i, 2]) / dt + (1.0 - alpha) * vel_dot_prev[i, 2]
+        # PositionControl::_velocityControl: PID on the velocity error, acceleration out
+        ex, ey, ez = sx - vx, sy - vy, sz - vz
+        ax = p[XY_P] * ex + integral[i, 0] - p[XY_D] * dx
+        ay = p[XY_P] * ey + integral[i, 1] - p[XY_D] * dy
+        az = p[Z_P] * ez + integral[i, 2] - p[Z_D] * dz
+        # PositionControl::_accelerationControl: body z from (-ax, -ay, g), ControlMath::limitTilt
+        bx, by, bz = -ax, -ay, g
+        norm = math.sqrt(bx * bx + by * by + bz * bz)
+        bx, by, bz = bx / norm, by / norm, bz / norm
+        tilt = math.radians(p[TILT_DEG])
+        if bz < math.cos(tilt):
+            horizontal = math.sqrt(bx * bx + by * by)
+            bx, by, bz = bx / horizontal * math.sin(tilt), by / horizontal * math.sin(tilt), math.cos(tilt)
+        hover = p[THR_HOVER]
+        collective = min((az * hover / g - hover) / bz, -p[THR_MIN])
+        tx, ty, tz = bx * collective, by * collective, bz * collective
+        # vertical anti-windup at the thrust limits
+        if (tz >= -p[THR_MIN] and ez >= 0.0) or (tz <= -p[THR_MAX] and ez <= 0.0):
+            ez = 0.0
+        # vertical priority keeping MPC_THR_XY_MARG, the horizontal gets what is left
+        txy = math.sqrt(tx * tx + ty * ty)
+        kept = min(txy, p[THR_XY_MARG])
+        tz = max(tz, -math.sqrt(max(p[THR_MAX] * p[THR_MAX] - kept * kept, 0.0)))
+        txy_max = math.sqrt(max(p[THR_MAX] * p[THR_MAX] - tz * tz, 0.0))
+        if txy > txy_max:
+            tx *= txy_max / txy
+            ty *= txy_max / txy
+        # horizontal tracking anti-windup: 2 / P times the acceleration the saturation removed
+        arw = 2.0 / p[XY_P]
+        ex -= arw * (ax - tx * g / hover)
+        ey -= arw * (ay - ty * g / hover)
+        ix = integral[i, 0] + p[XY_I] * ex * dt
+        iy = integral[i, 1] + p[XY_I] * ey * dt
+        iz = min(max(integral[i, 2] + p[Z_I] * ez * dt, -g), g)
+        # the airframe: the thrust axis follows in 1 / MC_ROLL_P, the collective at once
+        follow = 1.0 - math.exp(-dt * p[ROLL_P])
+        fx = thrust_prev[i, 0] + follow * (tx - thrust_prev[i, 0])
+        fy = thrust_prev[i, 1] + follow * (ty - thrust_prev[i, 1])
+        fz = tz
+        lift = g / hover_true
+        accx = fx * lift - drag_per_s * (vx - air_offset[i, 0])
+        accy = fy * lift - drag_per_s * (vy - air_offset[i, 1])
+        accz = fz * lift - drag_per_s * (vz - air_offset[i, 2]) + g
+        nvx, nvy, nvz = vx + accx * dt, vy + accy * dt, vz + accz * dt
+        px, py, pz = position[i, 0] + nvx * dt, position[i, 1] + nvy * dt, position[i, 2] + nvz * dt
+        grounded = pz >= 0.0 and nvz >= 0.0
+        if grounded:  # nothing sinks below z = 0
+            pz = 0.0
+            nvx = nvy = nvz = 0.0
+            accx = accy = accz = 0.0
+            if sz >= 0.0:  # no climb asked: idle, integrator reset (MulticopterPositionControl::Run)
+                ix = iy = iz = 0.0
+                fx = fy = fz = 0.0
+        # AttitudeControl::update's yaw: MC_YAW_P on the error plus the feed-forward, within MC_YAWRATE_MAX
+        rate = yaw_ff[i]
+        if math.isfinite(yaw_sp[i]):
+            rate += p[YAW_P] * _wrap_pi(yaw_sp[i] - yaw[i])
+        limit = math.radians(p[YAWRATE_MAX_DEG])
+        rate = 0.0 if grounded else min(max(rate, -limit), limit)
+        pos_o[i, 0], pos_o[i, 1], pos_o[i, 2] = px, py, pz
+        vel_o[i, 0], vel_o[i, 1], vel_o[i, 2] = nvx, nvy, nvz
+        acc_o[i, 0], acc_o[i, 1], acc_o[i, 2] = accx, accy, accz
+        thr_o[i, 0], thr_o[i, 1], thr_o[i, 2] = fx, fy, fz
+        int_o[i, 0], int_o[i, 1], int_o[i, 2] = ix, iy, iz
+        vd_o[i, 0], vd_o[i, 1], vd_o[i, 2] = dx, dy, dz
+        new_yaw = _wrap_pi(yaw[i] + rate * dt)
+        yaw_o[i] = new_yaw
+        rate_o[i] = rate
+        ground_o[i] = grounded
+        # attitude: the body's -z axis along the thrust, in the yaw frame
+        # body z = Rz(yaw) Ry(pitch) Rx(roll) e3 = (cos r sin p, -sin r, cos r cos p) in the yaw frame
+        magnitude = math.sqrt(fx * fx + fy * fy + fz * fz)
+        if magnitude < 1e-9:
+            roll_o[i] = 0.0
+            pitch_o[i] = 0.0
+        else:
+            ux, uy, uz = -fx / magnitude, -fy / magnitude, -fz / magnitude
+            c, s = math.cos(new_yaw), math.sin(new_yaw)
+            roll_o[i] = math.asin(min(max(s * ux - c * uy, -1.0), 1.0))
+            pitch_o[i] = math.atan2(c * ux + s * uy, uz)
+    return pos_o, vel_o, acc_o, thr_o, int_o, vd_o, yaw_o, rate_o, ground_o, roll_o, pitch_o
