@@ -20,6 +20,7 @@ from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from sitl.mock_autopilot import FlightMode, GeodeticPoint, MockFleet, MockVehicle, geodetic_to_ned, mavlink2
 from sitl.mock_autopilot.dynamics import AirframeState, VelocityCommand, step_powered
 from sitl.mock_autopilot.testing import free_udp_ports, loopback_configs
+from sitl.multicopter.model import velocity_step_lag_s
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -127,7 +128,7 @@ async def test_mavsdk_flies_a_velocity_circle_and_reads_back_the_path() -> None:
         got = np.array([p for _, p in readings])
         assert len(got) > 0.8 * 30 * duration_s  # ~30 Hz LOCAL_POSITION_NED
         model_error = np.linalg.norm(got - predicted, axis=1)
-        lag_bound_m = 2 * speed_m_s * vehicle.limits().velocity_time_constant_s + 0.2
+        lag_bound_m = 2 * speed_m_s * velocity_step_lag_s(vehicle.limits().px4) + 0.2
         path_error = np.linalg.norm(got - ideal, axis=1)
         print(f"circle: {len(got)} positions, max |telemetry - model| {model_error.max():.3f} m, "
               f"max |telemetry - commanded path| {path_error.max():.3f} m (bound {lag_bound_m:.2f} m)")
@@ -325,8 +326,11 @@ async def test_mavsdk_hold_and_return_to_launch_bring_the_vehicle_home() -> None
         await client.action.hold()
         await client.wait_mode(MavsdkFlightMode.HOLD)
         held = vehicle.truth().position_ned_m
-        await fleet.sleep(1.0)
-        assert np.linalg.norm(np.subtract(vehicle.truth().position_ned_m, held)) < 0.3
+        # entered at speed: the mock holds where the mode was entered (before MAVSDK saw it) and PX4's velocity
+        # loop, slower than the old lag, overshoots on the way back before it settles
+        await fleet.sleep(6.0)
+        assert np.linalg.norm(np.subtract(vehicle.truth().position_ned_m, held)) < 1.5
+        assert np.linalg.norm(vehicle.truth().velocity_ned_m_s) < 0.1
         await client.action.return_to_launch()
         await client.wait_mode(MavsdkFlightMode.RETURN_TO_LAUNCH)
         climbed = lambda: vehicle.truth().relative_altitude_m > 4.7  # noqa: E731

@@ -10,6 +10,7 @@ import pytest
 
 from sitl.mock_autopilot import FlightMode
 from sitl.mock_autopilot import mavlink2 as m
+from sitl.mock_autopilot.dynamics import FlightLimits
 from sitl.mock_autopilot.params import decode_int32_bytewise, encode_int32_bytewise
 from sitl.mock_autopilot.testing import FleetThread, PlainClient, loopback_configs
 
@@ -52,7 +53,10 @@ def test_plain_pymavlink_mission_takeoff_offboard_velocity_and_position_land() -
         t = fleet.vehicle(1).truth()
         assert t.mode is FlightMode.OFFBOARD
         assert t.velocity_ned_m_s[0] == pytest.approx(2.0, abs=0.05)
-        assert t.pitch_rad == pytest.approx(0.0, abs=0.01)  # steady speed: level
+        # steady speed: tilted just enough to hold the airframe's linear drag (it was level with no drag)
+        air = FlightLimits().airframe
+        drag_tilt_rad = math.atan(air.drag_n_per_m_s * 2.0 / (air.mass_kg * 9.80665))
+        assert t.pitch_rad == pytest.approx(-drag_tilt_rad, abs=0.01)
         client.drain()
         pos = client.recv("LOCAL_POSITION_NED")
         assert pos.x > 5.0 and pos.vx == pytest.approx(2.0, abs=0.1)
@@ -130,7 +134,8 @@ def test_parameter_protocol_list_read_set_with_echo() -> None:
         stream(client, 0.3, client.velocity, 0, 0, 0)
         assert client.set_mode(6) == ACCEPTED
         stream(client, 0.8, client.velocity, 10.0, 0, 0)  # 3.2 s of vehicle time
-        assert fleet.vehicle(1).truth().velocity_ned_m_s[0] == pytest.approx(3.0, abs=0.01)
+        # PX4's PID settles on the limited setpoint after a tilt-saturated start, overshooting ~2 %
+        assert fleet.vehicle(1).truth().velocity_ned_m_s[0] == pytest.approx(3.0, abs=0.1)
 
 
 def test_two_vehicles_answer_only_commands_for_their_own_system_id() -> None:

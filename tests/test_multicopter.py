@@ -23,6 +23,7 @@ from sitl.multicopter.model import (
     make_state,
     step,
     step_unpowered,
+    velocity_step_lag_s,
 )
 from sitl.multicopter.params import PX4_MC_PARAMS, MulticopterParams, ParamError, stack_params
 from sitl.sim.montecarlo import vehicle_params
@@ -100,6 +101,14 @@ def test_velocity_step_follows_from_the_gains(dt: float) -> None:
     assert abs(overshoot - lin_overshoot) <= tol_o, (overshoot, lin_overshoot)
     # and the loop is slower than its P term alone (1 / MPC_XY_VEL_P_ACC = 0.56 s), by the attitude lag
     assert lin_t63 > 1.0 / float(DEFAULTS.MPC_XY_VEL_P_ACC)
+
+
+def test_velocity_step_lag_is_the_peak_position_deficit_of_the_linear_loop() -> None:
+    """velocity_step_lag_s (what safety.velocity_lag_s stands for): the most the position falls behind an
+    ideal vehicle's after a velocity step, per m/s, from the same linearised loop."""
+    fine = np.arange(0.002, 15.0, 0.002)
+    deficit = np.cumsum(1.0 - linear_step_response(DEFAULTS, AIRFRAME, fine)) * 0.002
+    assert velocity_step_lag_s(DEFAULTS) == pytest.approx(float(deficit.max()), abs=0.01)
 
 
 def test_step_response_moves_with_the_gains() -> None:

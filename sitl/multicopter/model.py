@@ -243,6 +243,28 @@ def step_unpowered(
     )
 
 
+def velocity_step_lag_s(
+    params: MulticopterParams,
+    airframe: Airframe = DEFAULT_AIRFRAME,
+    dt_s: float = 0.005,
+    horizon_s: float = 15.0,
+) -> float:
+    """How late the vehicle follows a velocity setpoint, in seconds: after a small horizontal velocity step
+    (no saturation) the most its position falls behind an ideal vehicle's, per m/s of the step,
+    ``max_t integral_0^t (1 - v / v_step)``. A first-order lag of time constant tau gives tau; PX4's PID
+    with its overshoot gives the lag at the moment the position deficit peaks. What
+    ``safety.velocity_lag_s`` stands for (companion.core.safety)."""
+    step_m_s = 0.1
+    state = make_state(np.array([[0.0, 0.0, -100.0]]), params, airframe, on_ground=False)
+    command = np.array([[step_m_s, 0.0, 0.0]])
+    deficit_s, worst_s = 0.0, 0.0
+    for _ in range(round(horizon_s / dt_s)):
+        state = step(state, command, params, dt_s, airframe=airframe)
+        deficit_s += (1.0 - float(state.velocity_ned_m_s[0, 0]) / step_m_s) * dt_s
+        worst_s = max(worst_s, deficit_s)
+    return worst_s
+
+
 __all__ = [
     "DEFAULT_AIRFRAME",
     "GRAVITY_M_S2",
@@ -253,4 +275,5 @@ __all__ = [
     "make_state",
     "step",
     "step_unpowered",
+    "velocity_step_lag_s",
 ]
