@@ -326,7 +326,7 @@ async def test_mavsdk_hold_and_return_to_launch_bring_the_vehicle_home() -> None
         await client.action.hold()
         await client.wait_mode(MavsdkFlightMode.HOLD)
         held = vehicle.truth().position_ned_m
-        # entered at speed: the mock holds where the mode was entered (before MAVSDK saw it) and PX4's velocity
+        # entered at speed: the mock holds where the mode was entered (before MAVSDK saw it); PX4's velocity
         # loop, slower than the old lag, overshoots on the way back before it settles
         await fleet.sleep(6.0)
         assert np.linalg.norm(np.subtract(vehicle.truth().position_ned_m, held)) < 1.5
