@@ -28,7 +28,7 @@ def _law(orbit, p, centre, radius, k, displacement, braking_accel_m_s2=0.0):
     centre = np.asarray(centre, float)
     step = np.asarray(displacement, float)
     units = (unit_now, unit_next)
-    return as_velocity_ned_m_s(p, centre, step, r, r, *units, orbit.alpha, DT, braking_accel_m_s2)
+    return as_velocity_ned_m_s(p, centre, step, r, r, *units, orbit.alpha, DT, braking_accel_m_s2, 0.0)
 
 
 def test_as_law_error_shrinks_by_alpha_each_step_for_a_static_target() -> None:
@@ -111,9 +111,9 @@ def test_the_braking_cap_holds_the_feedback_at_the_stopping_speed(error, feed_fo
     # centre 0, radius 1, o(k+1) = o(k) + ff t: the law is gain e + ff (the feed-forward ff)
     args = (offset_now + e, np.zeros((1, 3)), np.zeros((1, 3)), np.ones((1, 2, 3)), np.ones((1, 2, 3)))
     units = (offset_now, offset_now + ff * dt_s)
-    law, _, _ = as_velocity_ned_m_s(*args, *units, alpha, dt_s, 0.0)
+    law, _, _ = as_velocity_ned_m_s(*args, *units, alpha, dt_s, 0.0, 0.0)
     np.testing.assert_allclose(law, ff + gain * e, atol=1e-9)
-    capped, _, _ = as_velocity_ned_m_s(*args, *units, alpha, dt_s, accel_m_s2)
+    capped, _, _ = as_velocity_ned_m_s(*args, *units, alpha, dt_s, accel_m_s2, 0.0)
     e_norm = float(np.linalg.norm(error))
     expected = min(abs(gain) * e_norm, np.sqrt(2.0 * accel_m_s2 * e_norm))
     np.testing.assert_allclose(np.linalg.norm(capped - law + gain * e, axis=-1), expected, atol=1e-9)

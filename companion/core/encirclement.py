@@ -75,7 +75,7 @@ _F2 = numba.float64[:, :]
 
 
 @numba.njit(
-    numba.types.Tuple((_F3, _F3, _F3))(_F3, _F2, _F2, _F3, _F3, _F3, _F3, *([numba.float64] * 3)),
+    numba.types.Tuple((_F3, _F3, _F3))(_F3, _F2, _F2, _F3, _F3, _F3, _F3, *([numba.float64] * 4)),
     cache=True,
     nogil=True,
     error_model="numpy",
@@ -91,6 +91,7 @@ def as_velocity_ned_m_s(
     alpha: float,
     dt_s: float,
     braking_accel_m_s2: float,
+    braking_lag_s: float,
 ) -> tuple[Array, Array, Array]:
     """The AS law for (B,2,3) guardians around (B,3) centres, per guardian in a compiled loop:
     ``u_i = ((alpha-1) q_i - alpha o_i(k) + o_i(k+1) + d) / t`` (eqs. (9)-(11), notes item 5) with
@@ -102,6 +103,8 @@ def as_velocity_ned_m_s(
     ``(alpha - 1) e / t`` (``e = q - o``), which asks for speeds a vehicle with an acceleration limit
     cannot stop from in time (behind the safety filter's acceleration limit that overshoots and rings),
     at ``sqrt(2 a |e|)``, the speed from which ``a`` stops within ``|e|``: the approach stays monotone.
+    A vehicle following its setpoint ``braking_lag_s`` late (``safety.velocity_lag_s``) needs ``v L`` more
+    room, so the cap is the speed with ``v L + v^2 / (2 a) = |e|``: ``sqrt((a L)^2 + 2 a |e|) - a L``.
     The feed-forward part (orbit motion and centre displacement) is kept. 0: the paper's law as it is.
     """
     rows = position_ned_m.shape[0]
@@ -109,8 +112,11 @@ def as_velocity_ned_m_s(
     relative = np.empty((rows, 2, 3))
     offset_next = np.empty((rows, 2, 3))
     gain = (alpha - 1.0) / dt_s
-    # |gain| |e| <= sqrt(2 a |e|) exactly when |e| <= 2 a / gain^2: no cap (a guardian on its orbit)
-    uncapped_m = 2.0 * braking_accel_m_s2 / (gain * gain) * (1.0 - 1e-9)
+    # |gain| |e| <= sqrt((a L)^2 + 2 a |e|) - a L exactly when |e| <= 2 a (1 - |gain| L) / gain^2: no cap
+    # (a guardian on its orbit)
+    late_m_s = braking_accel_m_s2 * braking_lag_s  # a L
+    uncapped_m = max(0.0, 2.0 * braking_accel_m_s2 * (1.0 - abs(gain) * braking_lag_s)) / (gain * gain)
+    uncapped_m *= 1.0 - 1e-9
     error = np.empty(3)
     for r in range(rows):
         ru = r % unit_now.shape[0]
@@ -130,7 +136,7 @@ def as_velocity_ned_m_s(
             if err_sq < uncapped_m * uncapped_m:
                 continue
             err_norm = math.sqrt(err_sq)
-            cap = math.sqrt((2.0 * braking_accel_m_s2) * err_norm)
+            cap = math.sqrt(late_m_s * late_m_s + (2.0 * braking_accel_m_s2) * err_norm) - late_m_s
             scale = min(1.0, cap / max(abs(gain) * err_norm, 1e-12))  # |feedback| = |gain| |e|
             for axis in range(3):
                 velocity[r, i, axis] = velocity[r, i, axis] - (error[axis] * gain) * (1.0 - scale)

@@ -447,7 +447,8 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
             unit_next = np.where(rows, unit_t1[1], unit_next)
     braking_accel = params.safety.max_accel_xy_m_s2 if params.braking_aware else 0.0
     v_raw, relative, offset_next = as_velocity_ned_m_s(
-        p, centre, centre_disp, r_now, r_next, unit_now, unit_next, params.orbit.alpha, dt, braking_accel
+        p, centre, centre_disp, r_now, r_next, unit_now, unit_next, params.orbit.alpha, dt, braking_accel,
+        params.safety.velocity_lag_s if params.braking_aware else 0.0,
     )
     clear_of_target2 = None
     if params.target2_clearance_m > 0.0:
