@@ -2,9 +2,10 @@
 loop pass (numba; the maths of ``sitl.multicopter.model``, whose docstring gives the PX4 sources).
 
 Compiled when the module is imported, for its one signature, and cached on disk (``NUMBA_CACHE_DIR`` or
-beside this file), like ``companion.core.cv_filter``. Measured (benchmarks/bench_multicopter.py): the numpy
-version of this step cost about 0.8 ms per call for 1000 vehicles and 0.4 ms for one (the mock's case), so
-that guardian sim spent most of its time in the airframe and the mock could not hold its tick rate.
+beside this file), like ``companion.core.cv_filter``. Why compiled: the numpy version of this step, profiled
+on this 2-core machine under the other sessions' load, cost 0.8 ms per call for 1000 vehicles and 0.4-1.6 ms
+for the mock's one (against a 10 ms tick at x4 speed: the mock's OFFBOARD tests missed their setpoint
+stream); benchmarks/bench_multicopter.py prints what this one costs.
 """
 
 from __future__ import annotations
