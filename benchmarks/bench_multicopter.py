@@ -69,7 +69,7 @@ def main() -> int:
     big = float(np.median([time_model_step_us((1000, 2), 200) for _ in range(reps)]))
     print(f"   batch of one (sitl.multicopter.model.step)            {one:8.1f} us")
     print(f"   batch of one through the mock (dynamics.step_powered)  {mock:8.1f} us")
-    print(f"   1000 runs x 2 guardians                                {big:8.1f} us ({big / 2000:.3f} us each)")
+    print(f"   1000 runs x 2 guardians                                {big:8.1f} us")
     print(f"2. Monte Carlo, {args.runs} full runs of 1000 steps (paper, kf), {args.workers} processes")
     for model in ("ideal", "px4"):
         each = [runs_per_s(model, args.runs, args.workers) for _ in range(reps)]
