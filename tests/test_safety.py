@@ -255,9 +255,9 @@ def test_lagging_guardians_flying_at_each_other_stop_apart(speed_m_s, offset_m, 
 
 def _height_extremes_m(limits, raw_vz_m_s, start_height_m, start_vz_m_s, steps=200):
     """One guardian flying a constant vertical command through the filter on the mock PX4's airframe model
-    (first-order lag 0.25 s, vertical acceleration 3 m/s^2 down, 4 m/s^2 up; guardian 2 parked far away):
-    the lowest and highest heights it reaches."""
-    airframe = FlightLimits(z_speed_max_up_m_s=3.0, z_speed_max_down_m_s=1.5)
+    (sitl.multicopter: PX4's velocity controller, MPC_Z_VEL_MAX_UP 3 m/s, MPC_Z_VEL_MAX_DN 1.5 m/s; guardian
+    2 parked far away): the lowest and highest heights it reaches."""
+    airframe = FlightLimits()
     start_ned_m = np.array([0.0, 0.0, -start_height_m])
     state = AirframeState(position_ned_m=start_ned_m, velocity_ned_m_s=np.array([0.0, 0.0, start_vz_m_s]))
     raw = np.array([[[0.0, 0.0, raw_vz_m_s], [0.0, 0.0, 0.0]]])
