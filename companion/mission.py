@@ -134,7 +134,9 @@ class ControlSection:
     vertical_amplitude_target2: float = _f("fraction of r", -1.0, 2.0, default=-1.0)
     # yaw setpoint: the attitude law's `world` (north), or `face_target` (face the orbit centre)
     yaw_mode: str = _choice("world", "face_target", default="world")
-    braking_aware: bool = False  # beyond the paper: cap the law's feedback at sqrt(2 a |e|)
+    # beyond the paper: cap the law's feedback at the speed that stops within |e| at the acceleration limit
+    # a, for a vehicle safety.velocity_lag_s late L: sqrt((a L)^2 + 2 a |e|) - a L
+    braking_aware: bool = False
     # beyond the paper: "both" guardians close in (the paper), or "striker": guardian 1 closes in while
     # guardian 2 keeps the r2 orbit and keeps observing
     takedown_mode: str = _choice("both", "striker", default="both")
@@ -182,8 +184,9 @@ class SafetySection:
     # beyond the paper: outside the take-down no guardian is commanded closer than this to the estimate
     # of Target 2 (its approach is braked, it slides round); 0 = off (the paper)
     target2_clearance_m: float = _f("m", 0.0, 500.0, default=2.0)
-    # how late the vehicle's velocity follows a setpoint (PX4's velocity loop; the mock's lag is 0.25 s): the
-    # Target-2 clearance and the separation braking start braking this much earlier
+    # how late the vehicle's velocity follows a setpoint (PX4's velocity loop: 0.62 s with PX4's default
+    # gains, sitl.multicopter.model.velocity_step_lag_s): the Target-2 clearance, the separation braking and
+    # the braking-aware law (control.braking_aware) start braking this much earlier
     velocity_lag_s: float = _f("s", 0.0, 10.0, default=0.3)
     # beyond the paper: brake the guardians' approach to each other in time for velocity_lag_s, so lagging
     # vehicles stay min_separation_m apart: "outside_takedown" (where they fly fast: a guardian crossing to

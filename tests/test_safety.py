@@ -297,9 +297,10 @@ def test_a_lagging_vehicle_climbing_at_the_ceiling_stops_below_it(room_m, climb_
 
 def test_without_the_lag_the_one_step_floor_lets_the_vehicle_sink_below_it() -> None:
     # What the stopping curve is for: with no lag allowed for, the command stops at the floor but the
-    # vehicle overshoots it by its lag (~0.3 m at 1.2 m/s).
+    # vehicle overshoots it by its lag (~0.08 m at 1.2 m/s: PX4's vertical loop, MPC_Z_VEL_P_ACC 4, lags
+    # less than its horizontal one; the old mock's 0.25 s lag sank ~0.3 m).
     lowest, _ = _height_extremes_m(dataclasses.replace(LIMITS, velocity_lag_s=0.0), 5.0, 8.0, 1.2)
-    assert lowest < LIMITS.altitude_floor_m - 0.1
+    assert lowest < LIMITS.altitude_floor_m - 0.05
 
 
 def test_guard0_acts_only_on_the_rows_it_is_given() -> None:
