@@ -88,8 +88,8 @@ def test_a_lagging_vehicle_keeps_clear_of_a_peer_that_ignores_it(
     bearing_rad, start_m, speed_m_s, aim_off_rad, peer_speed_m_s, peer_heading_rad, loss, seed
 ) -> None:
     """Our law flies (about) at the peer; the peer flies straight on, doing nothing for us; its reports
-    are lost at random. On the mock PX4's airframe (lag 0.25 s, 3 m/s^2) the vehicles never come within
-    the minimum separation (horizontally, so in 3-D too)."""
+    are lost at random. On the mock PX4's airframe (PX4's velocity controller, sitl.multicopter) the
+    vehicles never come within the minimum separation (horizontally, so in 3-D too)."""
     rng = np.random.default_rng(seed)
     peer_p = np.array([0.0, 0.0, -10.0])
     peer_v = peer_speed_m_s * np.array([math.cos(peer_heading_rad), math.sin(peer_heading_rad), 0.0])
@@ -123,8 +123,9 @@ def test_a_lagging_vehicle_keeps_clear_of_a_peer_that_ignores_it(
 @pytest.mark.parametrize(
     "case, loss, seed",
     # seeds where the vehicles do come closer than the minimum without the guard (on dryrun.toml with
-    # vertical_amplitude_target2 = 0.2; at 0.08 seeds 3 and 7 were such cases)
-    [("parked", 0.0, 4), ("straight", 0.3, 4)],
+    # vertical_amplitude_target2 = 0.2; at 0.08 seeds 3 and 7 were such cases; on PX4's velocity loop,
+    # sitl.multicopter, "straight" at 30 % loss comes within 0.73 m at seed 2 and no longer at seed 4)
+    [("parked", 0.0, 4), ("straight", 0.3, 2)],
 )
 def test_two_cores_on_stale_views_keep_the_vehicles_apart_with_the_guard(
     case: str, loss: float, seed: int
