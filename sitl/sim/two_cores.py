@@ -6,8 +6,8 @@ each report lost with ``loss_fraction``, as are its own ranges and its setpoints
 keeps flying the last setpoint it got), flies its own row, optionally through the service's
 non-cooperative separation guard (``companion.core.peer_separation``), on the mock PX4's airframe model
 (``sitl.mock_autopilot.dynamics.step_powered``: the shared multicopter model, PX4's velocity controller, as
-a batch of one) at five substeps a tick. Target 2 follows a given path; a run ends at the first hit (a
-guardian within ``capture_radius_m`` of it). Much cheaper than a dry run for the separation in the take-down:
+a batch of one, with the mission's ``[sim.px4]`` parameters) at five substeps a tick. Target 2 follows a
+given path; a run ends at the first hit (a guardian within ``capture_radius_m`` of it). Much cheaper than a dry run for the separation in the take-down:
 ``benchmarks/separation_two_cores.py`` prints the table, tests/test_peer_separation.py asserts on it.
 """
 
@@ -30,6 +30,7 @@ from companion.core.step import (
 )
 from companion.mission import Mission
 from sitl.mock_autopilot.dynamics import AirframeState, FlightLimits, VelocityCommand, step_powered
+from sitl.multicopter.params import MulticopterParams
 
 SUBSTEPS = 5
 Path = Callable[[float], np.ndarray]  # time since start (s) -> Target 2's NED position (3,)
@@ -75,7 +76,7 @@ def run_two_cores(
     rng = np.random.default_rng(seed)
     params = make_core_params(mission)
     dt = params.dt_s
-    air = airframe or FlightLimits()
+    air = airframe or FlightLimits(MulticopterParams.from_px4(mission.sim.px4, "sim.px4."))
     sigma = mission.sensor.range_sigma_m
     states = [make_initial_state(params, 1), make_initial_state(params, 1)]
     vehicles = [AirframeState(position_ned_m=np.array(p, dtype=float)) for p in mission.guardians.start_ned_m]
