@@ -7,8 +7,9 @@ keeps flying the last setpoint it got), flies its own row, optionally through th
 non-cooperative separation guard (``companion.core.peer_separation``), on the mock PX4's airframe model
 (``sitl.mock_autopilot.dynamics.step_powered``: the shared multicopter model, PX4's velocity controller, as
 a batch of one, with the mission's ``[sim.px4]`` parameters) at five substeps a tick. Target 2 follows a
-given path; a run ends at the first hit (a guardian within ``capture_radius_m`` of it). Much cheaper than a dry run for the separation in the take-down:
-``benchmarks/separation_two_cores.py`` prints the table, tests/test_peer_separation.py asserts on it.
+given path; a run ends at the first hit (a guardian within ``capture_radius_m`` of it). Much cheaper than a
+dry run for the separation in the take-down: ``benchmarks/separation_two_cores.py`` prints the table,
+tests/test_peer_separation.py asserts on it.
 """
 
 from __future__ import annotations
