@@ -134,7 +134,9 @@ class ControlSection:
     vertical_amplitude_target2: float = _f("fraction of r", -1.0, 2.0, default=-1.0)
     # yaw setpoint: the attitude law's `world` (north), or `face_target` (face the orbit centre)
     yaw_mode: str = _choice("world", "face_target", default="world")
-    braking_aware: bool = False  # beyond the paper: cap the law's feedback at sqrt(2 a |e|)
+    # beyond the paper: cap the law's feedback at the speed that stops within |e| at the acceleration limit
+    # a, for a vehicle safety.velocity_lag_s late L: sqrt((a L)^2 + 2 a |e|) - a L
+    braking_aware: bool = False
     # beyond the paper: "both" guardians close in (the paper), or "striker": guardian 1 closes in while
     # guardian 2 keeps the r2 orbit and keeps observing
     takedown_mode: str = _choice("both", "striker", default="both")
@@ -182,8 +184,9 @@ class SafetySection:
     # beyond the paper: outside the take-down no guardian is commanded closer than this to the estimate
     # of Target 2 (its approach is braked, it slides round); 0 = off (the paper)
     target2_clearance_m: float = _f("m", 0.0, 500.0, default=2.0)
-    # how late the vehicle's velocity follows a setpoint (PX4's velocity loop; the mock's lag is 0.25 s): the
-    # Target-2 clearance and the separation braking start braking this much earlier
+    # how late the vehicle's velocity follows a setpoint (PX4's velocity loop: 0.62 s with PX4's default
+    # gains, sitl.multicopter.model.velocity_step_lag_s): the Target-2 clearance, the separation braking and
+    # the braking-aware law (control.braking_aware) start braking this much earlier
     velocity_lag_s: float = _f("s", 0.0, 10.0, default=0.3)
     # beyond the paper: brake the guardians' approach to each other in time for velocity_lag_s, so lagging
     # vehicles stay min_separation_m apart: "outside_takedown" (where they fly fast: a guardian crossing to
@@ -258,6 +261,12 @@ class SimSection:
     # dry run: a new Target 2 this long after each hit (from target2.start_ned_m about Target 1's
     # current position, with its jitter); 0 = never (guardian sim stops at the first capture)
     target2_respawn_s: float = _f("s", 0.0, 3600.0, default=0.0)
+    # how guardian sim flies the guardians: `px4` (PX4's velocity controller on a quadrotor airframe,
+    # sitl.multicopter) or `ideal` (exactly the commanded velocity, p += dt v: the paper's kinematics)
+    vehicle_model: str = _choice("px4", "ideal", default="px4")
+    # vehicle_model = "px4": PX4 parameters by their PX4 names ([sim.px4] MPC_XY_VEL_P_ACC = 2.0), over PX4's
+    # defaults; the simulator refuses unknown names and values outside PX4's ranges
+    px4: dict[str, float] = field(default_factory=dict)
 
 
 def _ports(default: tuple[int, int]):
@@ -365,6 +374,11 @@ def _convert(tp: Any, value: Any, path: str, meta: Mapping[str, Any]) -> Any:
         if not isinstance(value, dict):
             raise MissionError(f"{path} = {_fmt(value)}: expected a table [{path}]")
         return _build(tp, value, path)
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise MissionError(f"{path} = {_fmt(value)}: expected a table [{path}] of NAME = number")
+        item_type = typing.get_args(tp)[1]
+        return {str(k): _convert(item_type, v, f"{path}.{k}", {}) for k, v in value.items()}
     if origin is tuple:
         args = typing.get_args(tp)
         if not isinstance(value, list) or len(value) != len(args):

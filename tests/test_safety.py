@@ -255,9 +255,9 @@ def test_lagging_guardians_flying_at_each_other_stop_apart(speed_m_s, offset_m, 
 
 def _height_extremes_m(limits, raw_vz_m_s, start_height_m, start_vz_m_s, steps=200):
     """One guardian flying a constant vertical command through the filter on the mock PX4's airframe model
-    (first-order lag 0.25 s, vertical acceleration 3 m/s^2 down, 4 m/s^2 up; guardian 2 parked far away):
-    the lowest and highest heights it reaches."""
-    airframe = FlightLimits(z_speed_max_up_m_s=3.0, z_speed_max_down_m_s=1.5)
+    (sitl.multicopter: PX4's velocity controller, MPC_Z_VEL_MAX_UP 3 m/s, MPC_Z_VEL_MAX_DN 1.5 m/s; guardian
+    2 parked far away): the lowest and highest heights it reaches."""
+    airframe = FlightLimits()
     start_ned_m = np.array([0.0, 0.0, -start_height_m])
     state = AirframeState(position_ned_m=start_ned_m, velocity_ned_m_s=np.array([0.0, 0.0, start_vz_m_s]))
     raw = np.array([[[0.0, 0.0, raw_vz_m_s], [0.0, 0.0, 0.0]]])
@@ -297,9 +297,10 @@ def test_a_lagging_vehicle_climbing_at_the_ceiling_stops_below_it(room_m, climb_
 
 def test_without_the_lag_the_one_step_floor_lets_the_vehicle_sink_below_it() -> None:
     # What the stopping curve is for: with no lag allowed for, the command stops at the floor but the
-    # vehicle overshoots it by its lag (~0.3 m at 1.2 m/s).
+    # vehicle overshoots it by its lag (~0.08 m at 1.2 m/s: PX4's vertical loop, MPC_Z_VEL_P_ACC 4, lags
+    # less than its horizontal one; the old mock's 0.25 s lag sank ~0.3 m).
     lowest, _ = _height_extremes_m(dataclasses.replace(LIMITS, velocity_lag_s=0.0), 5.0, 8.0, 1.2)
-    assert lowest < LIMITS.altitude_floor_m - 0.1
+    assert lowest < LIMITS.altitude_floor_m - 0.05
 
 
 def test_guard0_acts_only_on_the_rows_it_is_given() -> None:

@@ -1,0 +1,279 @@
+"""A multicopter under PX4's velocity controller, vectorised over a batch of vehicles (pure numpy, no I/O).
+
+What one :func:`step` does, for every vehicle of the batch at once (shapes ``S + (3,)``, ``S`` any batch
+shape: ``(N,)`` for N vehicles, ``(B, 2)`` for B runs of two guardians):
+
+1. The velocity setpoint is limited like ``PositionControl::_positionControl``
+   (src/modules/mc_pos_control/PositionControl/PositionControl.cpp) does without a position setpoint:
+   horizontal speed to MPC_XY_VEL_MAX (``ControlMath::constrainXY``), vertical to MPC_Z_VEL_MAX_UP/DN.
+2. ``PositionControl::_velocityControl``: acceleration setpoint = P * error + integral - D * (derivative of
+   the velocity, low-passed at MPC_VELD_LP: the ``BlockDerivative`` of ``MulticopterPositionControl::
+   set_vehicle_states``); ``_accelerationControl`` turns it into a thrust vector whose tilt is limited to
+   MPC_TILTMAX_AIR (``ControlMath::limitTilt``) and whose collective thrust assumes MPC_THR_HOVER hovers; the
+   vertical thrust is saturated to MPC_THR_MIN/MAX keeping MPC_THR_XY_MARG for the horizontal, the
+   horizontal to what is left; anti-windup: the vertical integrator stops at the thrust limits, the
+   horizontal one is tracked back by 2 / MPC_XY_VEL_P_ACC times the part of the acceleration the saturation
+   cut; the vertical integral is bounded by g. There is no MPC_ACC_HOR anywhere: in OFFBOARD the setpoint
+   reaches this controller unshaped, so the tilt limit is the only acceleration limit.
+3. The airframe: the thrust axis follows the setpoint's with the attitude loop's time constant
+   1 / MC_ROLL_P (``AttitudeControl::update``, src/modules/mc_att_control/AttitudeControl/AttitudeControl.cpp,
+   rate loop taken as fast); thrust -> acceleration by the true hover thrust (mass and maximum thrust, which
+   may differ from MPC_THR_HOVER), gravity, linear drag on the airspeed (velocity minus wind and gust).
+   Yaw follows the yaw setpoint at MC_YAW_P, its rate limited to MC_YAWRATE_MAX (``AttitudeControl::update``).
+   Ground contact at z = 0 (NED, z down): on the ground with no climb asked the integrator is reset, as
+   ``MulticopterPositionControl::Run`` does before take-off.
+
+Integration: the controller and the airframe advance together with step ``dt_s`` (callers substep to at most
+:data:`MAX_STEP_S`, PX4's position loop running at the estimator's 50 Hz or faster).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from sitl.multicopter.kernel import step_vehicles
+from sitl.multicopter.params import MulticopterParams
+
+GRAVITY_M_S2 = 9.80665  # CONSTANTS_ONE_G
+MAX_STEP_S = 0.02  # the largest controller/airframe step callers should use (PX4: 50 Hz or faster)
+_EZ = np.array([0.0, 0.0, 1.0])
+
+
+@dataclass(frozen=True)
+class Airframe:
+    """The physical vehicle (not PX4 parameters): mass, all motors' thrust at full throttle, linear drag.
+
+    The defaults: a 1.5 kg quadrotor that hovers at half thrust (PX4's MPC_THR_HOVER default) with a drag
+    of 0.3 N per m/s of airspeed (0.2 /s)."""
+
+    mass_kg: float = 1.5
+    max_thrust_n: float = 2.0 * 1.5 * GRAVITY_M_S2
+    drag_n_per_m_s: float = 0.3
+
+    @property
+    def hover_thrust(self) -> float:
+        """The normalised thrust that really hovers."""
+        return self.mass_kg * GRAVITY_M_S2 / self.max_thrust_n
+
+
+DEFAULT_AIRFRAME = Airframe()
+
+
+@dataclass(frozen=True)
+class Wind:
+    """Mean wind (NED velocity of the air) and gusts: a first-order Gauss-Markov velocity per axis."""
+
+    velocity_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    gust_sigma_m_s: float = 0.0
+    gust_correlation_s: float = 2.0
+
+
+@dataclass(frozen=True)
+class MulticopterState:
+    """True state of a batch of vehicles (local NED about home, z down) and the controller's memory."""
+
+    position_ned_m: np.ndarray  # S + (3,)
+    velocity_ned_m_s: np.ndarray  # S + (3,)
+    acceleration_ned_m_s2: np.ndarray  # S + (3,)
+    thrust_ned: np.ndarray  # S + (3,) normalised thrust the motors produce (sign of PX4's thrust setpoint)
+    velocity_integral_m_s2: np.ndarray  # S + (3,) PositionControl::_vel_int
+    velocity_derivative_m_s2: np.ndarray  # S + (3,) PositionControl::_vel_dot (low-passed)
+    previous_velocity_ned_m_s: np.ndarray  # S + (3,) the derivative's last input
+    gust_ned_m_s: np.ndarray  # S + (3,)
+    yaw_rad: np.ndarray  # S
+    yaw_rate_rad_s: np.ndarray  # S
+    on_ground: np.ndarray  # S, bool
+    roll_rad: np.ndarray  # S: roll and pitch (ZYX Euler) of the thrust axis at the yaw; level with no thrust
+    pitch_rad: np.ndarray  # S
+
+    @property
+    def batch_shape(self) -> tuple[int, ...]:
+        return self.yaw_rad.shape
+
+    def row(self, index: int | tuple[int, ...]) -> MulticopterState:
+        """The state of one vehicle as a batch of one."""
+        return MulticopterState(
+            **{f.name: np.asarray(getattr(self, f.name)[index])[None] for f in dataclasses.fields(self)}
+        )
+
+
+def make_state(
+    position_ned_m: np.ndarray,
+    params: MulticopterParams,
+    airframe: Airframe = DEFAULT_AIRFRAME,
+    yaw_rad: np.ndarray | float = 0.0,
+    on_ground: np.ndarray | bool | None = None,
+) -> MulticopterState:
+    """Vehicles at rest at ``position_ned_m`` (S + (3,)): hovering in equilibrium when airborne (the vertical
+    integrator already holds the gap between MPC_THR_HOVER and the true hover thrust), idle on the ground.
+    ``on_ground`` defaults to "z >= 0"."""
+    p = np.array(position_ned_m, dtype=float)
+    shape = p.shape[:-1]
+    ground = (p[..., 2] >= 0.0) if on_ground is None else np.broadcast_to(np.asarray(on_ground), shape).copy()
+    hover_belief = np.broadcast_to(params.MPC_THR_HOVER, shape)
+    integral = np.zeros(p.shape)
+    integral[..., 2] = np.where(ground, 0.0, GRAVITY_M_S2 * (1.0 - airframe.hover_thrust / hover_belief))
+    thrust = np.zeros(p.shape)
+    thrust[..., 2] = np.where(ground, 0.0, -airframe.hover_thrust)
+    zeros = np.zeros(p.shape)
+    return MulticopterState(
+        position_ned_m=p,
+        velocity_ned_m_s=zeros.copy(),
+        acceleration_ned_m_s2=zeros.copy(),
+        thrust_ned=thrust,
+        velocity_integral_m_s2=integral,
+        velocity_derivative_m_s2=zeros.copy(),
+        previous_velocity_ned_m_s=zeros.copy(),
+        gust_ned_m_s=zeros.copy(),
+        yaw_rad=np.broadcast_to(np.asarray(yaw_rad, dtype=float), shape).copy(),
+        yaw_rate_rad_s=np.zeros(shape),
+        on_ground=np.asarray(ground, dtype=bool),
+        roll_rad=np.zeros(shape),
+        pitch_rad=np.zeros(shape),
+    )
+
+
+def step(
+    state: MulticopterState,
+    velocity_sp_ned_m_s: np.ndarray,
+    params: MulticopterParams,
+    dt_s: float,
+    *,
+    yaw_sp_rad: np.ndarray | float | None = None,
+    yawspeed_sp_rad_s: np.ndarray | float | None = None,
+    airframe: Airframe = DEFAULT_AIRFRAME,
+    wind: Wind | None = None,
+    rng: np.random.Generator | None = None,
+) -> MulticopterState:
+    """Advance every vehicle ``dt_s`` (<= :data:`MAX_STEP_S`) flying ``velocity_sp_ned_m_s`` (S + (3,)) with
+    motors running (the module docstring; compiled in ``sitl.multicopter.kernel.step_vehicles``).
+    ``yaw_sp_rad`` NaN or None holds the current yaw (PositionControl::update); a yaw-rate setpoint is a
+    feed-forward. Gusts need ``rng``."""
+    shape = state.yaw_rad.shape
+    n = math.prod(shape)
+    vec = (*shape, 3)
+
+    def flat(a: np.ndarray | float, full: tuple[int, ...], last: tuple[int, ...]) -> np.ndarray:
+        if not (
+            type(a) is np.ndarray and a.shape == full and a.dtype == np.float64
+            and a.flags.writeable and a.flags.c_contiguous  # what the compiled step takes
+        ):
+            a = np.array(np.broadcast_to(np.asarray(a, dtype=float), full))
+        return a.reshape((n, *last))
+
+    def rows(a: np.ndarray) -> np.ndarray:
+        return flat(a, vec, (3,))
+
+    def column(a: np.ndarray | float | None, fill: float) -> np.ndarray:
+        return flat(fill if a is None else a, shape, ())
+
+    gust = state.gust_ned_m_s
+    air_offset = np.zeros(vec)
+    if wind is not None:
+        if wind.gust_sigma_m_s > 0.0:
+            if rng is None:
+                raise ValueError("gusts need a random generator (rng)")
+            keep = math.exp(-dt_s / wind.gust_correlation_s)
+            noise = rng.standard_normal(vec)
+            gust = keep * gust + wind.gust_sigma_m_s * math.sqrt(1.0 - keep * keep) * noise
+        air_offset = np.asarray(wind.velocity_ned_m_s, dtype=float) + gust
+    out = step_vehicles(
+        rows(state.position_ned_m),
+        rows(state.velocity_ned_m_s),
+        rows(state.thrust_ned),
+        rows(state.velocity_integral_m_s2),
+        rows(state.velocity_derivative_m_s2),
+        rows(state.previous_velocity_ned_m_s),
+        rows(air_offset),
+        column(state.yaw_rad, 0.0),
+        rows(velocity_sp_ned_m_s),
+        column(yaw_sp_rad, math.nan),
+        column(yawspeed_sp_rad_s, 0.0),
+        params.packed(shape),
+        airframe.hover_thrust,
+        airframe.drag_n_per_m_s / airframe.mass_kg,
+        float(dt_s),
+    )
+    position, velocity, accel, thrust, integral, vel_dot, yaw, yaw_rate, grounded, roll, pitch = out
+    return MulticopterState(
+        position_ned_m=position.reshape(vec),
+        velocity_ned_m_s=velocity.reshape(vec),
+        acceleration_ned_m_s2=accel.reshape(vec),
+        thrust_ned=thrust.reshape(vec),
+        velocity_integral_m_s2=integral.reshape(vec),
+        velocity_derivative_m_s2=vel_dot.reshape(vec),
+        previous_velocity_ned_m_s=state.velocity_ned_m_s,
+        gust_ned_m_s=gust,
+        yaw_rad=yaw.reshape(shape),
+        yaw_rate_rad_s=yaw_rate.reshape(shape),
+        on_ground=grounded.reshape(shape),
+        roll_rad=roll.reshape(shape),
+        pitch_rad=pitch.reshape(shape),
+    )
+
+
+def step_unpowered(
+    state: MulticopterState, dt_s: float, airframe: Airframe = DEFAULT_AIRFRAME
+) -> MulticopterState:
+    """Motors stopped: free fall with the airframe's drag, at rest once on the ground; controller reset."""
+    accel = -(airframe.drag_n_per_m_s / airframe.mass_kg) * state.velocity_ned_m_s
+    accel[..., 2] += GRAVITY_M_S2
+    accel = np.where(state.on_ground[..., None], 0.0, accel)
+    velocity = state.velocity_ned_m_s + accel * dt_s
+    position = state.position_ned_m + velocity * dt_s
+    grounded = state.on_ground | (position[..., 2] >= 0.0)
+    position[..., 2] = np.where(grounded, 0.0, position[..., 2])
+    g3 = grounded[..., None]
+    zeros = np.zeros(state.position_ned_m.shape)
+    return dataclasses.replace(
+        state,
+        position_ned_m=position,
+        velocity_ned_m_s=np.where(g3, 0.0, velocity),
+        acceleration_ned_m_s2=np.where(g3, 0.0, accel),
+        thrust_ned=zeros,
+        velocity_integral_m_s2=zeros.copy(),
+        velocity_derivative_m_s2=zeros.copy(),
+        previous_velocity_ned_m_s=np.where(g3, 0.0, velocity),
+        yaw_rate_rad_s=np.zeros(state.yaw_rad.shape),
+        on_ground=grounded,
+    )
+
+
+def velocity_step_lag_s(
+    params: MulticopterParams,
+    airframe: Airframe = DEFAULT_AIRFRAME,
+    dt_s: float = 0.005,
+    horizon_s: float = 15.0,
+) -> float:
+    """How late the vehicle follows a velocity setpoint, in seconds: after a small horizontal velocity step
+    (no saturation) the most its position falls behind an ideal vehicle's, per m/s of the step,
+    ``max_t integral_0^t (1 - v / v_step)``. A first-order lag of time constant tau gives tau; PX4's PID
+    with its overshoot gives the lag at the moment the position deficit peaks. What
+    ``safety.velocity_lag_s`` stands for (companion.core.safety)."""
+    step_m_s = 0.1
+    state = make_state(np.array([[0.0, 0.0, -100.0]]), params, airframe, on_ground=False)
+    command = np.array([[step_m_s, 0.0, 0.0]])
+    deficit_s, worst_s = 0.0, 0.0
+    for _ in range(round(horizon_s / dt_s)):
+        state = step(state, command, params, dt_s, airframe=airframe)
+        deficit_s += (1.0 - float(state.velocity_ned_m_s[0, 0]) / step_m_s) * dt_s
+        worst_s = max(worst_s, deficit_s)
+    return worst_s
+
+
+__all__ = [
+    "DEFAULT_AIRFRAME",
+    "GRAVITY_M_S2",
+    "MAX_STEP_S",
+    "Airframe",
+    "MulticopterState",
+    "Wind",
+    "make_state",
+    "step",
+    "step_unpowered",
+    "velocity_step_lag_s",
+]
