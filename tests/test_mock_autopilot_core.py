@@ -19,6 +19,7 @@ from sitl.mock_autopilot.dynamics import (
     step_unpowered,
     tilt_from_acceleration,
 )
+from sitl.mock_autopilot.navigation import stop_point_ned_m
 from sitl.mock_autopilot.params import (
     ParamError,
     ParameterStore,
@@ -170,8 +171,10 @@ def test_offboard_needs_a_fresh_setpoint_of_a_stream_faster_than_2_hz() -> None:
     assert sim.c.set_mode(FlightMode.OFFBOARD, 1.0, sim.a, OK)[0] is CommandResult.ACCEPTED
 
 
+# 0 (Position) without RC: PX4 refuses the manual fallback and takes NAV_RCL_ACT's action (2, Return);
+# the mock used to hold here (issue 18; every COM_OBL_RC_ACT value is in tests/test_mock_px4_offboard.py)
 @pytest.mark.parametrize(("action", "mode"), [(5, FlightMode.HOLD), (4, FlightMode.LAND), (3, FlightMode.RTL),
-                                               (0, FlightMode.HOLD)])
+                                               (0, FlightMode.RTL)])
 def test_offboard_loss_takes_com_obl_rc_act_after_com_of_loss_t(action: int, mode: FlightMode) -> None:
     sim = Sim(COM_OF_LOSS_T=0.7, COM_OBL_RC_ACT=action)
     sim.c.arm(sim.t, sim.a, OK)
@@ -274,7 +277,11 @@ def test_pilot_takeover_leaves_offboard_and_ignores_setpoints(mode: FlightMode) 
     sim.run(1.0, setpoint=sp)
     sim.c.pilot_takeover(mode, sim.t, sim.a)
     taken_over_at = sim.a.position_ned_m.copy()
+    # POSCTL holds where the pilot took over; HOLD brakes to PX4's pre-projected stop point (issue 18)
+    stop_at = taken_over_at if mode is FlightMode.POSCTL else stop_point_ned_m(
+        taken_over_at, sim.a.velocity_ned_m_s, sim.params
+    )
     sim.run(6.0, setpoint=sp)  # the companion keeps streaming 2 m/s north
     assert sim.c.mode is mode
     assert abs(sim.a.velocity_ned_m_s[0]) < 0.05  # stopped: holds instead of following
-    assert np.linalg.norm(sim.a.position_ned_m - taken_over_at) < 1.0  # braked back to the takeover point
+    assert np.linalg.norm(sim.a.position_ned_m - stop_at) < 1.0  # and holds its stop point

@@ -10,6 +10,10 @@ import math
 import random
 from dataclasses import dataclass, field
 
+# The mode names a fault may name (the commander's FlightMode members; kept here to stay free of imports).
+MODE_NAMES = ("MANUAL", "ALTCTL", "POSCTL", "STABILIZED", "TAKEOFF", "HOLD", "MISSION", "RTL", "LAND",
+              "OFFBOARD")  # fmt: skip
+
 
 @dataclass
 class Faults:
@@ -31,6 +35,17 @@ class Faults:
     battery_fraction: float | None = None  # force the battery level (0..1), e.g. 0.1 for low battery
     position_lost_at_s: float | None = None  # the position estimate is lost from this time on
     vehicle_failure_at_s: float | None = None  # motors stop: falls, and goes silent once on the ground
+    # --- PX4 modes and failsafes (issue 18) ---
+    rc_present: bool = False  # an RC (manual control) link from boot; absent: PX4 without RC
+    rc_mode: str | None = None  # the mode the RC mode switch selects (a FlightMode name; None: no slot)
+    rc_lost_at_s: float | None = None  # the RC link is lost from this time ...
+    rc_regained_at_s: float | None = None  # ... until this time (None: for good)
+    gcs_mode_at_s: float | None = None  # a GCS asks for gcs_mode at this time
+    gcs_mode: str = "HOLD"
+    geofence_breach_at_s: float | None = None  # the geofence reports a breach from this time on
+    battery_low_at_s: float | None = None  # the battery drops to battery_low_fraction at this time
+    battery_low_fraction: float = 0.06  # below BAT_CRIT_THR (0.07) by default
+    battery_unknown: bool = False  # the level is not known: SYS_STATUS battery_remaining -1
 
     def __post_init__(self) -> None:
         self.validate()
@@ -52,6 +67,17 @@ class Faults:
             raise ValueError(f"faults.takeover_mode: {self.takeover_mode!r} is not POSCTL or HOLD")
         if self.battery_fraction is not None and not 0.0 <= self.battery_fraction <= 1.0:
             raise ValueError(f"faults.battery_fraction: {self.battery_fraction!r} is not in [0, 1]")
+        if not 0.0 <= self.battery_low_fraction <= 1.0:
+            raise ValueError(f"faults.battery_low_fraction: {self.battery_low_fraction!r} is not in [0, 1]")
+        for name in ("rc_mode", "gcs_mode"):
+            value = getattr(self, name)
+            if value is not None and value not in MODE_NAMES:
+                raise ValueError(f"faults.{name}: {value!r} is not one of {', '.join(MODE_NAMES)}")
+        lost, regained = self.rc_lost_at_s, self.rc_regained_at_s
+        if regained is not None and (lost is None or not regained >= lost):
+            raise ValueError(
+                f"faults.rc_regained_at_s: {regained!r} without an earlier rc_lost_at_s ({lost!r})"
+            )
 
     def in_blackout(self, now_s: float) -> bool:
         return any(start <= now_s < end for start, end in self.blackouts_s)
@@ -64,6 +90,22 @@ class Faults:
 
     def position_lost(self, now_s: float) -> bool:
         return self.position_lost_at_s is not None and now_s >= self.position_lost_at_s
+
+    def rc_signal(self, now_s: float) -> bool:
+        """The RC link is valid now: present, and not inside the [rc_lost_at_s, rc_regained_at_s) span."""
+        if not self.rc_present:
+            return False
+        lost, regained = self.rc_lost_at_s, self.rc_regained_at_s
+        return lost is None or now_s < lost or (regained is not None and now_s >= regained)
+
+    def geofence_breached(self, now_s: float) -> bool:
+        return self.geofence_breach_at_s is not None and now_s >= self.geofence_breach_at_s
+
+    def forced_battery_fraction(self, now_s: float) -> float | None:
+        """The level a fault forces now (None: the vehicle's own)."""
+        if self.battery_low_at_s is not None and now_s >= self.battery_low_at_s:
+            return self.battery_low_fraction
+        return self.battery_fraction
 
     def vehicle_failed(self, now_s: float) -> bool:
         return self.vehicle_failure_at_s is not None and now_s >= self.vehicle_failure_at_s

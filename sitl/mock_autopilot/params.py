@@ -51,6 +51,32 @@ PX4_PARAMS: dict[str, ParamSpec] = {
     "BAT_CRIT_THR": ParamSpec(0.07, minimum=0.05, maximum=0.5),
     "BAT_EMERGEN_THR": ParamSpec(0.05, minimum=0.03, maximum=0.5),
     "MAV_SYS_ID": ParamSpec(1, is_int=True, minimum=1, maximum=250),
+    # --- modes and failsafes (issue 18): PX4 v1.15 defaults, as in the PX4 SITL log's parameters where
+    # those are PX4's own defaults (docs/px4-fidelity.md) ---
+    "COM_FAIL_ACT_T": ParamSpec(5.0, minimum=0.0, maximum=25.0),  # Hold this long before a failsafe action
+    # 0 Disabled, 1 Hold, 2 Return, 3 Land, 5 Terminate, 6 Disarm (7 Hold, not as a failsafe)
+    "NAV_RCL_ACT": ParamSpec(2, is_int=True, minimum=0, maximum=7),
+    "NAV_DLL_ACT": ParamSpec(0, is_int=True, minimum=0, maximum=6),  # > 0: arming needs a GCS link
+    "COM_RC_LOSS_T": ParamSpec(0.5, minimum=0.0, maximum=35.0),
+    "COM_RC_IN_MODE": ParamSpec(3, is_int=True, minimum=0, maximum=8),  # 4: manual control disabled
+    "COM_DL_LOSS_T": ParamSpec(10.0, minimum=5.0, maximum=300.0),
+    # 0 None, 1 Warning, 2 Hold, 3 Return, 4 Terminate, 5 Land
+    "GF_ACTION": ParamSpec(2, is_int=True, minimum=0, maximum=5),
+    "GF_MAX_HOR_DIST": ParamSpec(0.0, minimum=0.0, maximum=10000.0),  # 0: no limit
+    "GF_MAX_VER_DIST": ParamSpec(0.0, minimum=0.0, maximum=10000.0),  # 0: no limit
+    "RTL_DESCEND_ALT": ParamSpec(30.0, minimum=2.0, maximum=100.0),
+    "RTL_CONE_ANG": ParamSpec(45, is_int=True, minimum=0, maximum=90),
+    "RTL_MIN_DIST": ParamSpec(10.0, minimum=0.5, maximum=100.0),
+    "RTL_LAND_DELAY": ParamSpec(0.0, minimum=-1.0, maximum=300.0),
+    "NAV_ACC_RAD": ParamSpec(2.0, minimum=0.05, maximum=200.0),
+    "MPC_LAND_ALT1": ParamSpec(10.0, minimum=0.0, maximum=122.0),
+    "MPC_LAND_ALT2": ParamSpec(5.0, minimum=0.0, maximum=122.0),
+    "MPC_Z_V_AUTO_UP": ParamSpec(3.0, minimum=0.5, maximum=8.0),
+    "MPC_Z_V_AUTO_DN": ParamSpec(1.5, minimum=0.5, maximum=4.0),
+    "MPC_JERK_AUTO": ParamSpec(4.0, minimum=1.0, maximum=80.0),
+    "LNDMC_TRIG_TIME": ParamSpec(1.0, minimum=0.1, maximum=10.0),
+    "LNDMC_Z_VEL_MAX": ParamSpec(0.25, minimum=0.1, maximum=10.0),
+    "MC_YAWRATE_MAX": ParamSpec(200.0, minimum=0.0, maximum=1800.0),
 }
 
 

@@ -1,4 +1,10 @@
-"""Telemetry: which messages go out how often (pure scheduling), and how each is filled from the truth."""
+"""Telemetry: which messages go out how often (pure scheduling), and how each is filled from the truth.
+
+Rates are those of PX4's onboard MAVLink mode (``Mavlink::configure_streams_to_default``,
+src/modules/mavlink/mavlink_main.cpp), scaled down on a serial link as ``Mavlink::update_rate_mult`` does;
+HEARTBEAT follows src/modules/mavlink/streams/HEARTBEAT.hpp (base_mode from the mode's control flags,
+``mode_util::getVehicleControlMode`` in src/modules/commander/ModeUtil/control_mode.cpp).
+"""
 
 from __future__ import annotations
 
@@ -9,20 +15,48 @@ from dataclasses import dataclass, field
 from sitl.mock_autopilot.commander import FlightMode, LandedState
 from sitl.mock_autopilot.mavlink import mavlink2 as m
 
-# PX4 'onboard' link rates, Hz.
+# PX4 'onboard' link rates, Hz (ATTITUDE is 100 Hz in PX4; kept at 50 here, see docs/px4-fidelity.md).
 DEFAULT_RATES_HZ: dict[int, float] = {
     m.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
     m.MAVLINK_MSG_ID_SYS_STATUS: 5.0,
     m.MAVLINK_MSG_ID_ATTITUDE: 50.0,
     m.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 50.0,
     m.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 30.0,
-    m.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 30.0,
+    m.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 50.0,
     m.MAVLINK_MSG_ID_GPS_RAW_INT: 5.0,
     m.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5.0,
-    m.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
+    m.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5,
     m.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
     m.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
 }
+CONST_RATE_IDS = frozenset({m.MAVLINK_MSG_ID_HEARTBEAT})  # MavlinkStream::const_rate(): never scaled
+MAVLINK2_NON_PAYLOAD_BYTES = 12  # MAVLINK_NUM_NON_PAYLOAD_BYTES: 10 header + 2 checksum
+SERIAL_BANDWIDTH_SHARE = 20  # Mavlink: _datarate = baud / 20 (bits -> bytes, half the link) by default
+
+
+def frame_size_bytes(message_id: int) -> int:
+    """MavlinkStream::get_size for a full message: its payload with extensions plus header and CRC."""
+    return m.mavlink_map[message_id].unpacker.size + MAVLINK2_NON_PAYLOAD_BYTES
+
+
+def serial_rate_multiplier(rates_hz: dict[int, float], baud: int) -> float:
+    """Mavlink::update_rate_mult without flow control: min(1, (datarate - constant-rate bytes/s) /
+    scalable bytes/s) with datarate = baud / 20 bytes/s."""
+    datarate = baud / SERIAL_BANDWIDTH_SHARE
+    const = sum(frame_size_bytes(i) * r for i, r in rates_hz.items() if i in CONST_RATE_IDS)
+    scalable = sum(frame_size_bytes(i) * r for i, r in rates_hz.items() if i not in CONST_RATE_IDS)
+    if scalable <= 0.0:
+        return 1.0
+    return max(0.0, min(1.0, (datarate - const) / scalable))
+
+
+def link_rates_hz(baud: int | None = None) -> dict[int, float]:
+    """The onboard rates on this link: UDP (``baud`` None) as configured, a serial link scaled to fit."""
+    rates = dict(DEFAULT_RATES_HZ)
+    if baud is None:
+        return rates
+    mult = serial_rate_multiplier(rates, baud)
+    return {i: (r if i in CONST_RATE_IDS else r * mult) for i, r in rates.items()}
 
 # Messages the vehicle can produce on request (REQUEST_MESSAGE) or on a SET_MESSAGE_INTERVAL.
 PRODUCIBLE_IDS: frozenset[int] = frozenset(DEFAULT_RATES_HZ) | {m.MAVLINK_MSG_ID_AUTOPILOT_VERSION}
@@ -60,7 +94,9 @@ BATTERY_EMPTY_V = 13.6
 
 @dataclass
 class MessageSchedule:
-    """Per-message interval on the vehicle clock; ``due`` returns the ids to send now."""
+    """Per-message interval on the vehicle clock; ``due`` returns the ids to send now (PX4's
+    ``MavlinkStream::update`` in src/modules/mavlink/mavlink_stream.cpp: each stream when its interval
+    has passed)."""
 
     default_rates_hz: dict[int, float] = field(default_factory=lambda: dict(DEFAULT_RATES_HZ))
 
@@ -120,11 +156,15 @@ class TelemetryInputs:
     mode: FlightMode
     armed: bool
     landed_state: LandedState
-    battery_fraction: float
+    battery_fraction: float | None  # None: unknown
     position_valid: bool
     prearm_ok: bool
     failed: bool
     system_id: int
+    in_failsafe: bool = False
+    terminated: bool = False
+    global_position_valid: bool = True  # the estimator has converged (PX4: no global position before)
+    home_set: bool = True
 
 
 def euler_to_quaternion(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
@@ -144,29 +184,63 @@ def battery_voltage_v(fraction: float) -> float:
     return BATTERY_EMPTY_V + (BATTERY_FULL_V - BATTERY_EMPTY_V) * fraction
 
 
-def _heartbeat(mav: m.MAVLink, t: TelemetryInputs) -> m.MAVLink_message:
-    base = m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-    if t.armed:
+MANUAL_INPUT_MODES = frozenset(
+    {FlightMode.MANUAL, FlightMode.ALTCTL, FlightMode.POSCTL, FlightMode.STABILIZED}
+)
+
+
+def base_mode_flags(mode: FlightMode, armed: bool) -> int:
+    """HEARTBEAT.base_mode as PX4 sets it: CUSTOM_MODE_ENABLED, SAFETY_ARMED when armed, MANUAL_INPUT in the
+    manual modes, STABILIZE wherever attitude is controlled (every multicopter mode), AUTO | GUIDED |
+    STABILIZE in the auto modes (AUTO_*); OFFBOARD has none of AUTO / GUIDED / MANUAL_INPUT."""
+    base = m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | m.MAV_MODE_FLAG_STABILIZE_ENABLED
+    if armed:
         base |= m.MAV_MODE_FLAG_SAFETY_ARMED
-    if t.mode is FlightMode.OFFBOARD or t.mode.value[0] == 4:
+    if mode in MANUAL_INPUT_MODES:
+        base |= m.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+    if mode.value[0] == 4:
         base |= m.MAV_MODE_FLAG_AUTO_ENABLED | m.MAV_MODE_FLAG_GUIDED_ENABLED
-    base |= m.MAV_MODE_FLAG_STABILIZE_ENABLED
-    status = m.MAV_STATE_EMERGENCY if t.failed else (m.MAV_STATE_ACTIVE if t.armed else m.MAV_STATE_STANDBY)
-    return mav.heartbeat_encode(m.MAV_TYPE_QUADROTOR, m.MAV_AUTOPILOT_PX4, base, t.mode.custom_mode, status)
+    return base
+
+
+def system_status(t: TelemetryInputs) -> int:
+    """HEARTBEAT.system_status: STANDBY disarmed, ACTIVE armed, CRITICAL armed in a failsafe,
+    FLIGHT_TERMINATION once terminated; EMERGENCY for the mock's motor failure."""
+    if t.failed:
+        return m.MAV_STATE_EMERGENCY
+    if t.terminated:
+        return m.MAV_STATE_FLIGHT_TERMINATION
+    if not t.armed:
+        return m.MAV_STATE_STANDBY
+    return m.MAV_STATE_CRITICAL if t.in_failsafe else m.MAV_STATE_ACTIVE
+
+
+def _heartbeat(mav: m.MAVLink, t: TelemetryInputs) -> m.MAVLink_message:
+    base = base_mode_flags(t.mode, t.armed)
+    return mav.heartbeat_encode(
+        m.MAV_TYPE_QUADROTOR, m.MAV_AUTOPILOT_PX4, base, t.mode.custom_mode, system_status(t)
+    )
+
+
+def battery_remaining_percent(fraction: float | None) -> int:
+    """SYS_STATUS / BATTERY_STATUS battery_remaining: percent, -1 when the level is not known."""
+    return -1 if fraction is None else round(fraction * 100)
 
 
 def _sys_status(mav: m.MAVLink, t: TelemetryInputs) -> m.MAVLink_message:
     health = SENSORS
     if not t.position_valid:
         health &= ~POSITION_SENSORS
+    if not t.global_position_valid:
+        health &= ~m.MAV_SYS_STATUS_SENSOR_GPS
     if not t.prearm_ok:
         health &= ~m.MAV_SYS_STATUS_PREARM_CHECK
     if t.failed:
         health &= ~m.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-    mv = int(battery_voltage_v(t.battery_fraction) * 1000)
+    mv = int(battery_voltage_v(t.battery_fraction) * 1000) if t.battery_fraction is not None else 65535
     return mav.sys_status_encode(
-        SENSORS, SENSORS, health, 300, mv, 1000 if t.armed else 50, round(t.battery_fraction * 100),
-        0, 0, 0, 0, 0, 0,
+        SENSORS, SENSORS, health, 300, mv, 1000 if t.armed else 50,
+        battery_remaining_percent(t.battery_fraction), 0, 0, 0, 0, 0, 0,
     )
 
 
@@ -191,7 +265,7 @@ def _local_position(mav: m.MAVLink, t: TelemetryInputs) -> m.MAVLink_message | N
 
 
 def _global_position(mav: m.MAVLink, t: TelemetryInputs) -> m.MAVLink_message | None:
-    if not t.position_valid:
+    if not (t.position_valid and t.global_position_valid):
         return None
     heading_cdeg = round(math.degrees(t.yaw_rad) % 360.0 * 100) % 36000
     return mav.global_position_int_encode(
@@ -206,7 +280,8 @@ def _global_position(mav: m.MAVLink, t: TelemetryInputs) -> m.MAVLink_message | 
 
 
 def _gps_raw(mav: m.MAVLink, t: TelemetryInputs) -> m.MAVLink_message:
-    fix = m.GPS_FIX_TYPE_3D_FIX if t.position_valid else m.GPS_FIX_TYPE_NO_FIX
+    valid = t.position_valid and t.global_position_valid
+    fix = m.GPS_FIX_TYPE_3D_FIX if valid else m.GPS_FIX_TYPE_NO_FIX
     speed = math.hypot(t.velocity_ned_m_s[0], t.velocity_ned_m_s[1])
     course = math.degrees(math.atan2(t.velocity_ned_m_s[1], t.velocity_ned_m_s[0])) % 360.0
     return mav.gps_raw_int_encode(
@@ -221,15 +296,19 @@ def _extended_sys_state(mav: m.MAVLink, t: TelemetryInputs) -> m.MAVLink_message
 
 
 def _battery_status(mav: m.MAVLink, t: TelemetryInputs) -> m.MAVLink_message:
-    mv = int(battery_voltage_v(t.battery_fraction) * 1000)
+    known = t.battery_fraction is not None
+    mv = int(battery_voltage_v(t.battery_fraction) * 1000) if known else 65535
     cells = [mv] + [65535] * 9
+    consumed = int((1.0 - t.battery_fraction) * 5000) if known else -1
     return mav.battery_status_encode(
         0, m.MAV_BATTERY_FUNCTION_ALL, m.MAV_BATTERY_TYPE_LIPO, 32767, cells,
-        1000 if t.armed else 50, int((1.0 - t.battery_fraction) * 5000), -1, round(t.battery_fraction * 100),
+        1000 if t.armed else 50, consumed, -1, battery_remaining_percent(t.battery_fraction),
     )
 
 
-def _home_position(mav: m.MAVLink, t: TelemetryInputs) -> m.MAVLink_message:
+def _home_position(mav: m.MAVLink, t: TelemetryInputs) -> m.MAVLink_message | None:
+    if not t.home_set:
+        return None  # PX4 streams HOME_POSITION only once home is set
     return mav.home_position_encode(
         round(t.home_latitude_deg * 1e7), round(t.home_longitude_deg * 1e7),
         round(t.home_altitude_amsl_m * 1000), 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,

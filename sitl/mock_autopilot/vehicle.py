@@ -34,7 +34,13 @@ from sitl.mock_autopilot.faults import Faults
 from sitl.mock_autopilot.geodesy import GeodeticPoint, ned_to_geodetic
 from sitl.mock_autopilot.mavlink import mavlink2 as m
 from sitl.mock_autopilot.params import ParamError, ParameterStore
-from sitl.mock_autopilot.telemetry import PRODUCIBLE_IDS, MessageSchedule, TelemetryInputs, encode
+from sitl.mock_autopilot.telemetry import (
+    PRODUCIBLE_IDS,
+    MessageSchedule,
+    TelemetryInputs,
+    encode,
+    link_rates_hz,
+)
 from sitl.mock_autopilot.tlog import TlogWriter
 
 LOG = logging.getLogger("sitl.mock_autopilot")
@@ -50,6 +56,11 @@ IGNORE_POSITION = 0b0000_0000_0111
 IGNORE_VELOCITY = 0b0000_0011_1000
 IGNORE_YAW = 0b0100_0000_0000
 IGNORE_YAW_RATE = 0b1000_0000_0000
+# Commands Commander answers TEMPORARILY_REJECTED when it refuses them (arming, mode, takeoff, land, RTL)
+COMMANDER_COMMANDS = frozenset({
+    m.MAV_CMD_COMPONENT_ARM_DISARM, m.MAV_CMD_DO_SET_MODE, m.MAV_CMD_NAV_TAKEOFF, m.MAV_CMD_NAV_LAND,
+    m.MAV_CMD_NAV_RETURN_TO_LAUNCH, m.MAV_CMD_NAV_LOITER_UNLIM,
+})  # fmt: skip
 
 
 @dataclass
@@ -70,6 +81,10 @@ class VehicleConfig:
     wind: Wind | None = None
     battery_drain_per_s: float = 1.0 / 1200.0  # fraction of capacity per armed second (20 min)
     seed: int = 0
+    # --- PX4 fidelity that the existing flows do not expect, opt in (docs/px4-fidelity.md) ---
+    estimator_converge_s: float = 0.0  # no global position and no home for this long after boot
+    serial_baud: int | None = None  # stream rates scaled to a serial link of this baud rate (None: UDP)
+    refusals_temporarily_rejected: bool = False  # refused arm / mode / takeoff: TEMPORARILY_REJECTED
 
     def __post_init__(self) -> None:
         if not 0 <= self.instance <= 248:
@@ -82,6 +97,10 @@ class VehicleConfig:
         require_loopback(self.remote_host, "remote_host")
         if not self.velocity_time_constant_s > 0.0:
             raise ValueError(f"velocity_time_constant_s: {self.velocity_time_constant_s!r} must be > 0")
+        if not 0.0 <= self.estimator_converge_s <= 600.0:
+            raise ValueError(f"estimator_converge_s: {self.estimator_converge_s!r} is not in [0, 600] s")
+        if self.serial_baud is not None and not 1200 <= self.serial_baud <= 3_000_000:
+            raise ValueError(f"serial_baud: {self.serial_baud!r} is not in [1200, 3000000]")
 
     @property
     def system_id(self) -> int:
@@ -138,7 +157,7 @@ class MockVehicle:
         self.commander = Commander(self.params)
         self.airframe = AirframeState()
         self.faults = config.faults
-        self.schedule = MessageSchedule()
+        self.schedule = MessageSchedule(link_rates_hz(config.serial_baud))
         self.tlog = TlogWriter(config.tlog_path) if config.tlog_path else None
         remote = None if config.follow_sender else (config.remote_host, config.resolved_remote_port)
         self.endpoint = MavlinkEndpoint(
@@ -154,6 +173,8 @@ class MockVehicle:
         self._armed_time_s = 0.0
         self._events_reported = 0
         self._takeover_done_at: float | None = None
+        self._gcs_mode_done_at: float | None = None
+        self._gcs_heartbeat_s: float | None = None
         self._first_tries: set[int] = set()
         self._follow_up: Callable[[], object] | None = None
 
@@ -176,16 +197,32 @@ class MockVehicle:
         return self.clock.now_s()
 
     def conditions(self, now_s: float) -> VehicleConditions:
+        faults = self.faults
+        rc_mode = None if faults.rc_mode is None else FlightMode[faults.rc_mode]
+        gcs_seen = self._gcs_heartbeat_s
         return VehicleConditions(
-            position_valid=not self.faults.position_lost(now_s),
-            battery_fraction=self.battery_fraction(),
-            motors_failed=self.faults.vehicle_failed(now_s),
-            arming_denied_by_fault=self.faults.deny_arming,
+            position_valid=not faults.position_lost(now_s),
+            battery_fraction=self.battery_fraction(now_s),
+            motors_failed=faults.vehicle_failed(now_s),
+            arming_denied_by_fault=faults.deny_arming,
+            rc_signal=faults.rc_signal(now_s),
+            rc_mode=rc_mode,
+            gcs_connected=gcs_seen is not None and now_s - gcs_seen <= self.params["COM_DL_LOSS_T"],
+            geofence_breached=faults.geofence_breached(now_s),
+            home_set=self.home_set(now_s),
         )
 
-    def battery_fraction(self) -> float:
-        if self.faults.battery_fraction is not None:
-            return self.faults.battery_fraction
+    def home_set(self, now_s: float) -> bool:
+        """PX4 sets home once the estimator has a valid global position (estimator_converge_s)."""
+        return now_s >= self.config.estimator_converge_s
+
+    def battery_fraction(self, now_s: float | None = None) -> float | None:
+        """The battery level (0..1), None when it is not known."""
+        if self.faults.battery_unknown:
+            return None
+        forced = self.faults.forced_battery_fraction(self.now_s() if now_s is None else now_s)
+        if forced is not None:
+            return forced
         return max(0.0, 1.0 - self.config.battery_drain_per_s * self._armed_time_s)
 
     def limits(self) -> FlightLimits:
@@ -197,7 +234,7 @@ class MockVehicle:
             xy_accel_max_m_s2=p["MPC_ACC_HOR"],
             z_accel_max_up_m_s2=p["MPC_ACC_UP_MAX"],
             z_accel_max_down_m_s2=p["MPC_ACC_DOWN_MAX"],
-            yaw_rate_max_rad_s=math.radians(p["MPC_YAWRAUTO_MAX"]),
+            yaw_rate_max_rad_s=math.radians(p[self.commander.yaw_rate_limit_param]),
             velocity_time_constant_s=self.config.velocity_time_constant_s,
         )
 
@@ -221,7 +258,7 @@ class MockVehicle:
             armed=self.commander.armed,
             landed=a.on_ground,
             landed_state=self.commander.landed_state,
-            battery_fraction=self.battery_fraction(),
+            battery_fraction=self.battery_fraction(now),
             position_valid=not self.faults.position_lost(now),
             failed=self.faults.vehicle_failed(now),
             silent=self.endpoint.silent,
@@ -272,6 +309,13 @@ class MockVehicle:
             self._takeover_done_at = at
             mode = FlightMode[self.faults.takeover_mode]
             self.commander.pilot_takeover(mode, now_s, self.airframe)
+        at = self.faults.gcs_mode_at_s
+        if at is not None and now_s >= at and self._gcs_mode_done_at != at:
+            self._gcs_mode_done_at = at
+            mode = FlightMode[self.faults.gcs_mode]
+            result, text = self.commander.set_mode(mode, now_s, self.airframe, self.conditions(now_s))
+            LOG.info("sys %d t=%.2f GCS mode %s: %s (%s)", self.system_id, now_s, mode.name, result.name,
+                     text)
 
     def _flush_events(self) -> None:
         events = self.commander.events
@@ -316,6 +360,10 @@ class MockVehicle:
             prearm_ok=self.commander.armed or not self._prearm_reason(now_s, cond),
             failed=cond.motors_failed,
             system_id=self.system_id,
+            in_failsafe=self.commander.in_failsafe,
+            terminated=self.commander.terminated,
+            global_position_valid=now_s >= self.config.estimator_converge_s,
+            home_set=cond.home_set,
         )
 
     def _prearm_reason(self, now_s: float, cond: VehicleConditions) -> str:
@@ -336,7 +384,9 @@ class MockVehicle:
     # ----- incoming -------------------------------------------------------------------------------
     def _on_message(self, msg: m.MAVLink_message, addr: tuple[str, int]) -> None:
         kind = msg.get_type()
-        if kind == "SET_POSITION_TARGET_LOCAL_NED":
+        if kind == "HEARTBEAT" and msg.type == m.MAV_TYPE_GCS:
+            self._gcs_heartbeat_s = self.now_s()  # telemetry_status: a GCS on this link
+        elif kind == "SET_POSITION_TARGET_LOCAL_NED":
             self._on_setpoint(msg)
         elif kind in ("COMMAND_LONG", "COMMAND_INT"):
             self._on_command(msg)
@@ -395,12 +445,15 @@ class MockVehicle:
             result, text = CommandResult.FAILED, str(error)
         if text:
             LOG.debug("sys %d: command %d -> %s (%s)", self.system_id, command, result.name, text)
+        refused = result is CommandResult.DENIED
+        if refused and self.config.refusals_temporarily_rejected and command in COMMANDER_COMMANDS:
+            result = CommandResult.TEMPORARILY_REJECTED  # Commander::handle_command's answer to a refusal
         self.endpoint.send(
             self.endpoint.mav.command_ack_encode(
                 command, int(result), 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
             )
         )
-        if result is CommandResult.DENIED and text:
+        if refused and text:
             self.status_text(text, m.MAV_SEVERITY_CRITICAL)
         follow_up = self._follow_up
         if follow_up is not None:
