@@ -91,12 +91,15 @@ class Faults:
     def position_lost(self, now_s: float) -> bool:
         return self.position_lost_at_s is not None and now_s >= self.position_lost_at_s
 
-    def rc_signal(self, now_s: float) -> bool:
-        """The RC link is valid now: present, and not inside the [rc_lost_at_s, rc_regained_at_s) span."""
+    def rc_signal(self, now_s: float, loss_timeout_s: float = 0.0) -> bool:
+        """PX4's manual control input is valid now: RC present, and not lost, i.e. not inside
+        [rc_lost_at_s + loss_timeout_s, rc_regained_at_s) (COM_RC_LOSS_T: no input for that long)."""
         if not self.rc_present:
             return False
         lost, regained = self.rc_lost_at_s, self.rc_regained_at_s
-        return lost is None or now_s < lost or (regained is not None and now_s >= regained)
+        if lost is None or now_s < lost + loss_timeout_s:
+            return True
+        return regained is not None and now_s >= regained
 
     def geofence_breached(self, now_s: float) -> bool:
         return self.geofence_breach_at_s is not None and now_s >= self.geofence_breach_at_s

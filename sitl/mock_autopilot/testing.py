@@ -4,16 +4,18 @@ from __future__ import annotations
 
 import asyncio
 import concurrent.futures
+import contextlib
 import os
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import AsyncIterator, Callable, Iterator
 from types import ModuleType
 from typing import TypeVar
 
 from sitl.dryrun.ports import PortReservation
+from sitl.mock_autopilot.commander import CommandResult, FlightMode, Outcome, Setpoint
 from sitl.mock_autopilot.fleet import MockFleet
-from sitl.mock_autopilot.vehicle import VehicleConfig
+from sitl.mock_autopilot.vehicle import MockVehicle, VehicleConfig
 
 T = TypeVar("T")
 
@@ -186,3 +188,73 @@ class PlainClient:
             return None
         armed = bool(hb.base_mode & self.m.MAV_MODE_FLAG_SAFETY_ARMED)
         return (hb.custom_mode >> 16) & 0xFF, (hb.custom_mode >> 24) & 0xFF, armed
+
+
+@contextlib.asynccontextmanager
+async def manual_vehicle(**overrides: object) -> AsyncIterator[InProcessPilot]:
+    """One vehicle of a manual (stepped) fleet on loopback, and an :class:`InProcessPilot` to fly it
+    in-process (no client, deterministic). Pass VehicleConfig fields as overrides."""
+    (config, _), = loopback_configs(1, **overrides)
+    async with MockFleet([config], manual=True) as fleet:
+        yield InProcessPilot(fleet, fleet.vehicles[0])
+
+
+class InProcessPilot:
+    """Commands a vehicle of a manual fleet as a MAVLink client would, calling its commander directly,
+    and steps the fleet's clock (setpoints at ``SETPOINT_RATE_HZ`` while streaming)."""
+
+    SETPOINT_RATE_HZ = 20.0
+
+    def __init__(self, fleet: MockFleet, vehicle: MockVehicle) -> None:
+        self.fleet = fleet
+        self.vehicle = vehicle
+        self.setpoint: Setpoint | None = None  # streamed while not None
+
+    @property
+    def now_s(self) -> float:
+        return self.fleet.clock.now_s()
+
+    def _call(self, name: str, *args: object) -> Outcome:
+        v = self.vehicle
+        now = self.now_s
+        return getattr(v.commander, name)(*args, now, v.airframe, v.conditions(now))
+
+    def arm(self) -> Outcome:
+        return self._call("arm")
+
+    def takeoff(self) -> Outcome:
+        return self._call("takeoff")
+
+    def set_mode(self, mode: FlightMode) -> Outcome:
+        return self._call("set_mode", mode)
+
+    def step(self, seconds: float) -> None:
+        """Advance ``seconds`` of vehicle time, sending the current setpoint at the stream rate."""
+        period = 1.0 / self.SETPOINT_RATE_HZ
+        end = self.now_s + seconds
+        while self.now_s < end - 1e-9:
+            if self.setpoint is not None:
+                self.vehicle.commander.on_setpoint(self.setpoint, self.now_s)
+            self.fleet.step(min(period, end - self.now_s))
+
+    def step_until(self, predicate: Callable[[], bool], timeout_s: float, what: str = "condition") -> float:
+        """Step in ticks until ``predicate()``; the vehicle time it took. AssertionError on timeout."""
+        start = self.now_s
+        while not predicate():
+            if self.now_s - start > timeout_s:
+                raise AssertionError(f"{what} not reached in {timeout_s} s; truth {self.vehicle.truth()}")
+            self.step(self.fleet.tick_s)
+        return self.now_s - start
+
+    def take_off_and_hold(self) -> None:
+        assert self.arm()[0] is CommandResult.ACCEPTED
+        assert self.takeoff()[0] is CommandResult.ACCEPTED
+        self.step_until(lambda: self.vehicle.commander.mode is FlightMode.HOLD, 20.0, "takeoff complete")
+        self.step(1.0)
+
+    def fly_offboard(self, velocity_ned_m_s: tuple[float, float, float], seconds: float) -> None:
+        """Stream ``velocity_ned_m_s``, switch to OFFBOARD, fly ``seconds``."""
+        self.setpoint = Setpoint(velocity_ned_m_s=velocity_ned_m_s)
+        self.step(0.2)
+        assert self.set_mode(FlightMode.OFFBOARD)[0] is CommandResult.ACCEPTED
+        self.step(seconds)

@@ -205,7 +205,7 @@ class MockVehicle:
             battery_fraction=self.battery_fraction(now_s),
             motors_failed=faults.vehicle_failed(now_s),
             arming_denied_by_fault=faults.deny_arming,
-            rc_signal=faults.rc_signal(now_s),
+            rc_signal=faults.rc_signal(now_s, self.params["COM_RC_LOSS_T"]),
             rc_mode=rc_mode,
             gcs_connected=gcs_seen is not None and now_s - gcs_seen <= self.params["COM_DL_LOSS_T"],
             geofence_breached=faults.geofence_breached(now_s),
