@@ -449,7 +449,7 @@ class Commander:
             cause = OFFBOARD_LOSS_CAUSE
             if action is Action.DISARM:
                 return Rule(action, Clear.WHEN_CONDITION_CLEARS, Takeover.ALWAYS, cause)
-            mode = mode_from_action(action, mode)
+            mode = "TERMINATION" if action is Action.TERMINATE else mode_from_action(action, mode)
         if mode == "POSCTL" and not self._mode_can_run(mode, now_s, cond):
             action, mode = Action.FALLBACK_ALTCTL, "ALTCTL"
             cause = cause or POSITION_LOSS_CAUSE
