@@ -4,6 +4,7 @@ mode was entered."""
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -40,6 +41,6 @@ async def test_mode_entered_at_speed_stops_at_the_stop_point_ahead(mode: FlightM
             along.append(float(np.dot(p[:2] - entered_at[:2], [math.cos(course), math.sin(course)])))
         final = np.array(pilot.vehicle.truth().position_ned_m)
         assert np.linalg.norm(final[:2] - stop) < 0.3  # holds (or lands at) the stop point
-        assert all(b >= a - 0.02 for a, b in zip(along, along[1:], strict=False))  # never flies back
+        assert all(b >= a - 0.02 for a, b in itertools.pairwise(along))  # never flies back
         assert max(along) < expected + 0.3  # nor overshoots the stop point
         assert expected > 7.0

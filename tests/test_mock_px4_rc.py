@@ -41,7 +41,9 @@ async def test_the_mode_switch_is_applied_again_when_rc_comes_back() -> None:
 
 
 @pytest.mark.parametrize(("except_mask", "exempt"), [(0, False), (4, True)])
-async def test_rc_loss_in_offboard_with_and_without_the_com_rcl_except_bit(except_mask: int, exempt: bool) -> None:
+async def test_rc_loss_in_offboard_with_and_without_the_com_rcl_except_bit(
+    except_mask: int, exempt: bool
+) -> None:
     params = {"COM_RCL_EXCEPT": except_mask}  # NAV_RCL_ACT 2 (Return), COM_FAIL_ACT_T 5, COM_RC_LOSS_T 0.5
     async with manual_vehicle(params=params, faults=Faults(rc_present=True)) as pilot:
         pilot.take_off_and_hold()
