@@ -587,8 +587,8 @@ class Commander:
                 self._rtl_phase = "return"
             else:
                 start = self._hold_target_ned_m if self._hold_target_ned_m is not None else p
-                v = _toward(p, np.array([start[0], start[1], p[2]]))
-                v[2] = -self.params["MPC_Z_V_AUTO_UP"]
+                v = _toward(p, np.array([start[0], start[1], return_z]))
+                v[2] = max(v[2], -self.params["MPC_Z_V_AUTO_UP"])
                 return v
         if self._rtl_phase == "return":
             if distance < self.params["NAV_ACC_RAD"]:
@@ -605,8 +605,8 @@ class Commander:
             if p[2] - descend_z >= -TAKEOFF_ACCEPTANCE_M:
                 self._rtl_phase = "land"
             else:
-                v = _toward(p, np.array([0.0, 0.0, p[2]]))
-                v[2] = self.params["MPC_Z_V_AUTO_DN"]
+                v = _toward(p, np.array([0.0, 0.0, descend_z]))
+                v[2] = min(v[2], self.params["MPC_Z_V_AUTO_DN"])
                 return v
         v = _toward(p, np.array([0.0, 0.0, p[2]]))
         v[2] = land_speed_m_s(-p[2], self.params)
