@@ -11,6 +11,9 @@ import argparse
 import sys
 
 DEFAULT_SPACING_EAST_M = 5.0
+MODE_CHOICES = (
+    "HOLD", "POSCTL", "ALTCTL", "STABILIZED", "MANUAL", "RTL", "LAND", "OFFBOARD", "TAKEOFF", "MISSION",
+)  # fmt: skip
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -40,6 +43,27 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--takeover-mode", choices=("POSCTL", "HOLD"), default="POSCTL")
     p.add_argument("--battery", type=float, metavar="F", help="fault: battery level forced to F (0..1)")
     p.add_argument("--position-lost-at", type=float, metavar="S", help="fault: position estimate lost at S s")
+    modes = ", ".join(MODE_CHOICES)
+    p.add_argument("--rc", action="store_true", help="an RC link is present from boot (PX4 default: none)")
+    p.add_argument("--rc-mode", metavar="MODE",
+                   help=f"the RC mode switch's mode, applied at boot and at every RC regain ({modes})")
+    p.add_argument("--rc-lost-at", type=float, metavar="S", help="fault: the RC link is lost at S s")
+    p.add_argument("--rc-regained-at", type=float, metavar="S", help="fault: ... and comes back at S s")
+    p.add_argument("--gcs-mode-at", type=float, metavar="S", help="fault: a GCS asks for --gcs-mode at S s")
+    p.add_argument("--gcs-mode", default="HOLD", metavar="MODE",
+                   help=f"the GCS's mode (default HOLD; {modes})")
+    p.add_argument("--geofence-breach-at", type=float, metavar="S", help="fault: a geofence breach at S s")
+    p.add_argument("--battery-low-at", type=float, metavar="S",
+                   help="fault: the battery drops to --battery-low-level at S s")
+    p.add_argument("--battery-low-level", type=float, default=0.06, metavar="F",
+                   help="the level of --battery-low-at (default 0.06: below BAT_CRIT_THR)")
+    p.add_argument("--battery-unknown", action="store_true", help="the battery level is not known (-1)")
+    p.add_argument("--estimator-converge-s", type=float, default=0.0, metavar="S",
+                   help="no global position and no home for S s after boot, as PX4's estimator (default 0)")
+    p.add_argument("--serial-baud", type=int, metavar="BAUD",
+                   help="scale the stream rates to a serial link of BAUD, as PX4 does (default: UDP)")
+    p.add_argument("--temporarily-rejected", action="store_true",
+                   help="answer refused arm / mode / takeoff TEMPORARILY_REJECTED, as PX4's Commander")
     p.set_defaults(handler=run)
 
 
@@ -95,6 +119,16 @@ def build_configs(args: argparse.Namespace) -> tuple[list, float]:
             takeover_mode=args.takeover_mode,
             battery_fraction=args.battery,
             position_lost_at_s=args.position_lost_at,
+            rc_present=args.rc or args.rc_mode is not None,
+            rc_mode=args.rc_mode,
+            rc_lost_at_s=args.rc_lost_at,
+            rc_regained_at_s=args.rc_regained_at,
+            gcs_mode_at_s=args.gcs_mode_at,
+            gcs_mode=args.gcs_mode,
+            geofence_breach_at_s=args.geofence_breach_at,
+            battery_low_at_s=args.battery_low_at,
+            battery_low_fraction=args.battery_low_level,
+            battery_unknown=args.battery_unknown,
         )
         tlog = None
         if args.tlog:
@@ -108,6 +142,9 @@ def build_configs(args: argparse.Namespace) -> tuple[list, float]:
             params=params,
             faults=faults,
             tlog_path=tlog,
+            estimator_converge_s=args.estimator_converge_s,
+            serial_baud=args.serial_baud,
+            refusals_temporarily_rejected=args.temporarily_rejected,
         )
         configs.append(config)
     for name in ("remote_port_base", "bind_port_base"):

@@ -6,6 +6,7 @@ MAVSDK knows this for PX4 autopilots, so the mock must do the same.
 
 from __future__ import annotations
 
+import difflib
 import math
 import struct
 from dataclasses import dataclass, field
@@ -84,6 +85,13 @@ class ParamError(ValueError):
     """A parameter name or value the vehicle refuses."""
 
 
+def unknown_parameter(name: str) -> str:
+    """The refusal of an unknown name, with the nearest known names."""
+    near = difflib.get_close_matches(str(name), list(PX4_PARAMS), n=3, cutoff=0.6)
+    hint = f"; nearest: {', '.join(near)}" if near else ""
+    return f"unknown parameter {name!r}{hint}"
+
+
 @dataclass
 class ParameterStore:
     """The vehicle's parameter values, in PX4_PARAMS order (that order is the MAVLink index)."""
@@ -98,14 +106,14 @@ class ParameterStore:
 
     def get(self, name: str) -> float:
         if name not in self.values:
-            raise ParamError(f"unknown parameter {name!r}")
+            raise ParamError(unknown_parameter(name))
         return self.values[name]
 
     def set(self, name: str, value: float) -> float:
         """Set ``name`` to ``value`` (checked against type and range); return the stored value."""
         spec = PX4_PARAMS.get(name)
         if spec is None:
-            raise ParamError(f"unknown parameter {name!r}")
+            raise ParamError(unknown_parameter(name))
         value = float(value)
         if not math.isfinite(value):
             raise ParamError(f"parameter {name}: value {value!r} is not finite")
@@ -135,7 +143,7 @@ class ParameterStore:
         """Apply a PARAM_SET: decode byte-wise int32 when the parameter (or the message) is INT32."""
         spec = PX4_PARAMS.get(name)
         if spec is None:
-            raise ParamError(f"unknown parameter {name!r}")
+            raise ParamError(unknown_parameter(name))
         if spec.is_int and param_type != MAV_PARAM_TYPE_REAL32:
             return self.set(name, decode_int32_bytewise(wire_value))
         return self.set(name, wire_value)
