@@ -7,7 +7,7 @@ import pytest
 
 from companion.commands import cli
 from companion.commands.mock_autopilot import build_configs
-from sitl.mock_autopilot.params import ParameterStore, ParamError
+from sitl.mock_autopilot.params import ParamError, ParameterStore
 
 
 def _configs(*argv: str):
