@@ -13,6 +13,12 @@ autopilot-blackout  guardian 1's MAVLink link carries nothing for ``autopilot_bl
 pilot-takeover      guardian 2's pilot switches to POSCTL; ``pilot_lands_after_s`` later the pilot lands it
 guardian-failure    guardian 1's motors stop (the mock: it falls, its link goes silent on the ground)
 operator-abort      the operator sends `abort` to guardian 1 when it enters TAKEDOWN
+rc-loss             guardian 1 flies with an RC link (present from boot) that is lost: PX4's RC-loss failsafe
+                    (Hold for COM_FAIL_ACT_T, then NAV_RCL_ACT: Return)
+gcs-mode            a GCS switches guardian 1 to HOLD (a mode change the service did not ask for)
+geofence-breach     guardian 1's PX4 geofence reports a breach (GF_ACTION: Hold)
+low-battery         guardian 1's battery drops below BAT_CRIT_THR (PX4: a warning, COM_LOW_BAT_ACT 0)
+position-loss       guardian 1's position estimate is lost (PX4: Land, no position messages)
 =================== ========================================================================================
 
 Timed faults start ``trigger_delay_s`` after the first guardian is seen in ``trigger_state`` (its log):
@@ -27,6 +33,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 HOLD_ABORT_AFTER_S = 5.0
+NOW = "now"  # a mock fault time: the vehicle's clock when the fault is injected
 LADDER_STATES = ("PROTECT", "MONITOR", "TAKEDOWN")
 
 
@@ -56,6 +63,16 @@ class FaultPlan:
     )
     # Per guardian, the final state's reason must contain one of these (empty: any reason).
     expect_reasons: tuple[tuple[str, ...], tuple[str, ...]] = ((), ())
+    # Mock faults (sitl.mock_autopilot.Faults fields) of one guardian: set at boot, and at injection;
+    # the value NOW stands for the vehicle's clock at that moment.
+    mock_drone: int | None = None
+    mock_setup: tuple[tuple[str, object], ...] = ()
+    mock_inject: tuple[tuple[str, object], ...] = ()
+
+    def apply_mock_faults(self, vehicle: object, faults: tuple[tuple[str, object], ...]) -> None:
+        now_s = vehicle.now_s()  # type: ignore[attr-defined]
+        for name, value in faults:
+            setattr(vehicle.faults, name, now_s if value is NOW else value)  # type: ignore[attr-defined]
 
 
 def _states(*names: str) -> frozenset[str]:
@@ -160,6 +177,58 @@ FAULTS: dict[str, FaultPlan] = {
             expect_intercepted=False,
             expect_final_states=(_states("ABORT"), _states("ABORT")),
             expect_reasons=(("operator abort",), ("peer aborted",)),
+        ),
+        FaultPlan(
+            "rc-loss",
+            "guardian 1 flies with RC from boot; the RC link is lost 6 s into Ω1",
+            "guardian 1: PX4 holds (COM_FAIL_ACT_T) then returns (NAV_RCL_ACT 2); its service FAILSAFE; "
+            "guardian 2: FAILSAFE (peer in failsafe) -> RTL; both landed and disarmed",
+            mock_drone=1,
+            mock_setup=(("rc_present", True),),
+            mock_inject=(("rc_lost_at_s", NOW),),
+            expect_intercepted=False,
+            expect_final_states=(SAFE, SAFE),
+        ),
+        FaultPlan(
+            "gcs-mode",
+            "a GCS switches guardian 1 to HOLD 6 s into Ω1",
+            "guardian 1: FAILSAFE (it left OFFBOARD) -> held, then the operator's abort -> RTL; guardian 2: "
+            "FAILSAFE (peer in failsafe) -> RTL; both landed and disarmed",
+            mock_drone=1,
+            mock_inject=(("gcs_mode", "HOLD"), ("gcs_mode_at_s", NOW)),
+            expect_intercepted=False,
+            expect_final_states=(SAFE, SAFE),
+        ),
+        FaultPlan(
+            "geofence-breach",
+            "guardian 1's PX4 geofence reports a breach 6 s into Ω1 (GF_ACTION 2: Hold)",
+            "guardian 1: PX4 holds; its service FAILSAFE -> held, then the operator's abort -> RTL; "
+            "guardian 2: FAILSAFE (peer in failsafe) -> RTL; both landed and disarmed",
+            mock_drone=1,
+            mock_inject=(("geofence_breach_at_s", NOW),),
+            expect_intercepted=False,
+            expect_final_states=(SAFE, SAFE),
+        ),
+        FaultPlan(
+            "low-battery",
+            "guardian 1's battery drops to 6 % (below BAT_CRIT_THR) 6 s into Ω1",
+            "guardian 1: FAILSAFE (battery critical) -> LAND; guardian 2: FAILSAFE (peer in failsafe) -> "
+            "RTL; both landed and disarmed",
+            mock_drone=1,
+            mock_inject=(("battery_low_fraction", 0.06), ("battery_low_at_s", NOW)),
+            expect_intercepted=False,
+            expect_final_states=(SAFE, SAFE),
+            expect_reasons=(("battery critical",), ("peer in failsafe",)),
+        ),
+        FaultPlan(
+            "position-loss",
+            "guardian 1's position estimate is lost 6 s into Ω1",
+            "guardian 1: PX4 lands (no position); its service FAILSAFE; guardian 2: FAILSAFE (peer in "
+            "failsafe or peer lost) -> RTL; both landed and disarmed",
+            mock_drone=1,
+            mock_inject=(("position_lost_at_s", NOW),),
+            expect_intercepted=False,
+            expect_final_states=(SAFE, SAFE),
         ),
     )
 }

@@ -130,6 +130,7 @@ class DryRun:
         status_task: asyncio.Task | None = None
         try:
             await self.world.open()
+            self._apply_mock_setup()
             world_task = asyncio.create_task(self.world.run(), name="dry-run-world")
             self._start_services()
             try:
@@ -333,6 +334,12 @@ class DryRun:
                 vehicle.commander.set_mode(FlightMode.LAND, v_now, vehicle.airframe, conditions)
                 self.notes.append(f"{self._elapsed():.1f} s: guardian {drone}'s pilot switches to LAND")
 
+    def _apply_mock_setup(self) -> None:
+        """The mock faults a plan needs from boot (e.g. an RC link present before arming)."""
+        for plan in self.plans:
+            if plan.mock_drone is not None:
+                plan.apply_mock_faults(self.world.vehicle(plan.mock_drone), plan.mock_setup)
+
     async def _inject(self, plan: FaultPlan, now: float) -> None:
         self.notes.append(f"{self._elapsed():.1f} s: fault {plan.name} injected ({plan.summary})")
         world = self.world
@@ -351,6 +358,8 @@ class DryRun:
             world.vehicle(plan.failure_drone).faults.vehicle_failure_at_s = v_now
         if plan.abort_drone is not None:
             await self._abort(plan.abort_drone)
+        if plan.mock_drone is not None:
+            plan.apply_mock_faults(world.vehicle(plan.mock_drone), plan.mock_inject)
 
     async def _operator_rules(self, now: float) -> None:
         """A guardian holding in the air in FAILSAFE for HOLD_ABORT_AFTER_S: the operator aborts it."""
