@@ -1,7 +1,9 @@
 """Mock PX4 autopilot (pymavlink, MAVLink 2) that MAVSDK 4 and plain pymavlink clients accept.
 
-One job per module: ``dynamics`` (flight model, pure), ``commander`` (modes, arming, offboard rules,
-failsafes; pure), ``params`` (PX4 parameters), ``telemetry`` (what is sent how often), ``faults``,
+One job per module: ``dynamics`` (flight model, pure), ``commander`` (modes, arming, RC, offboard rules,
+the checks behind the failsafes; pure), ``failsafe`` (PX4's failsafe framework; pure), ``navigation``
+(stop point, RTL return altitude, land speed, land detector; pure), ``params`` (PX4 parameters),
+``telemetry`` (what is sent how often), ``faults``,
 ``endpoint`` (asyncio UDP + MAVLink), ``tlog`` (recorder), ``vehicle`` (one vehicle), ``fleet`` (several
 vehicles on one event loop), ``geodesy`` (NED about home <-> WGS-84).
 
@@ -11,7 +13,7 @@ Start N vehicles in one process::
         truth = fleet.vehicle(1).truth()          # system id 1 = instance 0
         fleet.vehicle(2).faults.deny_arming = True
 
-Speed factor: see ``SPEED_LIMIT_NOTE`` (MAVSDK behaves up to x12; use <= x8 for margin).
+How closely it follows PX4: docs/px4-fidelity.md. Speed factor: see ``SPEED_LIMIT_NOTE`` (MAVSDK behaves up to x12; use <= x8 for margin).
 """
 
 from sitl.mock_autopilot.commander import CommandResult, FlightMode, LandedState, ModeEvent
