@@ -13,7 +13,9 @@ Start N vehicles in one process::
         truth = fleet.vehicle(1).truth()          # system id 1 = instance 0
         fleet.vehicle(2).faults.deny_arming = True
 
-How closely it follows PX4: docs/px4-fidelity.md. Speed factor: see ``SPEED_LIMIT_NOTE`` (MAVSDK behaves up to x12; use <= x8 for margin).
+How closely it follows PX4: docs/px4-fidelity.md.
+
+Speed factor: see ``SPEED_LIMIT_NOTE`` (MAVSDK behaves up to x12; use <= x8 for margin).
 """
 
 from sitl.mock_autopilot.commander import CommandResult, FlightMode, LandedState, ModeEvent
