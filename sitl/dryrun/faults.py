@@ -181,13 +181,15 @@ FAULTS: dict[str, FaultPlan] = {
         FaultPlan(
             "rc-loss",
             "guardian 1 flies with RC from boot; the RC link is lost 6 s into Ω1",
-            "guardian 1: PX4 holds (COM_FAIL_ACT_T) then returns (NAV_RCL_ACT 2); its service FAILSAFE; "
-            "guardian 2: FAILSAFE (peer in failsafe) -> RTL; both landed and disarmed",
+            "guardian 1: PX4 holds (COM_FAIL_ACT_T) then returns (NAV_RCL_ACT 2); its service sees it leave "
+            "OFFBOARD: FAILSAFE (pilot takeover) -> released, PX4's RTL lands it; guardian 2: FAILSAFE "
+            "(peer in failsafe) -> RTL; both landed and disarmed",
             mock_drone=1,
             mock_setup=(("rc_present", True),),
             mock_inject=(("rc_lost_at_s", NOW),),
             expect_intercepted=False,
             expect_final_states=(SAFE, SAFE),
+            expect_reasons=(("pilot takeover",), ("peer in failsafe",)),
         ),
         FaultPlan(
             "gcs-mode",
