@@ -15,7 +15,7 @@ guardian-failure    guardian 1's motors stop (the mock: it falls, its link goes 
 operator-abort      the operator sends `abort` to guardian 1 when it enters TAKEDOWN
 rc-loss             guardian 1 flies with an RC link (present from boot) that is lost: PX4's RC-loss failsafe
                     (Hold for COM_FAIL_ACT_T, then NAV_RCL_ACT: Return)
-gcs-mode            a GCS switches guardian 1 to HOLD (a mode change the service did not ask for)
+gcs-mode            a GCS sends guardian 1 home, RTL (a mode change the service did not ask for)
 geofence-breach     guardian 1's PX4 geofence reports a breach (GF_ACTION: Hold)
 low-battery         guardian 1's battery drops below BAT_CRIT_THR (PX4: a warning, COM_LOW_BAT_ACT 0)
 position-loss       guardian 1's position estimate is lost (PX4: Land, no position messages)
@@ -193,23 +193,26 @@ FAULTS: dict[str, FaultPlan] = {
         ),
         FaultPlan(
             "gcs-mode",
-            "a GCS switches guardian 1 to HOLD 6 s into Ω1",
-            "guardian 1: FAILSAFE (it left OFFBOARD) -> held, then the operator's abort -> RTL; guardian 2: "
-            "FAILSAFE (peer in failsafe) -> RTL; both landed and disarmed",
+            "a GCS sends guardian 1 home (RTL) 6 s into Ω1",
+            "guardian 1: the service sees it leave OFFBOARD: FAILSAFE (pilot takeover) -> released, PX4's "
+            "RTL lands it; guardian 2: FAILSAFE (peer in failsafe) -> RTL; both landed and disarmed",
             mock_drone=1,
-            mock_inject=(("gcs_mode", "HOLD"), ("gcs_mode_at_s", NOW)),
+            mock_inject=(("gcs_mode", "RTL"), ("gcs_mode_at_s", NOW)),
             expect_intercepted=False,
             expect_final_states=(SAFE, SAFE),
+            expect_reasons=(("pilot takeover",), ("peer in failsafe",)),
         ),
         FaultPlan(
             "geofence-breach",
             "guardian 1's PX4 geofence reports a breach 6 s into Ω1 (GF_ACTION 2: Hold)",
-            "guardian 1: PX4 holds; its service FAILSAFE -> held, then the operator's abort -> RTL; "
-            "guardian 2: FAILSAFE (peer in failsafe) -> RTL; both landed and disarmed",
+            "guardian 1: PX4 holds; the service sees it leave OFFBOARD: FAILSAFE (pilot takeover) -> "
+            "released; its setpoints stop, so PX4's offboard-loss fallback (COM_OBL_RC_ACT 0 without RC: "
+            "Return) brings it home; guardian 2: FAILSAFE (peer in failsafe) -> RTL; both landed and disarmed",
             mock_drone=1,
             mock_inject=(("geofence_breach_at_s", NOW),),
             expect_intercepted=False,
             expect_final_states=(SAFE, SAFE),
+            expect_reasons=(("pilot takeover",), ("peer in failsafe",)),
         ),
         FaultPlan(
             "low-battery",
