@@ -207,7 +207,8 @@ FAULTS: dict[str, FaultPlan] = {
             "guardian 1's PX4 geofence reports a breach 6 s into Ω1 (GF_ACTION 2: Hold)",
             "guardian 1: PX4 holds; the service sees it leave OFFBOARD: FAILSAFE (pilot takeover) -> "
             "released; its setpoints stop, so PX4's offboard-loss fallback (COM_OBL_RC_ACT 0 without RC: "
-            "Return) brings it home; guardian 2: FAILSAFE (peer in failsafe) -> RTL; both landed and disarmed",
+            "Return) brings it home; guardian 2: FAILSAFE (peer in failsafe) -> RTL; both landed and "
+            "disarmed",
             mock_drone=1,
             mock_inject=(("geofence_breach_at_s", NOW),),
             expect_intercepted=False,
