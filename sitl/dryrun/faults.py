@@ -229,12 +229,13 @@ FAULTS: dict[str, FaultPlan] = {
         FaultPlan(
             "position-loss",
             "guardian 1's position estimate is lost 6 s into Ω1",
-            "guardian 1: PX4 lands (no position); its service FAILSAFE; guardian 2: FAILSAFE (peer in "
-            "failsafe or peer lost) -> RTL; both landed and disarmed",
+            "guardian 1: PX4 lands (no position); the service sees it leave OFFBOARD: FAILSAFE (pilot "
+            "takeover) -> released; guardian 2: FAILSAFE (peer in failsafe) -> RTL; both landed and disarmed",
             mock_drone=1,
             mock_inject=(("position_lost_at_s", NOW),),
             expect_intercepted=False,
             expect_final_states=(SAFE, SAFE),
+            expect_reasons=(("pilot takeover", "estimator diverged"), ("peer in failsafe", "peer lost")),
         ),
     )
 }
