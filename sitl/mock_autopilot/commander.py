@@ -155,8 +155,11 @@ OFFBOARD_LOSS_CAUSE = "offboard setpoints lost"
 POSITION_LOSS_CAUSE = "no position estimate"
 
 
+_FAILSAFE_NAMES = {mode: ("STAB" if mode is FlightMode.STABILIZED else mode.name) for mode in FlightMode}
+
+
 def _failsafe_name(mode: FlightMode) -> str:
-    return "STAB" if mode is FlightMode.STABILIZED else mode.name
+    return _FAILSAFE_NAMES[mode]
 
 
 @dataclass
@@ -544,9 +547,10 @@ class Commander:
 
     def _update_landed(self, now_s: float, airframe: AirframeState) -> None:
         was_landed = self.land_detector.landed
+        on_ground = airframe.on_ground
+        descending = on_ground and self._descent_commanded(airframe)  # only matters on the ground
         _, _, landed = self.land_detector.update(
-            now_s, self.params, self.armed, airframe.on_ground, self._descent_commanded(airframe),
-            float(airframe.velocity_ned_m_s[2]),
+            now_s, self.params, self.armed, on_ground, descending, float(airframe.velocity_ned_m_s[2])
         )
         if not self.armed:
             self._landed_state = LandedState.ON_GROUND

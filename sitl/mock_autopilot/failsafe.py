@@ -82,31 +82,37 @@ class Selection:
 
 
 # ----- PX4's parameter -> action tables (failsafe.cpp) -------------------------------------------------
+_MODE_CHANGE = Clear.ON_MODE_CHANGE_OR_DISARM
+# Failsafe::fromNavDllOrRclActParam: NAV_RCL_ACT / NAV_DLL_ACT 0 Disabled, 1 Hold, 2 Return, 3 Land,
+# 5 Terminate, 6 Disarm, 7 Hold without a failsafe (no action here)
+_LINK_LOSS_RULES: dict[int, tuple[Action, Clear, Takeover]] = {
+    1: (Action.HOLD, _MODE_CHANGE, Takeover.AUTO),
+    2: (Action.RTL, _MODE_CHANGE, Takeover.AUTO),
+    3: (Action.LAND, _MODE_CHANGE, Takeover.AUTO),
+    5: (Action.TERMINATE, Clear.NEVER, Takeover.NEVER),
+    6: (Action.DISARM, Clear.WHEN_CONDITION_CLEARS, Takeover.NEVER),
+}
+# Failsafe::fromGfActParam: GF_ACTION 0 None, 1 Warning, 2 Hold, 3 Return, 4 Terminate, 5 Land
+GEOFENCE_CAUSE = "geofence breached"
+_GEOFENCE_RULES: dict[int, Rule] = {
+    0: Rule(Action.NONE, cause=GEOFENCE_CAUSE),
+    1: Rule(Action.WARN, cause=GEOFENCE_CAUSE),
+    2: Rule(Action.HOLD, _MODE_CHANGE, Takeover.MODE_SWITCH_ONLY, GEOFENCE_CAUSE),
+    3: Rule(Action.RTL, _MODE_CHANGE, cause=GEOFENCE_CAUSE),
+    4: Rule(Action.TERMINATE, Clear.NEVER, Takeover.NEVER, GEOFENCE_CAUSE),
+    5: Rule(Action.LAND, _MODE_CHANGE, cause=GEOFENCE_CAUSE),
+}
+
+
 def rc_or_dll_loss_rule(param_value: int, cause: str) -> Rule:
-    """Failsafe::fromNavDllOrRclActParam: NAV_RCL_ACT / NAV_DLL_ACT 0 Disabled, 1 Hold, 2 Return, 3 Land,
-    5 Terminate, 6 Disarm, 7 Hold without a failsafe (left out here: no action)."""
-    mode_change = Clear.ON_MODE_CHANGE_OR_DISARM
-    table = {
-        1: Rule(Action.HOLD, mode_change, cause=cause),
-        2: Rule(Action.RTL, mode_change, cause=cause),
-        3: Rule(Action.LAND, mode_change, cause=cause),
-        5: Rule(Action.TERMINATE, Clear.NEVER, Takeover.NEVER, cause),
-        6: Rule(Action.DISARM, Clear.WHEN_CONDITION_CLEARS, Takeover.NEVER, cause),
-    }
-    return table.get(int(param_value), Rule(Action.NONE, cause=cause))
+    """Failsafe::fromNavDllOrRclActParam for NAV_RCL_ACT / NAV_DLL_ACT (0 and 7: no action)."""
+    entry = _LINK_LOSS_RULES.get(int(param_value))
+    return Rule(Action.NONE, cause=cause) if entry is None else Rule(*entry, cause)
 
 
 def geofence_rule(param_value: int) -> Rule:
-    """Failsafe::fromGfActParam: GF_ACTION 0 None, 1 Warning, 2 Hold, 3 Return, 4 Terminate, 5 Land."""
-    mode_change, cause = Clear.ON_MODE_CHANGE_OR_DISARM, "geofence breached"
-    table = {
-        0: Rule(Action.NONE, cause=cause),
-        2: Rule(Action.HOLD, mode_change, Takeover.MODE_SWITCH_ONLY, cause),
-        3: Rule(Action.RTL, mode_change, cause=cause),
-        4: Rule(Action.TERMINATE, Clear.NEVER, Takeover.NEVER, cause),
-        5: Rule(Action.LAND, mode_change, cause=cause),
-    }
-    return table.get(int(param_value), Rule(Action.WARN, cause=cause))
+    """Failsafe::fromGfActParam for GF_ACTION (unknown values: a warning, as PX4's default branch)."""
+    return _GEOFENCE_RULES.get(int(param_value), _GEOFENCE_RULES[1])
 
 
 class BatteryWarning(enum.IntEnum):
