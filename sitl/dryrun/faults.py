@@ -130,7 +130,8 @@ FAULTS: dict[str, FaultPlan] = {
             "guardian 1's MAVLink link silent for 3 s, 6 s into Ω1",
             "guardian 1: FAILSAFE on the first input that goes stale: estimator diverged (its own "
             "position stops) -> RTL, or autopilot link lost -> HOLD then the operator's abort -> RTL; "
-            "PX4's offboard-loss failsafe holds it while nothing gets through; guardian 2: FAILSAFE "
+            "PX4's offboard-loss failsafe acts while nothing gets through (COM_OBL_RC_ACT 0 without RC: "
+            "Return) and OFFBOARD comes back with the setpoints; guardian 2: FAILSAFE "
             "(estimator diverged: the peer's position stops too, or peer in failsafe) -> RTL; both "
             "landed and disarmed",
             autopilot_blackout_drone=1,
