@@ -9,8 +9,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from companion.core import statemachine
 from companion.core.statemachine import (
+    AUTHORITY_COLUMNS,
+    AUTHORITY_ROWS,
     FAILSAFE_ACTION,
+    MODE_OF_COMMAND,
+    TAKEOVER_MODES,
     Decision,
     Facts,
     FailsafeReason,
@@ -20,6 +25,8 @@ from companion.core.statemachine import (
     StateMachineConfig,
     VehicleCommand,
     Zone,
+    authority_table,
+    is_takeover,
 )
 
 S = MissionState
@@ -53,13 +60,12 @@ class Harness:
         return self.last
 
     def _physics(self, d: Decision) -> None:
+        """A vehicle that does what it is told: the commanded mode shows in telemetry the next tick."""
         w = self.world
         if d.command is VehicleCommand.TAKEOFF:
             w.update(armed=True, in_air=True, landed=False, takeoff_altitude_reached=True)
-        if d.command is VehicleCommand.OFFBOARD:
-            w["offboard_active"] = True
-        elif d.command is not VehicleCommand.RELEASE:
-            w["offboard_active"] = False
+        if d.command in MODE_OF_COMMAND:
+            w["flight_mode"] = MODE_OF_COMMAND[d.command]
 
     def set(self, **changes: object) -> None:
         self.world.update(changes)
@@ -117,7 +123,7 @@ def reach(state: MissionState) -> Harness:
     h.until(S.RETURN)
     if state is S.RETURN:
         return h
-    h.set(armed=False, in_air=False, landed=True, offboard_active=False)
+    h.set(armed=False, in_air=False, landed=True, flight_mode="HOLD")
     h.until(S.LANDED)
     return h
 
@@ -278,18 +284,19 @@ FAILSAFE_FACTS: dict[FailsafeReason, dict[str, object]] = {
     FailsafeReason.TARGET1_LOST: dict(target1_age_s=1.5),
     FailsafeReason.PEER_LOST: dict(peer_age_s=0.7),
     FailsafeReason.PEER_FAILSAFE: dict(peer=PeerView(S.FAILSAFE, S.FAILSAFE)),
-    FailsafeReason.PILOT_TAKEOVER: dict(pilot_mode=True),
+    FailsafeReason.PILOT_TAKEOVER: dict(flight_mode="POSCTL"),
     FailsafeReason.WATCHDOG_TRIPPED: dict(watchdog_tripped=True),
+    FailsafeReason.WATCHDOG_LOST: dict(watchdog_alive=False),
 }
 
 
 def test_watchdog_hold_is_not_taken_for_a_pilot_takeover() -> None:
     h = reach(S.PROTECT)
-    h.tick(offboard_active=True)
-    d = h.tick(offboard_active=False, watchdog_tripped=True)  # our watchdog left OFFBOARD, not a pilot
+    h.tick()
+    d = h.tick(flight_mode="HOLD", watchdog_tripped=True)  # our watchdog left OFFBOARD, not a pilot
     assert (d.state, d.failsafe) == (S.FAILSAFE, FailsafeReason.WATCHDOG_TRIPPED)
     assert d.command is VehicleCommand.HOLD
-    d = h.tick(offboard_active=False, watchdog_tripped=True, abort=True)
+    d = h.tick(flight_mode="HOLD", watchdog_tripped=True, abort=True)
     assert d.state is S.ABORT and d.command is VehicleCommand.RTL  # the operator can still bring it home
 
 
@@ -309,7 +316,7 @@ def test_each_failsafe_in_each_mission_state(reason: FailsafeReason, state: Miss
     assert reason.value in d.reason and not d.engagement_authorised
     for _ in range(5):  # latched, even when the cause clears
         h.set(**{k: v for k, v in Harness().world.items() if k in FAILSAFE_FACTS[reason]})
-        d = h.tick(pilot_mode=False, battery_fraction=1.0, inside_geofence=True, estimator_ok=True)
+        d = h.tick(battery_fraction=1.0, inside_geofence=True, estimator_ok=True)
         assert d.state is S.FAILSAFE and d.command is FAILSAFE_ACTION[reason]
 
 
@@ -357,7 +364,7 @@ def test_returning_vehicle_ignores_failsafes_no_safer_than_rtl() -> None:
     for facts in (dict(battery_fraction=0.25), dict(autopilot_connected=False), dict(inside_geofence=False)):
         d = h.tick(**facts)
         assert (d.state, d.command) == (S.RETURN, VehicleCommand.RTL), facts
-    d = h.tick(pilot_mode=True)
+    d = h.tick(flight_mode="POSCTL")
     assert (d.state, d.command) == (S.FAILSAFE, VehicleCommand.RELEASE)
 
 
@@ -400,7 +407,7 @@ def test_pilot_takeover_when_mode_leaves_offboard() -> None:
     h = reach(S.MONITOR)
     for _ in range(3):
         assert h.tick().command is VehicleCommand.OFFBOARD
-    h.set(offboard_active=False)  # mode changed under us: the pilot switched
+    h.set(flight_mode="HOLD")  # mode changed under us: the pilot (or PX4) switched
     h._physics = lambda d: None  # type: ignore[method-assign]  # the world no longer follows our commands
     d = h.tick()
     assert (d.state, d.failsafe, d.command) == (
@@ -408,7 +415,7 @@ def test_pilot_takeover_when_mode_leaves_offboard() -> None:
         FailsafeReason.PILOT_TAKEOVER,
         VehicleCommand.RELEASE,
     )
-    h.set(offboard_active=True, zone=Zone.PROTECT)
+    h.set(flight_mode="OFFBOARD", zone=Zone.PROTECT)
     for _ in range(10):  # never take it back, whatever happens
         assert h.tick().command is VehicleCommand.RELEASE
     d = h.tick(abort=True)
@@ -418,8 +425,9 @@ def test_pilot_takeover_when_mode_leaves_offboard() -> None:
 
 def test_offboard_not_yet_active_is_not_a_takeover() -> None:
     h = reach(S.TAKEOFF)
+    h.tick()  # the vehicle reports TAKEOFF (confirmed), then PX4's own HOLD at altitude
     h._physics = lambda d: None  # type: ignore[method-assign]  # OFFBOARD takes a while to show in telemetry
-    h.set(takeoff_altitude_reached=True, offboard_active=False)
+    h.set(takeoff_altitude_reached=True, flight_mode="HOLD")
     for _ in range(10):
         d = h.tick()
     assert d.state is S.PROTECT and d.command is VehicleCommand.OFFBOARD
@@ -732,3 +740,160 @@ def test_agreement_scenario_protects_again_after_each_interception_together() ->
     assert entries == [2, 2]
     assert trace[-1] == (S.TAKEDOWN, S.TAKEDOWN)
     assert longest_disagreement_s(trace) <= LINK_S + DT + 1e-9
+
+
+# ---- authority: the takeover matrix, the baseline mode, commands ---------------------------------------
+MATRIX_STATES = (
+    "TAKEOFF",
+    "PROTECT",
+    "MONITOR",
+    "TAKEDOWN",
+    "INTERCEPTED",
+    "RETURN",
+    "STAGGERED_HOLD",
+    "ABORT_RTL",
+)
+
+
+def _obeying_modes_only(h: Harness) -> None:
+    """The vehicle follows mode commands but stays below the take-off altitude (a climbing TAKEOFF)."""
+
+    def physics(d: Decision) -> None:
+        if d.command is VehicleCommand.TAKEOFF:
+            h.world.update(armed=True, in_air=True, landed=False)
+        if d.command in MODE_OF_COMMAND:
+            h.world["flight_mode"] = MODE_OF_COMMAND[d.command]
+
+    h._physics = physics  # type: ignore[method-assign]
+
+
+def reach_cell(name: str) -> tuple[Harness, dict[str, object]]:
+    """A harness flying in the matrix state ``name`` with its mode confirmed; the facts every tick needs."""
+    extra: dict[str, object] = {}
+    if name == "TAKEOFF":
+        h = reach(S.TAKEOFF)
+        h.set(takeoff_altitude_reached=False)
+        h.m.mem.at_altitude = False
+        _obeying_modes_only(h)
+    elif name == "STAGGERED_HOLD":  # RETURN, while the service holds drone 1 before its RTL
+        h = reach(S.RETURN)
+        extra = dict(applied_command=VehicleCommand.HOLD)
+        h.set(flight_mode="HOLD")
+        h._physics = lambda d: None  # type: ignore[method-assign]  # the service's HOLD, not the RTL
+    elif name == "ABORT_RTL":
+        h = reach(S.ABORT)
+    else:
+        h = reach(S[name])
+    for _ in range(2):  # the commanded mode shows in telemetry and is confirmed
+        h.tick(**extra)
+    expected_state = S.ABORT if name == "ABORT_RTL" else S.RETURN if name == "STAGGERED_HOLD" else S[name]
+    assert h.m.state is expected_state, h.m.reason
+    return h, extra
+
+
+@pytest.mark.parametrize("mode", TAKEOVER_MODES)
+@pytest.mark.parametrize("name", MATRIX_STATES)
+def test_takeover_matrix(name: str, mode: str) -> None:
+    h, extra = reach_cell(name)
+    before = h.last
+    assert before is not None
+    commanded = VehicleCommand.HOLD if name == "STAGGERED_HOLD" else before.command
+    h._physics = lambda d: None  # type: ignore[method-assign]  # the vehicle is no longer ours
+    h.set(flight_mode=mode)
+    d = h.tick(**extra)
+    if mode == MODE_OF_COMMAND.get(commanded):  # the very mode we command: no takeover to see
+        assert (d.state, d.command) == (before.state, before.command), d.reason
+        return
+    # in ABORT the peer's ABORT keeps us there: released all the same
+    assert d.state in (S.FAILSAFE, S.ABORT), d.reason
+    assert (d.failsafe, d.command) == (FailsafeReason.PILOT_TAKEOVER, VehicleCommand.RELEASE)
+    assert d.takeover_mode == mode and "takeover" in d.reason and mode in d.reason
+    for facts in (dict(zone=Zone.TAKEDOWN), dict(flight_mode="OFFBOARD"), dict(battery_fraction=0.05)):
+        assert h.tick(**facts, **extra).command is VehicleCommand.RELEASE  # never commands again
+    assert h.tick(abort=True).command is VehicleCommand.RELEASE
+
+
+def test_authority_table_in_the_docstring_is_generated_from_the_rule() -> None:
+    doc = "\n".join(line[4:] for line in (statemachine.__doc__ or "").splitlines())
+    assert authority_table() in doc
+
+
+def test_the_table_is_the_rule() -> None:
+    rows = authority_table().splitlines()[3:-1]
+    assert len(rows) == len(AUTHORITY_ROWS)
+    for row, (label, command, at_altitude) in zip(rows, AUTHORITY_ROWS, strict=True):
+        cells = row[len(label) :].split()
+        for cell, mode in zip(cells, AUTHORITY_COLUMNS, strict=True):
+            takeover = is_takeover(
+                mode, command, MODE_OF_COMMAND[command], takeoff_altitude_reached=at_altitude
+            )
+            assert cell == ("release" if takeover else "-"), (label, mode)
+
+
+def test_rc_switch_in_position_at_boot_is_the_baseline() -> None:
+    h = Harness()
+    h.set(flight_mode="POSCTL")  # PX4 applies the RC switch position at boot
+    h._physics = lambda d: None  # type: ignore[method-assign]
+    h.tick()
+    h.tick(start=True)
+    d = h.until(S.TAKEOFF)
+    for _ in range(5):  # PX4 is slow to show TAKEOFF: still the baseline, not a takeover
+        d = h.tick()
+        assert d.state is S.TAKEOFF and d.command is VehicleCommand.TAKEOFF, d.reason
+    h.set(flight_mode="TAKEOFF", armed=True, in_air=True, landed=False)
+    h.tick()
+    h.set(flight_mode="HOLD", takeoff_altitude_reached=True)  # PX4's own HOLD at the altitude
+    d = h.until(S.PROTECT)
+    assert d.command is VehicleCommand.OFFBOARD
+    h.set(flight_mode="OFFBOARD")
+    for _ in range(3):
+        assert h.tick().state is S.PROTECT
+    d = h.tick(flight_mode="POSCTL")  # once we fly, the same POSCTL is the pilot's takeover
+    assert (d.failsafe, d.command) == (FailsafeReason.PILOT_TAKEOVER, VehicleCommand.RELEASE)
+
+
+def test_baseline_follows_the_switch_on_the_ground_until_takeoff() -> None:
+    h = Harness()
+    h._physics = lambda d: None  # type: ignore[method-assign]
+    h.set(flight_mode="HOLD")
+    h.tick(start=True)
+    h.set(flight_mode="ALTCTL")  # the pilot flips the switch during PREFLIGHT, on the ground
+    d = h.until(S.TAKEOFF)
+    d = h.tick()
+    assert d.state is S.TAKEOFF and d.command is VehicleCommand.TAKEOFF, d.reason
+
+
+@pytest.mark.parametrize("state", [S.IDLE, S.LANDED, S.FAILSAFE])
+def test_start_and_abort_in_one_tick_end_in_abort(state: MissionState) -> None:
+    h = reach(state)
+    if state is S.FAILSAFE:  # landed and disarmed: a `start` alone would begin a sortie
+        h.set(armed=False, in_air=False, landed=True)
+        h.tick()
+    d = h.tick(start=True, abort=True)
+    assert d.state is S.ABORT and not d.started, d.reason
+    assert h.tick().state is S.ABORT
+
+
+def test_engage_with_abort_in_one_tick_is_not_taken() -> None:
+    h = reach(S.MONITOR)
+    h.m.config = dataclasses.replace(h.m.config, engagement_mode="operator")
+    h.m.mem.engaged = False
+    d = h.tick(engage=True, abort=True)
+    assert d.state is S.ABORT and not d.engagement_authorised
+
+
+@pytest.mark.parametrize("state", [S.ABORT, S.FAILSAFE])
+def test_refused_start_in_the_air_changes_nothing(state: MissionState) -> None:
+    h = reach(state)
+    h.tick()
+    memory = dataclasses.replace(h.m.mem)
+    command = h.m._command
+    d = h.tick(start=True)
+    assert d.state is state and not d.started and "refused" in d.reason
+    assert h.m.mem == memory and h.m._command is command
+
+
+def test_watchdog_thread_dead_blocks_preflight() -> None:
+    h = Harness()
+    d = h.tick(start=True, watchdog_alive=False)
+    assert d.state is S.PREFLIGHT and "watchdog" in d.reason

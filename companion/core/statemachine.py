@@ -58,13 +58,15 @@ FAILSAFE, ABORT and RETURN only an action more severe than the current one takes
 =====================  ==================================================  ========  =====================
 reason                 trigger                                             action    checked in
 =====================  ==================================================  ========  =====================
+PILOT_TAKEOVER         the authority rule (below): a reported mode we did   RELEASE   every state where we
+                       not command and see confirmed (the pilot's RC,       (stop     command the vehicle
+                       a GCS, PX4's own failsafe): stop commanding, never   command-
+                       re-enter OFFBOARD (latched until the next `start`)   ing)
 WATCHDOG_TRIPPED       the service's setpoint watchdog fired (the loop      HOLD [3]  every state where we
-                       missed its deadline); the mode left OFFBOARD by      (already  command the vehicle
-                       our own doing, so this is not a pilot takeover       held)
-PILOT_TAKEOVER         mode left OFFBOARD without our asking, or a          RELEASE   every state where we
-                       pilot mode (manual/position/altitude) while we       (stop     command the vehicle
-                       command: stop commanding, never re-enter OFFBOARD    command-
-                       ourselves (latched until the next `start`)           ing)
+                       missed its deadline); its HOLD is our own doing,     (already  command the vehicle
+                       so it is not a takeover                              held)
+WATCHDOG_LOST          the watchdog thread is dead (the service's           HOLD      every state where we
+                       supervisor checks it every tick)                               command the vehicle
 AUTOPILOT_LINK_LOST    no telemetry within the service's timeout            HOLD [1]  flying states
 BATTERY_CRITICAL       battery <= critical_battery_fraction                 LAND      every state [2]
 GEOFENCE_BREACH        own position outside the mission geofence            HOLD      flying states
@@ -85,6 +87,43 @@ PEER_FAILSAFE          peer in FAILSAFE, or no longer flying the mission    RTL 
 
 [3] the watchdog thread has already zeroed the setpoint and commanded HOLD; the machine keeps HOLD
     until the operator aborts (RTL/LAND) or lands the vehicle.
+
+Authority (``is_takeover``, the one rule; ``_taken_over`` applies it): in every state in which the
+service commands the vehicle (TAKEOFF..RETURN, and ABORT/FAILSAFE while they command something), a mode
+the vehicle reports (``Facts.flight_mode``) is a takeover unless it is the mode of the command the service
+applies (``Facts.applied_command``: the service's staggered-return HOLD counts) or the mode it last
+commanded and saw confirmed (the change it asked for is still on its way). The mode reported from `start`
+to the last PREFLIGHT tick is the baseline, confirmed until the first command is seen: an RC switch in
+Position at boot (POSCTL) is not a takeover. PX4's own HOLD after a completed take-off and our own
+watchdog's HOLD are not takeovers; nor is anything while the vehicle is landed and disarmed, nor a missing
+report. On a takeover the machine releases the vehicle for the sortie (RELEASE: the service stops its
+offboard stream and sends no mode command; ``Decision.takeover_mode`` names the mode). Generated from
+``is_takeover`` by ``authority_table()`` ("release": a takeover; "-": the service's own mode; a test keeps
+this copy exact)::
+
+    ====================== ======= ======= ======= ========== ======= ================ ======= ========
+    state                  POSCTL  ALTCTL  MANUAL  STABILIZED HOLD    RETURN_TO_LAUNCH LAND    OFFBOARD
+    ====================== ======= ======= ======= ========== ======= ================ ======= ========
+    TAKEOFF, climbing      release release release release    release release          release release
+    TAKEOFF, at altitude   release release release release    -       release          release release
+    PROTECT                release release release release    release release          release -
+    MONITOR                release release release release    release release          release -
+    TAKEDOWN               release release release release    release release          release -
+    INTERCEPTED            release release release release    -       release          release release
+    RETURN                 release release release release    release -                release release
+    RETURN, staggered hold release release release release    -       release          release release
+    ABORT/FAILSAFE, RTL    release release release release    release -                release release
+    ABORT/FAILSAFE, LAND   release release release release    release release          -       release
+    ABORT/FAILSAFE, HOLD   release release release release    -       release          release release
+    ====================== ======= ======= ======= ========== ======= ================ ======= ========
+
+A pilot who selects the very mode the service commands (HOLD while it holds, RTL while it returns) is not
+visible in the reported mode, so it is not a takeover: the vehicle does what the pilot asked for either
+way, and a later command of the service (e.g. RTL after the INTERCEPTED hold) still goes out.
+
+Commands: `abort` wins over everything latched in the same tick (`start` and `engage` are then not taken).
+A refused `start` (in ABORT or FAILSAFE while flying) changes nothing but the reason text;
+``Decision.started`` says when `start` began a sortie, for the service to reset its own sortie state.
 
 ABORT commands ``abort_action`` (RTL by default), or LAND if a LAND failsafe was active, or RELEASE after
 a pilot takeover; `abort` from ABORT changes nothing. ABORT and FAILSAFE are left only by `start` once
@@ -142,8 +181,45 @@ SEVERITY = {
 }
 
 
+# The flight mode (MAVSDK's FlightMode name, as telemetry reports it) each command asks PX4 for.
+MODE_OF_COMMAND: dict[VehicleCommand, str] = {
+    VehicleCommand.TAKEOFF: "TAKEOFF",
+    VehicleCommand.HOLD: "HOLD",
+    VehicleCommand.OFFBOARD: "OFFBOARD",
+    VehicleCommand.LAND: "LAND",
+    VehicleCommand.RTL: "RETURN_TO_LAUNCH",
+}
+# PX4 moves on by itself from TAKEOFF to HOLD at the take-off altitude (navigator's takeoff ends in a loiter)
+TAKEOFF_DONE_MODE = "HOLD"
+UNKNOWN_MODES = frozenset({"UNKNOWN"})  # MAVSDK's name for a mode it cannot map: no report
+# The modes a pilot (RC switch), a GCS or PX4's own failsafes switch to, as the takeover matrix tests them
+TAKEOVER_MODES = ("POSCTL", "ALTCTL", "MANUAL", "STABILIZED", "HOLD", "RETURN_TO_LAUNCH", "LAND")
+
+
+def is_takeover(
+    reported_mode: str | None,
+    command: VehicleCommand,
+    confirmed_mode: str | None,
+    *,
+    watchdog_tripped: bool = False,
+    takeoff_altitude_reached: bool = False,
+) -> bool:
+    """The authority rule: while the service commands the vehicle, a reported mode is a takeover unless
+    it is the mode of the current ``command``, the mode last commanded and confirmed (``confirmed_mode``:
+    the change asked for is still on its way; the baseline mode before the first confirmation), PX4's own
+    HOLD after a completed take-off, or the HOLD of our own tripped watchdog. No report is no takeover."""
+    if reported_mode is None or reported_mode in UNKNOWN_MODES:
+        return False
+    if reported_mode == MODE_OF_COMMAND.get(command) or reported_mode == confirmed_mode:
+        return False
+    if confirmed_mode == MODE_OF_COMMAND[VehicleCommand.TAKEOFF] and reported_mode == TAKEOFF_DONE_MODE:
+        return not takeoff_altitude_reached
+    return not (watchdog_tripped and reported_mode == MODE_OF_COMMAND[VehicleCommand.HOLD])
+
+
 class FailsafeReason(Enum):
     WATCHDOG_TRIPPED = "control loop missed its deadline"
+    WATCHDOG_LOST = "setpoint watchdog thread not running"
     PILOT_TAKEOVER = "pilot takeover"
     AUTOPILOT_LINK_LOST = "autopilot link lost"
     BATTERY_CRITICAL = "battery critical"
@@ -159,6 +235,7 @@ class FailsafeReason(Enum):
 
 FAILSAFE_ACTION: dict[FailsafeReason, VehicleCommand] = {
     FailsafeReason.WATCHDOG_TRIPPED: VehicleCommand.HOLD,
+    FailsafeReason.WATCHDOG_LOST: VehicleCommand.HOLD,
     FailsafeReason.PILOT_TAKEOVER: VehicleCommand.RELEASE,
     FailsafeReason.AUTOPILOT_LINK_LOST: VehicleCommand.HOLD,
     FailsafeReason.BATTERY_CRITICAL: VehicleCommand.LAND,
@@ -283,9 +360,15 @@ class Facts:
     armed: bool = False
     in_air: bool = False
     landed: bool = True  # landed state says on ground
-    offboard_active: bool = False  # the telemetry flight mode is OFFBOARD (the truth, not MAVSDK's flag)
+    # the flight mode telemetry reports (MAVSDK FlightMode names: "OFFBOARD", "POSCTL"...); None: no report
+    flight_mode: str | None = None
+    # the command the service applied on the previous tick (its staggered-return HOLD instead of RTL);
+    # None: the machine's own last command
+    applied_command: VehicleCommand | None = None
+    offboard_active: bool = False  # only when flight_mode is None: the mode is OFFBOARD
+    pilot_mode: bool = False  # only when flight_mode is None and not offboard_active: the mode is POSCTL
     watchdog_tripped: bool = False  # the service's setpoint watchdog held the vehicle
-    pilot_mode: bool = False  # the telemetry flight mode is a pilot mode (manual, altitude, position...)
+    watchdog_alive: bool = True  # the watchdog thread is running (the service's supervisor checks it)
     takeoff_altitude_reached: bool = False
     battery_fraction: float = 1.0  # 0..1; NaN when unknown (not a failsafe by itself)
     inside_geofence: bool = True
@@ -303,6 +386,15 @@ class Facts:
     abort: bool = False
     engage: bool = False
 
+    @property
+    def reported_mode(self) -> str | None:
+        """The mode the vehicle reports (``flight_mode``, else what the two flags say; None: unknown)."""
+        if self.flight_mode is not None:
+            return self.flight_mode
+        if self.offboard_active:
+            return MODE_OF_COMMAND[VehicleCommand.OFFBOARD]
+        return "POSCTL" if self.pilot_mode else None
+
 
 @dataclass(frozen=True)
 class Decision:
@@ -315,6 +407,8 @@ class Decision:
     engagement_authorised: bool
     changed: bool  # the state changed this tick (log an event)
     previous_state: MissionState
+    started: bool = False  # `start` began a new sortie this tick (the service resets its sortie state)
+    takeover_mode: str | None = None  # the mode that took the vehicle from us (latched for the sortie)
 
 
 @dataclass
@@ -323,7 +417,9 @@ class _Memory:
     at_altitude: bool = False
     engaged: bool = False
     released: bool = False  # a pilot took over: never command again until the next start
-    offboard_seen: bool = False
+    baseline_mode: str | None = None  # the mode reported when `start` was taken (not a takeover)
+    confirmed_mode: str | None = None  # the mode last commanded and seen (the baseline until then)
+    takeover_mode: str | None = None  # the mode reported at the takeover
     capture_count: int = 0
     loss_count: int = 0
     seen_close: bool = False
@@ -377,19 +473,50 @@ class MissionStateMachine:
     def _peer_fresh(self, f: Facts) -> bool:
         return f.peer is not None and f.peer_age_s <= self.config.peer_timeout_s
 
-    def _vehicle_trigger(self, f: Facts) -> FailsafeReason | None:
-        s, cfg, mem = self.state, self.config, self.mem
+    def _commanding(self) -> bool:
+        """The states in which the service commands the vehicle (the authority rule applies)."""
+        s, mem = self.state, self.mem
         commanding = s in FLYING_STATES or (
             s in SAFETY_STATES and mem.safety_command is not VehicleCommand.NONE
         )
-        if commanding and not mem.released and f.watchdog_tripped:
+        return commanding and not mem.released
+
+    def _taken_over(self, f: Facts) -> bool:
+        """The one authority rule (``is_takeover``), and the bookkeeping of the confirmed mode."""
+        mem = self.mem
+        reported = f.reported_mode
+        if self.state is MissionState.PREFLIGHT or self.state in GROUND_STATES:
+            mem.baseline_mode = mem.confirmed_mode = reported  # before we command: the pilot's mode
+            return False
+        if not self._commanding() or not self._flying(f):
+            return False  # not ours to fly, or landed and disarmed: nobody is flying it
+        command = f.applied_command if f.applied_command is not None else self._command
+        takeoff_done = (
+            mem.confirmed_mode == MODE_OF_COMMAND[VehicleCommand.TAKEOFF]
+            and reported == TAKEOFF_DONE_MODE
+            and f.takeoff_altitude_reached
+        )
+        if (reported is not None and reported == MODE_OF_COMMAND.get(command)) or takeoff_done:
+            mem.confirmed_mode = reported
+        if is_takeover(
+            reported,
+            command,
+            mem.confirmed_mode,
+            watchdog_tripped=f.watchdog_tripped,
+            takeoff_altitude_reached=f.takeoff_altitude_reached,
+        ):
+            mem.takeover_mode = reported
+            return True
+        return False
+
+    def _vehicle_trigger(self, f: Facts) -> FailsafeReason | None:
+        s, cfg = self.state, self.config
+        if self._taken_over(f):
+            return FailsafeReason.PILOT_TAKEOVER
+        if self._commanding() and f.watchdog_tripped:
             return FailsafeReason.WATCHDOG_TRIPPED
-        if commanding and not mem.released:
-            left_offboard = (
-                self._command is VehicleCommand.OFFBOARD and mem.offboard_seen and not f.offboard_active
-            )
-            if f.pilot_mode or left_offboard:
-                return FailsafeReason.PILOT_TAKEOVER
+        if self._commanding() and not f.watchdog_alive:
+            return FailsafeReason.WATCHDOG_LOST
         if s in GROUND_STATES and not (f.armed or f.in_air):
             return None
         flying_checks = s not in GROUND_STATES
@@ -441,12 +568,14 @@ class MissionStateMachine:
             return  # already doing something at least as safe
         if self.state is MissionState.RETURN and SEVERITY[command] <= SEVERITY[VehicleCommand.RTL]:
             return  # already returning
+        why = reason.value
         if reason is FailsafeReason.PILOT_TAKEOVER:
             mem.released = True
+            why = f"{why} (takeover: the vehicle reports {mem.takeover_mode}; released for this sortie)"
         mem.failsafe = reason
         mem.safety_command = command
         mem.engaged = False
-        self._enter(MissionState.FAILSAFE, f, f"failsafe: {reason.value} -> {command.value}")
+        self._enter(MissionState.FAILSAFE, f, f"failsafe: {why} -> {command.value}")
 
     def _enter_abort(self, f: Facts, why: str) -> None:
         mem = self.mem
@@ -462,10 +591,15 @@ class MissionStateMachine:
                 command = mem.safety_command
         mem.safety_command = command
         mem.engaged = False
+        if mem.released:
+            why = f"{why} (after a takeover: the vehicle reported {mem.takeover_mode})"
         self._enter(MissionState.ABORT, f, f"{why} -> {command.value}")
 
     def _start(self, f: Facts) -> None:
-        self.mem = _Memory(engaged=self.config.engagement_mode == "auto")
+        mode = f.reported_mode
+        self.mem = _Memory(
+            engaged=self.config.engagement_mode == "auto", baseline_mode=mode, confirmed_mode=mode
+        )
         self._enter(MissionState.PREFLIGHT, f, "preflight checks")
         self.mem.entered_s = f.now_s
 
@@ -488,6 +622,8 @@ class MissionStateMachine:
             blockers.append("outside the geofence")
         if not f.estimator_ok:
             blockers.append("estimator not ok")
+        if not f.watchdog_alive:
+            blockers.append("setpoint watchdog not running")
         return blockers
 
     def _peer_desired(self, f: Facts) -> MissionState:
@@ -510,7 +646,8 @@ class MissionStateMachine:
     def step(self, f: Facts) -> Decision:
         previous = self.state
         mem = self.mem
-        if f.engage and self.engage_allowed():
+        # abort wins over everything latched in the same tick: start and engage are then not taken
+        if f.engage and not f.abort and self.engage_allowed():
             mem.engaged = True
         trigger = self._vehicle_trigger(f) or self._mission_trigger(f)
         if trigger is not None:
@@ -525,13 +662,17 @@ class MissionStateMachine:
             assert f.peer is not None
             if f.peer.state is MissionState.ABORT:
                 self._enter_abort(f, "peer aborted")
-        if f.start and self.state in (MissionState.IDLE, MissionState.LANDED, *SAFETY_STATES):
-            if self.state in SAFETY_STATES and self._flying(f):
+        started = False
+        if f.start and f.abort:
+            self._reason = f"{self._reason} (`start` refused: `abort` in the same tick)"
+        elif f.start and self.state in (MissionState.IDLE, MissionState.LANDED, *SAFETY_STATES):
+            if self.state in SAFETY_STATES and self._flying(f):  # refused: nothing else changes
                 self._reason = f"{self._reason} (`start` refused: land and disarm first)"
             else:
                 self._start(f)
+                started = True
         self._advance(f)
-        return self._decide(f, previous)
+        return self._decide(f, previous, started)
 
     def _advance(self, f: Facts) -> None:
         s, cfg, mem = self.state, self.config, self.mem
@@ -615,8 +756,6 @@ class MissionStateMachine:
                 MissionState.TAKEDOWN: "taking Target 2 down (Ω3)",
             }[agreed]
         self._enter(agreed, f, why)
-        if f.offboard_active:
-            mem.offboard_seen = True
 
     def _intercepted(self, f: Facts) -> bool:
         cfg, mem = self.config, self.mem
@@ -647,7 +786,7 @@ class MissionStateMachine:
                 return True
         return False
 
-    def _decide(self, f: Facts, previous: MissionState) -> Decision:
+    def _decide(self, f: Facts, previous: MissionState, started: bool = False) -> Decision:
         s, mem = self.state, self.mem
         zone = Zone.NONE
         if s in MISSION_LADDER:
@@ -669,8 +808,6 @@ class MissionStateMachine:
             command, desired = VehicleCommand.NONE, s
         if mem.released and command is not VehicleCommand.NONE:
             command = VehicleCommand.RELEASE
-        if command is not self._command:
-            mem.offboard_seen = False
         self._command = command
         return Decision(
             state=s,
@@ -682,4 +819,52 @@ class MissionStateMachine:
             engagement_authorised=mem.engaged,
             changed=s != previous,
             previous_state=previous,
+            started=started,
+            takeover_mode=mem.takeover_mode if mem.released else None,
         )
+
+
+# (row label, the command the service applies, the mode it has seen confirmed, at take-off altitude)
+AUTHORITY_ROWS: tuple[tuple[str, VehicleCommand, bool], ...] = (
+    ("TAKEOFF, climbing", VehicleCommand.TAKEOFF, False),
+    ("TAKEOFF, at altitude", VehicleCommand.HOLD, True),
+    ("PROTECT", VehicleCommand.OFFBOARD, True),
+    ("MONITOR", VehicleCommand.OFFBOARD, True),
+    ("TAKEDOWN", VehicleCommand.OFFBOARD, True),
+    ("INTERCEPTED", VehicleCommand.HOLD, True),
+    ("RETURN", VehicleCommand.RTL, True),
+    ("RETURN, staggered hold", VehicleCommand.HOLD, True),
+    ("ABORT/FAILSAFE, RTL", VehicleCommand.RTL, True),
+    ("ABORT/FAILSAFE, LAND", VehicleCommand.LAND, True),
+    ("ABORT/FAILSAFE, HOLD", VehicleCommand.HOLD, True),
+)
+AUTHORITY_COLUMNS = (*TAKEOVER_MODES, "OFFBOARD")
+
+
+def authority_table() -> str:
+    """The (state x reported mode) -> action table of ``is_takeover``, as the module docstring shows it
+    (a test checks that the docstring holds exactly this text). "release": a takeover; "-": ours."""
+    label_w = max(len(label) for label, _, _ in AUTHORITY_ROWS)
+    widths = [max(len(c), len("release")) for c in AUTHORITY_COLUMNS]
+    rule = " ".join(["=" * label_w, *("=" * w for w in widths)])
+    lines = [
+        rule,
+        " ".join(
+            ["state".ljust(label_w), *(c.ljust(w) for c, w in zip(AUTHORITY_COLUMNS, widths, strict=True))]
+        ).rstrip(),
+        rule,
+    ]
+    for label, command, at_altitude in AUTHORITY_ROWS:
+        confirmed = MODE_OF_COMMAND[command]
+        cells = [
+            (
+                "release"
+                if is_takeover(mode, command, confirmed, takeoff_altitude_reached=at_altitude)
+                else "-"
+            )
+            for mode in AUTHORITY_COLUMNS
+        ]
+        row = " ".join([label.ljust(label_w), *(c.ljust(w) for c, w in zip(cells, widths, strict=True))])
+        lines.append(row.rstrip())
+    lines.append(rule)
+    return "\n".join(lines)
