@@ -94,3 +94,27 @@ async def test_non_finite_setpoint_is_refused(mock_and_adapter) -> None:
     _, adapter = mock_and_adapter
     with pytest.raises(AutopilotError, match="non-finite"):
         await adapter.set_velocity_ned((float("nan"), 0.0, 0.0), 0.0)
+
+
+async def test_stop_offboard_stream_ends_the_resend_without_a_mode_command(mock_and_adapter) -> None:
+    vehicle, adapter = mock_and_adapter
+    await adapter.wait_healthy(timeout_s=10.0)
+    await adapter.set_velocity_ned((0.0, 0.0, 0.0), 0.0)
+    await asyncio.sleep(0.3)  # MAVSDK re-sends at 20 Hz
+    assert adapter.offboard_streaming
+    assert vehicle.commander.last_setpoint_s is not None
+    assert vehicle.now_s() - vehicle.commander.last_setpoint_s < 0.2
+    events_before = len(vehicle.events)
+    mode_before = vehicle.truth().mode
+    adapter.stop_offboard_stream()
+    assert not adapter.offboard_streaming
+    await asyncio.sleep(0.2)  # a datagram already on its way may still land
+    stopped_s = vehicle.commander.last_setpoint_s
+    await asyncio.sleep(0.8)
+    assert vehicle.commander.last_setpoint_s == stopped_s  # nothing re-sent
+    assert vehicle.truth().mode is mode_before and len(vehicle.events) == events_before  # no mode command
+    assert adapter.flight_mode_now() == mode_before.name
+    adapter.stop_offboard_stream()  # idempotent
+    await adapter.set_velocity_ned((0.0, 0.0, 0.0), 0.0)  # a later sortie streams again
+    await asyncio.sleep(0.3)
+    assert vehicle.commander.last_setpoint_s > stopped_s

@@ -15,6 +15,17 @@ so every mode change here waits for telemetry to show it (:meth:`AutopilotAdapte
 
 MAVSDK re-sends the last offboard setpoint at 20 Hz by itself: if the caller hangs, the vehicle keeps flying
 its last command. The service therefore runs its own setpoint watchdog (``companion.flight.watchdog``) on top.
+
+That re-send also outlives OFFBOARD: PX4's failsafe framework takes the offboard-loss action as a mode
+fallback whose condition clears when setpoints arrive again (``Failsafe::checkModeFallback`` and the
+fallback's ``checkFailsafe`` at the end of ``Failsafe::checkStateAndMode`` in
+src/modules/commander/failsafe/failsafe.cpp; ``FailsafeBase::checkFailsafe`` removes an action on the
+"invalid -> valid" transition and ``FailsafeBase::removeAction`` drops a ``WhenConditionClears`` one, in
+src/modules/commander/failsafe/framework.cpp), and the user's intended mode is still OFFBOARD: a vehicle
+PX4 took out of OFFBOARD on a lost stream falls back into OFFBOARD on the next setpoint, and flies it.
+:meth:`AutopilotAdapter.stop_offboard_stream` ends MAVSDK's re-send without a mode command (MAVSDK's
+``offboard.stop()`` also commands HOLD: ``OffboardImpl::stop`` in src/mavsdk/plugins/offboard/
+offboard_impl.cpp, which would override a pilot or PX4's own failsafe).
 """
 
 from __future__ import annotations
@@ -140,6 +151,9 @@ class AutopilotAdapter:
         self._tel: Any = None
         self._param: Any = None
         self._offboard_setpoint: Any = None
+        self._offboard_class: Any = None
+        # MAVSDK holds a setpoint and re-sends it (until stop_offboard_stream)
+        self.offboard_streaming = False
         self._readers: list[asyncio.Task[None]] = []
 
     # ---- connection -------------------------------------------------------------------------------
@@ -171,6 +185,7 @@ class AutopilotAdapter:
             raise AutopilotError(f"no autopilot heard on {self.url!r} within {timeout_s:g} s")
         # Plugins first, before we need their data (design.md).
         self._action = ActionAsync(self._system)
+        self._offboard_class = OffboardAsync
         self._offboard = OffboardAsync(self._system)
         self._tel = TelemetryAsync(self._system)
         self._param = ParamAsync(self._system)
@@ -222,6 +237,16 @@ class AutopilotAdapter:
     @property
     def armed(self) -> bool:
         return bool(self.telemetry.value("armed", False))
+
+    def flight_mode_now(self) -> str | None:
+        """MAVSDK's own latest flight mode, from any thread and without the event loop (the watchdog's
+        view while the loop may be frozen; the cache above is filled by the loop's reader tasks)."""
+        if self._tel is None:
+            return None
+        try:
+            return str(self._tel._plugin.flight_mode().name)
+        except Exception:  # a closed plugin
+            return None
 
     def healthy(self) -> bool:
         """Global and local position, home, and armable: what PX4 needs to fly offboard."""
@@ -282,6 +307,7 @@ class AutopilotAdapter:
     async def set_velocity_ned(self, velocity_ned_m_s: tuple[float, float, float], yaw_deg: float) -> None:
         """Stream one offboard velocity setpoint (NED, m/s) with a yaw (deg, from north)."""
         setpoint = self._setpoint(velocity_ned_m_s, yaw_deg)
+        self.offboard_streaming = True
         await self._command("set velocity setpoint", lambda: self._offboard.set_velocity_ned(setpoint))
 
     def _setpoint(self, velocity_ned_m_s: tuple[float, float, float], yaw_deg: float) -> Any:
@@ -301,6 +327,7 @@ class AutopilotAdapter:
         hand-off (the control loop's latency path). Raises AutopilotError like the async call.
         """
         setpoint = self._setpoint(velocity_ned_m_s, yaw_deg)
+        self.offboard_streaming = True
         try:
             self._offboard._plugin.set_velocity_ned(setpoint)
         except Exception as error:
@@ -322,7 +349,22 @@ class AutopilotAdapter:
         await self.wait_for_mode(OFFBOARD)
 
     async def stop_offboard(self) -> None:
+        """MAVSDK's offboard stop: ends the re-send AND commands HOLD (see the module docstring); to end
+        the stream alone, without a mode command, use :meth:`stop_offboard_stream`."""
         await self._command("stop offboard", self._offboard.stop)
+
+    def stop_offboard_stream(self) -> None:
+        """End MAVSDK's re-send of the last setpoint, with no mode command: the offboard plugin instance is
+        destroyed (its deinit stops the setpoint timer) and a fresh one, which sends nothing until a
+        setpoint is set, takes its place. Synchronous and short; a no-op while nothing streams."""
+        if not self.offboard_streaming or self._offboard is None:
+            return
+        old, self.offboard_streaming = self._offboard, False
+        self._offboard = self._offboard_class(self._system)
+        try:
+            old._plugin.destroy()
+        except Exception as error:
+            raise AutopilotError(f"stop offboard stream failed: {error}") from None
 
     def emergency_hold_blocking(self) -> None:
         """From any thread, without the event loop: zero the re-sent setpoint, then command HOLD.
@@ -334,7 +376,9 @@ class AutopilotAdapter:
         offboard_blocking = self._offboard._plugin
         action_blocking = self._action._plugin
         try:
-            offboard_blocking.set_velocity_ned(self._velocity_ned_yaw(0.0, 0.0, 0.0, self._last_yaw_deg()))
+            if self.offboard_streaming:  # a fresh instance after stop_offboard_stream must stay silent
+                zero = self._velocity_ned_yaw(0.0, 0.0, 0.0, self._last_yaw_deg())
+                offboard_blocking.set_velocity_ned(zero)
         finally:
             action_blocking.hold()
 
