@@ -23,7 +23,10 @@ once per half period; by the loop's timer otherwise). A tick never awaits:
 4. ``VehicleCommander.apply_now``: OFFBOARD streams the safety-filtered velocity setpoint + yaw and kicks
    the watchdog; TAKEOFF/HOLD/LAND/RTL are mode changes (drone 1's RTL waits in HOLD until drone 2 is
    ``RETURN_CLEAR_M`` away, at most ``RETURN_WAIT_MAX_S``: two RTLs started together crossed); RELEASE
-   (pilot takeover) commands nothing, ever.
+   (a takeover: the state machine's authority rule, fed the reported mode and the command applied last
+   tick) ends the offboard stream and commands nothing, ever (a "takeover" event line says so, and the
+   status's ``takeover``). Every tick also checks the watchdog thread is alive (``watchdog_alive``: a dead
+   one is the WATCHDOG_LOST failsafe, HOLD).
    MAVSDK 4 only queues a setpoint (its sender thread sends it), so the tick then yields the CPU once;
 5. after the setpoint: a tick line in the flight log (and an event line per state change; with the
    range's kernel receive time ``range_kernel_t_s`` and the per-stage times ``stages_ms`` of that range's
@@ -114,7 +117,6 @@ RANGE_SENDER_BASE = 100
 # or this long has passed, then returns.
 RETURN_CLEAR_M = 4.0
 RETURN_WAIT_MAX_S = 8.0
-PILOT_MODES = frozenset({"MANUAL", "ALTCTL", "POSCTL", "ACRO", "STABILIZED", "RATTITUDE"})
 AIRBORNE_LANDED_STATES = frozenset({"IN_AIR", "TAKING_OFF", "LANDING"})
 PEER_HAS_EPOCH = frozenset(
     {
@@ -207,7 +209,11 @@ class GuardianService:
             self.status, engage_allowed=self.machine.engage_allowed, on_abort=self._range_event_set
         )
         self.adapter = AutopilotAdapter(config.autopilot_url, clock_s=config.clocks.monotonic_s)
-        self.watchdog = SetpointWatchdog(m.flight.watchdog_deadline_s, self.adapter.emergency_hold_blocking)
+        self.watchdog = SetpointWatchdog(
+            m.flight.watchdog_deadline_s,
+            self.adapter.emergency_hold_blocking,
+            still_needed=self._old_setpoint_may_fly,
+        )
         self.commander: VehicleCommander | None = None
         self.log: FlightLog | None = None
         self.peer_link: LinkEndpoint | None = None
@@ -249,8 +255,14 @@ class GuardianService:
         self._return_released = False  # drone 1's RTL went out (it is not held again this sortie)
         self._watchdog_reported = False
         self._airborne_seen = False
+        self._applied_command: VehicleCommand | None = None  # what the commander applied last tick
+        self._takeover_reported = False
 
     # ---- operator / status ---------------------------------------------------------------------------
+    def _old_setpoint_may_fly(self) -> bool:
+        """For the watchdog's retries (its thread, the loop maybe frozen): MAVSDK still sees OFFBOARD."""
+        return self.adapter.flight_mode_now() in (OFFBOARD, None, "UNKNOWN")
+
     def _range_event_set(self) -> None:
         self._range_event.set()  # abort: run a tick now
 
@@ -268,6 +280,7 @@ class GuardianService:
             "ticks": self.ticks,
             "interceptions": self.machine.interceptions,
             "watchdog_tripped": self.watchdog.tripped,
+            "takeover": d.takeover_mode if d else None,
             "notice": self._notice,
             "input_ages_s": {k: (v if math.isfinite(v) else None) for k, v in self._ages().items()},
         }
@@ -718,6 +731,7 @@ class GuardianService:
         self.estimator_health.reset()
         self.watchdog.reset()
         self._watchdog_reported = False
+        self._takeover_reported = False
 
     def _new_target(self) -> None:
         """after_interception = "protect", on entering INTERCEPTED: forget the intercepted Target 2 (the
@@ -745,8 +759,6 @@ class GuardianService:
         tel = self.adapter.telemetry
         prev = self.decision
         prev_state = prev.state if prev else MissionState.IDLE
-        if pending.start and prev_state in (MissionState.IDLE, MissionState.LANDED, *SAFETY_STATES):
-            self._new_sortie()
         step = self.step_clock.step(now_wall)
         out: CoreOutputs | None = None
         core_s = 0.0
@@ -789,9 +801,10 @@ class GuardianService:
             armed=self.adapter.armed,
             in_air=landed_state in AIRBORNE_LANDED_STATES,
             landed=landed_state == "ON_GROUND",
-            offboard_active=mode == OFFBOARD,
+            flight_mode=mode,
+            applied_command=self._applied_command,
             watchdog_tripped=self.watchdog.tripped,
-            pilot_mode=mode in PILOT_MODES,
+            watchdog_alive=self.watchdog.alive,
             takeoff_altitude_reached=relative_alt_m
             >= self.mission.flight.takeoff_altitude_m - self.mission.flight.takeoff_tolerance_m,
             battery_fraction=battery.remaining_fraction if battery is not None else math.nan,
@@ -811,6 +824,16 @@ class GuardianService:
         )
         decision = self.machine.step(facts)
         self.decision = decision
+        if decision.started:  # a refused `start` resets nothing (estimator, watchdog trip, clocks)
+            self._new_sortie()
+        if decision.takeover_mode is not None and not self._takeover_reported:
+            self._takeover_reported = True
+            self._event(
+                "takeover",
+                mode=decision.takeover_mode,
+                state=decision.previous_state.name,
+                action="released: offboard stream stopped, no mode command for the rest of the sortie",
+            )
         if decision.changed:
             if decision.state is MissionState.TAKEOFF:
                 self.step_clock.fix(now_wall)
@@ -829,6 +852,7 @@ class GuardianService:
         assert self.commander is not None
         apply_start_s = time.monotonic()
         command = self._staggered_return(decision.command, now_mono, now_wall)
+        self._applied_command = command
         sent = self.commander.apply_now(command, velocity, yaw_deg)
         if sent:
             # MAVSDK 4 only queues the setpoint; its sender thread puts it on the wire. On a busy machine

@@ -3,13 +3,20 @@
 A change of command starts one transition task (arm + take off, OFFBOARD, HOLD, LAND, RTL) so the control
 loop never waits on a mode change; a failed transition is logged and retried every ``retry_s`` while the
 command stays the same (e.g. HOLD after the autopilot link comes back). In OFFBOARD every tick streams the
-safety-filtered velocity setpoint and kicks the watchdog; in every other command the watchdog is disarmed.
+safety-filtered velocity setpoint and kicks the watchdog; every tick beats the watchdog's heartbeat.
 
-RELEASE (a pilot took over) stops all commanding: no setpoint stream, no mode change, and in particular
-OFFBOARD is never requested again by this object until the state machine asks for it in a new sortie.
-Its one action is to zero the setpoint MAVSDK keeps re-sending (PX4 ignores it outside OFFBOARD; should
-the pilot ever select OFFBOARD on the RC, the vehicle then stops instead of flying our last vector).
-Leaving OFFBOARD for HOLD/LAND/RTL first zeroes the setpoint MAVSDK keeps re-sending.
+The offboard stream is ours to end. MAVSDK re-sends the last setpoint at 20 Hz, and PX4 falls back into
+OFFBOARD on it once a failsafe that took the vehicle out of OFFBOARD clears (see
+``companion.flight.autopilot``). So:
+
+* leaving OFFBOARD for HOLD/LAND/RTL first zeroes the setpoint (while the vehicle is still in OFFBOARD),
+  then commands the mode, and once telemetry shows it ends the stream (``stop_offboard_stream``: no mode
+  command); the watchdog stays armed after the last setpoint until telemetry shows the vehicle out of
+  OFFBOARD or the zero setpoint is confirmed sent, so a failed zeroing or a stalled loop is still caught;
+* RELEASE (a takeover: the pilot, a GCS or PX4's own failsafe has the vehicle) ends the stream at once
+  and commands nothing, ever: no setpoint, no mode change, and OFFBOARD is never requested again by this
+  object until the state machine asks for it in a new sortie;
+* NONE (on the ground) ends a stream still running.
 """
 
 from __future__ import annotations
@@ -56,6 +63,7 @@ class VehicleCommander:
         self.last_setpoint_sent_monotonic_s: float | None = None
         self._setpoint: tuple[Vector3, float] = ((0.0, 0.0, 0.0), 0.0)
         self._transition: asyncio.Task[None] | None = None
+        self._zero_sent = False  # the zero setpoint went out after the last flown setpoint
 
     # ---- per tick ----------------------------------------------------------------------------------
     async def apply(self, command: VehicleCommand, velocity_ned_m_s: Vector3 | None, yaw_deg: float) -> bool:
@@ -65,13 +73,15 @@ class VehicleCommander:
     def apply_now(self, command: VehicleCommand, velocity_ned_m_s: Vector3 | None, yaw_deg: float) -> bool:
         """``apply`` without awaiting: transitions start as tasks, the setpoint goes to MAVSDK at once
         (so a tick can run inside a datagram callback). Needs a running event loop."""
+        self.watchdog.heartbeat()
         if velocity_ned_m_s is not None:
             self._setpoint = (velocity_ned_m_s, yaw_deg)
         if command is not self.command:
             previous, self.command = self.command, command
             self._start_transition(command, previous)
         if command is not VehicleCommand.OFFBOARD or velocity_ned_m_s is None:
-            self.watchdog.disarm()
+            if self.stream_harmless:
+                self.watchdog.disarm()
             return False
         try:
             self.adapter.set_velocity_ned_now(velocity_ned_m_s, yaw_deg)  # no executor hop (latency)
@@ -79,17 +89,33 @@ class VehicleCommander:
             self.setpoint_errors += 1
             self.on_event("setpoint_error", error=str(error))
             return False
+        self._zero_sent = False
         self.setpoints_sent += 1
         self.last_setpoint_sent_monotonic_s = time.monotonic()
         self.last_setpoint_sent_wall_s = time.time()
         self.watchdog.kick()
         return True
 
+    @property
+    def stream_harmless(self) -> bool:
+        """Nothing flies the last setpoint: no stream, the zero setpoint confirmed sent, or telemetry shows
+        the vehicle out of OFFBOARD. Until then the watchdog stays armed."""
+        a = self.adapter
+        return not a.offboard_streaming or self._zero_sent or a.flight_mode != OFFBOARD
+
+    def _end_stream(self) -> None:
+        try:
+            self.adapter.stop_offboard_stream()
+        except AutopilotError as error:
+            self.on_event("stream_stop_failed", error=str(error))
+            raise
+        self.on_event("offboard_stream_stopped", command=self.command.value)
+
     # ---- transitions -------------------------------------------------------------------------------
     def _start_transition(self, command: VehicleCommand, previous: VehicleCommand) -> None:
         if self._transition is not None and not self._transition.done():
             self._transition.cancel()
-        action = self._action_for(command, previous)
+        action = self._action_for(command)
         self._transition = None
         if action is not None:
             self._transition = asyncio.get_running_loop().create_task(
@@ -97,18 +123,21 @@ class VehicleCommander:
             )
         self.on_event("command", command=command.value, previous=previous.value)
 
-    def _action_for(
-        self, command: VehicleCommand, previous: VehicleCommand
-    ) -> Callable[[], Awaitable[None]] | None:
+    def _action_for(self, command: VehicleCommand) -> Callable[[], Awaitable[None]] | None:
         a = self.adapter
-        from_offboard = previous is VehicleCommand.OFFBOARD
 
         async def leave_offboard_then(call: Callable[[], Awaitable[None]], mode: str) -> None:
-            if from_offboard:
+            if a.offboard_streaming and a.flight_mode == OFFBOARD:
                 await a.set_velocity_ned((0.0, 0.0, 0.0), self._setpoint[1])
+                self._zero_sent = True
             if a.flight_mode != mode:
                 await call()
             await a.wait_for_mode(mode)
+            if a.offboard_streaming:  # out of OFFBOARD for good: nothing left for PX4 to fall back on
+                self._end_stream()
+
+        async def end_stream() -> None:
+            self._end_stream()
 
         if command is VehicleCommand.TAKEOFF:
             return self._takeoff
@@ -120,9 +149,9 @@ class VehicleCommander:
             return lambda: leave_offboard_then(a.land, LAND)
         if command is VehicleCommand.RTL:
             return lambda: leave_offboard_then(a.return_to_launch, RETURN_TO_LAUNCH)
-        if command is VehicleCommand.RELEASE and from_offboard:
-            return lambda: a.set_velocity_ned((0.0, 0.0, 0.0), self._setpoint[1])  # no mode change
-        return None  # NONE (and RELEASE when we were not in OFFBOARD): nothing to do
+        if a.offboard_streaming:  # RELEASE or NONE: end the stream, no mode change
+            return end_stream
+        return None  # nothing to do
 
     async def _takeoff(self) -> None:
         a = self.adapter
@@ -158,6 +187,8 @@ class VehicleCommander:
         a = self.adapter
         mode = a.flight_mode
         if self.command is VehicleCommand.RELEASE:
+            with contextlib.suppress(AutopilotError):
+                a.stop_offboard_stream()
             return "released to the pilot: nothing commanded"
         if not a.armed:
             return "on the ground, disarmed"
