@@ -897,3 +897,18 @@ def test_watchdog_thread_dead_blocks_preflight() -> None:
     h = Harness()
     d = h.tick(start=True, watchdog_alive=False)
     assert d.state is S.PREFLIGHT and "watchdog" in d.reason
+
+
+def test_a_superseded_command_showing_late_is_not_a_takeover() -> None:
+    h = reach(S.TAKEDOWN)
+    h.tick()
+    h._physics = lambda d: None  # type: ignore[method-assign]  # telemetry lags our commands
+    h.set(closest_range_m=0.5)
+    h.until(S.INTERCEPTED)  # HOLD commanded, the vehicle still shows OFFBOARD
+    h.set(closest_range_m=math.nan)
+    d = h.until(S.RETURN)  # RTL commanded before the HOLD showed
+    d = h.tick(flight_mode="HOLD")  # the HOLD shows now, on its way to RTL
+    assert (d.state, d.command) == (S.RETURN, VehicleCommand.RTL), d.reason
+    h.tick(flight_mode="RETURN_TO_LAUNCH")
+    d = h.tick(flight_mode="HOLD")  # once RTL was seen, HOLD is not ours any more
+    assert (d.failsafe, d.command) == (FailsafeReason.PILOT_TAKEOVER, VehicleCommand.RELEASE)

@@ -88,16 +88,17 @@ PEER_FAILSAFE          peer in FAILSAFE, or no longer flying the mission    RTL 
 [3] the watchdog thread has already zeroed the setpoint and commanded HOLD; the machine keeps HOLD
     until the operator aborts (RTL/LAND) or lands the vehicle.
 
-Authority (``is_takeover``, the one rule; ``_taken_over`` applies it): in every state in which the
-service commands the vehicle (TAKEOFF..RETURN, and ABORT/FAILSAFE while they command something), a mode
-the vehicle reports (``Facts.flight_mode``) is a takeover unless it is the mode of the command the service
-applies (``Facts.applied_command``: the service's staggered-return HOLD counts) or the mode it last
-commanded and saw confirmed (the change it asked for is still on its way). The mode reported from `start`
-to the last PREFLIGHT tick is the baseline, confirmed until the first command is seen: an RC switch in
-Position at boot (POSCTL) is not a takeover. PX4's own HOLD after a completed take-off and our own
-watchdog's HOLD are not takeovers; nor is anything while the vehicle is landed and disarmed, nor a missing
-report. On a takeover the machine releases the vehicle for the sortie (RELEASE: the service stops its
-offboard stream and sends no mode command; ``Decision.takeover_mode`` names the mode). Generated from
+Authority (``is_takeover``, the one rule; ``_taken_over`` applies it): in every state in which the service
+commands the vehicle (TAKEOFF..RETURN, and ABORT/FAILSAFE while they command something), a mode the
+vehicle reports (``Facts.flight_mode``) is a takeover unless it is the mode of the command the service
+applies (``Facts.applied_command``: the service's staggered-return HOLD counts), the mode it last
+commanded and saw confirmed, or a mode it commanded since (a change asked for, and superseded before
+telemetry showed it, is still on its way: INTERCEPTED's HOLD, then RETURN's RTL). The mode reported from
+`start` to the last PREFLIGHT tick is the baseline, confirmed until the first command is seen: an RC
+switch in Position at boot (POSCTL) is not a takeover. PX4's own HOLD after a completed take-off and our
+own watchdog's HOLD are not takeovers; nor is anything while the vehicle is landed and disarmed, nor a
+missing report. On a takeover the machine releases the vehicle for the sortie (RELEASE: the service stops
+its offboard stream and sends no mode command; ``Decision.takeover_mode`` names the mode). Generated from
 ``is_takeover`` by ``authority_table()`` ("release": a takeover; "-": the service's own mode; a test keeps
 this copy exact)::
 
@@ -201,16 +202,18 @@ def is_takeover(
     command: VehicleCommand,
     confirmed_mode: str | None,
     *,
+    pending_modes: frozenset[str] = frozenset(),
     watchdog_tripped: bool = False,
     takeoff_altitude_reached: bool = False,
 ) -> bool:
     """The authority rule: while the service commands the vehicle, a reported mode is a takeover unless
-    it is the mode of the current ``command``, the mode last commanded and confirmed (``confirmed_mode``:
-    the change asked for is still on its way; the baseline mode before the first confirmation), PX4's own
-    HOLD after a completed take-off, or the HOLD of our own tripped watchdog. No report is no takeover."""
+    it is the mode of the current ``command``, the mode last commanded and confirmed (``confirmed_mode``;
+    the baseline mode before the first confirmation), a mode commanded since then (``pending_modes``: a
+    change asked for and superseded before telemetry showed it is still on its way), PX4's own HOLD
+    after a completed take-off, or the HOLD of our own tripped watchdog. No report is no takeover."""
     if reported_mode is None or reported_mode in UNKNOWN_MODES:
         return False
-    if reported_mode == MODE_OF_COMMAND.get(command) or reported_mode == confirmed_mode:
+    if reported_mode in (MODE_OF_COMMAND.get(command), confirmed_mode) or reported_mode in pending_modes:
         return False
     if confirmed_mode == MODE_OF_COMMAND[VehicleCommand.TAKEOFF] and reported_mode == TAKEOFF_DONE_MODE:
         return not takeoff_altitude_reached
@@ -419,6 +422,7 @@ class _Memory:
     released: bool = False  # a pilot took over: never command again until the next start
     baseline_mode: str | None = None  # the mode reported when `start` was taken (not a takeover)
     confirmed_mode: str | None = None  # the mode last commanded and seen (the baseline until then)
+    pending_modes: frozenset[str] = frozenset()  # modes commanded since, not yet seen
     takeover_mode: str | None = None  # the mode reported at the takeover
     capture_count: int = 0
     loss_count: int = 0
@@ -491,17 +495,21 @@ class MissionStateMachine:
         if not self._commanding() or not self._flying(f):
             return False  # not ours to fly, or landed and disarmed: nobody is flying it
         command = f.applied_command if f.applied_command is not None else self._command
+        target = MODE_OF_COMMAND.get(command)
+        if target is not None:
+            mem.pending_modes = mem.pending_modes | {target}
         takeoff_done = (
             mem.confirmed_mode == MODE_OF_COMMAND[VehicleCommand.TAKEOFF]
             and reported == TAKEOFF_DONE_MODE
             and f.takeoff_altitude_reached
         )
-        if (reported is not None and reported == MODE_OF_COMMAND.get(command)) or takeoff_done:
-            mem.confirmed_mode = reported
+        if (reported is not None and reported == target) or takeoff_done:
+            mem.confirmed_mode, mem.pending_modes = reported, frozenset()
         if is_takeover(
             reported,
             command,
             mem.confirmed_mode,
+            pending_modes=mem.pending_modes,
             watchdog_tripped=f.watchdog_tripped,
             takeoff_altitude_reached=f.takeoff_altitude_reached,
         ):

@@ -35,6 +35,7 @@ class FlightMode(enum.Enum):
     RTL = (4, 5)
     LAND = (4, 6)
     OFFBOARD = (6, 0)
+    STABILIZED = (7, 0)  # a pilot mode the authority tests switch to (no guidance of its own: holds)
 
     @property
     def custom_mode(self) -> int:
