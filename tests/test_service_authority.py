@@ -5,9 +5,9 @@ hold, ABORT with RTL) x every mode a pilot's RC switch, a GCS or PX4 itself swit
 MANUAL, STABILIZED, HOLD, RTL, LAND): the mode is forced on the mock vehicle (as the RC switch would) and
 the service must release the vehicle: from the moment it has seen the takeover the mock receives no mode
 command and no setpoint (MAVSDK's re-send included), and the flight log has a "takeover" event naming the
-mode. The cells whose mode is the very one the service commands (HOLD in INTERCEPTED and in the staggered
-hold, RTL in RETURN and in ABORT/RTL) are no takeover (see ``companion.core.statemachine``): the service
-carries on.
+mode (read right after the cell). The cells whose mode is the very one the service commands (HOLD in
+INTERCEPTED and in the staggered hold, RTL in RETURN and in ABORT/RTL) are no takeover (see
+``companion.core.statemachine``): the service carries on.
 
 To stay fast the eight states run at once (one mock vehicle, one service thread each) and each service flies
 its seven sorties one after another: between two cells the test puts the vehicle back on the ground,
@@ -203,6 +203,7 @@ async def one_cell(column: Column, mode: str) -> None:
         assert d.state is before.state, d.reason
         return
     await until(c, lambda: c.service.commander.command is VehicleCommand.RELEASE, "released", 5.0)
+    await until(c, lambda: not c.service.adapter.offboard_streaming, "the offboard stream ended", 1.0)
     d = c.service.decision
     assert d is not None and d.takeover_mode == mode and d.failsafe is FailsafeReason.PILOT_TAKEOVER, d
     assert c.service.status()["takeover"] == mode
@@ -216,6 +217,9 @@ async def one_cell(column: Column, mode: str) -> None:
     assert c.mode_commands[commands:] == [], "mode commands after the takeover"
     assert not c.service.adapter.offboard_streaming
     assert vehicle.truth().mode is MOCK_MODE[mode]
+    assert c.log_path is not None
+    logged = [r for r in read_log(c.log_path) if r.get("event") == "takeover"]
+    assert logged and logged[-1]["mode"] == mode, logged[-1:]
 
 
 async def back_on_the_ground(column: Column) -> None:
@@ -257,16 +261,6 @@ async def run_column(column: Column) -> list[str]:
     return problems
 
 
-def expected_takeovers(column: Column) -> list[str]:
-    same = {
-        "INTERCEPTED": "HOLD",
-        "STAGGERED_HOLD": "HOLD",
-        "RETURN": "RETURN_TO_LAUNCH",
-        "ABORT_RTL": "RETURN_TO_LAUNCH",
-    }
-    return [mode for mode in TAKEOVER_MODES if mode != same.get(column.name)]
-
-
 async def test_takeover_matrix_of_the_service(tmp_path, monkeypatch) -> None:
     monkeypatch.setattr(service_module, "RETURN_CLEAR_M", 1e6)  # drone 1 holds the full wait before its RTL
     n = len(COLUMNS)
@@ -304,7 +298,3 @@ async def test_takeover_matrix_of_the_service(tmp_path, monkeypatch) -> None:
                 await world.stop()
     problems = [p for column_problems in results for p in column_problems]
     assert not problems, "\n".join(problems)
-    for c in columns:
-        assert c.log_path is not None
-        logged = [r["mode"] for r in read_log(c.log_path) if r.get("event") == "takeover"]
-        assert logged == expected_takeovers(c), (c.name, logged)

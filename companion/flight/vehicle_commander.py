@@ -78,6 +78,9 @@ class VehicleCommander:
             self._setpoint = (velocity_ned_m_s, yaw_deg)
         if command is not self.command:
             previous, self.command = self.command, command
+            if command is VehicleCommand.RELEASE and self.adapter.offboard_streaming:
+                with contextlib.suppress(AutopilotError):  # at once, in this tick (the task retries)
+                    self._end_stream()
             self._start_transition(command, previous)
         if command is not VehicleCommand.OFFBOARD or velocity_ned_m_s is None:
             if self.stream_harmless:
