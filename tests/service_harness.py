@@ -23,7 +23,7 @@ import numpy as np
 from companion.core.statemachine import MissionState
 from companion.flight.frames import MissionFrame
 from companion.flight.service import GuardianService, ServiceConfig, ServiceResult
-from companion.links import LinkKeys
+from companion.links import Kind, LinkKeys
 from companion.links.operator_socket import send_command, socket_path
 from companion.mission import Mission, load_mission
 from sitl.mock_autopilot import GeodeticPoint
@@ -149,6 +149,13 @@ def distance_to_orbit_m(world: ScriptedWorld, slot: GuardianSlot) -> float:
     """| |p - c| - r1 | for Target 1's virtual point c (Target 1 is at the origin in these tests)."""
     c = np.array([0.0, 0.0, -slot.mission.control.height_above_target1_m])
     return abs(float(np.linalg.norm(world.truth_ned_m(slot) - c)) - slot.mission.control.r1_m)
+
+
+def echoes(slot: GuardianSlot, state: MissionState) -> bool:
+    """The slot's echo peer would mirror ``state``: the world's latest PEER_STATE from the service says it
+    (a test that silences the echo peer between sorties waits for this before letting it talk again)."""
+    got = slot.peer_sock.latest(Kind.PEER_STATE) if slot.peer_sock is not None else None
+    return got is not None and got.payload.mission_state == int(state)
 
 
 def horizontal_distance_m(a: np.ndarray, b: np.ndarray) -> float:

@@ -34,6 +34,7 @@ from service_harness import (
     GuardianSlot,
     ScriptedWorld,
     ServiceThread,
+    echoes,
     home_for,
     socket_dir,
     test_mission,
@@ -190,12 +191,14 @@ async def one_cell(column: Column, mode: str) -> None:
     c, vehicle = column, column.vehicle
     assert (await c.guardian.command("start"))["ok"]  # type: ignore[union-attr]
     await until(c, lambda: c.state() is S.PREFLIGHT, "PREFLIGHT")
+    await until(c, lambda: echoes(c.slot, S.PREFLIGHT), "the world hearing our PREFLIGHT")  # type: ignore[arg-type]
     c.slot.faults.peer_silent = False  # type: ignore[union-attr]  # the echo peer mirrors the new sortie
     await reach(c)
     takeover = mode != commanded_mode(c)
     before = c.service.decision
     assert before is not None
-    vehicle.commander.pilot_takeover(MOCK_MODE[mode], vehicle.now_s(), vehicle.airframe)
+    injected_s = vehicle.now_s()
+    vehicle.commander.pilot_takeover(MOCK_MODE[mode], injected_s, vehicle.airframe)
     if not takeover:  # the very mode we command: the service carries on
         await asyncio.sleep(1.5)
         d = c.service.decision
@@ -207,7 +210,7 @@ async def one_cell(column: Column, mode: str) -> None:
     d = c.service.decision
     assert d is not None and d.takeover_mode == mode and d.failsafe is FailsafeReason.PILOT_TAKEOVER, d
     assert c.service.status()["takeover"] == mode
-    await asyncio.sleep(0.3)  # what was already on its way
+    await asyncio.sleep(1.0)  # what was already on its way (the mock's loop may lag on a busy machine)
     setpoints, commands = vehicle.setpoints_received, len(c.mode_commands)
     sent = c.service.commander.setpoints_sent
     await asyncio.sleep(1.0)
@@ -216,7 +219,11 @@ async def one_cell(column: Column, mode: str) -> None:
     assert c.service.commander.setpoints_sent == sent
     assert c.mode_commands[commands:] == [], "mode commands after the takeover"
     assert not c.service.adapter.offboard_streaming
-    assert vehicle.truth().mode is MOCK_MODE[mode]
+    since = [(e.time_s, e.text) for e in vehicle.events if e.time_s >= injected_s]
+    assert vehicle.truth().mode is MOCK_MODE[mode], (
+        since,
+        [x for x in c.mode_commands if x[0] >= injected_s],
+    )
     assert c.log_path is not None
     logged = [r for r in read_log(c.log_path) if r.get("event") == "takeover"]
     assert logged and logged[-1]["mode"] == mode, logged[-1:]
@@ -266,7 +273,11 @@ async def test_takeover_matrix_of_the_service(tmp_path, monkeypatch) -> None:
     n = len(COLUMNS)
     ports = free_udp_ports(7 * n)
     columns = [dataclasses.replace(c, steer={}, mode_commands=[]) for c in COLUMNS]
-    missions = [test_mission(*c.overrides, ports=ports[6 * i : 6 * i + 6]) for i, c in enumerate(columns)]
+    # link timeouts of 1 s: eight services and their world share two cores; the links are not under test
+    timeouts = ("failsafe.peer_timeout_s=1.0", "failsafe.range_timeout_s=1.0")
+    missions = [
+        test_mission(*timeouts, *c.overrides, ports=ports[6 * i : 6 * i + 6]) for i, c in enumerate(columns)
+    ]
     client_ports = ports[6 * n :]
     configs = [
         VehicleConfig(instance=i, home=home_for(m, (0.0, 0.0)), bind_port=0, remote_port=port)

@@ -28,6 +28,7 @@ from service_harness import (
     ScriptedWorld,
     ServiceThread,
     distance_to_orbit_m,
+    echoes,
     home_for,
     socket_dir,
     test_mission,
@@ -153,6 +154,7 @@ async def start_abort_then_killed_watchdog(g: ServiceThread, slot: GuardianSlot,
     await wait_for(lambda: service._ages()["peer"] > timeout_s, 3.0, "the echo peer silent")
     assert (await g.command("start"))["ok"]  # alone: a sortie
     await wait_for(lambda: g.state is S.PREFLIGHT, 3.0, "PREFLIGHT", service.status)
+    await wait_for(lambda: echoes(slot, S.PREFLIGHT), 3.0, "the world hearing our PREFLIGHT")
     slot.faults.peer_silent = False
     await protect_in_offboard(g, vehicle)
     await asyncio.sleep(0.5)

@@ -17,6 +17,12 @@ OFFBOARD on it once a failsafe that took the vehicle out of OFFBOARD clears (see
   and commands nothing, ever: no setpoint, no mode change, and OFFBOARD is never requested again by this
   object until the state machine asks for it in a new sortie;
 * NONE (on the ground) ends a stream still running.
+
+A mode command is never sent over a mode someone else chose: each attempt (the retries of a failed
+transition included: a lost ack, then the pilot's switch, then our retry would take the vehicle back) first
+checks that the reported mode is one this commander asked for since a mode was last confirmed, or the mode
+the transition started from; otherwise it withholds the command (a "command_withheld" event) and waits for
+the state machine, which sees the takeover and releases the vehicle.
 """
 
 from __future__ import annotations
@@ -27,7 +33,7 @@ import time
 from collections.abc import Awaitable, Callable
 from typing import Any
 
-from companion.core.statemachine import VehicleCommand
+from companion.core.statemachine import MODE_OF_COMMAND, TAKEOFF_DONE_MODE, VehicleCommand
 from companion.flight.autopilot import (
     HOLD,
     LAND,
@@ -64,6 +70,7 @@ class VehicleCommander:
         self._setpoint: tuple[Vector3, float] = ((0.0, 0.0, 0.0), 0.0)
         self._transition: asyncio.Task[None] | None = None
         self._zero_sent = False  # the zero setpoint went out after the last flown setpoint
+        self._own_modes: set[str] = set()  # the modes asked for since one was last confirmed
 
     # ---- per tick ----------------------------------------------------------------------------------
     async def apply(self, command: VehicleCommand, velocity_ned_m_s: Vector3 | None, yaw_deg: float) -> bool:
@@ -120,9 +127,15 @@ class VehicleCommander:
             self._transition.cancel()
         action = self._action_for(command)
         self._transition = None
+        target = MODE_OF_COMMAND.get(command)
+        if target is not None:
+            self._own_modes.add(target)
+            if command is VehicleCommand.TAKEOFF:
+                self._own_modes.add(TAKEOFF_DONE_MODE)  # PX4 holds by itself at the altitude
         if action is not None:
+            started_in = self.adapter.flight_mode
             self._transition = asyncio.get_running_loop().create_task(
-                self._retrying(command, action), name=f"command-{command.value}"
+                self._retrying(command, action, started_in), name=f"command-{command.value}"
             )
         self.on_event("command", command=command.value, previous=previous.value)
 
@@ -136,6 +149,7 @@ class VehicleCommander:
             if a.flight_mode != mode:
                 await call()
             await a.wait_for_mode(mode)
+            self._own_modes = {mode}
             if a.offboard_streaming:  # out of OFFBOARD for good: nothing left for PX4 to fall back on
                 self._end_stream()
 
@@ -145,7 +159,12 @@ class VehicleCommander:
         if command is VehicleCommand.TAKEOFF:
             return self._takeoff
         if command is VehicleCommand.OFFBOARD:
-            return lambda: a.start_offboard(*self._setpoint)
+
+            async def start_offboard() -> None:
+                await a.start_offboard(*self._setpoint)
+                self._own_modes = {OFFBOARD}
+
+            return start_offboard
         if command is VehicleCommand.HOLD:
             return lambda: leave_offboard_then(a.hold, HOLD)
         if command is VehicleCommand.LAND:
@@ -163,10 +182,20 @@ class VehicleCommander:
             await a.arm()
         await a.takeoff()
 
-    async def _retrying(self, command: VehicleCommand, action: Callable[[], Awaitable[None]]) -> None:
+    async def _retrying(
+        self, command: VehicleCommand, action: Callable[[], Awaitable[None]], started_in: str | None
+    ) -> None:
         attempt = 0
         while self.command is command:
             attempt += 1
+            mode = self.adapter.flight_mode
+            ours = mode is None or mode == started_in or mode in self._own_modes
+            if MODE_OF_COMMAND.get(command) is not None and not (
+                ours or (mode == HOLD and self.watchdog.tripped)  # the watchdog's HOLD is ours too
+            ):
+                self.on_event("command_withheld", command=command.value, attempt=attempt, mode=mode)
+                await asyncio.sleep(self.retry_s)
+                continue
             try:
                 await action()
             except AutopilotError as error:
