@@ -140,7 +140,11 @@ def record_mode_commands(column: Column) -> None:
 
 
 async def until(column: Column, predicate: Callable[[], bool], what: str, timeout_s: float = 20.0) -> None:
-    await wait_for(predicate, timeout_s, f"{column.name}: {what}", column.service.status)
+    def describe() -> object:
+        service = column.service
+        return (column.reported(), service._applied_command, column.vehicle.truth().mode, service.status())
+
+    await wait_for(predicate, timeout_s, f"{column.name}: {what}", describe)
 
 
 async def reach(column: Column) -> None:
@@ -269,7 +273,9 @@ async def run_column(column: Column) -> list[str]:
 
 
 async def test_takeover_matrix_of_the_service(tmp_path, monkeypatch) -> None:
-    monkeypatch.setattr(service_module, "RETURN_CLEAR_M", 1e6)  # drone 1 holds the full wait before its RTL
+    # drone 1 holds before its RTL for as long as its cells take
+    monkeypatch.setattr(service_module, "RETURN_CLEAR_M", 1e6)
+    monkeypatch.setattr(service_module, "RETURN_WAIT_MAX_S", 1e6)
     n = len(COLUMNS)
     ports = free_udp_ports(7 * n)
     columns = [dataclasses.replace(c, steer={}, mode_commands=[]) for c in COLUMNS]
