@@ -15,6 +15,7 @@ must import the installed package, not the source tree in the current directory 
 from __future__ import annotations
 
 import json
+import math
 import os
 import socket
 import subprocess
@@ -76,6 +77,7 @@ def _dry_run(name: str, out: Path) -> tuple[int, dict, str]:
     summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
     if summary:
         summary["test_marker"] = marker
+        summary["test_out_dir"] = str(out)
     return done.returncode, summary, done.stderr[-3000:]
 
 
@@ -158,6 +160,37 @@ def test_default_dry_run_intercepts_outside_z1_and_lands_both(dry_runs) -> None:
     assert os.path.exists(summary["plot"])
 
 
+MODE_COMMANDS = frozenset({17, 20, 21, 22, 176})  # LOITER_UNLIM, RTL, LAND, TAKEOFF, DO_SET_MODE
+TAKEOVER_SEEN_WITHIN_S = 2.0  # PX4's HEARTBEAT comes at 1 Hz; then a tick, and what was already on its way
+
+
+def companion_messages_after_takeover(tlog: Path, system_id: int) -> tuple[float, list[str]]:
+    """From a mock's tlog: when the vehicle first reported POSCTL (the pilot's switch), and every mode
+    command or setpoint the companion sent it more than TAKEOVER_SEEN_WITHIN_S after that."""
+    from pymavlink import mavutil
+
+    from sitl.mock_autopilot.mavlink import mavlink2  # noqa: F401  (MAVLink 2 before pymavlink)
+
+    link = mavutil.mavlink_connection(str(tlog), dialect="common", robust_parsing=True)
+    takeover_s, late = math.inf, []
+    try:
+        while (msg := link.recv_match(blocking=False)) is not None:
+            kind, t = msg.get_type(), float(msg._timestamp)
+            if msg.get_srcSystem() == system_id:
+                if kind == "HEARTBEAT" and (msg.custom_mode >> 16) & 0xFF == 3 and math.isinf(takeover_s):
+                    takeover_s = t
+                continue
+            if t <= takeover_s + TAKEOVER_SEEN_WITHIN_S:
+                continue
+            if kind == "SET_POSITION_TARGET_LOCAL_NED" or kind == "SET_MODE" or (
+                kind in ("COMMAND_LONG", "COMMAND_INT") and msg.command in MODE_COMMANDS
+            ):
+                late.append(f"{t - takeover_s:.2f} s: {kind} {getattr(msg, 'command', '')}")
+    finally:
+        link.close()
+    return takeover_s, late
+
+
 @pytest.mark.parametrize("name", list(FAULTS))
 def test_fault_ends_in_its_documented_safe_state(dry_runs, name: str) -> None:
     status, summary, _stderr = _result(dry_runs, name)
@@ -173,4 +206,9 @@ def test_fault_ends_in_its_documented_safe_state(dry_runs, name: str) -> None:
     for i, accepted in enumerate(plan.expect_final_states):
         assert states[i] in accepted, (i + 1, states, summary["result"])
     assert any(note.startswith(f"{name}") or f"fault {name}" in note for note in summary["notes"])
+    if plan.takeover_drone is not None:  # the tlog: released, nothing commanded after the pilot's switch
+        tlog = Path(summary["test_out_dir"]) / f"guardian-{plan.takeover_drone}.tlog"
+        takeover_s, late = companion_messages_after_takeover(tlog, plan.takeover_drone)
+        assert math.isfinite(takeover_s), "the tlog shows no POSCTL"
+        assert not late, late[:10]
     _assert_cleaned_up(summary)
