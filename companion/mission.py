@@ -15,6 +15,17 @@ change without changing the flight path (``rate_hz`` is a separate key):
 - ``estimator.compensator_delay_s`` = k~ t
 ``control.alpha`` stays a per-step contraction because Theorem 2's bound (|alpha| < 1/sqrt 3) is per step.
 Heights and altitudes are positive up (metres above the mission origin); positions are NED (z down).
+
+Flight safety (beyond the per-key ranges, each refusal names the key): the setpoint watchdog's deadline is
+at most 1 s (under PX4's COM_OF_LOSS_T) and at least two control periods; the peer and range timeouts are
+at most 2 s and at least two periods of their link; the interception radius is below the monitor orbit's
+radius ``control.r2_m`` (guardians on that orbit must not declare an interception) and ``zones.z3_m``, and
+not above ``flight.loss_radius_m``; Target 1's world model stays within its own plausibility bounds. With
+``mission.purpose = "flight"`` (the default) also: an altitude floor at least ``MIN_ALTITUDE_FLOOR_M``
+above the origin, a separation of at least ``MIN_SEPARATION_M`` and a ceiling inside the geofence.
+``purpose = "simulation"`` (the paper's reproduction, with neither floor nor separation) is refused by the
+service; so is ``engagement = "auto"`` unless the autopilot is the mock or ``--allow-auto-engagement`` is
+given (:func:`check_flyable`).
 """
 
 from __future__ import annotations
@@ -29,6 +40,9 @@ from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any
+
+MIN_ALTITUDE_FLOOR_M = 1.0  # flight missions: setpoints stay this high above the origin, at least
+MIN_SEPARATION_M = 0.5  # flight missions: the least safety.min_separation_m (two multicopters' span)
 
 
 class MissionError(ValueError):
@@ -75,6 +89,10 @@ class MissionSection:
     # after an interception: `return` (RTL, the mission ends) or `protect` (hold, then protect Target 1
     # against the next Target 2; a new take-down needs a new `engage` unless engagement is `auto`)
     after_interception: str = _choice("return", "protect", default="return")
+    # `flight`: the flight-safety rules apply (see "Flight safety" in companion/mission.py); `simulation`:
+    # for `guardian sim` only (the paper's reproduction has no altitude floor and no separation), and
+    # `guardian run` / `guardian dry-run` refuse to fly it
+    purpose: str = _choice("flight", "simulation", default="flight")
 
 
 @dataclass(frozen=True)
@@ -302,7 +320,9 @@ class FlightSection:
     intercepted_hold_s: float = _f("s", 0.0, 600.0, default=3.0)
     # PREFLIGHT gives up (back to IDLE) after this
     preflight_timeout_s: float = _f("s", 0.0, 3600.0, lo_open=True, default=60.0)
-    watchdog_deadline_s: float = _f("s", 0.0, 10.0, lo_open=True, default=0.25)  # setpoint deadline
+    # setpoint deadline: at most 1 s, below PX4's offboard-loss timeout (COM_OF_LOSS_T, 1 s by default), so
+    # the watchdog holds before PX4 acts on a stale stream; at least two control periods (1 / rate_hz)
+    watchdog_deadline_s: float = _f("s", 0.0, 1.0, lo_open=True, default=0.25)
     # how long `guardian run` waits for the autopilot
     autopilot_connect_timeout_s: float = _f("s", 0.0, 600.0, lo_open=True, default=30.0)
     command_retry_s: float = _f("s", 0.0, 60.0, lo_open=True, default=2.0)  # retry a failed mode change
@@ -312,12 +332,15 @@ class FlightSection:
 class FailsafeSection:
     """Input-age limits and failsafe thresholds (actions: companion.core.statemachine's table)."""
 
-    # peer state older than this: peer lost (RTL)
-    peer_timeout_s: float = _f("s", 0.0, 60.0, lo_open=True, default=0.5)
+    # peer state older than this: peer lost (RTL). At most 2 s: the separation guard extrapolates the
+    # peer's last report by its age, which at the speed limit is metres per second of guessing; at least
+    # two peer-link periods (2 / links.peer_rate_hz)
+    peer_timeout_s: float = _f("s", 0.0, 2.0, lo_open=True, default=0.5)
     # Target 1 broadcast older than this: Target 1 lost (RTL)
     target1_timeout_s: float = _f("s", 0.0, 60.0, lo_open=True, default=1.0)
-    # range feed older than this: range lost (RTL)
-    range_timeout_s: float = _f("s", 0.0, 60.0, lo_open=True, default=0.5)
+    # range feed older than this: range lost (RTL). At most 2 s (the estimate of Target 2 is a prediction
+    # only meanwhile); at least two control periods (2 / mission.rate_hz)
+    range_timeout_s: float = _f("s", 0.0, 2.0, lo_open=True, default=0.5)
     autopilot_timeout_s: float = _f("s", 0.0, 60.0, lo_open=True, default=1.0)  # no position telemetry
     # battery at or below this: RTL
     low_battery_fraction: float = _f("", 0.0, 1.0, default=0.30)
@@ -325,6 +348,14 @@ class FailsafeSection:
     critical_battery_fraction: float = _f("", 0.0, 1.0, default=0.15)
     geofence_radius_m: float = _f("m", 0.0, 1e5, lo_open=True, default=500.0)  # horizontal, about origin
     geofence_max_altitude_m: float = _f("m", 0.0, 1e4, lo_open=True, default=120.0)  # above origin
+    # Target 1's broadcast is implausible when its position is further than this from where its previous
+    # fix and velocity put it (a GPS glitch), ...
+    target1_max_jump_m: float = _f("m", 0.0, 1e4, lo_open=True, default=10.0)
+    # ... when it reports a speed above this, ...
+    target1_max_speed_m_s: float = _f("m/s", 0.0, 200.0, lo_open=True, default=30.0)
+    # ... or when its velocity changed faster than this since the previous fix; an implausible Target 1
+    # is not used (the last plausible one is extrapolated) and counts as Target 1 lost (its failsafe)
+    target1_max_accel_m_s2: float = _f("m/s^2", 0.0, 1e3, lo_open=True, default=10.0)
     max_range_m: float = _f("m", 0.0, 2e4, lo_open=True, default=1000.0)  # longer: implausible
     max_range_rate_m_s: float = _f("m/s", 0.0, 1e3, lo_open=True, default=20.0)  # faster jump: implausible
     # range samples of lower quality are implausible
@@ -468,6 +499,89 @@ def _check_consistency(m: Mission) -> None:
         m.mission.duration_s >= dt,
         f"mission.duration_s = {m.mission.duration_s}: shorter than one step ({dt} s)",
     )
+    _check_flight_safety(m, need)
+
+
+def _check_flight_safety(m: Mission, need: Any) -> None:
+    """Flight safety: cross-key rules for the values that keep a flying guardian safe (module doc).
+
+    The altitude floor and the separation apply to ``mission.purpose = "flight"`` only: the paper's
+    simulation has neither (``purpose = "simulation"``, which the service refuses to fly)."""
+    s, fl, f, t1 = m.safety, m.flight, m.failsafe, m.target1
+    dt = 1.0 / m.mission.rate_hz
+    if m.mission.purpose == "flight":
+        need(
+            s.altitude_floor_m >= MIN_ALTITUDE_FLOOR_M,
+            f"safety.altitude_floor_m = {s.altitude_floor_m}: must be at least {MIN_ALTITUDE_FLOOR_M} m "
+            "above the origin (a setpoint must never lead into the ground; mission.purpose = \"simulation\" "
+            "lifts this for guardian sim)",
+        )
+        need(
+            s.min_separation_m >= MIN_SEPARATION_M,
+            f"safety.min_separation_m = {s.min_separation_m}: must be at least {MIN_SEPARATION_M} m (two "
+            "multicopters' span; mission.purpose = \"simulation\" lifts this for guardian sim)",
+        )
+        need(
+            s.altitude_ceiling_m <= f.geofence_max_altitude_m,
+            f"safety.altitude_ceiling_m = {s.altitude_ceiling_m}: must not be above "
+            f"failsafe.geofence_max_altitude_m ({f.geofence_max_altitude_m}): a setpoint may not lead "
+            "outside the fence",
+        )
+    need(
+        fl.watchdog_deadline_s >= 2.0 * dt,
+        f"flight.watchdog_deadline_s = {fl.watchdog_deadline_s}: must be at least two control periods "
+        f"({2.0 * dt:g} s at mission.rate_hz = {m.mission.rate_hz:g}), or every tick trips it",
+    )
+    need(
+        f.range_timeout_s >= 2.0 * dt,
+        f"failsafe.range_timeout_s = {f.range_timeout_s}: must be at least two control periods "
+        f"({2.0 * dt:g} s at mission.rate_hz = {m.mission.rate_hz:g})",
+    )
+    peer_dt = 1.0 / m.links.peer_rate_hz
+    need(
+        f.peer_timeout_s >= 2.0 * peer_dt,
+        f"failsafe.peer_timeout_s = {f.peer_timeout_s}: must be at least two peer-link periods "
+        f"({2.0 * peer_dt:g} s at links.peer_rate_hz = {m.links.peer_rate_hz:g})",
+    )
+    need(
+        fl.interception_radius_m < m.control.r2_m and fl.interception_radius_m < m.zones.z3_m,
+        f"flight.interception_radius_m = {fl.interception_radius_m}: must be less than control.r2_m "
+        f"({m.control.r2_m}) and zones.z3_m ({m.zones.z3_m}): guardians on the monitor orbit would "
+        "declare an interception",
+    )
+    need(
+        fl.interception_radius_m <= fl.loss_radius_m,
+        f"flight.interception_radius_m = {fl.interception_radius_m}: must not exceed flight.loss_radius_m "
+        f"({fl.loss_radius_m})",
+    )
+    need(
+        t1.speed_m_s <= f.target1_max_speed_m_s,
+        f"target1.speed_m_s = {t1.speed_m_s}: above failsafe.target1_max_speed_m_s "
+        f"({f.target1_max_speed_m_s}): its own broadcast would be refused",
+    )
+    turn_accel_m_s2 = t1.speed_m_s * math.radians(abs(t1.turn_rate_deg_s))
+    need(
+        turn_accel_m_s2 <= f.target1_max_accel_m_s2,
+        f"target1.turn_rate_deg_s = {t1.turn_rate_deg_s}: its turn at target1.speed_m_s = {t1.speed_m_s} "
+        f"needs {turn_accel_m_s2:.3g} m/s^2, above failsafe.target1_max_accel_m_s2 "
+        f"({f.target1_max_accel_m_s2})",
+    )
+
+
+def check_flyable(mission: Mission, *, autopilot_is_mock: bool, allow_auto_engagement: bool) -> str | None:
+    """What refuses to fly this mission (None: nothing): a ``simulation`` mission, and ``engagement =
+    "auto"`` unless the autopilot is the mock (a dry run) or the operator allowed it explicitly (SITL)."""
+    if mission.mission.purpose != "flight":
+        return (
+            f"mission.purpose = {mission.mission.purpose!r}: for guardian sim only (its flight-safety values "
+            "are not checked); fly a mission with purpose = \"flight\""
+        )
+    if mission.mission.engagement == "auto" and not (autopilot_is_mock or allow_auto_engagement):
+        return (
+            "mission.engagement = 'auto': take-down without an operator's `engage` is for the mock autopilot "
+            "(a dry run) only; for SITL pass --allow-auto-engagement, otherwise set engagement = \"operator\""
+        )
+    return None
 
 
 # --------------------------------------------------------------------------- loading and overrides
@@ -555,6 +669,7 @@ __all__ = [
     "Mission",
     "MissionError",
     "apply_overrides",
+    "check_flyable",
     "load_mission",
     "mission_from_dict",
     "parse_override",

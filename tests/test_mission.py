@@ -132,3 +132,58 @@ def test_vertical_amplitude_around_target2_defaults_to_the_orbit_amplitude() -> 
     assert wide.control.vertical_amplitude_target2 == 1.0
     with pytest.raises(MissionError, match=r"control\.vertical_amplitude_target2 = -0\.5: must be -1"):
         load_mission("paper", ["control.vertical_amplitude_target2=-0.5"])
+
+
+# --------------------------------------------------------------------------- flight safety (issue 15)
+
+
+@pytest.mark.parametrize(
+    ("override", "key"),
+    [
+        ("flight.watchdog_deadline_s=10", "flight.watchdog_deadline_s = 10"),
+        ("flight.watchdog_deadline_s=0.05", "flight.watchdog_deadline_s = 0.05"),  # < 2 periods at 20 Hz
+        ("safety.altitude_floor_m=-50", "safety.altitude_floor_m = -50"),
+        ("safety.min_separation_m=0", "safety.min_separation_m = 0"),
+        ("failsafe.peer_timeout_s=60", "failsafe.peer_timeout_s = 60"),
+        ("failsafe.range_timeout_s=60", "failsafe.range_timeout_s = 60"),
+        ("failsafe.range_timeout_s=0.05", "failsafe.range_timeout_s = 0.05"),
+        ("failsafe.peer_timeout_s=0.1", "failsafe.peer_timeout_s = 0.1"),  # < 2 periods at 10 Hz
+        ("flight.interception_radius_m=31", "flight.interception_radius_m = 31"),  # > z3 (30 m)
+        ("flight.interception_radius_m=4.5", "flight.interception_radius_m = 4.5"),  # > r2, < z3
+        ("safety.altitude_ceiling_m=200", "safety.altitude_ceiling_m = 200"),  # above the fence
+        ("target1.speed_m_s=40", "target1.speed_m_s = 40"),  # above target1_max_speed_m_s
+    ],
+)
+def test_unsafe_flight_values_are_refused_naming_their_key(override: str, key: str) -> None:
+    with pytest.raises(MissionError, match=key.replace(".", r"\.")):
+        load_mission("realistic", [override])
+
+
+def test_interception_radius_beyond_the_loss_radius_is_refused() -> None:
+    with pytest.raises(MissionError, match=r"flight\.interception_radius_m = 3.0: must not exceed"):
+        load_mission("realistic", ["flight.interception_radius_m=3.0", "flight.loss_radius_m=2.0"])
+
+
+def test_simulation_missions_keep_the_papers_values_and_are_not_flyable() -> None:
+    from companion.mission import check_flyable
+
+    paper = load_mission("paper")
+    assert paper.mission.purpose == "simulation"
+    assert paper.safety.altitude_floor_m == -100.0 and paper.safety.min_separation_m == 0.0
+    why = check_flyable(paper, autopilot_is_mock=True, allow_auto_engagement=True)
+    assert why is not None and "mission.purpose" in why
+    with pytest.raises(MissionError, match=r"safety\.altitude_floor_m = -100"):
+        load_mission("paper", ['mission.purpose="flight"'])
+
+
+def test_auto_engagement_is_flyable_only_on_the_mock_or_when_allowed_explicitly() -> None:
+    from companion.mission import check_flyable
+
+    auto = load_mission("realistic")
+    assert auto.mission.engagement == "auto"
+    why = check_flyable(auto, autopilot_is_mock=False, allow_auto_engagement=False)
+    assert why is not None and "mission.engagement" in why and "--allow-auto-engagement" in why
+    assert check_flyable(auto, autopilot_is_mock=True, allow_auto_engagement=False) is None
+    assert check_flyable(auto, autopilot_is_mock=False, allow_auto_engagement=True) is None
+    operator = load_mission("realistic", ['mission.engagement="operator"'])
+    assert check_flyable(operator, autopilot_is_mock=False, allow_auto_engagement=False) is None

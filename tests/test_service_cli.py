@@ -46,6 +46,8 @@ def key_file(tmp_path):
             "port 99999 is not in 1..65535",
         ),
         (["--mission", "realistic", "--autopilot", "http://x"], "--autopilot 'http://x': expected udpin://"),
+        (["--mission", "paper"], "mission.purpose = 'simulation': for guardian sim only"),
+        (["--mission", "realistic", "--set", "safety.min_separation_m=0"], "safety.min_separation_m = 0"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(args, message, key_file, capsys) -> None:
@@ -134,3 +136,39 @@ async def test_sigterm_in_flight_leaves_the_vehicle_holding(key_file, tmp_path) 
                     proc.kill()
                     await proc.wait()
                 await world.stop()
+
+
+class _NotTheMock:
+    """An autopilot adapter stand-in whose parameter read fails (as PX4 answers for GDN_MOCK)."""
+
+    async def get_param_int(self, name: str) -> int:
+        from companion.flight.autopilot import AutopilotError
+
+        raise AutopilotError(f"reading parameter {name} failed: DOES_NOT_EXIST")
+
+
+def test_auto_engagement_on_an_autopilot_that_is_not_the_mock_is_refused_and_logged(tmp_path) -> None:
+    import json
+
+    from companion.flight.autopilot import AutopilotError
+    from companion.flight.flightlog import FlightLog
+    from companion.flight.service import GuardianService, ServiceConfig
+
+    mission = test_mission()  # engagement = "auto"
+    for allowed in (False, True):
+        service = GuardianService(
+            ServiceConfig(mission, 1, "udpin://127.0.0.1:1", KEYS, allow_auto_engagement=allowed)
+        )
+        service.adapter = _NotTheMock()  # type: ignore[assignment]
+        path = tmp_path / f"log-{allowed}.jsonl"
+        service.log = FlightLog(path, {"drone": 1})
+        if allowed:
+            asyncio.run(service._check_flyable())
+        else:
+            refused = r"mission\.engagement = 'auto'.*--allow-auto-engagement"
+            with pytest.raises(AutopilotError, match=refused):
+                asyncio.run(service._check_flyable())
+        service.log.close()
+        events = [json.loads(line) for line in path.read_text().splitlines()]
+        logged = [e for e in events if e.get("event") == "engagement_auto"]
+        assert len(logged) == 1 and logged[0]["allowed"] is allowed

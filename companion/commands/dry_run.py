@@ -67,7 +67,7 @@ def register(subparsers: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     import asyncio
 
-    from companion.mission import MissionError, load_mission
+    from companion.mission import MissionError, check_flyable, load_mission
     from sitl.dryrun.faults import FAULTS
 
     if args.list_faults:
@@ -92,6 +92,10 @@ def run(args: argparse.Namespace) -> int:
         mission = load_mission(args.mission, args.overrides)
     except MissionError as exc:
         print(f"guardian dry-run: error: {exc}", file=sys.stderr)
+        return 2
+    if mission.mission.purpose != "flight":
+        why = check_flyable(mission, autopilot_is_mock=True, allow_auto_engagement=False)
+        print(f"guardian dry-run: error: {why}", file=sys.stderr)
         return 2
     from sitl.dryrun.run import DryRunConfig, run_dry_run
 

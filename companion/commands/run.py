@@ -32,12 +32,18 @@ def register(subparsers: Any) -> None:
     add_drone_arguments(parser)
     parser.add_argument("--socket-dir", type=Path, metavar="DIR", help="operator socket directory")
     parser.add_argument("--log", type=Path, metavar="FILE.jsonl", help="JSON-lines flight log")
+    parser.add_argument(
+        "--allow-auto-engagement",
+        action="store_true",
+        help='fly a mission with engagement = "auto" (take-down without `guardian engage`) on an autopilot '
+        "that is not the mock, e.g. PX4 SITL; logged. Never on a real vehicle",
+    )
     parser.set_defaults(handler=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from companion.links.keys import KeyFileError, load_keys
-    from companion.mission import MissionError, load_mission
+    from companion.mission import MissionError, check_flyable, load_mission
 
     def fail(message: str) -> int:
         print(f"guardian run: {message}", file=sys.stderr)
@@ -47,6 +53,8 @@ def run(args: argparse.Namespace) -> int:
         mission = load_mission(args.mission, args.overrides)
     except MissionError as error:
         return fail(str(error))
+    if mission.mission.purpose != "flight":
+        return fail(check_flyable(mission, autopilot_is_mock=False, allow_auto_engagement=True) or "")
     url = args.autopilot or default_autopilot_url(args.drone)
     why = check_url(url)
     if why is not None:
@@ -68,6 +76,7 @@ def run(args: argparse.Namespace) -> int:
         socket_dir=args.socket_dir,
         log_path=args.log,
         freeze_gc_after_start=True,
+        allow_auto_engagement=args.allow_auto_engagement,
     )
 
     async def main() -> int:

@@ -97,7 +97,7 @@ from companion.links import (
 )
 from companion.links.endpoint import LinkEndpoint, Received
 from companion.links.operator_socket import LatchedCommands, OperatorError, OperatorServer
-from companion.mission import Mission
+from companion.mission import Mission, check_flyable
 
 EXIT_LANDED = 0
 EXIT_STOPPED = 1
@@ -113,6 +113,7 @@ RANGE_SENDER_BASE = 100
 # convention the lower RTL_RETURN_ALT, as in the dry run: 12 m vs 18 m) holds until drone 2 is this far away
 # or this long has passed, then returns.
 RETURN_CLEAR_M = 4.0
+MOCK_PARAM = "GDN_MOCK"  # only the mock autopilot (sitl/mock_autopilot) has it
 RETURN_WAIT_MAX_S = 8.0
 PILOT_MODES = frozenset({"MANUAL", "ALTCTL", "POSCTL", "ACRO", "STABILIZED", "RATTITUDE"})
 AIRBORNE_LANDED_STATES = frozenset({"IN_AIR", "TAKING_OFF", "LANDING"})
@@ -139,6 +140,9 @@ class ServiceConfig:
     # the process is this service's (guardian run): once started, move every object so far (modules,
     # MAVSDK, mission) out of the collector's reach (gc.freeze), so a full collection stays short
     freeze_gc_after_start: bool = False
+    # engagement = "auto" against an autopilot that is not the mock (SITL): `guardian run
+    # --allow-auto-engagement` (companion.mission.check_flyable)
+    allow_auto_engagement: bool = False
 
     def __post_init__(self) -> None:
         if self.drone_id not in (1, 2):
@@ -333,6 +337,7 @@ class GuardianService:
                 },
             )
         await self.adapter.connect(timeout_s=m.flight.autopilot_connect_timeout_s)
+        await self._check_flyable()
         row, other = cfg.row, 1 - cfg.row
         signer = Signer(cfg.drone_id, cfg.keys, cfg.clocks)
         self.peer_link = await open_endpoint(
@@ -367,6 +372,25 @@ class GuardianService:
         self.peer_sender = PeriodicSender(self.peer_link, self._peer_state_payload, links.peer_rate_hz)
         self.peer_sender.start()
         self._event("started", url=cfg.autopilot_url, socket=str(self.operator.path))
+
+    async def _check_flyable(self) -> None:
+        """Refuse (a set-up failure) a mission this autopilot may not fly: ``engagement = "auto"`` only on
+        the mock (it has the parameter GDN_MOCK) or with ``allow_auto_engagement``; logged either way."""
+        m, cfg = self.mission, self.config
+        is_mock = False
+        if m.mission.engagement == "auto" and not cfg.allow_auto_engagement:
+            with contextlib.suppress(AutopilotError):
+                is_mock = await self.adapter.get_param_int(MOCK_PARAM) == 1
+        why = check_flyable(m, autopilot_is_mock=is_mock, allow_auto_engagement=cfg.allow_auto_engagement)
+        if m.mission.engagement == "auto":
+            self._event(
+                "engagement_auto",
+                allowed=why is None,
+                autopilot_is_mock=is_mock,
+                allow_auto_engagement=cfg.allow_auto_engagement,
+            )
+        if why is not None:
+            raise AutopilotError(why)
 
     async def _close(self) -> None:
         self.watchdog.stop()

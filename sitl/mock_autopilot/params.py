@@ -51,6 +51,8 @@ PX4_PARAMS: dict[str, ParamSpec] = {
     "BAT_CRIT_THR": ParamSpec(0.07, minimum=0.05, maximum=0.5),
     "BAT_EMERGEN_THR": ParamSpec(0.05, minimum=0.03, maximum=0.5),
     "MAV_SYS_ID": ParamSpec(1, is_int=True, minimum=1, maximum=250),
+    # not PX4's: the mock says it is the mock (the guardian service allows engagement = "auto" on it)
+    "GDN_MOCK": ParamSpec(1, is_int=True, minimum=1, maximum=1),
 }
 
 
