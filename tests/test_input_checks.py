@@ -1,4 +1,4 @@
-"""Input checks behind the failsafes: range plausibility, estimator health, geofence."""
+"""Input checks behind the failsafes: range plausibility, estimator health, geofence, battery, Target 1."""
 
 from __future__ import annotations
 
@@ -6,7 +6,12 @@ import math
 
 import numpy as np
 
-from companion.flight.input_checks import EstimatorHealth, RangePlausibility, inside_geofence
+from companion.flight.input_checks import (
+    EstimatorHealth,
+    RangePlausibility,
+    inside_geofence,
+    known_battery_fraction,
+)
 from companion.mission import FailsafeSection
 
 LIMITS = FailsafeSection(
@@ -81,3 +86,41 @@ def test_geofence_is_a_cylinder_about_the_origin() -> None:
     assert inside_geofence(np.array([60.0, 79.0, -49.0]), fence)
     assert not inside_geofence(np.array([60.0, 81.0, -10.0]), fence)
     assert not inside_geofence(np.array([0.0, 0.0, -51.0]), fence)  # NED: height is -z
+
+
+def test_battery_remaining_minus_one_or_nan_is_unknown_not_empty() -> None:
+    assert math.isnan(known_battery_fraction(-1.0))  # MAVLink's "unknown", as MAVSDK 4 passes it on
+    assert math.isnan(known_battery_fraction(-0.01))
+    assert math.isnan(known_battery_fraction(math.nan))
+    assert known_battery_fraction(0.0) == 0.0 and known_battery_fraction(0.42) == 0.42
+
+
+def test_an_unknown_battery_triggers_no_battery_failsafe_in_flight() -> None:
+    from test_statemachine import reach
+
+    from companion.core.statemachine import MissionState
+
+    h = reach(MissionState.PROTECT)
+    h.set(battery_fraction=known_battery_fraction(-1.0))
+    for _ in range(20):
+        assert h.tick().state is MissionState.PROTECT
+    h.set(battery_fraction=known_battery_fraction(0.10))  # known again, and critical: LAND
+    assert h.tick().failsafe is not None
+
+
+def test_an_unknown_battery_is_logged_once_and_again_when_known(tmp_path) -> None:
+    import json
+
+    from service_harness import KEYS, test_mission
+
+    from companion.flight.autopilot import Battery
+    from companion.flight.flightlog import FlightLog
+    from companion.flight.service import GuardianService, ServiceConfig
+
+    service = GuardianService(ServiceConfig(test_mission(), 1, "udpin://127.0.0.1:1", KEYS))
+    service.log = FlightLog(tmp_path / "log.jsonl", {"drone": 1})
+    fractions = [service._battery_fraction(Battery(r, 16.8)) for r in (0.9, -1.0, -1.0, 0.8)]
+    service.log.close()
+    assert fractions[0] == 0.9 and math.isnan(fractions[1]) and math.isnan(fractions[2])
+    events = [json.loads(line).get("event") for line in (tmp_path / "log.jsonl").read_text().splitlines()]
+    assert [e for e in events if e and e.startswith("battery")] == ["battery_unknown", "battery_known"]

@@ -153,6 +153,13 @@ def test_battery_must_be_above_the_low_threshold() -> None:
     assert check_battery(_vehicle(m, battery=None), m).status is Status.FAIL
 
 
+def test_preflight_fails_on_an_unknown_battery() -> None:
+    m = _mission()
+    for remaining in (-1.0, math.nan):
+        row = check_battery(_vehicle(m, battery=Battery(remaining, 16.8)), m)
+        assert row.status is Status.FAIL and "battery level unknown" in row.detail
+
+
 def test_geofence_contains_the_start_in_the_mission_frame() -> None:
     m = _mission()  # geofence radius 500 m (default) about the origin
     assert check_geofence(_vehicle(m, position=_at(m, 300.0, 390.0, 0.0)), m).status is Status.PASS  # 492 m

@@ -8,6 +8,10 @@ peer lost / range feed lost / range implausible / Target 1 lost / estimator dive
 battery critical -> LAND; geofence breach (Target 1 jumps away, the orbit follows it out) -> HOLD;
 autopilot link lost (mock blackout) -> HOLD once the link is back; pilot takeover (mode switched to
 POSCTL) -> the service stops commanding and never re-enters OFFBOARD.
+
+The "peer lost" vehicle reports its battery as unknown (battery_remaining -1) from the start: it flies to
+PROTECT with no battery failsafe (an empty battery would be BATTERY_CRITICAL, which outranks PEER_LOST),
+and its failsafe is still PEER_LOST.
 """
 
 from __future__ import annotations
@@ -117,6 +121,9 @@ async def test_each_failsafe_of_a_flying_service() -> None:
                 )
                 for m, port, s in zip(missions, client_ports, SCENARIOS, strict=True)
             ]
+            unknown_battery = SCENARIOS[0]
+            assert unknown_battery.reason is FailsafeReason.PEER_LOST
+            slots[0].vehicle.faults.battery_unknown = True
             try:
                 for g in guardians:
                     g.start()
@@ -141,6 +148,9 @@ async def test_each_failsafe_of_a_flying_service() -> None:
                     flying, 45.0, "all in PROTECT, OFFBOARD", lambda: [g.status for g in guardians]
                 )
                 await asyncio.sleep(1.0)  # a second of the orbit (estimator settled, OFFBOARD seen)
+                battery = guardians[0].service.adapter.telemetry.value("battery")
+                assert battery is not None and battery.remaining_fraction == -1.0  # MAVSDK passes -1 on
+                assert guardians[0].service._battery_unknown  # logged as battery_unknown
                 for scenario, slot in zip(SCENARIOS, slots, strict=True):
                     scenario.inject(slot, slot.vehicle)
 

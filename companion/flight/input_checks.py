@@ -13,6 +13,10 @@
   sqrt(trace P_pos) exceeds ``failsafe.max_position_sigma_m``, or when the estimator's innovation gate
   refused ``failsafe.max_rejected_ticks`` updates in a row (innovations out of bounds; ticks without a
   range pair do not break the run).
+* Battery: MAVLink's battery_remaining -1 means "unknown", and MAVSDK 4 passes it on as -1 % (measured
+  against the mock: ``Battery(remaining_fraction=-1.0)``); a negative or NaN level is unknown
+  (:func:`known_battery_fraction` gives NaN), its own case: no battery failsafe in flight, a failed
+  ``guardian preflight``, an event in the flight log.
 * Geofence: a cylinder about the mission origin, radius ``failsafe.geofence_radius_m`` and height
   ``failsafe.geofence_max_altitude_m`` (mission frame, NED: the height is -z).
 """
@@ -114,3 +118,8 @@ class EstimatorHealth:
 def inside_geofence(position_ned_m: np.ndarray, limits: FailsafeSection) -> bool:
     north, east, down = position_ned_m.tolist()
     return math.hypot(north, east) <= limits.geofence_radius_m and -down <= limits.geofence_max_altitude_m
+
+
+def known_battery_fraction(remaining_fraction: float) -> float:
+    """The battery level 0..1, or NaN when the autopilot does not know it (-1 on MAVLink, or NaN)."""
+    return remaining_fraction if remaining_fraction >= 0.0 else math.nan  # NaN >= 0 is False

@@ -79,7 +79,12 @@ from companion.core.step import (
 from companion.flight.autopilot import OFFBOARD, AutopilotAdapter, AutopilotError
 from companion.flight.flightlog import FlightLog
 from companion.flight.frames import MissionFrame
-from companion.flight.input_checks import EstimatorHealth, RangePlausibility, inside_geofence
+from companion.flight.input_checks import (
+    EstimatorHealth,
+    RangePlausibility,
+    inside_geofence,
+    known_battery_fraction,
+)
 from companion.flight.range_history import OwnRangeHistory, RangeSample, pair_ranges, position_at
 from companion.flight.vehicle_commander import VehicleCommander
 from companion.flight.watchdog import SetpointWatchdog
@@ -253,6 +258,7 @@ class GuardianService:
         self._return_released = False  # drone 1's RTL went out (it is not held again this sortie)
         self._watchdog_reported = False
         self._airborne_seen = False
+        self._battery_unknown = False  # the last battery report said "unknown" (logged on the change)
 
     # ---- operator / status ---------------------------------------------------------------------------
     def _range_event_set(self) -> None:
@@ -757,6 +763,21 @@ class GuardianService:
         self.range_check.reset()
         self.estimator_health.reset()
 
+    def _battery_fraction(self, battery: Any) -> float:
+        """The battery level for the state machine: NaN when none was received or it is unknown (-1: no
+        failsafe acts on it); the flight log says when it becomes unknown and known again."""
+        if battery is None:
+            return math.nan
+        fraction = known_battery_fraction(battery.remaining_fraction)
+        unknown = fraction != fraction
+        if unknown != self._battery_unknown:
+            self._battery_unknown = unknown
+            if unknown:
+                self._event("battery_unknown", remaining_fraction=battery.remaining_fraction)
+            else:
+                self._event("battery_known", remaining_fraction=fraction)
+        return fraction
+
     def tick(self) -> None:
         """One control step, synchronous from inputs to setpoint (nothing in it awaits)."""
         tick_start_s = time.monotonic()
@@ -818,7 +839,7 @@ class GuardianService:
             pilot_mode=mode in PILOT_MODES,
             takeoff_altitude_reached=relative_alt_m
             >= self.mission.flight.takeoff_altitude_m - self.mission.flight.takeoff_tolerance_m,
-            battery_fraction=battery.remaining_fraction if battery is not None else math.nan,
+            battery_fraction=self._battery_fraction(battery),
             inside_geofence=self._position_finite
             and inside_geofence(self._position_ned_m, self.mission.failsafe),
             estimator_ok=estimator_ok,

@@ -26,7 +26,7 @@ import numpy as np
 
 from companion.flight.autopilot import AutopilotAdapter, Battery, GlobalPosition, GpsInfo, Health
 from companion.flight.frames import MissionFrame
-from companion.flight.input_checks import RangePlausibility, inside_geofence
+from companion.flight.input_checks import RangePlausibility, inside_geofence, known_battery_fraction
 from companion.links import (
     Kind,
     LinkKeys,
@@ -271,8 +271,15 @@ def check_battery(ap: AutopilotFacts, mission: Mission) -> CheckResult:
     name = "battery"
     low = mission.failsafe.low_battery_fraction
     b = ap.battery
-    if b is None or not math.isfinite(b.remaining_fraction):
+    if b is None:
         return CheckResult(name, Status.FAIL, "no battery telemetry received")
+    if not known_battery_fraction(b.remaining_fraction) >= 0.0:  # -1 on MAVLink, or NaN
+        return CheckResult(
+            name,
+            Status.FAIL,
+            f"battery level unknown (battery_remaining {b.remaining_fraction:g}, {b.voltage_v:.1f} V): the "
+            "failsafes cannot act on it; fix the battery monitoring (PX4 BAT1_* parameters)",
+        )
     text = f"{b.remaining_fraction:.0%} ({b.voltage_v:.1f} V)"
     if b.remaining_fraction > low:
         return CheckResult(name, Status.PASS, f"{text} > failsafe.low_battery_fraction {low:.0%}")

@@ -29,6 +29,7 @@ class Faults:
     takeover_at_s: float | None = None  # the pilot switches the mode at this time
     takeover_mode: str = "POSCTL"  # "POSCTL" or "HOLD"
     battery_fraction: float | None = None  # force the battery level (0..1), e.g. 0.1 for low battery
+    battery_unknown: bool = False  # battery_remaining -1 (unknown) in SYS_STATUS and BATTERY_STATUS
     position_lost_at_s: float | None = None  # the position estimate is lost from this time on
     vehicle_failure_at_s: float | None = None  # motors stop: falls, and goes silent once on the ground
 

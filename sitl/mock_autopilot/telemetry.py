@@ -163,9 +163,9 @@ def _sys_status(mav: m.MAVLink, t: TelemetryInputs) -> m.MAVLink_message:
         health &= ~m.MAV_SYS_STATUS_PREARM_CHECK
     if t.failed:
         health &= ~m.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-    mv = int(battery_voltage_v(t.battery_fraction) * 1000)
+    mv = int(battery_voltage_v(_known(t.battery_fraction)) * 1000)
     return mav.sys_status_encode(
-        SENSORS, SENSORS, health, 300, mv, 1000 if t.armed else 50, round(t.battery_fraction * 100),
+        SENSORS, SENSORS, health, 300, mv, 1000 if t.armed else 50, _remaining_percent(t.battery_fraction),
         0, 0, 0, 0, 0, 0,
     )
 
@@ -221,12 +221,23 @@ def _extended_sys_state(mav: m.MAVLink, t: TelemetryInputs) -> m.MAVLink_message
 
 
 def _battery_status(mav: m.MAVLink, t: TelemetryInputs) -> m.MAVLink_message:
-    mv = int(battery_voltage_v(t.battery_fraction) * 1000)
+    mv = int(battery_voltage_v(_known(t.battery_fraction)) * 1000)
     cells = [mv] + [65535] * 9
+    consumed_mah = int((1.0 - t.battery_fraction) * 5000) if math.isfinite(t.battery_fraction) else -1
     return mav.battery_status_encode(
         0, m.MAV_BATTERY_FUNCTION_ALL, m.MAV_BATTERY_TYPE_LIPO, 32767, cells,
-        1000 if t.armed else 50, int((1.0 - t.battery_fraction) * 5000), -1, round(t.battery_fraction * 100),
+        1000 if t.armed else 50, consumed_mah, -1, _remaining_percent(t.battery_fraction),
     )
+
+
+def _known(fraction: float) -> float:
+    """The fraction the voltage is made from: a full pack's when the level is unknown."""
+    return fraction if math.isfinite(fraction) else 1.0
+
+
+def _remaining_percent(fraction: float) -> int:
+    """MAVLink battery_remaining: 0..100, or -1 when unknown (NaN)."""
+    return round(fraction * 100) if math.isfinite(fraction) else -1
 
 
 def _home_position(mav: m.MAVLink, t: TelemetryInputs) -> m.MAVLink_message:

@@ -184,6 +184,9 @@ class MockVehicle:
         )
 
     def battery_fraction(self) -> float:
+        """0..1; NaN when the battery level is unknown (faults.battery_unknown)."""
+        if self.faults.battery_unknown:
+            return math.nan
         if self.faults.battery_fraction is not None:
             return self.faults.battery_fraction
         return max(0.0, 1.0 - self.config.battery_drain_per_s * self._armed_time_s)
