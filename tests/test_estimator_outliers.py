@@ -110,6 +110,23 @@ def test_the_screen_uses_a_reading_confirmed_by_one_of_the_two_before_and_cannot
     assert used == [True, False, True, False, True, False, True]
 
 
+def test_the_screen_refuses_a_frozen_range_the_third_identical_reading_on() -> None:
+    """A false constant range (a frozen sensor): the first two identical readings pass as before (the
+    second is confirmed by the first), every later one is refused, and it is not taken for a jump; a
+    reading with noise again is used once it is confirmed."""
+    params = _params()
+    seen = make_estimator_state(params, 1).ranges_seen
+    p = _guardians(0, START, 1)
+    used, jumps = [], []
+    for value in (6.02, 1.0, 1.0, 1.0, 1.0, 1.0, 6.01, 6.03):
+        obs = Observation(p, np.array([[value, 6.0]]), np.ones((1, 2), bool), np.zeros(1, bool))
+        ok, jump, seen = _screen_ranges(params, seen, obs)
+        used.append(bool(ok[0, 0]))
+        jumps.append(bool(jump))
+    assert used == [True, False, True, False, False, False, False, True]
+    assert not any(jumps[3:])
+
+
 def _thrown_off(state):
     """The estimate moved 14 m (along the baseline too, which the ranges see) with its covariance kept."""
     moved = state.position_ned_m + np.array([10.0, 10.0, 0.0])
@@ -180,8 +197,9 @@ def _screen_by_the_rules(params, seen, obs):
     last_age, before_age = seen.last_age_steps + 1.0, seen.before_age_steps + 1.0
     near_last = np.abs(raw - seen.last_m) <= last_age * c.range_step_m + c.range_noise_m
     near_before = np.abs(raw - seen.before_m) <= before_age * c.range_step_m + c.range_noise_m
-    confirmed = near_last | near_before
-    jump = near_last & ~seen.last_confirmed & seen.before_confirmed
+    frozen = (raw == seen.last_m) & (raw == seen.before_m)  # the third identical reading in a row
+    confirmed = (near_last | near_before) & ~frozen
+    jump = near_last & ~frozen & ~seen.last_confirmed & seen.before_confirmed
     used = confirmed | (np.isnan(seen.last_m) & valid)
     history = (
         np.where(valid, raw, seen.last_m),
@@ -215,6 +233,9 @@ def test_the_compiled_screen_follows_its_rules(seed: int) -> None:
     )
     near = np.nan_to_num(last, nan=20.0) + rng.normal(0.0, 0.2, (b, 2))
     ranges = np.where(rng.random((b, 2)) < 0.2, near + rng.normal(0.0, 30.0, (b, 2)), near)
+    repeat = rng.random((b, 2)) < 0.15  # frozen: the last two readings and this one identical
+    seen = type(seen)(**{**seen.__dict__, "before_m": np.where(repeat, last, seen.before_m)})
+    ranges = np.where(repeat & ~np.isnan(last), last, ranges)
     valid = rng.random((b, 2)) > 0.1
     p = np.zeros((b, 2, 3))
     obs = Observation(guardian_position_ned_m=p, range_m=ranges, range_valid=valid, compensator_on=None)

@@ -124,3 +124,11 @@ def test_an_unknown_battery_is_logged_once_and_again_when_known(tmp_path) -> Non
     assert fractions[0] == 0.9 and math.isnan(fractions[1]) and math.isnan(fractions[2])
     events = [json.loads(line).get("event") for line in (tmp_path / "log.jsonl").read_text().splitlines()]
     assert [e for e in events if e and e.startswith("battery")] == ["battery_unknown", "battery_known"]
+
+
+def test_a_frozen_range_is_implausible_from_the_third_identical_return() -> None:
+    check = RangePlausibility(LIMITS, range_sigma_m=0.05)
+    ok = [check.check(r, 0.1 * i, 100) for i, r in enumerate((6.02, 6.0, 6.0, 6.0, 6.0, 6.01, 6.03))]
+    assert ok == [True, True, True, False, False, True, True]
+    check.reset()
+    assert check.check(6.0, 1.0, 100) and check.check(6.0, 1.1, 100)  # the count starts again

@@ -353,10 +353,12 @@ def screen_ranges_rows(
             reading = range_m[b, i]
             near_last = abs(reading - last_m[b, i]) <= last_age * range_step_m + range_noise_m
             near_before = abs(reading - before_m[b, i]) <= before_age * range_step_m + range_noise_m
-            confirmed = near_last or near_before
+            # frozen: the third bit-identical reading in a row, which a sensor with noise does not give
+            frozen = reading == last_m[b, i] and reading == before_m[b, i]
+            confirmed = (near_last or near_before) and not frozen
             # used when confirmed, or with nothing to compare with (the first reading)
             used[b, i] = confirmed or last_m[b, i] != last_m[b, i]
-            if near_last and not last_confirmed[b, i] and before_confirmed[b, i]:  # a jump
+            if near_last and not frozen and not last_confirmed[b, i] and before_confirmed[b, i]:  # a jump
                 new_jumped[b] = True
                 any_jump = True
             new_last_m[b, i], new_last_age[b, i] = reading, 0.0

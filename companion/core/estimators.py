@@ -46,6 +46,7 @@ from companion.core.records import build, rebuild
 Array = np.ndarray
 
 ESTIMATOR_KINDS: tuple[str, ...] = ("tpe", "kf", "ekf")
+FROZEN_READINGS = 3  # this many bit-identical range readings in a row: a frozen sensor (the range screen)
 _RLS_INFO_FLOOR = 1e-9 * np.eye(3)
 
 
@@ -412,7 +413,10 @@ def _screen_ranges(
     (the first reading). Compared with raw readings, not with the last one used, the screen cannot lock
     out: of three good readings in a row the last is used. A jump is a confirmed reading next to one
     that was not, after one that was: a range that became suddenly and lastingly different (an outlier
-    is not confirmed, and a good reading after one is confirmed by the reading before it)."""
+    is not confirmed, and a good reading after one is confirmed by the reading before it). A frozen
+    sensor is refused: a reading bit-identical to both of its sensor's previous ones (``FROZEN_READINGS``
+    in a row) is neither confirmed nor used, since a sensor with noise never repeats a value exactly three
+    times; a false constant range passed after two returns before."""
     c = params.constants
     used, any_jump, last_m, last_age, before_m, before_age, last_ok, before_ok, jumped = screen_ranges_rows(
         obs.range_m,

@@ -6,7 +6,9 @@
   and from the return before it (used or not): two returns in a row that agree are used, so an outlier
   that was accepted (the first return after a reset has nothing to be compared with) cannot refuse the good
   returns after it (with 25 % outliers of 30 m it did, for up to 1.5 s: a range-implausible failsafe at
-  take-off in 3 of 6 dry runs). An implausible range is not given to the estimator (it predicts only that
+  take-off in 3 of 6 dry runs). A frozen sensor is implausible too: a return bit-identical to the two
+  before it (``FROZEN_READINGS`` in a row, the estimator's range screen's rule: a sensor with noise does
+  not repeat itself exactly). An implausible range is not given to the estimator (it predicts only that
   step). One outlier is normal for a real sensor; ``failsafe.implausible_ticks`` implausible returns in a
   row raise RANGE_IMPLAUSIBLE.
 * Estimator health: the estimate is diverged when it is not finite, when the position standard deviation
@@ -28,6 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from companion.core.estimators import FROZEN_READINGS
 from companion.mission import FailsafeSection
 
 
@@ -41,11 +44,16 @@ class RangePlausibility:
     implausible_total: int = 0
     previous_m: float = math.nan  # the previous return within the range and quality limits, used or not
     previous_time_s: float = math.nan
+    raw_m: float = math.nan  # the previous return as received (any value)
+    repeats: int = 0  # returns in a row equal to raw_m, bit for bit, before this one
 
     def check(self, range_m: float, measured_time_s: float, quality: int) -> bool:
         """Check one new return (call once per datagram); True when it may be used."""
         lim = self.limits
-        ok = 0.0 <= range_m <= lim.max_range_m and quality >= lim.min_range_quality
+        self.repeats = self.repeats + 1 if range_m == self.raw_m else 0
+        self.raw_m = range_m
+        frozen = self.repeats >= FROZEN_READINGS - 1
+        ok = 0.0 <= range_m <= lim.max_range_m and quality >= lim.min_range_quality and not frozen
         if ok and math.isfinite(self.last_range_m):
             previous_m, previous_time_s = self.previous_m, self.previous_time_s
             self.previous_m, self.previous_time_s = range_m, measured_time_s
@@ -73,6 +81,7 @@ class RangePlausibility:
     def reset(self) -> None:
         self.last_range_m = self.last_time_s = math.nan
         self.previous_m = self.previous_time_s = math.nan
+        self.raw_m, self.repeats = math.nan, 0
         self.implausible_in_row = 0
 
 

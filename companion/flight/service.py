@@ -19,7 +19,9 @@ once per half period; by the loop's timer otherwise). A tick never awaits:
    ``companion.core.orbit_clock`` (shared epoch). A Target 2 estimated more than r_bar under the altitude
    floor is out of reach: the core shadows it from above and the status's ``notice`` (and an event
    line) say so;
-3. ``Facts`` -> ``MissionStateMachine.step`` -> ``Decision``;
+3. ``Facts`` -> ``MissionStateMachine.step`` -> ``Decision``; the closest range it judges interception by
+   is one the peer's range or the estimate corroborates (``companion.core.interception``), and the
+   battery level is NaN when unknown (-1);
 4. ``VehicleCommander.apply_now``: OFFBOARD streams the safety-filtered velocity setpoint + yaw and kicks
    the watchdog; TAKEOFF/HOLD/LAND/RTL are mode changes (drone 1's RTL waits in HOLD until drone 2 is
    ``RETURN_CLEAR_M`` away, at most ``RETURN_WAIT_MAX_S``: two RTLs started together crossed); RELEASE
@@ -54,6 +56,7 @@ from typing import Any
 
 import numpy as np
 
+from companion.core.interception import EvidenceConfig, closest_corroborated_range_m
 from companion.core.orbit_clock import SharedStepClock
 from companion.core.peer_separation import FLAG_PEER_SEPARATION, PeerReport, peer_separation_velocity_ned_m_s
 from companion.core.statemachine import (
@@ -212,6 +215,7 @@ class GuardianService:
         self.step_clock = SharedStepClock(m.mission.rate_hz)
         self.range_check = RangePlausibility(m.failsafe, m.sensor.range_sigma_m)
         self.estimator_health = EstimatorHealth(m.failsafe)
+        self._evidence = EvidenceConfig(m.estimator.range_sigma_m)  # interception evidence
         self.commands = LatchedCommands(
             self.status, engage_allowed=self.machine.engage_allowed, on_abort=self._range_event_set
         )
@@ -763,6 +767,24 @@ class GuardianService:
         self.range_check.reset()
         self.estimator_health.reset()
 
+    def _closest_range_m(self, inp: dict[str, Any], out: CoreOutputs | None) -> float:
+        """The closest range to Target 2 that the peer's range or the estimate corroborates, for the state
+        machine's interception rules (companion.core.interception); NaN: neither guardian has a return."""
+        own_m, peer_m = inp["own_range_m"], inp["peer_range_m"]
+        if not (math.isfinite(own_m) or math.isfinite(peer_m)):
+            return math.nan
+        peer_ned_m = self._peer_position_ned_m
+        if out is None or not bool(out.target2.valid[0]) or peer_ned_m is None:
+            estimate_ned_m = covariance = None
+            peer_ned_m = peer_ned_m if peer_ned_m is not None else inp["own_position_ned_m"]
+        else:
+            estimate_ned_m, covariance = out.target2.position_ned_m[0], out.target2.covariance[0]
+        row = self.config.row
+        ranges_m = (own_m, peer_m) if row == 0 else (peer_m, own_m)
+        own_ned_m = inp["own_position_ned_m"]
+        guardians = (own_ned_m, peer_ned_m) if row == 0 else (peer_ned_m, own_ned_m)
+        return closest_corroborated_range_m(ranges_m, guardians, estimate_ned_m, covariance, self._evidence)
+
     def _battery_fraction(self, battery: Any) -> float:
         """The battery level for the state machine: NaN when none was received or it is unknown (-1: no
         failsafe acts on it); the flight log says when it becomes unknown and known again."""
@@ -819,7 +841,7 @@ class GuardianService:
         position = tel.value("position")
         relative_alt_m = position.relative_altitude_m if position is not None else math.nan
         peer = inp["peer"]
-        ranges = [r for r in (inp["own_range_m"], inp["peer_range_m"]) if math.isfinite(r)]
+        closest_range_m = self._closest_range_m(inp, out)
         if self.watchdog.tripped and not self._watchdog_reported:
             self._watchdog_reported = True
             self._event(
@@ -849,7 +871,7 @@ class GuardianService:
             range_plausible=self.range_check.plausible,
             zone=zone,
             peer=self._peer_view(peer),
-            closest_range_m=min(ranges) if ranges else math.nan,
+            closest_range_m=closest_range_m,
             start=pending.start,
             abort=pending.abort,
             engage=pending.engage,
