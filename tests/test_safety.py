@@ -527,3 +527,123 @@ def test_guard0_brakes_a_fast_command_at_the_peer_after_slow_ones() -> None:
     assert flags[0, 0] & FLAG_SEPARATION
     stop_m_s = np.sqrt(2.0 * LIMITS.max_accel_xy_m_s2 * (20.0 - LIMITS.min_separation_m))
     assert v[0, 0, 0] <= stop_m_s
+
+
+# --------------------------------------------------------------------------- geofence (guard F, issue 15)
+
+FENCE_M = 40.0  # failsafe.geofence_radius_m: the core brakes GEOFENCE_MARGIN_M inside it (make_core_params)
+FENCED = dataclasses.replace(LIMITS, velocity_lag_s=0.3, geofence_radius_m=FENCE_M - safety.GEOFENCE_MARGIN_M)
+
+
+def _fly_fenced(limits, start_xy_m, aim_at, steps=300):
+    """Guardians 1 (a batch of them) chase points that may jump each step (``aim_at(k)`` (B,2): orbits round
+    a GPS-glitching Target 1) at full command speed, through the filter, on the mock PX4's horizontal
+    airframe model (sitl.mock_autopilot.dynamics.step_powered: velocity loop lag 0.25 s, acceleration
+    3 m/s^2, 100 Hz; guardian 2 parked 35 m above the origin); returns each one's largest distance from the
+    origin (B,) and whether guard F ever acted."""
+    start = np.asarray(start_xy_m, float).reshape(-1, 2)
+    b = start.shape[0]
+    p = np.zeros((b, 2, 3))
+    p[:, 0, :2], p[:, 0, 2], p[:, 1, 2] = start, -20.0, -55.0
+    velocity, prev = np.zeros((b, 2)), np.zeros((b, 2, 3))
+    farthest, acted = np.hypot(start[:, 0], start[:, 1]), False
+    airframe = FlightLimits()
+    for k in range(steps):
+        towards = np.asarray(aim_at(k), float).reshape(-1, 2) - p[:, 0, :2]
+        raw = np.zeros((b, 2, 3))
+        raw[:, 0, :2] = 30.0 * towards / np.maximum(np.linalg.norm(towards, axis=1, keepdims=True), 1e-9)
+        prev, flags = safety_filter(limits, DT, raw, prev, p)
+        acted |= bool((flags[:, 0] & safety.FLAG_GEOFENCE).any())
+        for _ in range(5):
+            accel = (prev[:, 0, :2] - velocity) / airframe.velocity_time_constant_s
+            norm = np.linalg.norm(accel, axis=1, keepdims=True)
+            accel *= np.minimum(1.0, airframe.xy_accel_max_m_s2 / np.maximum(norm, 1e-9))
+            velocity = velocity + accel * (DT / 5)
+            p[:, 0, :2] += velocity * (DT / 5)
+        farthest = np.maximum(farthest, np.hypot(p[:, 0, 0], p[:, 0, 1]))
+    return farthest, acted
+
+
+def _glitching_orbits(glitch_xy_m, glitch_from, glitch_steps, orbit_m, orbit_rad_step):
+    """aim_at(k) for _fly_fenced: orbits round Target 1 at the origin, reported at ``glitch_xy_m`` (a GPS
+    glitch) from step ``glitch_from`` for ``glitch_steps`` steps."""
+    glitch = np.asarray(glitch_xy_m, float).reshape(-1, 2)
+    start, stop = np.asarray(glitch_from), np.asarray(glitch_from) + np.asarray(glitch_steps)
+
+    def aim_at(k: int) -> np.ndarray:
+        on = ((start <= k) & (k < stop)).reshape(-1, 1)
+        angle = np.asarray(orbit_rad_step) * k
+        orbit = np.stack([np.cos(angle), np.sin(angle)], axis=-1).reshape(-1, 2)
+        return np.where(on, glitch, 0.0) + np.asarray(orbit_m).reshape(-1, 1) * orbit
+
+    return aim_at
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    start=st.tuples(st.floats(-25.0, 25.0), st.floats(-25.0, 25.0)),
+    glitch=st.tuples(st.floats(-500.0, 500.0), st.floats(-500.0, 500.0)),
+    glitch_from=st.integers(0, 100),
+    glitch_steps=st.integers(1, 300),
+    orbit_m=st.floats(2.0, 10.0),
+    orbit_rad_step=st.floats(0.0, 0.5),
+)
+def test_a_gps_glitching_target1_does_not_take_a_guardian_outside_the_fence(
+    start, glitch, glitch_from, glitch_steps, orbit_m, orbit_rad_step
+) -> None:
+    # Target 1 reported at the origin, then (a GPS glitch) up to 500 m away for a while, then back; the
+    # guardian flies at full command speed towards a point of its orbit round the reported Target 1.
+    aim_at = _glitching_orbits(glitch, glitch_from, glitch_steps, orbit_m, orbit_rad_step)
+    farthest, _ = _fly_fenced(FENCED, start, aim_at)
+    # the vehicle, not only its command: it overshoots the braking radius by its lag, within the margin
+    assert farthest[0] <= FENCE_M
+
+
+def test_a_thousand_gps_glitches_leave_every_guardian_inside_the_fence() -> None:
+    rng = np.random.default_rng(15)
+    b = 1000
+    aim_at = _glitching_orbits(
+        rng.uniform(-500.0, 500.0, (b, 2)),
+        rng.integers(0, 100, b),
+        rng.integers(1, 300, b),
+        rng.uniform(2.0, 10.0, b),
+        rng.uniform(0.0, 0.5, b),
+    )
+    farthest, acted = _fly_fenced(FENCED, rng.uniform(-25.0, 25.0, (b, 2)), aim_at)
+    assert acted and farthest.max() <= FENCE_M, farthest.max()
+
+
+def test_the_fence_brake_acts_where_a_command_would_leave_it_and_slides_along_it() -> None:
+    braking_radius_m = FENCED.geofence_radius_m
+    farthest, acted = _fly_fenced(FENCED, (0.0, 0.0), lambda k: (1000.0, 0.0))
+    assert acted and braking_radius_m - 0.5 <= farthest[0] <= braking_radius_m + 0.1  # straight at it
+    farthest, acted = _fly_fenced(FENCED, (0.0, 0.0), lambda k: (1000.0, 30.0 * k))
+    assert acted and braking_radius_m - 3.0 <= farthest[0] <= braking_radius_m + 0.1  # along it: slowed
+    # without the fence the same command leaves it
+    farthest, acted = _fly_fenced(LIMITS, (0.0, 0.0), lambda k: (1000.0, 30.0 * k))
+    assert not acted and farthest[0] > 100.0
+
+
+def test_a_guardian_outside_the_fence_heads_back_in() -> None:
+    start = np.array([[[FENCE_M + 5.0, 0.0, -20.0], [0.0, 0.0, -20.0]]])
+    raw = np.array([[[5.0, 0.0, 0.0], [0.0, 0.0, 0.0]]])  # still outwards
+    v, flags = safety_filter(FENCED, DT, raw, np.zeros((1, 2, 3)), start)
+    assert flags[0, 0] & safety.FLAG_GEOFENCE and v[0, 0, 0] < 0.0  # inwards, within the accel step
+    assert not flags[0, 1] & safety.FLAG_GEOFENCE
+
+
+@settings(max_examples=200, deadline=None)
+@given(raw=st.tuples(vec, vec), prev=st.tuples(vec, vec), xy=st.tuples(coord, coord))
+def test_the_fence_shortcut_changes_nothing(raw, prev, xy, monkeypatch_module) -> None:
+    # well inside the fence the guard is skipped; with its shortcut replaced the kernel leaves it alone too
+    p = ((xy[0] * 0.2, xy[1] * 0.2, -20.0), (0.0, 0.0, -20.0))  # within 10 m of the origin
+    args = (FENCED, DT, np.array([raw], float), np.array([prev], float), np.array([p], float))
+
+    def always_brake(limits, dt_s, c, v, position_ned_m):
+        v, acted = safety.fence_brake_rows(
+            v, position_ned_m, limits.geofence_radius_m, c.fence_free_radius_m,
+            limits.max_accel_xy_m_s2, limits.separation_recovery_m_s, dt_s, limits.velocity_lag_s,
+        )
+        return v, (acted if acted.any() else None)
+
+    _shortcut_changes_nothing(monkeypatch_module, "_fence_braking", always_brake, args)

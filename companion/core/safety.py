@@ -14,6 +14,17 @@ Order and guarantees (NED, z down; altitudes are heights, positive up):
    and ``a_z dt`` (vertical);
 2. speed: horizontal norm <= ``max_speed_xy``, climb <= ``max_speed_up``, descent <= ``max_speed_down``
    (radial scaling / clipping: a projection, so it never undoes step 1);
+F. geofence braking (``geofence_radius_m``, beyond the HOLD on a breach: the core sets it to
+   ``failsafe.geofence_radius_m - GEOFENCE_MARGIN_M``): in the band where the fence is within the stopping
+   distance at the horizontal speed limit, each guardian's horizontal command is scaled down to the speed
+   from which it stops before the fence along its own direction, on the stopping curve of the Target-2
+   clearance (acceleration limit, vehicle lag); a guardian sliding round the fence slows down, and one
+   outside it heads back in at ``separation_recovery_m_s``
+   (:func:`companion.core.safety_kernels.fence_brake_rows`). Capping only the speed away from the origin
+   (as the clearance does) let a guardian flying along the fence at 10 m/s leave it by 5.4 m: the
+   tangent leaves a circle, and the turn it needs takes most of the acceleration limit. Like step 3 it
+   may override step 1. The fence's height is the altitude ceiling's job (step 3: flight missions keep
+   the ceiling inside the fence);
 3. altitude envelope: the vertical velocity keeps the next position inside [floor, ceiling], and a
    guardian nearing the floor (ceiling) descends (climbs) no faster than it can stop at it with the
    vertical acceleration limit when the vehicle follows its setpoint ``velocity_lag_s`` late (the stopping
@@ -50,7 +61,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from companion.core.geometry import all_true, any_true, dot3, sq_norm
-from companion.core.safety_kernels import accel_and_speed_rows, braked_approach_rows, stopping_speed_m_s
+from companion.core.safety_kernels import (
+    accel_and_speed_rows,
+    braked_approach_rows,
+    fence_brake_rows,
+    stopping_speed_m_s,
+)
 
 Array = np.ndarray
 
@@ -60,6 +76,13 @@ FLAG_ALTITUDE = 4
 FLAG_SEPARATION = 8
 FLAG_ACCEL_OVERRIDDEN = 16
 FLAG_TARGET2_CLEARANCE = 32  # braked_approach_velocity_ned_m_s capped the approach to Target 2
+FLAG_GEOFENCE = 64  # guard F capped the speed away from the origin
+# The core brakes to stop this far inside failsafe.geofence_radius_m: the vehicle lags its command, and a
+# command cut by guard F faster than the vehicle can brake leaves it above the stopping curve. 6000 random
+# GPS-glitch scenarios (an orbit round a Target 1 reported up to 500 m away, full command speed, the mock
+# PX4's airframe: lag 0.25 s, 3 m/s^2) overshot the braking radius by p50 0.02-0.03 m, p99 0.17-0.23 m,
+# at most 0.85-1.36 m (two seeds of 3000).
+GEOFENCE_MARGIN_M = 2.0
 
 _TOL = 1e-9
 
@@ -89,6 +112,9 @@ class _StepConstants:
     # separation (step 4): guardians farther apart than sqrt(clear_sq) need nothing, see _separation
     clear_sq: Array
     min_separation_margin: Array  # d_min + 1e-9
+    # guard F: guardians at most sqrt(fence_free_sq) from the origin (horizontally) need nothing
+    fence_free_radius_m: float
+    fence_free_sq: Array
     every_row: Array  # (1, 1) True: guard 0 in every row (read only)
 
 
@@ -105,6 +131,7 @@ class SafetyLimits:
     separation_recovery_m_s: float
     velocity_lag_s: float = 0.0  # how late the vehicle follows a setpoint: guard 0 brakes this much earlier
     separation_braking: bool = False  # guard 0 (where safety_filter's ``braking_rows`` says)
+    geofence_radius_m: float = math.inf  # guard F stops the guardians this far from the origin (inf: off)
     _constants: dict = field(default_factory=dict, init=False, repr=False, compare=False)  # dt -> constants
 
     def _separation_clear_m(self, dt_s: float) -> float:
@@ -119,6 +146,13 @@ class SafetyLimits:
         a, late_s = self.max_accel_z_m_s2, self.velocity_lag_s + 0.5 * dt_s
         stopping_m = speed_m_s * speed_m_s / (2.0 * a) + speed_m_s * late_s
         return max(stopping_m, speed_m_s * self._altitude_settle_s(dt_s))
+
+    def fence_free_radius_m(self, dt_s: float) -> float:
+        """Guard F acts beyond this distance from the origin: the fence minus the stopping distance at the
+        horizontal speed limit (:func:`stopping_speed_m_s`'s inverse), a hair inside."""
+        v, a = self.max_speed_xy_m_s, self.max_accel_xy_m_s2
+        stopping_m = v * v / (2.0 * a) + v * (self.velocity_lag_s + 0.5 * dt_s)
+        return self.geofence_radius_m - stopping_m - 1e-6
 
     def _altitude_settle_s(self, dt_s: float) -> float:
         """Step 3's last stretch closes at room / (4 lag + dt): critically damped for a first-order lag."""
@@ -148,6 +182,8 @@ class SafetyLimits:
                 position_free_high=f([[[math.inf, math.inf, z_free_bottom]] * 2]),
                 clear_sq=f(self._separation_clear_m(dt_s) * self._separation_clear_m(dt_s)),
                 min_separation_margin=f(self.min_separation_m + 1e-9),
+                fence_free_radius_m=self.fence_free_radius_m(dt_s),
+                fence_free_sq=f(max(self.fence_free_radius_m(dt_s), 0.0) ** 2),
                 every_row=np.ones((1, 1), dtype=bool),
             )
             self._constants[dt_s] = found
@@ -197,6 +233,10 @@ def safety_filter(
         limits.max_speed_up_m_s,
         limits.max_speed_down_m_s,
     )
+    # F. geofence braking (after the limits: it may override the acceleration limit, as step 3 may)
+    fence_braked = None
+    if limits.geofence_radius_m < math.inf:
+        v, fence_braked = _fence_braking(limits, dt_s, c, v, position_ned_m)
     # 3. altitude envelope: -ceiling <= z + vz dt <= -floor, and the speed towards either can stop there
     if _within_altitude_band(c, position_ned_m):  # the common case: nothing to do
         any_altitude = False
@@ -227,7 +267,9 @@ def safety_filter(
         v, separation_acted = _separation(limits, dt_s, c, v, baseline, baseline_xy_sq, flags)
     if separation_braked is not None and any_true(separation_braked):
         flags |= np.where(separation_braked, FLAG_SEPARATION, 0)
-    if not (separation_acted or any_altitude):
+    if fence_braked is not None:
+        flags |= np.where(fence_braked, FLAG_GEOFENCE, 0)
+    if not (separation_acted or any_altitude or fence_braked is not None):
         return v, flags  # step 2 alone cannot undo step 1 (projections), so nothing was overridden
     change = v - prev
     over_xy = (
@@ -270,6 +312,27 @@ def _separation_braking(
         limits.velocity_lag_s,
     )
     return v, acted
+
+
+def _fence_braking(
+    limits: SafetyLimits, dt_s: float, c: _StepConstants, v: Array, position_ned_m: Array
+) -> tuple[Array, Array | None]:
+    """Guard F (module doc) on the limited command; (the braked command, acted (B,2), or None where it
+    did not act: every guardian well inside the fence is the common tick)."""
+    xy = position_ned_m[..., :2]
+    if all_true(np.vecdot(xy, xy) <= c.fence_free_sq):
+        return v, None
+    v, acted = fence_brake_rows(
+        v,
+        position_ned_m,
+        limits.geofence_radius_m,
+        c.fence_free_radius_m,
+        limits.max_accel_xy_m_s2,
+        limits.separation_recovery_m_s,
+        dt_s,
+        limits.velocity_lag_s,
+    )
+    return v, (acted if any_true(acted) else None)
 
 
 def _separation(

@@ -2,7 +2,8 @@
 
 :func:`accel_and_speed_rows` is steps 1-2 of ``companion.core.safety.safety_filter`` (acceleration and speed
 limits), :func:`braked_approach_rows` the per-guardian loop behind
-``companion.core.safety.braked_approach_velocity_ned_m_s`` (guard 0 and the Target 2 clearance), and
+``companion.core.safety.braked_approach_velocity_ned_m_s`` (guard 0 and the Target 2 clearance),
+:func:`fence_brake_rows` the geofence brake (guard F) on the same stopping curve, and
 :func:`stopping_speed_m_s` a numpy ufunc (it broadcasts like one) that both the brake and step 3 use;
 ``companion/core/safety.py`` says what each limit does and why. At a batch of one their numpy form was some
 sixty calls on arrays of two to six elements; compiled each is one call of 1-2 us. They compute each
@@ -169,4 +170,67 @@ def braked_approach_rows(
             across_scale = min(1.0, across_room / _at_least(across_norm, 1e-12))
             out[r, c, 0] = velocity_prev[r, c, 0] + unit_x * radial + across_x * across_scale
             out[r, c, 1] = velocity_prev[r, c, 1] + unit_y * radial + across_y * across_scale
+    return out, acted
+
+
+@numba.njit(
+    numba.types.Tuple((_F3, _B2))(_F3, _F3, *([numba.float64] * 6)),
+    cache=True,
+    nogil=True,
+    error_model="numpy",
+)
+def fence_brake_rows(
+    velocity: Array,
+    position: Array,
+    radius_m: float,
+    free_radius_m: float,
+    accel_m_s2: float,
+    recovery_m_s: float,
+    dt_s: float,
+    lag_s: float,
+) -> tuple[Array, Array]:
+    """(velocity (R,C,3), acted (R,C)) of the geofence brake (``companion.core.safety``, guard F) for
+    (R,C,3) guardians' commands (after the acceleration and speed limits) inside a vertical cylinder of
+    ``radius_m`` about the origin. Inside it, each guardian's horizontal command is scaled down to the
+    speed from which it stops before the fence along its own direction: the stopping curve of the
+    Target-2 clearance (:func:`stopping_speed_m_s`, with the vehicle's lag) over the distance to the fence
+    along that direction (radially ``radius_m - d``; along the fence it shrinks to 0, so a guardian
+    sliding round it slows down; the fence is convex, so a braking path that ends inside it stays inside).
+    Beyond the fence its speed away from the origin is capped at ``-recovery_m_s``: it heads back in.
+    Guardians at most ``free_radius_m`` from the origin are left alone (every direction leaves them the
+    stopping distance at the speed limit)."""
+    rows, columns = velocity.shape[0], velocity.shape[1]
+    out = velocity.copy()
+    acted = np.zeros((rows, columns), dtype=np.bool_)
+    late_m_s = accel_m_s2 * (lag_s + 0.5 * dt_s)
+    for r in range(rows):
+        for c in range(columns):
+            px, py = position[r, c, 0], position[r, c, 1]
+            distance = math.sqrt(px * px + py * py)
+            if not (distance > free_radius_m and distance > 0.0):  # well inside (or NaN, or the origin)
+                continue
+            vx, vy = velocity[r, c, 0], velocity[r, c, 1]
+            if distance > radius_m:  # outside: back in
+                unit_x, unit_y = px / distance, py / distance  # outwards
+                excess = _at_least(vx * unit_x + vy * unit_y + recovery_m_s, 0.0)
+                if excess > 0.0:
+                    acted[r, c] = True
+                    wx, wy = vx - unit_x * excess, vy - unit_y * excess
+                    # no faster than before (the speed limit) unless that is slower than the recovery
+                    scale = _horizontal_scale(wx, wy, _at_least(math.sqrt(vx * vx + vy * vy), recovery_m_s))
+                    out[r, c, 0], out[r, c, 1] = wx * scale, wy * scale
+                continue
+            speed = math.sqrt(vx * vx + vy * vy)
+            if not speed > 0.0:
+                continue
+            # the distance to the fence along the command: |p + s u| = radius, s >= 0
+            along = (px * vx + py * vy) / speed
+            inside_sq = (radius_m - distance) * (radius_m + distance)
+            exit_m = -along + math.sqrt(_at_least(along * along + inside_sq, 0.0))
+            allowed = stopping_speed_m_s(_at_least(exit_m, 0.0), late_m_s, 2.0 * accel_m_s2)
+            if speed <= allowed:
+                continue
+            acted[r, c] = True
+            scale = allowed / speed
+            out[r, c, 0], out[r, c, 1] = vx * scale, vy * scale
     return out, acted

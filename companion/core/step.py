@@ -47,6 +47,7 @@ from companion.core.geometry import all_true, any_true, sq_norm
 from companion.core.records import build
 from companion.core.safety import (
     FLAG_TARGET2_CLEARANCE,
+    GEOFENCE_MARGIN_M,
     SafetyLimits,
     braked_approach_velocity_ned_m_s,
     safety_filter,
@@ -310,6 +311,7 @@ def make_core_params(mission: Mission) -> CoreParams:
             separation_recovery_m_s=s.separation_recovery_m_s,
             velocity_lag_s=s.velocity_lag_s,
             separation_braking=s.separation_braking != "off",
+            geofence_radius_m=max(mission.failsafe.geofence_radius_m - GEOFENCE_MARGIN_M, 0.0),
         ),
         r1_m=c.r1_m,
         r2_m=c.r2_m,
