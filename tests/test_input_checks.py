@@ -9,6 +9,7 @@ import numpy as np
 from companion.flight.input_checks import (
     EstimatorHealth,
     RangePlausibility,
+    Target1Plausibility,
     inside_geofence,
     known_battery_fraction,
 )
@@ -132,3 +133,39 @@ def test_a_frozen_range_is_implausible_from_the_third_identical_return() -> None
     assert ok == [True, True, True, False, False, True, True]
     check.reset()
     assert check.check(6.0, 1.0, 100) and check.check(6.0, 1.1, 100)  # the count starts again
+
+
+T1_LIMITS = FailsafeSection(
+    geofence_radius_m=100.0, target1_max_jump_m=5.0, target1_max_speed_m_s=20.0, target1_max_accel_m_s2=5.0
+)
+
+
+def test_target1_on_a_plausible_track_is_used() -> None:
+    check = Target1Plausibility(T1_LIMITS)
+    for k in range(50):  # 10 m/s east, turning gently, at 10 Hz
+        t = 0.1 * k
+        assert check.check((0.5 * t * t * 0.2, 10.0 * t, 0.0), (0.2 * t, 10.0, 0.0), t)
+    assert check.implausible_total == 0
+
+
+def test_a_gps_glitch_of_target1_is_refused_and_the_last_plausible_fix_kept() -> None:
+    check = Target1Plausibility(T1_LIMITS)
+    assert check.check((0.0, 0.0, 0.0), (1.0, 0.0, 0.0), 0.0)
+    assert not check.check((30.0, 0.0, 0.0), (1.0, 0.0, 0.0), 0.1)  # jumped 30 m
+    assert "target1_max_jump_m" in check.last_reason
+    assert not check.check((0.2, 0.0, 0.0), (1.0, 25.0, 0.0), 0.2)  # a speed it cannot have
+    assert "target1_max_speed_m_s" in check.last_reason
+    assert not check.check((0.3, 0.0, 0.0), (1.0, 15.0, 0.0), 0.3)  # 0 -> 15 m/s in 0.3 s: 50 m/s^2
+    assert "target1_max_accel_m_s2" in check.last_reason
+    assert not check.check((120.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.4)  # outside the fence
+    assert "geofence" in check.last_reason
+    assert check.position_ned_m == (0.0, 0.0, 0.0) and check.implausible_total == 4
+    assert check.check((0.5, 0.0, 0.0), (1.0, 0.0, 0.0), 0.5)  # back on its track: used again
+
+
+def test_a_target1_fix_out_of_order_or_not_finite_is_refused() -> None:
+    check = Target1Plausibility(T1_LIMITS)
+    assert not check.check((math.nan, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0)
+    assert check.check((1.0, 0.0, 0.0), (0.0, 0.0, 0.0), 1.0)
+    assert check.check((1.0, 0.0, 0.0), (0.0, 0.0, 0.0), 1.0)  # the same fix again
+    assert not check.check((1.5, 0.0, 0.0), (0.0, 0.0, 0.0), 0.9)  # older than the reference

@@ -1,11 +1,12 @@
 """Every failsafe of a flying guardian service, against the mock PX4 through real MAVSDK.
 
-Ten services fly at once (one mock vehicle, one service thread and one scripted world slot each, to stay
+Eleven services fly at once (one mock vehicle, one service thread and one scripted world slot each, to stay
 within the test budget). Each reaches PROTECT in OFFBOARD, then gets one fault; the test checks the state
 machine's reason and what the vehicle really does (the mock's truth):
 
 peer lost / range feed lost / range implausible / Target 1 lost / estimator diverged / low battery -> RTL;
-battery critical -> LAND; geofence breach (Target 1 jumps away, the orbit follows it out) -> HOLD;
+battery critical -> LAND; geofence breach (a gust the vehicle cannot hold against) -> HOLD; Target 1 glitch
+(it jumps out of the fence: refused, the guardians do not follow it) -> Target 1 lost, RTL;
 autopilot link lost (mock blackout) -> HOLD once the link is back; pilot takeover (mode switched to
 POSCTL) -> the service stops commanding and never re-enters OFFBOARD.
 
@@ -17,6 +18,7 @@ and its failsafe is still PEER_LOST.
 from __future__ import annotations
 
 import asyncio
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -35,6 +37,7 @@ from service_harness import (
 from companion.core.statemachine import FailsafeReason, MissionState
 from companion.flight.service import ServiceConfig
 from sitl.mock_autopilot import FlightMode, MockFleet, MockVehicle, VehicleConfig
+from sitl.mock_autopilot.dynamics import Wind
 from sitl.mock_autopilot.testing import free_udp_ports
 
 pytestmark = pytest.mark.slow
@@ -65,6 +68,13 @@ def _vehicle(**faults: object) -> Callable[[GuardianSlot, MockVehicle], None]:
     return inject
 
 
+def _wind(accel_ned_m_s2: tuple[float, float, float]) -> Callable[[GuardianSlot, MockVehicle], None]:
+    def inject(slot: GuardianSlot, vehicle: MockVehicle) -> None:
+        vehicle.config.wind = Wind(accel_ned_m_s2)
+
+    return inject
+
+
 SCENARIOS = (
     Scenario("peer lost", _set(peer_silent=True), FailsafeReason.PEER_LOST, FlightMode.RTL),
     Scenario("range lost", _set(range_silent=True), FailsafeReason.RANGE_LOST, FlightMode.RTL),
@@ -80,10 +90,21 @@ SCENARIOS = (
         "battery critical", _vehicle(battery_fraction=0.10), FailsafeReason.BATTERY_CRITICAL, FlightMode.LAND
     ),
     Scenario(
-        "geofence breach",  # Target 1 "moves" 30 m north: the orbit would leave the 12 m fence
-        _set(target1_ned_m=(30.0, 0.0, 0.0)),
+        # a gust the vehicle cannot hold against (6 m/s^2 > MPC_ACC_HOR 3 m/s^2) pushes it out of the 12 m
+        # fence: the core's braking cannot stop that, the HOLD on the breach acts
+        "geofence breach",
+        _wind((6.0, 0.0, 0.0)),
         FailsafeReason.GEOFENCE_BREACH,
         FlightMode.HOLD,
+        ("failsafe.geofence_radius_m=12.0",),
+    ),
+    Scenario(
+        # Target 1 "moves" 30 m north (a GPS glitch), out of the 12 m fence: implausible, so the guardians
+        # keep the last plausible fix (they do not follow it out) and Target 1 is lost after its timeout
+        "Target 1 glitch",
+        _set(target1_ned_m=(30.0, 0.0, 0.0)),
+        FailsafeReason.TARGET1_LOST,
+        FlightMode.RTL,
         ("failsafe.geofence_radius_m=12.0",),
     ),
     Scenario(
@@ -161,6 +182,10 @@ async def test_each_failsafe_of_a_flying_service() -> None:
                         )
                         d = g.service.decision
                         assert d is not None and d.failsafe is scenario.reason, d.reason if d else None
+                        if scenario.name == "Target 1 glitch":  # it did not follow the glitch out
+                            north_m, east_m, _ = slot.vehicle.truth().position_ned_m
+                            assert math.hypot(north_m, east_m) < 12.0, (north_m, east_m)
+                            assert g.service.target1_check.implausible_total > 0
                         if scenario.mode is not None:
                             await wait_for(
                                 lambda: slot.vehicle.truth().mode is scenario.mode,

@@ -19,6 +19,12 @@
   against the mock: ``Battery(remaining_fraction=-1.0)``); a negative or NaN level is unknown
   (:func:`known_battery_fraction` gives NaN), its own case: no battery failsafe in flight, a failed
   ``guardian preflight``, an event in the flight log.
+* Target 1 plausibility (:class:`Target1Plausibility`): a Target-1 fix is used only when its speed is at
+  most ``failsafe.target1_max_speed_m_s``, its position lies inside the geofence, and, against the last
+  plausible fix, its position is within ``failsafe.target1_max_jump_m`` of where that fix and its velocity
+  put it and its velocity changed no faster than ``failsafe.target1_max_accel_m_s2``. The service keeps
+  the last plausible fix and ages it, so a glitching broadcaster is Target 1 lost (RTL) after
+  ``failsafe.target1_timeout_s``, and the guardians never follow the glitch meanwhile.
 * Geofence: a cylinder about the mission origin, radius ``failsafe.geofence_radius_m`` and height
   ``failsafe.geofence_max_altitude_m`` (mission frame, NED: the height is -z).
 """
@@ -122,6 +128,66 @@ class EstimatorHealth:
 
     def reset(self) -> None:
         self.rejected_in_row = 0
+
+
+@dataclass
+class Target1Plausibility:
+    limits: FailsafeSection
+    position_ned_m: tuple[float, float, float] | None = None  # the last plausible fix
+    velocity_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    fix_time_s: float = math.nan
+    implausible_total: int = 0
+    last_reason: str = ""  # why the latest refused fix was refused
+
+    def check(
+        self,
+        position_ned_m: tuple[float, float, float],
+        velocity_ned_m_s: tuple[float, float, float],
+        fix_time_s: float,
+    ) -> bool:
+        """Check one new fix (once per datagram); True when it may be used (it becomes the reference)."""
+        why = self._refusal(position_ned_m, velocity_ned_m_s, fix_time_s)
+        if why:
+            self.implausible_total += 1
+            self.last_reason = why
+            return False
+        self.position_ned_m, self.velocity_ned_m_s = position_ned_m, velocity_ned_m_s
+        self.fix_time_s = fix_time_s
+        return True
+
+    def _refusal(
+        self,
+        position_ned_m: tuple[float, float, float],
+        velocity_ned_m_s: tuple[float, float, float],
+        fix_time_s: float,
+    ) -> str:
+        lim = self.limits
+        (pn, pe, pd), (vn, ve, vd) = position_ned_m, velocity_ned_m_s
+        speed_m_s = math.sqrt(vn * vn + ve * ve + vd * vd)
+        if not speed_m_s <= lim.target1_max_speed_m_s:  # NaN too
+            return f"speed {speed_m_s:.1f} m/s above failsafe.target1_max_speed_m_s"
+        if not (math.isfinite(pn) and math.isfinite(pe) and math.isfinite(pd)):
+            return "position not finite"
+        if not inside_geofence(np.array(position_ned_m), lim):
+            return "outside the geofence"
+        if self.position_ned_m is None:
+            return ""
+        dt_s = fix_time_s - self.fix_time_s
+        if not dt_s > 0.0:  # the same fix again is fine; another one at that time or older is not
+            return "" if position_ned_m == self.position_ned_m else "fix time not after the last plausible"
+        (qn, qe, qd), (un, ue, ud) = self.position_ned_m, self.velocity_ned_m_s
+        off_n, off_e, off_d = pn - qn - un * dt_s, pe - qe - ue * dt_s, pd - qd - ud * dt_s
+        jump_m = math.sqrt(off_n * off_n + off_e * off_e + off_d * off_d)
+        if jump_m > lim.target1_max_jump_m + 0.5 * lim.target1_max_accel_m_s2 * dt_s * dt_s:
+            return f"jumped {jump_m:.1f} m from its track, above failsafe.target1_max_jump_m"
+        accel_m_s2 = math.sqrt((vn - un) ** 2 + (ve - ue) ** 2 + (vd - ud) ** 2) / dt_s
+        if accel_m_s2 > lim.target1_max_accel_m_s2:
+            return f"accelerated {accel_m_s2:.1f} m/s^2, above failsafe.target1_max_accel_m_s2"
+        return ""
+
+    def reset(self) -> None:
+        self.position_ned_m, self.fix_time_s = None, math.nan
+        self.velocity_ned_m_s = (0.0, 0.0, 0.0)
 
 
 def inside_geofence(position_ned_m: np.ndarray, limits: FailsafeSection) -> bool:

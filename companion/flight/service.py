@@ -85,6 +85,7 @@ from companion.flight.frames import MissionFrame
 from companion.flight.input_checks import (
     EstimatorHealth,
     RangePlausibility,
+    Target1Plausibility,
     inside_geofence,
     known_battery_fraction,
 )
@@ -263,6 +264,10 @@ class GuardianService:
         self._watchdog_reported = False
         self._airborne_seen = False
         self._battery_unknown = False  # the last battery report said "unknown" (logged on the change)
+        self.target1_check = Target1Plausibility(m.failsafe)
+        self._target1_ok: Received | None = None  # the last plausible Target-1 datagram
+        self._target1_seq = -1  # the sequence number of the last Target-1 datagram checked
+        self._target1_refusing = False  # the latest Target-1 fix was refused
 
     # ---- operator / status ---------------------------------------------------------------------------
     def _range_event_set(self) -> None:
@@ -451,8 +456,26 @@ class GuardianService:
             "battery": tel.age_s("battery"),
             "peer": self.peer_link.age_s(Kind.PEER_STATE, now) if self.peer_link else math.inf,
             "range": self.range_link.age_s(Kind.RANGE, now) if self.range_link else math.inf,
-            "target1": self.target1_link.age_s(Kind.TARGET1, now) if self.target1_link else math.inf,
+            # of the last plausible fix (companion.flight.input_checks.Target1Plausibility)
+            "target1": now - self._target1_ok.received_monotonic_s if self._target1_ok else math.inf,
         }
+
+    def _check_target1(self) -> None:
+        """Check each new Target-1 datagram once; keep the last plausible one (logged when a fix is refused,
+        once per run of refusals)."""
+        rec = self.target1_link.latest(Kind.TARGET1) if self.target1_link else None
+        if rec is None or rec.datagram.header.sequence == self._target1_seq:
+            return
+        self._target1_seq = rec.datagram.header.sequence
+        t1 = rec.payload
+        if self.target1_check.check(t1.position_ned_m, t1.velocity_ned_m_s, t1.fix_time_s):
+            if self._target1_refusing:
+                self._event("target1_plausible", refused_total=self.target1_check.implausible_total)
+            self._target1_ok, self._target1_refusing = rec, False
+        elif not self._target1_refusing:
+            self._target1_refusing = True
+            why = self.target1_check.last_reason
+            self._event("target1_implausible", why=why, position_ned_m=list(t1.position_ned_m))
 
     def _peer_view(self, peer: PeerState | None) -> PeerView | None:
         """The state machine's view of a PEER_STATE, made once per report (it is immutable)."""
@@ -561,6 +584,7 @@ class GuardianService:
     def _inputs(self, now_mono: float, now_wall: float) -> dict[str, Any]:
         """Read every cache once; returns what the tick needs (positions, ranges, Target 1, ages)."""
         tel = self.adapter.telemetry
+        self._check_target1()
         ages = self._ages()
         position = tel.value("position")
         if position is not None:
@@ -616,7 +640,7 @@ class GuardianService:
         pair = pair_ranges(self._own_ranges, own_valid, peer_time_s, now_wall, max_skew_s)
         own_sample = pair.own
         # Target 1, extrapolated to now
-        t1_rec = self.target1_link.latest(Kind.TARGET1) if self.target1_link else None
+        t1_rec = self._target1_ok  # the last plausible fix
         target1 = None
         if t1_rec is not None:
             t1 = t1_rec.payload
