@@ -32,6 +32,8 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import hashlib
+import json
 import math
 import tomllib
 import typing
@@ -584,6 +586,28 @@ def check_flyable(mission: Mission, *, autopilot_is_mock: bool, allow_auto_engag
     return None
 
 
+# --------------------------------------------------------------------------- fingerprints
+
+
+SECTION_NAMES: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(Mission))
+
+
+def section_fingerprints(mission: Mission) -> tuple[int, ...]:
+    """One 64-bit fingerprint per section, in ``SECTION_NAMES`` order: the first 8 bytes of SHA-256 over
+    the section's values as sorted JSON (floats by their shortest repr, so equal missions agree bit for
+    bit on every machine). The two guardians compare them before take-off."""
+    out = []
+    for name in SECTION_NAMES:
+        text = json.dumps(dataclasses.asdict(getattr(mission, name)), sort_keys=True, allow_nan=True)
+        out.append(int.from_bytes(hashlib.sha256(text.encode()).digest()[:8], "big"))
+    return tuple(out)
+
+
+def differing_sections(ours: Iterable[int], theirs: Iterable[int]) -> list[str]:
+    """The names of the sections whose fingerprints differ (ours first: extra slots are not sections)."""
+    return [name for name, a, b in zip(SECTION_NAMES, ours, theirs, strict=False) if a != b]
+
+
 # --------------------------------------------------------------------------- loading and overrides
 
 
@@ -670,8 +694,10 @@ __all__ = [
     "MissionError",
     "apply_overrides",
     "check_flyable",
+    "differing_sections",
     "load_mission",
     "mission_from_dict",
     "parse_override",
+    "section_fingerprints",
     "shipped_missions",
 ]

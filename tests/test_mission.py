@@ -187,3 +187,14 @@ def test_auto_engagement_is_flyable_only_on_the_mock_or_when_allowed_explicitly(
     assert check_flyable(auto, autopilot_is_mock=False, allow_auto_engagement=True) is None
     operator = load_mission("realistic", ['mission.engagement="operator"'])
     assert check_flyable(operator, autopilot_is_mock=False, allow_auto_engagement=False) is None
+
+
+def test_section_fingerprints_are_stable_and_name_the_section_that_differs() -> None:
+    from companion.mission import SECTION_NAMES, differing_sections, section_fingerprints
+
+    a = section_fingerprints(load_mission("realistic"))
+    assert a == section_fingerprints(load_mission("realistic")) and len(a) == len(SECTION_NAMES) <= 16
+    b = section_fingerprints(load_mission("realistic", ["safety.min_separation_m=1.0"]))
+    assert differing_sections(a, b) == ["safety"]
+    c = section_fingerprints(load_mission("realistic", ["failsafe.peer_timeout_s=0.6", "control.r1_m=5.0"]))
+    assert differing_sections(a, c) == ["control", "failsafe"]

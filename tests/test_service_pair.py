@@ -90,3 +90,38 @@ async def test_two_services_agree_on_state_zone_and_step_and_both_abort() -> Non
                 for g in guardians:
                     await asyncio.to_thread(g.stop)
                 await world.stop()
+
+
+async def test_peers_whose_missions_differ_stay_in_preflight_naming_the_section() -> None:
+    all_ports = free_udp_ports(8)
+    mission = test_mission(ports=all_ports[:6])
+    other = test_mission("safety.min_separation_m=1.2", ports=all_ports[:6])  # the same links
+    ports = all_ports[6:]
+    homes = [home_for(mission, (0.0, -4.0)), home_for(mission, (0.0, 4.0))]
+    configs = [VehicleConfig(instance=i, home=homes[i], bind_port=0, remote_port=ports[i]) for i in range(2)]
+    with socket_dir() as sockets:
+        async with MockFleet(configs) as fleet:
+            pair = (mission, other)
+            slots = [GuardianSlot(i + 1, m, fleet.vehicle(i + 1), False) for i, m in enumerate(pair)]
+            world = await ScriptedWorld(slots, KEYS).start()
+            guardians = [
+                ServiceThread(ServiceConfig(m, i + 1, f"udpin://127.0.0.1:{ports[i]}", KEYS, sockets))
+                for i, m in enumerate(pair)
+            ]
+            try:
+                for g in guardians:
+                    g.start()
+                await wait_for(lambda: all(g.service.ticks > 0 for g in guardians), 20.0, "ticking")
+                for g in guardians:
+                    assert (await g.command("start"))["ok"]
+                await asyncio.sleep(3.0)  # three mission digests each way
+                for i, g in enumerate(guardians):
+                    status = g.service.status()
+                    assert status["state"] == "PREFLIGHT", status
+                    assert "the peer's mission differs in [safety]" in status["reason"], status["reason"]
+                    assert status["peer_mission"] == "the peer's mission differs in [safety]"
+                    assert not fleet.vehicle(i + 1).truth().armed
+            finally:
+                for g in guardians:
+                    await asyncio.to_thread(g.stop)
+                await world.stop()

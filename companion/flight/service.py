@@ -96,6 +96,7 @@ from companion.links import (
     Clocks,
     Kind,
     LinkKeys,
+    MissionDigest,
     PeerState,
     PeriodicSender,
     Signer,
@@ -104,9 +105,10 @@ from companion.links import (
     range_feed_config,
     target1_config,
 )
+from companion.links.codec import FINGERPRINT_SLOTS
 from companion.links.endpoint import LinkEndpoint, Received
 from companion.links.operator_socket import LatchedCommands, OperatorError, OperatorServer
-from companion.mission import Mission, check_flyable
+from companion.mission import Mission, check_flyable, differing_sections, section_fingerprints
 
 EXIT_LANDED = 0
 EXIT_STOPPED = 1
@@ -123,6 +125,9 @@ RANGE_SENDER_BASE = 100
 # or this long has passed, then returns.
 RETURN_CLEAR_M = 4.0
 MOCK_PARAM = "GDN_MOCK"  # only the mock autopilot (sitl/mock_autopilot) has it
+MISSION_DIGEST_RATE_HZ = 1.0  # how often our MissionDigest goes to the peer
+# on the ground, the peer's mission must agree with ours (a mismatch keeps the machine from take-off)
+PEER_MISSION_CHECKED = frozenset({MissionState.IDLE, MissionState.PREFLIGHT, MissionState.LANDED})
 RETURN_WAIT_MAX_S = 8.0
 PILOT_MODES = frozenset({"MANUAL", "ALTCTL", "POSCTL", "ACRO", "STABILIZED", "RATTITUDE"})
 AIRBORNE_LANDED_STATES = frozenset({"IN_AIR", "TAKING_OFF", "LANDING"})
@@ -229,6 +234,9 @@ class GuardianService:
         self.target1_link: LinkEndpoint | None = None
         self.operator: OperatorServer | None = None
         self.peer_sender: PeriodicSender | None = None
+        self.mission_sender: PeriodicSender | None = None  # our MissionDigest, at MISSION_DIGEST_RATE_HZ
+        self._fingerprints = section_fingerprints(m)
+        self._peer_mission = "no mission fingerprint from the peer yet"  # "" once the peer's mission agrees
         self.decision: Decision | None = None
         self.ticks = 0
         self.overruns = 0
@@ -288,6 +296,7 @@ class GuardianService:
             "interceptions": self.machine.interceptions,
             "watchdog_tripped": self.watchdog.tripped,
             "notice": self._notice,
+            "peer_mission": self._peer_mission or "agrees",
             "input_ages_s": {k: (v if math.isfinite(v) else None) for k, v in self._ages().items()},
         }
 
@@ -386,6 +395,11 @@ class GuardianService:
         self.watchdog.start()
         self.peer_sender = PeriodicSender(self.peer_link, self._peer_state_payload, links.peer_rate_hz)
         self.peer_sender.start()
+        digest = MissionDigest(self._fingerprints + (0,) * (FINGERPRINT_SLOTS - len(self._fingerprints)))
+        self.mission_sender = PeriodicSender(
+            self.peer_link, lambda: digest, MISSION_DIGEST_RATE_HZ, ping_period_s=None
+        )
+        self.mission_sender.start()
         self._event("started", url=cfg.autopilot_url, socket=str(self.operator.path))
 
     async def _check_flyable(self) -> None:
@@ -411,6 +425,8 @@ class GuardianService:
         self.watchdog.stop()
         if self.peer_sender is not None:
             await self.peer_sender.stop()
+        if self.mission_sender is not None:
+            await self.mission_sender.stop()
         if self.operator is not None:
             with contextlib.suppress(Exception):
                 await self.operator.close()
@@ -809,6 +825,21 @@ class GuardianService:
         guardians = (own_ned_m, peer_ned_m) if row == 0 else (peer_ned_m, own_ned_m)
         return closest_corroborated_range_m(ranges_m, guardians, estimate_ned_m, covariance, self._evidence)
 
+    def _check_peer_mission(self) -> str:
+        """Compare the peer's MissionDigest with ours: "" when the missions agree, else why not (naming the
+        sections that differ); logged when it changes. Before take-off a peer whose mission is not ours is
+        kept from the state machine (it is "not heard": no take-off), see ``tick``."""
+        rec = self.peer_link.latest(Kind.MISSION) if self.peer_link else None
+        why = self._peer_mission if rec is None else ""
+        if rec is not None:
+            differ = differing_sections(self._fingerprints, rec.payload.sections)
+            if differ:
+                why = "the peer's mission differs in " + ", ".join(f"[{name}]" for name in differ)
+        if why != self._peer_mission:
+            self._peer_mission = why
+            self._event("peer_mission", agrees=not why, why=why or None)
+        return why
+
     def _battery_fraction(self, battery: Any) -> float:
         """The battery level for the state machine: NaN when none was received or it is unknown (-1: no
         failsafe acts on it); the flight log says when it becomes unknown and known again."""
@@ -873,6 +904,11 @@ class GuardianService:
                 tripped_at_monotonic_s=self.watchdog.tripped_at_s,
                 error=repr(self.watchdog.trip_error) if self.watchdog.trip_error else None,
             )
+        peer_view, peer_age_s = self._peer_view(peer), ages["peer"]
+        checked = prev_state in PEER_MISSION_CHECKED or pending.start  # this tick may reach TAKEOFF
+        mission_mismatch = self._check_peer_mission() if checked else ""
+        if mission_mismatch:  # not past PREFLIGHT with a peer whose mission is not ours
+            peer_view, peer_age_s = None, math.inf
         facts = Facts(
             now_s=now_mono,
             autopilot_connected=ages["position"] <= self.mission.failsafe.autopilot_timeout_s,
@@ -889,18 +925,20 @@ class GuardianService:
             inside_geofence=self._position_finite
             and inside_geofence(self._position_ned_m, self.mission.failsafe),
             estimator_ok=estimator_ok,
-            peer_age_s=ages["peer"],
+            peer_age_s=peer_age_s,
             target1_age_s=ages["target1"],
             range_age_s=ages["range"],
             range_plausible=self.range_check.plausible,
             zone=zone,
-            peer=self._peer_view(peer),
+            peer=peer_view,
             closest_range_m=closest_range_m,
             start=pending.start,
             abort=pending.abort,
             engage=pending.engage,
         )
         decision = self.machine.step(facts)
+        if mission_mismatch and decision.state in PEER_MISSION_CHECKED:
+            decision = dataclasses.replace(decision, reason=f"{decision.reason} ({mission_mismatch})")
         self.decision = decision
         if decision.changed:
             if decision.state is MissionState.TAKEOFF:

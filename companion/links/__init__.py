@@ -8,7 +8,7 @@ range-sensor driver that feeds the range link.
 """
 
 from companion.links.clock import ClockOffsetEstimator, RangePair, pair_ranges
-from companion.links.codec import Datagram, Kind, PeerState, Ping, Pong, Range, Target1
+from companion.links.codec import Datagram, Kind, MissionDigest, PeerState, Ping, Pong, Range, Target1
 from companion.links.endpoint import Clocks, LinkEndpoint, PeriodicSender, Received, Signer, open_endpoint
 from companion.links.keys import KeyFileError, LinkKeys, load_keys
 from companion.links.validate import (
@@ -30,6 +30,7 @@ __all__ = [
     "Kind",
     "LinkEndpoint",
     "LinkKeys",
+    "MissionDigest",
     "PeerState",
     "PeriodicSender",
     "Ping",

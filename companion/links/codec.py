@@ -44,6 +44,7 @@ class Kind(IntEnum):
     PONG = 3
     TARGET1 = 4
     RANGE = 5
+    MISSION = 6  # the sender's mission fingerprint, per section (peer link)
 
 
 Vector3 = tuple[float, float, float]
@@ -97,7 +98,20 @@ class Range:
     quality: int  # 0..100 percent, sensor-defined confidence
 
 
-Payload = PeerState | Ping | Pong | Target1 | Range
+FINGERPRINT_SLOTS = 16  # MissionDigest carries this many per-section fingerprints (unused slots: 0)
+
+
+@dataclass(frozen=True)
+class MissionDigest:
+    """A guardian's mission, one 64-bit fingerprint per section (``companion.mission.section_fingerprints``):
+    the peers compare them before take-off. A kind of its own, so the other layouts (and range-feed
+    drivers written against docs/range-feed.md) are unchanged; a guardian that predates it rejects it as an
+    unknown kind, and one that has it never hears the other's digest and never takes off with it."""
+
+    sections: tuple[int, ...]  # FINGERPRINT_SLOTS of them
+
+
+Payload = PeerState | Ping | Pong | Target1 | Range | MissionDigest
 
 PAYLOAD_FORMATS: dict[Kind, struct.Struct] = {
     Kind.PEER_STATE: struct.Struct("!3d3d3ddddIBBBB"),
@@ -105,6 +119,7 @@ PAYLOAD_FORMATS: dict[Kind, struct.Struct] = {
     Kind.PONG: struct.Struct("!Qddd"),
     Kind.TARGET1: struct.Struct("!3d3dd"),
     Kind.RANGE: struct.Struct("!ddBB"),
+    Kind.MISSION: struct.Struct(f"!{FINGERPRINT_SLOTS}Q"),
 }
 KIND_OF: dict[type, Kind] = {
     PeerState: Kind.PEER_STATE,
@@ -112,6 +127,7 @@ KIND_OF: dict[type, Kind] = {
     Pong: Kind.PONG,
     Target1: Kind.TARGET1,
     Range: Kind.RANGE,
+    MissionDigest: Kind.MISSION,
 }
 KIND_OF_CODE: dict[int, Kind] = {k.value: k for k in Kind}  # Kind(code) without the enum call
 DATAGRAM_SIZE: dict[Kind, int] = {k: HEADER.size + f.size + MAC_SIZE for k, f in PAYLOAD_FORMATS.items()}
@@ -160,6 +176,10 @@ def _payload_fields(payload: Payload) -> tuple:
         return (*payload.position_ned_m, *payload.velocity_ned_m_s, payload.fix_time_s)
     if isinstance(payload, Range):
         return (payload.range_m, payload.measured_time_s, 1 if payload.valid else 0, payload.quality)
+    if isinstance(payload, MissionDigest):
+        if len(payload.sections) != FINGERPRINT_SLOTS:
+            raise TypeError(f"MissionDigest needs {FINGERPRINT_SLOTS} sections, got {len(payload.sections)}")
+        return payload.sections
     raise TypeError(f"not a link payload: {type(payload).__name__}")
 
 
@@ -187,6 +207,8 @@ def _payload_from_fields(kind: Kind, f: tuple) -> Payload:
         return Pong(nonce=f[0], origin_time_s=f[1], receive_time_s=f[2], transmit_time_s=f[3])
     if kind is Kind.TARGET1:
         return Target1(position_ned_m=f[0:3], velocity_ned_m_s=f[3:6], fix_time_s=f[6])
+    if kind is Kind.MISSION:
+        return MissionDigest(sections=tuple(f))
     if f[2] not in (0, 1):
         raise FieldError("valid", f[2])
     return Range(range_m=f[0], measured_time_s=f[1], valid=f[2] == 1, quality=f[3])

@@ -15,7 +15,7 @@ from enum import Enum
 
 from companion.core.statemachine import MissionState, Zone
 from companion.links import codec
-from companion.links.codec import Datagram, Kind, PeerState, Ping, Pong, Range, Target1
+from companion.links.codec import Datagram, Kind, MissionDigest, PeerState, Ping, Pong, Range, Target1
 from companion.links.keys import LinkKeys
 
 
@@ -128,7 +128,7 @@ def check_values(payload: codec.Payload, limits: ValueLimits) -> tuple[Rejection
             ("receive_time_s", (payload.receive_time_s,), math.inf),
             ("transmit_time_s", (payload.transmit_time_s,), math.inf),
         ]
-    elif not isinstance(payload, Ping):
+    elif not isinstance(payload, Ping | MissionDigest):  # their integers have no range to check
         return Rejection.UNKNOWN_KIND, type(payload).__name__
     for name, values, top in checks:  # per field: all finite, then all within the bound
         for v in values:
@@ -235,8 +235,8 @@ class DatagramValidator:
 
 
 def peer_link_config(keys: LinkKeys, peer_id: int, **options: object) -> ValidatorConfig:
-    """The peer link: PEER_STATE and PING/PONG from the other guardian only."""
-    kinds = frozenset({Kind.PEER_STATE, Kind.PING, Kind.PONG})
+    """The peer link: PEER_STATE, PING/PONG and MISSION from the other guardian only."""
+    kinds = frozenset({Kind.PEER_STATE, Kind.PING, Kind.PONG, Kind.MISSION})
     return ValidatorConfig(keys, frozenset({peer_id}), kinds, **options)  # type: ignore[arg-type]
 
 

@@ -55,7 +55,11 @@ class LinkProfile:
 
 LINKS: dict[str, LinkProfile] = {
     "peer": LinkProfile(
-        "peer", 2, 1, (Kind.PEER_STATE, Kind.PING, Kind.PONG), lambda keys: peer_link_config(keys, 2)
+        "peer",
+        2,
+        1,
+        (Kind.PEER_STATE, Kind.PING, Kind.PONG, Kind.MISSION),
+        lambda keys: peer_link_config(keys, 2),
     ),
     "target1": LinkProfile("target1", 200, 1, (Kind.TARGET1,), lambda keys: target1_config(keys, 200)),
     "range": LinkProfile("range", 101, 1, (Kind.RANGE,), lambda keys: range_feed_config(keys, 101)),
@@ -103,6 +107,8 @@ def valid_payload(kind: Kind, rng: random.Random, now_s: float, limits: ValueLim
         return Target1(
             _vec(rng, limits.max_abs_position_m), _vec(rng, limits.max_speed_m_s), now_s - rng.random()
         )
+    if kind is Kind.MISSION:
+        return codec.MissionDigest(tuple(rng.randrange(2**64) for _ in range(codec.FINGERPRINT_SLOTS)))
     valid = rng.random() < 0.9
     return Range(
         range_m=rng.uniform(0.0, limits.max_range_m) if valid else math.nan,
@@ -348,7 +354,7 @@ class LinkFuzzer:
         return Case("replay", self.rng.choice(self.recorded[-200:]), REPLAY_REASONS)
 
     def bad_value(self) -> Case:
-        kinds = [k for k in self.link.kinds if k is not Kind.PING]
+        kinds = [k for k in self.link.kinds if k not in (Kind.PING, Kind.MISSION)]  # any u64 is a fingerprint
         payload, reason = bad_payload(self.rng.choice(kinds), self.rng, self.clock(), self.limits)
         return Case("bad_value", resign(self._body(payload), self.key), frozenset({reason}))
 

@@ -3,10 +3,10 @@
 For every guardian (a ``GuardianSlot``: its mission, its mock vehicle) it sends signed RANGE datagrams
 (true distance from the mock vehicle's true position to a fixed Target 2, plus 5 cm noise) and TARGET1
 broadcasts (Target 1 still); for a guardian without a real peer it plays the peer ("echo peer": it mirrors
-the service's own state/desire/zone back, sits opposite the guardian on the Ω1 circle about Target 1 and
-reports its own range), so the agreement rule lets a lone service through the ladder. ``FeedFaults``
-switch each feed off or corrupt it per guardian. ``on_range_sent(drone_id, monotonic_s)`` sees each RANGE.
-The full world (Target 2 flying in, interception) is the dry run's.
+the service's own state/desire/zone and mission fingerprint back, sits opposite the guardian on the Ω1
+circle about Target 1 and reports its own range), so the agreement rule lets a lone service through the
+ladder. ``FeedFaults`` switch each feed off or corrupt it per guardian. ``on_range_sent(drone_id,
+monotonic_s)`` sees each RANGE. The full world (Target 2 flying in, interception) is the dry run's.
 """
 
 from __future__ import annotations
@@ -49,6 +49,7 @@ class GuardianSlot:
     range_sock: LinkEndpoint | None = None
     target1_sock: LinkEndpoint | None = None
     peer_sock: LinkEndpoint | None = None
+    echoed_digest_seq: int = -1  # the service's last MissionDigest echoed back
 
 
 class ScriptedWorld:
@@ -146,6 +147,10 @@ class ScriptedWorld:
 
     def _echo(self, slot: GuardianSlot, position: np.ndarray, now: float) -> None:
         assert slot.peer_sock is not None
+        digest = slot.peer_sock.latest(Kind.MISSION)  # the same mission: its own fingerprint back
+        if digest is not None and digest.datagram.header.sequence != slot.echoed_digest_seq:
+            slot.echoed_digest_seq = digest.datagram.header.sequence
+            slot.peer_sock.send(digest.payload)
         got = slot.peer_sock.latest(Kind.PEER_STATE)
         if got is None:
             return
