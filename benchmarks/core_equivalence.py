@@ -1,6 +1,6 @@
 """Bitwise comparison of this tree's core_step with another checkout's (proof that a refactor kept the maths).
 
-    python benchmarks/core_equivalence.py DIR [--seed 0] [--steps 600] [--tolerance TOL]
+    python benchmarks/core_equivalence.py DIR [--seed 0] [--steps 600] [--tolerance TOL] [--set KEY=VALUE]
 
 DIR is a checkout of another commit (e.g. ``git worktree add /tmp/old <commit>``). Its ``companion``
 package is copied to a temporary directory as ``companion_ref`` (imports rewritten) so both run in this
@@ -12,7 +12,11 @@ Prints the count of fields compared and of fields that differ, and which zones a
 magnitude) instead of not at all, for a change that reorders the arithmetic (numpy's dot products fuse
 multiply-adds, the compiled kernels of companion.core.cv_filter do not); integer and boolean fields (zones,
 flags, counts, masks) must still be identical. Prints the largest float difference seen, absolute and
-relative.
+relative. ``--set KEY=VALUE`` (repeatable) overrides both trees' missions, e.g.
+``--set failsafe.geofence_radius_m=40`` to bring the guardians to the geofence brake (guard F, issue 15;
+the shipped missions' 500 m fence is never reached here, so by default the comparison stays bitwise), and
+``--frozen-range`` makes guardian 1's range repeat exactly (a frozen sensor) in steps 300-340 of each run,
+which the range screen of a tree with issue 15 refuses.
 """
 
 from __future__ import annotations
@@ -87,7 +91,13 @@ def _same(a, b, tolerance: float, largest: list[float]) -> bool:
 
 
 def compare(
-    ref_core, ref_mission, seed: int, steps: int, tolerance: float = 0.0
+    ref_core,
+    ref_mission,
+    seed: int,
+    steps: int,
+    tolerance: float = 0.0,
+    overrides: tuple[str, ...] = (),
+    frozen_range: bool = False,
 ) -> tuple[int, int, set, set, list[float], collections.Counter, int]:
     rng = np.random.default_rng(seed)
     checked = differ = 0
@@ -99,7 +109,7 @@ def compare(
     for mission_name in ("realistic", "paper", "dryrun"):
         for kind in ("kf", "tpe", "ekf"):
             for batch in (1, 7):
-                sets = [f"estimator.kind={kind}"]
+                sets = [f"estimator.kind={kind}", *overrides]
                 m_new, m_ref = load_mission(mission_name, sets), ref_mission.load_mission(mission_name, sets)
                 p_new, p_ref = core.make_core_params(m_new), ref_core.make_core_params(m_ref)
                 s_new = core.make_initial_state(p_new, batch)
@@ -119,6 +129,8 @@ def compare(
                         valid[:] = False
                     if k % 131 == 7:
                         ranges[0, 0] += 20.0  # an outlier for the gate
+                    if frozen_range and 300 <= k < 340:
+                        ranges[:, 0] = 3.25  # a frozen sensor: the same reading again and again
                     authorised = rng.random(batch) > 0.3 if k > 200 else np.zeros(batch, bool)
                     t1 = t1 + np.array([0.1, 0.05, 0.0])
                     args = (k, p.copy(), ranges.copy(), valid.copy(), t1.copy(), authorised.copy())
@@ -148,15 +160,25 @@ def main() -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--steps", type=int, default=600)
     parser.add_argument("--tolerance", type=float, default=0.0, help="float fields may differ by this")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    parser.add_argument("--frozen-range", action="store_true", help="a frozen range, steps 300-340")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         ref_core, ref_mission = _import_reference(args.reference.resolve(), Path(tmp))
         checked, differ, zones, flags, largest, by_field, flag_bits = compare(
-            ref_core, ref_mission, args.seed, args.steps, args.tolerance
+            ref_core,
+            ref_mission,
+            args.seed,
+            args.steps,
+            args.tolerance,
+            tuple(args.overrides),
+            args.frozen_range,
         )
     print(
         f"{checked} fields compared (3 missions x 3 estimators x B in (1, 7) x {args.steps} steps, seed "
-        f"{args.seed}): {differ} differ; zones seen {sorted(zones)}, safety flag values {sorted(flags)}"
+        f"{args.seed}{', ' + ' '.join(args.overrides) if args.overrides else ''}"
+        f"{', frozen range' if args.frozen_range else ''}): {differ} differ; zones seen {sorted(zones)}, "
+        f"safety flag values {sorted(flags)}"
     )
     if args.tolerance:
         print(

@@ -124,11 +124,11 @@ RANGE_SENDER_BASE = 100
 # convention the lower RTL_RETURN_ALT, as in the dry run: 12 m vs 18 m) holds until drone 2 is this far away
 # or this long has passed, then returns.
 RETURN_CLEAR_M = 4.0
+RETURN_WAIT_MAX_S = 8.0
 MOCK_PARAM = "GDN_MOCK"  # only the mock autopilot (sitl/mock_autopilot) has it
 MISSION_DIGEST_RATE_HZ = 1.0  # how often our MissionDigest goes to the peer
 # on the ground, the peer's mission must agree with ours (a mismatch keeps the machine from take-off)
 PEER_MISSION_CHECKED = frozenset({MissionState.IDLE, MissionState.PREFLIGHT, MissionState.LANDED})
-RETURN_WAIT_MAX_S = 8.0
 PILOT_MODES = frozenset({"MANUAL", "ALTCTL", "POSCTL", "ACRO", "STABILIZED", "RATTITUDE"})
 AIRBORNE_LANDED_STATES = frozenset({"IN_AIR", "TAKING_OFF", "LANDING"})
 PEER_HAS_EPOCH = frozenset(
