@@ -179,8 +179,12 @@ def test_altitude_envelope_floor_above_ground_and_takeoff_under_ceiling() -> Non
     assert row.status is Status.FAIL and "take-off height 3.0 m" in row.detail
 
 
-def _ranges(values: list[float], dt_s: float = 0.1, valid: bool = True) -> LinkFacts:
-    samples = tuple(RangeSample(v, i * dt_s, valid, 100) for i, v in enumerate(values))
+def _ranges(values: list[float], dt_s: float = 0.1, valid: bool = True, noise_m: float = 0.01) -> LinkFacts:
+    """A feed of ``values`` with a sensor's noise (a few cm, never the same reading three times in a row:
+    that is a frozen sensor, which the range check refuses)."""
+    samples = tuple(
+        RangeSample(v + noise_m * ((3 * i) % 5 - 2), i * dt_s, valid, 100) for i, v in enumerate(values)
+    )
     return LinkFacts("127.0.0.1:1", ranges=samples)
 
 
@@ -193,6 +197,8 @@ def test_range_plausibility_uses_the_service_rule() -> None:
     row = check_range_plausible(_ranges([5000.0] * 12 + [80.0] * 3), m)  # ten in a row: the failsafe
     assert row.status is Status.FAIL and "12 of 15 returns implausible" in row.detail
     assert check_range_plausible(_ranges([math.nan] * 5, valid=False), m).status is Status.PASS  # no return
+    frozen = check_range_plausible(_ranges([80.0] * 20, noise_m=0.0), m)  # a frozen sensor
+    assert frozen.status is Status.FAIL and "18 of 20 returns implausible" in frozen.detail
 
 
 def _facts(mission: Mission | None, **fields: object) -> PreflightFacts:
