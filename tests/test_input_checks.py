@@ -1,4 +1,4 @@
-"""Input checks behind the failsafes: range plausibility, estimator health, geofence."""
+"""Input checks behind the failsafes: range plausibility, estimator health, geofence, battery, Target 1."""
 
 from __future__ import annotations
 
@@ -6,7 +6,13 @@ import math
 
 import numpy as np
 
-from companion.flight.input_checks import EstimatorHealth, RangePlausibility, inside_geofence
+from companion.flight.input_checks import (
+    EstimatorHealth,
+    RangePlausibility,
+    Target1Plausibility,
+    inside_geofence,
+    known_battery_fraction,
+)
 from companion.mission import FailsafeSection
 
 LIMITS = FailsafeSection(
@@ -81,3 +87,85 @@ def test_geofence_is_a_cylinder_about_the_origin() -> None:
     assert inside_geofence(np.array([60.0, 79.0, -49.0]), fence)
     assert not inside_geofence(np.array([60.0, 81.0, -10.0]), fence)
     assert not inside_geofence(np.array([0.0, 0.0, -51.0]), fence)  # NED: height is -z
+
+
+def test_battery_remaining_minus_one_or_nan_is_unknown_not_empty() -> None:
+    assert math.isnan(known_battery_fraction(-1.0))  # MAVLink's "unknown", as MAVSDK 4 passes it on
+    assert math.isnan(known_battery_fraction(-0.01))
+    assert math.isnan(known_battery_fraction(math.nan))
+    assert known_battery_fraction(0.0) == 0.0 and known_battery_fraction(0.42) == 0.42
+
+
+def test_an_unknown_battery_triggers_no_battery_failsafe_in_flight() -> None:
+    from test_statemachine import reach
+
+    from companion.core.statemachine import MissionState
+
+    h = reach(MissionState.PROTECT)
+    h.set(battery_fraction=known_battery_fraction(-1.0))
+    for _ in range(20):
+        assert h.tick().state is MissionState.PROTECT
+    h.set(battery_fraction=known_battery_fraction(0.10))  # known again, and critical: LAND
+    assert h.tick().failsafe is not None
+
+
+def test_an_unknown_battery_is_logged_once_and_again_when_known(tmp_path) -> None:
+    import json
+
+    from service_harness import KEYS, test_mission
+
+    from companion.flight.autopilot import Battery
+    from companion.flight.flightlog import FlightLog
+    from companion.flight.service import GuardianService, ServiceConfig
+
+    service = GuardianService(ServiceConfig(test_mission(), 1, "udpin://127.0.0.1:1", KEYS))
+    service.log = FlightLog(tmp_path / "log.jsonl", {"drone": 1})
+    fractions = [service._battery_fraction(Battery(r, 16.8)) for r in (0.9, -1.0, -1.0, 0.8)]
+    service.log.close()
+    assert fractions[0] == 0.9 and math.isnan(fractions[1]) and math.isnan(fractions[2])
+    events = [json.loads(line).get("event") for line in (tmp_path / "log.jsonl").read_text().splitlines()]
+    assert [e for e in events if e and e.startswith("battery")] == ["battery_unknown", "battery_known"]
+
+
+def test_a_frozen_range_is_implausible_from_the_third_identical_return() -> None:
+    check = RangePlausibility(LIMITS, range_sigma_m=0.05)
+    ok = [check.check(r, 0.1 * i, 100) for i, r in enumerate((6.02, 6.0, 6.0, 6.0, 6.0, 6.01, 6.03))]
+    assert ok == [True, True, True, False, False, True, True]
+    check.reset()
+    assert check.check(6.0, 1.0, 100) and check.check(6.0, 1.1, 100)  # the count starts again
+
+
+T1_LIMITS = FailsafeSection(
+    geofence_radius_m=100.0, target1_max_jump_m=5.0, target1_max_speed_m_s=20.0, target1_max_accel_m_s2=5.0
+)
+
+
+def test_target1_on_a_plausible_track_is_used() -> None:
+    check = Target1Plausibility(T1_LIMITS)
+    for k in range(50):  # 10 m/s east, turning gently, at 10 Hz
+        t = 0.1 * k
+        assert check.check((0.5 * t * t * 0.2, 10.0 * t, 0.0), (0.2 * t, 10.0, 0.0), t)
+    assert check.implausible_total == 0
+
+
+def test_a_gps_glitch_of_target1_is_refused_and_the_last_plausible_fix_kept() -> None:
+    check = Target1Plausibility(T1_LIMITS)
+    assert check.check((0.0, 0.0, 0.0), (1.0, 0.0, 0.0), 0.0)
+    assert not check.check((30.0, 0.0, 0.0), (1.0, 0.0, 0.0), 0.1)  # jumped 30 m
+    assert "target1_max_jump_m" in check.last_reason
+    assert not check.check((0.2, 0.0, 0.0), (1.0, 25.0, 0.0), 0.2)  # a speed it cannot have
+    assert "target1_max_speed_m_s" in check.last_reason
+    assert not check.check((0.3, 0.0, 0.0), (1.0, 15.0, 0.0), 0.3)  # 0 -> 15 m/s in 0.3 s: 50 m/s^2
+    assert "target1_max_accel_m_s2" in check.last_reason
+    assert not check.check((120.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.4)  # outside the fence
+    assert "geofence" in check.last_reason
+    assert check.position_ned_m == (0.0, 0.0, 0.0) and check.implausible_total == 4
+    assert check.check((0.5, 0.0, 0.0), (1.0, 0.0, 0.0), 0.5)  # back on its track: used again
+
+
+def test_a_target1_fix_out_of_order_or_not_finite_is_refused() -> None:
+    check = Target1Plausibility(T1_LIMITS)
+    assert not check.check((math.nan, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0)
+    assert check.check((1.0, 0.0, 0.0), (0.0, 0.0, 0.0), 1.0)
+    assert check.check((1.0, 0.0, 0.0), (0.0, 0.0, 0.0), 1.0)  # the same fix again
+    assert not check.check((1.5, 0.0, 0.0), (0.0, 0.0, 0.0), 0.9)  # older than the reference

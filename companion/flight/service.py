@@ -19,7 +19,9 @@ once per half period; by the loop's timer otherwise). A tick never awaits:
    ``companion.core.orbit_clock`` (shared epoch). A Target 2 estimated more than r_bar under the altitude
    floor is out of reach: the core shadows it from above and the status's ``notice`` (and an event
    line) say so;
-3. ``Facts`` -> ``MissionStateMachine.step`` -> ``Decision``;
+3. ``Facts`` -> ``MissionStateMachine.step`` -> ``Decision``; the closest range it judges interception by
+   is one the peer's range or the estimate corroborates (``companion.core.interception``), and the
+   battery level is NaN when unknown (-1);
 4. ``VehicleCommander.apply_now``: OFFBOARD streams the safety-filtered velocity setpoint + yaw and kicks
    the watchdog; TAKEOFF/HOLD/LAND/RTL are mode changes (drone 1's RTL waits in HOLD until drone 2 is
    ``RETURN_CLEAR_M`` away, at most ``RETURN_WAIT_MAX_S``: two RTLs started together crossed); RELEASE
@@ -57,6 +59,7 @@ from typing import Any
 
 import numpy as np
 
+from companion.core.interception import EvidenceConfig, closest_corroborated_range_m
 from companion.core.orbit_clock import SharedStepClock
 from companion.core.peer_separation import FLAG_PEER_SEPARATION, PeerReport, peer_separation_velocity_ned_m_s
 from companion.core.statemachine import (
@@ -82,7 +85,13 @@ from companion.core.step import (
 from companion.flight.autopilot import OFFBOARD, AutopilotAdapter, AutopilotError
 from companion.flight.flightlog import FlightLog
 from companion.flight.frames import MissionFrame
-from companion.flight.input_checks import EstimatorHealth, RangePlausibility, inside_geofence
+from companion.flight.input_checks import (
+    EstimatorHealth,
+    RangePlausibility,
+    Target1Plausibility,
+    inside_geofence,
+    known_battery_fraction,
+)
 from companion.flight.range_history import OwnRangeHistory, RangeSample, pair_ranges, position_at
 from companion.flight.vehicle_commander import VehicleCommander
 from companion.flight.watchdog import SetpointWatchdog
@@ -90,6 +99,7 @@ from companion.links import (
     Clocks,
     Kind,
     LinkKeys,
+    MissionDigest,
     PeerState,
     PeriodicSender,
     Signer,
@@ -98,9 +108,10 @@ from companion.links import (
     range_feed_config,
     target1_config,
 )
+from companion.links.codec import FINGERPRINT_SLOTS
 from companion.links.endpoint import LinkEndpoint, Received
 from companion.links.operator_socket import LatchedCommands, OperatorError, OperatorServer
-from companion.mission import Mission
+from companion.mission import Mission, check_flyable, differing_sections, section_fingerprints
 
 EXIT_LANDED = 0
 EXIT_STOPPED = 1
@@ -117,6 +128,10 @@ RANGE_SENDER_BASE = 100
 # or this long has passed, then returns.
 RETURN_CLEAR_M = 4.0
 RETURN_WAIT_MAX_S = 8.0
+MOCK_PARAM = "GDN_MOCK"  # only the mock autopilot (sitl/mock_autopilot) has it
+MISSION_DIGEST_RATE_HZ = 1.0  # how often our MissionDigest goes to the peer
+# on the ground, the peer's mission must agree with ours (a mismatch keeps the machine from take-off)
+PEER_MISSION_CHECKED = frozenset({MissionState.IDLE, MissionState.PREFLIGHT, MissionState.LANDED})
 AIRBORNE_LANDED_STATES = frozenset({"IN_AIR", "TAKING_OFF", "LANDING"})
 PEER_HAS_EPOCH = frozenset(
     {
@@ -141,6 +156,9 @@ class ServiceConfig:
     # the process is this service's (guardian run): once started, move every object so far (modules,
     # MAVSDK, mission) out of the collector's reach (gc.freeze), so a full collection stays short
     freeze_gc_after_start: bool = False
+    # engagement = "auto" against an autopilot that is not the mock (SITL): `guardian run
+    # --allow-auto-engagement` (companion.mission.check_flyable)
+    allow_auto_engagement: bool = False
 
     def __post_init__(self) -> None:
         if self.drone_id not in (1, 2):
@@ -205,6 +223,7 @@ class GuardianService:
         self.step_clock = SharedStepClock(m.mission.rate_hz)
         self.range_check = RangePlausibility(m.failsafe, m.sensor.range_sigma_m)
         self.estimator_health = EstimatorHealth(m.failsafe)
+        self._evidence = EvidenceConfig(m.estimator.range_sigma_m)  # interception evidence
         self.commands = LatchedCommands(
             self.status, engage_allowed=self.machine.engage_allowed, on_abort=self._range_event_set
         )
@@ -221,6 +240,9 @@ class GuardianService:
         self.target1_link: LinkEndpoint | None = None
         self.operator: OperatorServer | None = None
         self.peer_sender: PeriodicSender | None = None
+        self.mission_sender: PeriodicSender | None = None  # our MissionDigest, at MISSION_DIGEST_RATE_HZ
+        self._fingerprints = section_fingerprints(m)
+        self._peer_mission = "no mission fingerprint from the peer yet"  # "" once the peer's mission agrees
         self.decision: Decision | None = None
         self.ticks = 0
         self.overruns = 0
@@ -257,6 +279,11 @@ class GuardianService:
         self._airborne_seen = False
         self._applied_command: VehicleCommand | None = None  # what the commander applied last tick
         self._takeover_reported = False
+        self._battery_unknown = False  # the last battery report said "unknown" (logged on the change)
+        self.target1_check = Target1Plausibility(m.failsafe)
+        self._target1_ok: Received | None = None  # the last plausible Target-1 datagram
+        self._target1_seq = -1  # the sequence number of the last Target-1 datagram checked
+        self._target1_refusing = False  # the latest Target-1 fix was refused
 
     # ---- operator / status ---------------------------------------------------------------------------
     def _old_setpoint_may_fly(self) -> bool:
@@ -282,6 +309,7 @@ class GuardianService:
             "watchdog_tripped": self.watchdog.tripped,
             "takeover": d.takeover_mode if d else None,
             "notice": self._notice,
+            "peer_mission": self._peer_mission or "agrees",
             "input_ages_s": {k: (v if math.isfinite(v) else None) for k, v in self._ages().items()},
         }
 
@@ -346,6 +374,7 @@ class GuardianService:
                 },
             )
         await self.adapter.connect(timeout_s=m.flight.autopilot_connect_timeout_s)
+        await self._check_flyable()
         row, other = cfg.row, 1 - cfg.row
         signer = Signer(cfg.drone_id, cfg.keys, cfg.clocks)
         self.peer_link = await open_endpoint(
@@ -379,12 +408,38 @@ class GuardianService:
         self.watchdog.start()
         self.peer_sender = PeriodicSender(self.peer_link, self._peer_state_payload, links.peer_rate_hz)
         self.peer_sender.start()
+        digest = MissionDigest(self._fingerprints + (0,) * (FINGERPRINT_SLOTS - len(self._fingerprints)))
+        self.mission_sender = PeriodicSender(
+            self.peer_link, lambda: digest, MISSION_DIGEST_RATE_HZ, ping_period_s=None
+        )
+        self.mission_sender.start()
         self._event("started", url=cfg.autopilot_url, socket=str(self.operator.path))
+
+    async def _check_flyable(self) -> None:
+        """Refuse (a set-up failure) a mission this autopilot may not fly: ``engagement = "auto"`` only on
+        the mock (it has the parameter GDN_MOCK) or with ``allow_auto_engagement``; logged either way."""
+        m, cfg = self.mission, self.config
+        is_mock = False
+        if m.mission.engagement == "auto" and not cfg.allow_auto_engagement:
+            with contextlib.suppress(AutopilotError):
+                is_mock = await self.adapter.get_param_int(MOCK_PARAM) == 1
+        why = check_flyable(m, autopilot_is_mock=is_mock, allow_auto_engagement=cfg.allow_auto_engagement)
+        if m.mission.engagement == "auto":
+            self._event(
+                "engagement_auto",
+                allowed=why is None,
+                autopilot_is_mock=is_mock,
+                allow_auto_engagement=cfg.allow_auto_engagement,
+            )
+        if why is not None:
+            raise AutopilotError(why)
 
     async def _close(self) -> None:
         self.watchdog.stop()
         if self.peer_sender is not None:
             await self.peer_sender.stop()
+        if self.mission_sender is not None:
+            await self.mission_sender.stop()
         if self.operator is not None:
             with contextlib.suppress(Exception):
                 await self.operator.close()
@@ -430,8 +485,26 @@ class GuardianService:
             "battery": tel.age_s("battery"),
             "peer": self.peer_link.age_s(Kind.PEER_STATE, now) if self.peer_link else math.inf,
             "range": self.range_link.age_s(Kind.RANGE, now) if self.range_link else math.inf,
-            "target1": self.target1_link.age_s(Kind.TARGET1, now) if self.target1_link else math.inf,
+            # of the last plausible fix (companion.flight.input_checks.Target1Plausibility)
+            "target1": now - self._target1_ok.received_monotonic_s if self._target1_ok else math.inf,
         }
+
+    def _check_target1(self) -> None:
+        """Check each new Target-1 datagram once; keep the last plausible one (logged when a fix is refused,
+        once per run of refusals)."""
+        rec = self.target1_link.latest(Kind.TARGET1) if self.target1_link else None
+        if rec is None or rec.datagram.header.sequence == self._target1_seq:
+            return
+        self._target1_seq = rec.datagram.header.sequence
+        t1 = rec.payload
+        if self.target1_check.check(t1.position_ned_m, t1.velocity_ned_m_s, t1.fix_time_s):
+            if self._target1_refusing:
+                self._event("target1_plausible", refused_total=self.target1_check.implausible_total)
+            self._target1_ok, self._target1_refusing = rec, False
+        elif not self._target1_refusing:
+            self._target1_refusing = True
+            why = self.target1_check.last_reason
+            self._event("target1_implausible", why=why, position_ned_m=list(t1.position_ned_m))
 
     def _peer_view(self, peer: PeerState | None) -> PeerView | None:
         """The state machine's view of a PEER_STATE, made once per report (it is immutable)."""
@@ -540,6 +613,7 @@ class GuardianService:
     def _inputs(self, now_mono: float, now_wall: float) -> dict[str, Any]:
         """Read every cache once; returns what the tick needs (positions, ranges, Target 1, ages)."""
         tel = self.adapter.telemetry
+        self._check_target1()
         ages = self._ages()
         position = tel.value("position")
         if position is not None:
@@ -595,7 +669,7 @@ class GuardianService:
         pair = pair_ranges(self._own_ranges, own_valid, peer_time_s, now_wall, max_skew_s)
         own_sample = pair.own
         # Target 1, extrapolated to now
-        t1_rec = self.target1_link.latest(Kind.TARGET1) if self.target1_link else None
+        t1_rec = self._target1_ok  # the last plausible fix
         target1 = None
         if t1_rec is not None:
             t1 = t1_rec.payload
@@ -747,6 +821,54 @@ class GuardianService:
         self.range_check.reset()
         self.estimator_health.reset()
 
+    def _closest_range_m(self, inp: dict[str, Any], out: CoreOutputs | None) -> float:
+        """The closest range to Target 2 that the peer's range or the estimate corroborates, for the state
+        machine's interception rules (companion.core.interception); NaN: neither guardian has a return."""
+        own_m, peer_m = inp["own_range_m"], inp["peer_range_m"]
+        if not (math.isfinite(own_m) or math.isfinite(peer_m)):
+            return math.nan
+        peer_ned_m = self._peer_position_ned_m
+        if out is None or not bool(out.target2.valid[0]) or peer_ned_m is None:
+            estimate_ned_m = covariance = None
+            peer_ned_m = peer_ned_m if peer_ned_m is not None else inp["own_position_ned_m"]
+        else:
+            estimate_ned_m, covariance = out.target2.position_ned_m[0], out.target2.covariance[0]
+        row = self.config.row
+        ranges_m = (own_m, peer_m) if row == 0 else (peer_m, own_m)
+        own_ned_m = inp["own_position_ned_m"]
+        guardians = (own_ned_m, peer_ned_m) if row == 0 else (peer_ned_m, own_ned_m)
+        return closest_corroborated_range_m(ranges_m, guardians, estimate_ned_m, covariance, self._evidence)
+
+    def _check_peer_mission(self) -> str:
+        """Compare the peer's MissionDigest with ours: "" when the missions agree, else why not (naming the
+        sections that differ); logged when it changes. Before take-off a peer whose mission is not ours is
+        kept from the state machine (it is "not heard": no take-off), see ``tick``."""
+        rec = self.peer_link.latest(Kind.MISSION) if self.peer_link else None
+        why = self._peer_mission if rec is None else ""
+        if rec is not None:
+            differ = differing_sections(self._fingerprints, rec.payload.sections)
+            if differ:
+                why = "the peer's mission differs in " + ", ".join(f"[{name}]" for name in differ)
+        if why != self._peer_mission:
+            self._peer_mission = why
+            self._event("peer_mission", agrees=not why, why=why or None)
+        return why
+
+    def _battery_fraction(self, battery: Any) -> float:
+        """The battery level for the state machine: NaN when none was received or it is unknown (-1: no
+        failsafe acts on it); the flight log says when it becomes unknown and known again."""
+        if battery is None:
+            return math.nan
+        fraction = known_battery_fraction(battery.remaining_fraction)
+        unknown = fraction != fraction
+        if unknown != self._battery_unknown:
+            self._battery_unknown = unknown
+            if unknown:
+                self._event("battery_unknown", remaining_fraction=battery.remaining_fraction)
+            else:
+                self._event("battery_known", remaining_fraction=fraction)
+        return fraction
+
     def tick(self) -> None:
         """One control step, synchronous from inputs to setpoint (nothing in it awaits)."""
         tick_start_s = time.monotonic()
@@ -786,7 +908,7 @@ class GuardianService:
         position = tel.value("position")
         relative_alt_m = position.relative_altitude_m if position is not None else math.nan
         peer = inp["peer"]
-        ranges = [r for r in (inp["own_range_m"], inp["peer_range_m"]) if math.isfinite(r)]
+        closest_range_m = self._closest_range_m(inp, out)
         if self.watchdog.tripped and not self._watchdog_reported:
             self._watchdog_reported = True
             self._event(
@@ -794,6 +916,11 @@ class GuardianService:
                 tripped_at_monotonic_s=self.watchdog.tripped_at_s,
                 error=repr(self.watchdog.trip_error) if self.watchdog.trip_error else None,
             )
+        peer_view, peer_age_s = self._peer_view(peer), ages["peer"]
+        checked = prev_state in PEER_MISSION_CHECKED or pending.start  # this tick may reach TAKEOFF
+        mission_mismatch = self._check_peer_mission() if checked else ""
+        if mission_mismatch:  # not past PREFLIGHT with a peer whose mission is not ours
+            peer_view, peer_age_s = None, math.inf
         facts = Facts(
             now_s=now_mono,
             autopilot_connected=ages["position"] <= self.mission.failsafe.autopilot_timeout_s,
@@ -807,22 +934,24 @@ class GuardianService:
             watchdog_alive=self.watchdog.alive,
             takeoff_altitude_reached=relative_alt_m
             >= self.mission.flight.takeoff_altitude_m - self.mission.flight.takeoff_tolerance_m,
-            battery_fraction=battery.remaining_fraction if battery is not None else math.nan,
+            battery_fraction=self._battery_fraction(battery),
             inside_geofence=self._position_finite
             and inside_geofence(self._position_ned_m, self.mission.failsafe),
             estimator_ok=estimator_ok,
-            peer_age_s=ages["peer"],
+            peer_age_s=peer_age_s,
             target1_age_s=ages["target1"],
             range_age_s=ages["range"],
             range_plausible=self.range_check.plausible,
             zone=zone,
-            peer=self._peer_view(peer),
-            closest_range_m=min(ranges) if ranges else math.nan,
+            peer=peer_view,
+            closest_range_m=closest_range_m,
             start=pending.start,
             abort=pending.abort,
             engage=pending.engage,
         )
         decision = self.machine.step(facts)
+        if mission_mismatch and decision.state in PEER_MISSION_CHECKED:
+            decision = dataclasses.replace(decision, reason=f"{decision.reason} ({mission_mismatch})")
         self.decision = decision
         if decision.started:  # a refused `start` resets nothing (estimator, watchdog trip, clocks)
             self._new_sortie()

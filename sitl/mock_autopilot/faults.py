@@ -33,6 +33,7 @@ class Faults:
     takeover_at_s: float | None = None  # the pilot switches the mode at this time
     takeover_mode: str = "POSCTL"  # "POSCTL" or "HOLD"
     battery_fraction: float | None = None  # force the battery level (0..1), e.g. 0.1 for low battery
+    battery_unknown: bool = False  # battery_remaining -1 (unknown) in SYS_STATUS and BATTERY_STATUS
     position_lost_at_s: float | None = None  # the position estimate is lost from this time on
     vehicle_failure_at_s: float | None = None  # motors stop: falls, and goes silent once on the ground
     # --- PX4 modes and failsafes (issue 18) ---
@@ -45,7 +46,6 @@ class Faults:
     geofence_breach_at_s: float | None = None  # the geofence reports a breach from this time on
     battery_low_at_s: float | None = None  # the battery drops to battery_low_fraction at this time
     battery_low_fraction: float = 0.06  # below BAT_CRIT_THR (0.07) by default
-    battery_unknown: bool = False  # the level is not known: SYS_STATUS battery_remaining -1
 
     def __post_init__(self) -> None:
         self.validate()

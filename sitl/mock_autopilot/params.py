@@ -78,6 +78,8 @@ PX4_PARAMS: dict[str, ParamSpec] = {
     "LNDMC_TRIG_TIME": ParamSpec(1.0, minimum=0.1, maximum=10.0),
     "LNDMC_Z_VEL_MAX": ParamSpec(0.25, minimum=0.1, maximum=10.0),
     "MC_YAWRATE_MAX": ParamSpec(200.0, minimum=0.0, maximum=1800.0),
+    # not PX4's: the mock says it is the mock (the guardian service allows engagement = "auto" on it)
+    "GDN_MOCK": ParamSpec(1, is_int=True, minimum=1, maximum=1),
 }
 
 
