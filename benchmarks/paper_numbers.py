@@ -21,12 +21,13 @@ S01 = ["sensor.range_sigma_m=0.01", "estimator.range_sigma_m=0.01"]
 S05 = ["sensor.range_sigma_m=0.05", "estimator.range_sigma_m=0.05"]
 FAST = ["target2.speed_m_s=2.0", "estimator.v_check_m_s=4.0"]
 # Weaving target: weave 1 m at 6 s (RMS acceleration 0.78 m/s^2) plus white acceleration 0.25 m/s^2 per
-# axis: about the RMS 0.9 m/s^2 of paper-notes' weaving target.
+# axis and step at 10 Hz: about the RMS 0.9 m/s^2 of paper-notes' weaving target. The random acceleration
+# is now an OU diffusion (sitl/world/model.py): 0.08 is the same process as the 0.25 per step at 10 Hz.
 EVASIVE = [
     "target2.mode=evasive",
     "target2.weave_amplitude_m=1.0",
     "target2.weave_period_s=6.0",
-    "target2.accel_sigma_m_s2=0.25",
+    "target2.accel_sigma_m_s2=0.08",
     "target2.accel_correlation_s=2.0",
     "target2.max_speed_m_s=3.0",
     "estimator.v_check_m_s=6.0",
@@ -112,7 +113,7 @@ CONFIGS: list[tuple[str, str, list[str]]] = [
     (
         "realistic paper-evasive",
         "realistic",
-        ["target2.mode=evasive", "target2.weave_amplitude_m=1.0", "target2.accel_sigma_m_s2=0.25"],
+        ["target2.mode=evasive", "target2.weave_amplitude_m=1.0", "target2.accel_sigma_m_s2=0.056"],
     ),
     (
         "realistic evasive ekf 90 strk",

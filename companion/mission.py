@@ -228,7 +228,10 @@ class Target2Section:
     weave_amplitude_m: float = _f("m", 0.0, 1000.0, default=0.0)
     # evasive: period of the weave
     weave_period_s: float = _f("s", 0.0, 3600.0, lo_open=True, default=6.0)
-    accel_sigma_m_s2: float = _f("m/s^2", 0.0, 100.0, default=0.0)  # random acceleration per axis
+    # evasive: the random acceleration per axis, as the diffusion sigma_a of an Ornstein-Uhlenbeck velocity
+    # perturbation du = -u / tau dt + sigma_a dW (its mean over any 1 s has this standard deviation; the
+    # perturbation's stationary sigma is sigma_a sqrt(tau / 2)); the same at every rate_hz
+    accel_sigma_m_s2: float = _f("m/s^2", 0.0, 100.0, default=0.0)
     # evasive: correlation time of the random acceleration
     accel_correlation_s: float = _f("s", 0.0, 3600.0, lo_open=True, default=3.0)
     # evasive: speed bound

@@ -4,7 +4,13 @@
   turn rate is 0), positions in the mission frame NED, at ground level (z = start z).
 - Target 2: pursues a point ``aim_height_m`` above Target 1 at constant speed (``straight``), or evades
   (``evasive``): the pursuit velocity plus a lateral weave and a random-acceleration velocity
-  perturbation (Ornstein-Uhlenbeck, correlation time ``accel_correlation_s``), capped at ``max_speed_m_s``.
+  perturbation, capped at ``max_speed_m_s``. The perturbation ``u`` (per axis) is a continuous-time
+  Ornstein-Uhlenbeck process ``du = -u / tau dt + sigma_a dW`` (``tau = accel_correlation_s``): a velocity
+  driven by a white acceleration of diffusion ``sigma_a = accel_sigma_m_s2`` (the white acceleration's mean
+  over any 1 s has standard deviation sigma_a in m/s^2) and leaking with time constant tau. It is stepped
+  with its exact discretisation (:func:`ou_step`), so its statistics are the same at every loop rate:
+  stationary standard deviation ``sigma_a sqrt(tau / 2)`` (m/s, tau in s), autocorrelation
+  ``exp(-lag / tau)``.
 - Range sensor: true range + Gaussian noise, dropouts (reported as invalid) and gross outliers.
 All randomness comes from the ``numpy.random.Generator`` passed in.
 """
@@ -57,6 +63,27 @@ def make_target2(cfg: Target2Section, batch: int, rng: np.random.Generator) -> T
     )
 
 
+def ou_stationary_sigma_m_s(accel_sigma_m_s2: float, correlation_s: float) -> float:
+    """Stationary standard deviation of the OU perturbation per axis: sigma_a sqrt(tau / 2)."""
+    return accel_sigma_m_s2 * math.sqrt(correlation_s / 2.0)
+
+
+def ou_step(
+    perturbation_m_s: Array,
+    accel_sigma_m_s2: float,
+    correlation_s: float,
+    dt_s: float,
+    rng: np.random.Generator,
+) -> Array:
+    """The OU perturbation ``dt_s`` later, exactly (not Euler): u+ = phi u + sqrt(s^2 (1 - phi^2)) xi with
+    phi = exp(-dt / tau), s the stationary sigma and xi standard normal, so the step size does not change
+    the process (the sum of two half steps has the law of one whole step)."""
+    phi = math.exp(-dt_s / correlation_s)
+    stationary_m_s = ou_stationary_sigma_m_s(accel_sigma_m_s2, correlation_s)
+    noise_m_s = stationary_m_s * math.sqrt(-math.expm1(-2.0 * dt_s / correlation_s))  # sqrt(1 - phi^2)
+    return phi * perturbation_m_s + noise_m_s * rng.standard_normal(perturbation_m_s.shape)
+
+
 def step_target2(
     cfg: Target2Section,
     state: Target2State,
@@ -79,9 +106,7 @@ def step_target2(
         lateral /= np.maximum(np.sqrt(sq_norm(lateral)), 1e-9)[:, None]
         w = 2.0 * math.pi / cfg.weave_period_s
         weave = cfg.weave_amplitude_m * w * np.cos(w * time_s + state.weave_phase_rad)
-        tau = cfg.accel_correlation_s
-        accel = rng.normal(0.0, cfg.accel_sigma_m_s2, size=perturbation.shape)
-        perturbation = perturbation + dt_s * (accel - perturbation / tau)
+        perturbation = ou_step(perturbation, cfg.accel_sigma_m_s2, cfg.accel_correlation_s, dt_s, rng)
         velocity = velocity + weave[:, None] * lateral + perturbation
     norm = np.sqrt(sq_norm(velocity))
     velocity = velocity * (np.minimum(1.0, cfg.max_speed_m_s / np.maximum(norm, 1e-9)))[:, None]
