@@ -36,9 +36,24 @@ def register(subparsers: Any) -> None:
         metavar="dotted.key=value",
         help="override a mission key, e.g. --set estimator.kind=ekf (repeatable)",
     )
+    parser.add_argument(
+        "--sweep",
+        dest="sweeps",
+        action="append",
+        default=[],
+        metavar="dotted.key=v1,v2,...",
+        help="run a grid: one axis per --sweep (repeatable), every cell with the same runs and seed, e.g. "
+        "--sweep target2.speed_m_s=1,2,3 --sweep target2.accel_sigma_m_s2=0,0.1,0.2",
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     parser.add_argument(
-        "--plot", metavar="FILE.png", help="draw error and tracking plots and a 3-D view of run 0"
+        "--markdown", action="store_true", help="with --sweep: print the grid as Markdown tables"
+    )
+    parser.add_argument(
+        "--plot",
+        metavar="FILE.png",
+        help="draw error and tracking plots and a 3-D view of run 0; with --sweep (one or two keys): a heat "
+        "map of the success rate",
     )
     parser.add_argument("--workers", type=_positive_int, default=None, help="processes (default: all cores)")
     parser.set_defaults(handler=run)
@@ -83,9 +98,56 @@ def format_table(summary: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _write_plot(draw, path: str) -> int:
+    try:
+        draw(path)
+    except OSError as exc:
+        print(f"guardian sim: error: cannot write plot {path!r}: {exc.strerror or exc}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def run_sweep_command(args: argparse.Namespace) -> int:
+    from companion.mission import MissionError
+    from sitl.sim.sweep import format_sweep_markdown, format_sweep_table, run_sweep, sweep_cells
+
+    try:
+        axes, cells = sweep_cells(args.mission, args.overrides, args.sweeps)
+    except MissionError as exc:
+        print(f"guardian sim: error: {exc}", file=sys.stderr)
+        return 2
+    if args.plot and len(axes) > 2:
+        print(
+            f"guardian sim: error: --plot draws one or two --sweep keys, got {len(axes)}: "
+            f"{', '.join(a.key for a in axes)}",
+            file=sys.stderr,
+        )
+        return 2
+    result = run_sweep(axes, cells, args.runs, args.seed, workers=args.workers, progress=_progress_bar)
+    sys.stderr.write("\n")
+    if args.plot:
+        from sitl.sim.plot import plot_sweep
+
+        if _write_plot(lambda path: plot_sweep(result, path), args.plot):
+            return 1
+        result["plot"] = args.plot
+    if args.json:
+        print(json.dumps(result, allow_nan=False))
+    elif args.markdown:
+        print(format_sweep_markdown(result))
+    else:
+        print(format_sweep_table(result))
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     from companion.mission import MissionError, load_mission
 
+    if args.sweeps:
+        return run_sweep_command(args)
+    if args.markdown:
+        print("guardian sim: error: --markdown needs --sweep", file=sys.stderr)
+        return 2
     try:
         mission = load_mission(args.mission, args.overrides)
     except MissionError as exc:
@@ -106,13 +168,7 @@ def run(args: argparse.Namespace) -> int:
     if args.plot:
         from sitl.sim.plot import plot_run
 
-        try:
-            plot_run(trace, mission, args.plot)
-        except OSError as exc:
-            print(
-                f"guardian sim: error: cannot write plot {args.plot!r}: {exc.strerror or exc}",
-                file=sys.stderr,
-            )
+        if _write_plot(lambda path: plot_run(trace, mission, path), args.plot):
             return 1
         summary["plot"] = args.plot
     if args.json:

@@ -56,3 +56,35 @@ def plot_run(trace: Trace, mission: Mission, path: str) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def plot_sweep(result: dict, path: str) -> None:
+    """A heat map of a one- or two-key sweep's success rate (x: the first key, y: the second), each cell
+    labelled with its percentage."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from sitl.sim.sweep import success_matrix
+
+    xs, ys, grid = success_matrix(result)
+    values = 100.0 * np.asarray(grid, dtype=float)
+    fig, ax = plt.subplots(figsize=(1.2 * len(xs) + 3.0, 0.8 * len(ys) + 2.2))
+    image = ax.imshow(values, cmap="RdYlGn", vmin=0.0, vmax=100.0, origin="lower", aspect="auto")
+    for iy in range(len(ys)):
+        for ix in range(len(xs)):
+            ax.text(ix, iy, f"{values[iy, ix]:.1f}", ha="center", va="center", fontsize=9)
+    axes = result["axes"]
+    ax.set_xticks(range(len(xs)), [str(x) for x in xs])
+    ax.set_xlabel(axes[0]["key"])
+    if len(axes) == 2:
+        ax.set_yticks(range(len(ys)), [str(y) for y in ys])
+        ax.set_ylabel(axes[1]["key"])
+    else:
+        ax.set_yticks([])
+    ax.set_title(f"{result['mission']}: success % ({result['runs']} runs per cell, seed {result['seed']})")
+    fig.colorbar(image, ax=ax, label="success %")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
