@@ -157,6 +157,11 @@ class ZonesSection:
     # beyond the paper: decide the zone on the larger of the estimate's distance and the lower bound each
     # guardian's own range gives (triangle inequality), so an unsettled estimate cannot engage a far target
     range_lower_bound: bool = True
+    # beyond the paper: zones on time to go. A Target 2 closing faster than this (its estimate's closing
+    # speed on Target 1's virtual point) has its distance beyond z1 scaled by this speed over its own, so
+    # it meets z2 and z3 as long before reaching z1 as one closing at this speed (the take-down's r3 countdown
+    # runs at this speed too); slower targets keep the paper's distances. 0 = off (the paper)
+    closing_speed_m_s: float = _f("m/s", 0.0, 100.0, default=0.0)
 
 
 @dataclass(frozen=True)

@@ -374,3 +374,24 @@ def test_each_row_of_a_mixed_batch_is_bit_for_bit_the_row_flown_alone(kind: str)
                     assert whole == alone, (k, i, name)
         p = p + params.dt_s * batch_out.velocity_setpoint_ned_m_s
         t2 = t2 + params.dt_s * t2_velocity
+
+
+def test_time_to_go_zones_bring_a_fast_target_in_as_early_as_one_at_the_reference_speed() -> None:
+    from types import SimpleNamespace
+
+    mission = load_mission("realistic", ["zones.closing_speed_m_s=1.0", "estimator.v_check_m_s=6.0"])
+    params = make_core_params(mission)
+    z1 = mission.zones.z1_m  # 6 m
+    state = dataclasses.replace(
+        make_initial_state(params, 5), has_target1_prev=np.ones(5, bool), target1_prev_ned_m=np.zeros((5, 3))
+    )
+    virtual_t1 = np.zeros((5, 3))
+    distance = np.array([30.0, 30.0, 30.0, 30.0, 4.0])
+    position = distance[:, None] * np.array([[1.0, 0.0, 0.0]])
+    # closing at 3 m/s, 0.5 m/s (slower than the reference), receding, 10 m/s (beyond v_check), inside z1
+    speed = np.array([3.0, 0.5, -2.0, 10.0, 3.0])
+    est = SimpleNamespace(position_ned_m=position, velocity_ned_m_s=-speed[:, None] * np.array([[1.0, 0, 0]]))
+    out = core._time_to_go_distance_m(params, state, est, virtual_t1, np.zeros((5, 3)), distance)
+    np.testing.assert_allclose(out, [z1 + 24.0 / 3.0, 30.0, 30.0, z1 + 24.0 / 6.0, 4.0])
+    # off (the paper's distances) by default
+    assert make_core_params(load_mission("paper")).zone_closing_speed_m_s == 0.0

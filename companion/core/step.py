@@ -101,6 +101,7 @@ class CoreParams:
     striker: bool
     target2_clearance_m: float  # 0 = off
     zone_range_margin_m: float | None  # the range lower bound's margin for the zone; None = bound off
+    zone_closing_speed_m_s: float  # zones on time to go at this reference closing speed; 0 = off
     separation_braking_outside_takedown: bool  # guard 0 only where the flown zone is not Omega3
     shadow_height_m: float  # the orbit around Target 2 is centred at least this above the floor
     # derived once (not constructor arguments)
@@ -204,6 +205,24 @@ def _range_lower_bound_m(
     if not all_true(used):
         bound = np.where(used, bound, -np.inf)
     return np.maximum(bound[:, 0], bound[:, 1]) - params.constants.range_margin_m
+
+
+def _time_to_go_distance_m(
+    params: CoreParams, state: CoreState, est: Estimate, virtual_t1: Array, t1: Array, distance_m: Array
+) -> Array:
+    """Beyond the paper, zones on time to go: the distance (B,) at which a Target 2 closing at the reference
+    speed V would be as long from z1 as this one is, ``z1 + (d - z1) V / max(closing, V)``, the closing
+    speed from the estimate's velocity relative to Target 1's (capped at v_check); d at or inside z1 is
+    kept. Without a previous Target 1 position its velocity counts as 0."""
+    z1 = params.zones.z1_m
+    reference = params.zone_closing_speed_m_s
+    t1_step = np.where(state.has_target1_prev[:, None], t1 - state.target1_prev_ned_m, 0.0)
+    t1_velocity = t1_step / params.dt_s
+    rel = est.position_ned_m - virtual_t1
+    rel_velocity = est.velocity_ned_m_s - t1_velocity
+    closing = -np.sum(rel * rel_velocity, axis=-1) / np.maximum(np.sqrt(sq_norm(rel)), 1e-9)
+    closing = np.clip(closing, reference, max(reference, params.estimator.v_check_m_s))
+    return np.where(distance_m > z1, z1 + (distance_m - z1) * (reference / closing), distance_m)
 
 
 def _flown_zone(c: _CoreConstants, zone: Array, authorised: Array) -> tuple[Array, Array, Array, bool]:
@@ -321,6 +340,7 @@ def make_core_params(mission: Mission) -> CoreParams:
         striker=c.takedown_mode == "striker",
         target2_clearance_m=s.target2_clearance_m,
         zone_range_margin_m=3.0 * e.range_sigma_m if z.range_lower_bound else None,
+        zone_closing_speed_m_s=z.closing_speed_m_s,
         separation_braking_outside_takedown=s.separation_braking == "outside_takedown",
         shadow_height_m=s.shadow_height_m,
     )
@@ -375,6 +395,8 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
     if params.zone_range_margin_m is not None and any_true(est.ranges_used):
         bound = _range_lower_bound_m(params, p, virtual_t1, inputs.range_m, est.ranges_used)
         zone_distance = np.maximum(distance, bound)
+    if params.zone_closing_speed_m_s > 0.0:
+        zone_distance = _time_to_go_distance_m(params, state, est, virtual_t1, t1, zone_distance)
     zone, steps_in_zone = decide_zone(params.zones, state.zone, state.steps_in_zone, zone_distance, est.valid)
     held, flown, in_takedown, takedown_rows = _flown_zone(c, zone, inputs.engagement_authorised)
     protect = flown == c.protect
@@ -388,6 +410,8 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
         entering = in_takedown & (state.flown_zone != c.takedown)
         if any_true(entering):
             entry_disp = np.sqrt(sq_norm(est.displacement_m))
+            if params.zone_closing_speed_m_s > 0.0:  # time-to-go zones: the countdown at the reference speed
+                entry_disp = np.minimum(entry_disp, params.zone_closing_speed_m_s * dt)
             z = params.zones
             decrement = np.where(
                 entering,
