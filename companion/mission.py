@@ -132,6 +132,9 @@ class ControlSection:
     # beyond the paper: a in g(k) while encircling Target 2 (Omega2/Omega3); -1 = vertical_amplitude. A larger
     # vertical term observes Target 2's height better without shaking the orbit around Target 1.
     vertical_amplitude_target2: float = _f("fraction of r", -1.0, 2.0, default=-1.0)
+    # beyond the paper: a in g(k) in the take-down (Omega3); -1 = vertical_amplitude_target2. A tall orbit
+    # observes Target 2's height in Omega2; a flat one keeps the climb and descent limits for the chase
+    vertical_amplitude_takedown: float = _f("fraction of r", -1.0, 2.0, default=-1.0)
     # yaw setpoint: the attitude law's `world` (north), or `face_target` (face the orbit centre)
     yaw_mode: str = _choice("world", "face_target", default="world")
     braking_aware: bool = False  # beyond the paper: cap the law's feedback at sqrt(2 a |e|)
@@ -450,6 +453,11 @@ def _check_consistency(m: Mission) -> None:
         c.vertical_amplitude_target2 == -1.0 or c.vertical_amplitude_target2 >= 0.0,
         f"control.vertical_amplitude_target2 = {c.vertical_amplitude_target2}: must be -1 (same as "
         "control.vertical_amplitude) or in [0, 2]",
+    )
+    need(
+        c.vertical_amplitude_takedown == -1.0 or c.vertical_amplitude_takedown >= 0.0,
+        f"control.vertical_amplitude_takedown = {c.vertical_amplitude_takedown}: must be -1 (same as "
+        "control.vertical_amplitude_target2) or in [0, 2]",
     )
     s = m.safety
     need(

@@ -175,6 +175,22 @@ def test_vertical_amplitude_around_target2_shapes_only_the_target2_orbit() -> No
             np.testing.assert_array_equal(o_base, o_wide)
 
 
+def test_vertical_amplitude_takedown_shapes_only_the_takedown_orbit() -> None:
+    base = load_mission("paper", ["estimator.kind=kf"])
+    flat = load_mission("paper", ["estimator.kind=kf", "control.vertical_amplitude_takedown=0.1"])
+    monitor, takedown = (0.0, 8.0, -12.0), (0.0, 6.0, -5.0)  # Omega2 / Omega3 of the paper's zones
+    for t2, zone in ((monitor, MONITOR), (takedown, TAKEDOWN)):
+        _, outs_base = _fly(base, 40, t2_start=t2)
+        _, outs_flat = _fly(flat, 40, t2_start=t2)
+        assert outs_base[-1].flown_zone[0] == outs_flat[-1].flown_zone[0] == zone
+        o_base, o_flat = outs_base[-1].offset_next_ned_m[0], outs_flat[-1].offset_next_ned_m[0]
+        if zone == TAKEDOWN:  # g(k) = a cos(.): the vertical offsets scale by 0.1 / 0.3
+            np.testing.assert_array_equal(o_base[:, :2], o_flat[:, :2])
+            np.testing.assert_allclose(o_flat[:, 2], o_base[:, 2] * (0.1 / 0.3), rtol=1e-9)
+        else:
+            np.testing.assert_array_equal(o_base, o_flat)
+
+
 def _closest_horizontal_approach_m(mission, t2_start, steps=600, lag_s=0.25, accel_m_s2=3.0):
     """Both guardians' smallest horizontal distance to a parked Target 2 while they only monitor it (no
     authorisation), flown by a vehicle that follows the setpoint with a first-order lag and an

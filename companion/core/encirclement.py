@@ -29,10 +29,11 @@ class OrbitParams:
     vertical_amplitude: float  # a in g(k) = a cos(...)
     formation_phase_rad: float  # phase of guardian 1 relative to guardian 2 (pi = AS)
     vertical_amplitude_target2: float | None = None  # a around Target 2 (Omega2/3); None = vertical_amplitude
+    vertical_amplitude_takedown: float | None = None  # a in the take-down (Omega3); None = the one around T2
 
 
 def guardian_unit_offsets_ned_m(
-    params: OrbitParams, times_s: tuple[float, ...], around_target2: bool = False
+    params: OrbitParams, times_s: tuple[float, ...], around_target2: bool = False, takedown: bool = False
 ) -> Array:
     """Both guardians' shape vectors for a unit radius at each of ``times_s``, shape (len(times_s), 1, 2, 3):
     for each time a (1, 2, 3) block, which broadcasts over a batch (B, 2, 3) and has its shape at B = 1.
@@ -45,11 +46,14 @@ def guardian_unit_offsets_ned_m(
     IEEE operations numpy would do; math.sin/cos agree bit for bit with np.sin/np.cos here, which
     tests/test_encirclement.py checks against geometry.shape_unit_ned), and scales by each row's radius.
     ``around_target2`` selects the vertical amplitude of the Omega2/Omega3 orbit
-    (``vertical_amplitude_target2``) when one is set.
+    (``vertical_amplitude_target2``) when one is set, ``takedown`` the take-down's
+    (``vertical_amplitude_takedown``, else the one around Target 2).
     """
     amplitude = params.vertical_amplitude
-    if around_target2 and params.vertical_amplitude_target2 is not None:
+    if (around_target2 or takedown) and params.vertical_amplitude_target2 is not None:
         amplitude = params.vertical_amplitude_target2
+    if takedown and params.vertical_amplitude_takedown is not None:
+        amplitude = params.vertical_amplitude_takedown
     down = -amplitude  # NED down = -up: the paper's g(k) = a cos(psi) enters negated
     phase = params.formation_phase_rad
     sin, cos = math.sin, math.cos

@@ -308,6 +308,9 @@ def make_core_params(mission: Mission) -> CoreParams:
             vertical_amplitude_target2=(
                 None if c.vertical_amplitude_target2 < 0.0 else c.vertical_amplitude_target2
             ),
+            vertical_amplitude_takedown=(
+                None if c.vertical_amplitude_takedown < 0.0 else c.vertical_amplitude_takedown
+            ),
         ),
         zones=ZoneParams(
             z1_m=z.z1_m,
@@ -469,6 +472,11 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
             rows = protect[:, None, None]
             unit_now = np.where(rows, unit_t1[0], unit_now)
             unit_next = np.where(rows, unit_t1[1], unit_next)
+    if params.orbit.vertical_amplitude_takedown is not None and takedown_rows:  # Omega3 rows: their own a
+        unit_takedown = guardian_unit_offsets_ned_m(params.orbit, times, takedown=True)
+        rows = in_takedown[:, None, None]
+        unit_now = np.where(rows, unit_takedown[0], unit_now)
+        unit_next = np.where(rows, unit_takedown[1], unit_next)
     braking_accel = params.safety.max_accel_xy_m_s2 if params.braking_aware else 0.0
     v_raw, relative, offset_next = as_velocity_ned_m_s(
         p, centre, centre_disp, r_now, r_next, unit_now, unit_next, params.orbit.alpha, dt, braking_accel
