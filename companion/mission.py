@@ -141,6 +141,9 @@ class ControlSection:
     # beyond the paper: "both" guardians close in (the paper), or "striker": guardian 1 closes in while
     # guardian 2 keeps the r2 orbit and keeps observing
     takedown_mode: str = _choice("both", "striker", default="both")
+    # beyond the paper: a lead for the take-down: its orbit is centred this far ahead of the estimate along
+    # its velocity (the guardians wait where Target 2 will be); 0 = off (the paper: on the estimate)
+    takedown_lead_s: float = _f("s", 0.0, 10.0, default=0.0)
 
 
 @dataclass(frozen=True)

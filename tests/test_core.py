@@ -411,3 +411,26 @@ def test_time_to_go_zones_bring_a_fast_target_in_as_early_as_one_at_the_referenc
     np.testing.assert_allclose(out, [z1 + 24.0 / 3.0, 30.0, 30.0, z1 + 24.0 / 6.0, 4.0])
     # off (the paper's distances) by default
     assert make_core_params(load_mission("paper")).zone_closing_speed_m_s == 0.0
+
+
+def test_takedown_lead_centres_the_closing_orbit_ahead_and_fades_with_the_radius() -> None:
+    def fly(overrides):
+        mission = load_mission("paper", ["estimator.kind=kf", *overrides])
+        params = make_core_params(mission)
+        state = make_initial_state(params, 1)
+        p = np.array([mission.guardians.start_ned_m], float)
+        t1, t2 = np.zeros((1, 3)), np.array([[0.0, 6.0, -5.0]])  # Omega3 of the paper's zones
+        for k in range(30):
+            state, out = core_step(params, state, _inputs(k, p, t2, t1, True))
+            p = p + params.dt_s * out.velocity_setpoint_ned_m_s
+            t2 = t2 + params.dt_s * np.array([[0.5, 0.0, 0.2]])
+        return params, state, out
+
+    _, _, base = fly([])
+    params, state, lead = fly(["control.takedown_lead_s=2.0"])
+    assert base.flown_zone[0] == lead.flown_zone[0] == TAKEDOWN
+    np.testing.assert_array_equal(base.orbit_centre_ned_m, base.target2.position_ned_m)  # the paper: on it
+    fade = (state.r3_m[0] - params.r_bar_m) / (params.r2_m - params.r_bar_m)
+    assert 0.0 < fade < 1.0
+    expected = lead.target2.position_ned_m + 2.0 * fade * lead.target2.velocity_ned_m_s
+    np.testing.assert_allclose(lead.orbit_centre_ned_m, expected, atol=1e-12)

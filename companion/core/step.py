@@ -102,6 +102,7 @@ class CoreParams:
     target2_clearance_m: float  # 0 = off
     zone_range_margin_m: float | None  # the range lower bound's margin for the zone; None = bound off
     zone_closing_speed_m_s: float  # zones on time to go at this reference closing speed; 0 = off
+    takedown_lead_s: float  # the take-down's centre this far ahead on the estimate's velocity; 0 = off
     separation_braking_outside_takedown: bool  # guard 0 only where the flown zone is not Omega3
     shadow_height_m: float  # the orbit around Target 2 is centred at least this above the floor
     # derived once (not constructor arguments)
@@ -344,6 +345,7 @@ def make_core_params(mission: Mission) -> CoreParams:
         target2_clearance_m=s.target2_clearance_m,
         zone_range_margin_m=3.0 * e.range_sigma_m if z.range_lower_bound else None,
         zone_closing_speed_m_s=z.closing_speed_m_s,
+        takedown_lead_s=c.takedown_lead_s,
         separation_braking_outside_takedown=s.separation_braking == "outside_takedown",
         shadow_height_m=s.shadow_height_m,
     )
@@ -448,8 +450,15 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
     t1_all_known = all_true(has_t1_prev)
     if not t1_all_known:
         has_t1_prev = np.ones_like(has_t1_prev)
+    target2_centre = est.position_ned_m
+    if params.takedown_lead_s > 0.0 and takedown_rows:  # beyond the paper: close in where it will be
+        # the lead fades with the radius, from takedown_lead_s at r2 to 0 at r_bar (on the target at the end)
+        fade = np.clip((r3_state - params.r_bar_m) / (params.r2_m - params.r_bar_m), 0.0, 1.0)
+        lead_s = np.where(in_takedown, params.takedown_lead_s * fade, 0.0)
+        lead = lead_s[:, None] * est.velocity_ned_m_s
+        target2_centre = target2_centre + lead
     if no_row_protects:  # every row around Target 2 (Target 1's displacement unused)
-        centre, centre_disp = _shadowed_centre(params, est.position_ned_m, est.displacement_m, None)
+        centre, centre_disp = _shadowed_centre(params, target2_centre, est.displacement_m, None)
     else:
         t1_disp = t1 - state.target1_prev_ned_m
         if not t1_all_known:
@@ -457,7 +466,7 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
         if every_row_protects:
             centre, centre_disp = virtual_t1, t1_disp
         else:
-            centre = np.where(protect[:, None], virtual_t1, est.position_ned_m)
+            centre = np.where(protect[:, None], virtual_t1, target2_centre)
             centre_disp = np.where(protect[:, None], t1_disp, est.displacement_m)
             centre, centre_disp = _shadowed_centre(params, centre, centre_disp, protect)
     t_now = inputs.step * dt
