@@ -152,6 +152,9 @@ class ControlSection:
     # beyond the paper: a in g(k) while encircling Target 2 (Omega2/Omega3); -1 = vertical_amplitude. A larger
     # vertical term observes Target 2's height better without shaking the orbit around Target 1.
     vertical_amplitude_target2: float = _f("fraction of r", -1.0, 2.0, default=-1.0)
+    # beyond the paper: a in g(k) in the take-down (Omega3); -1 = vertical_amplitude_target2. A tall orbit
+    # observes Target 2's height in Omega2; a flat one keeps the climb and descent limits for the chase
+    vertical_amplitude_takedown: float = _f("fraction of r", -1.0, 2.0, default=-1.0)
     # yaw setpoint: the attitude law's `world` (north), or `face_target` (face the orbit centre)
     yaw_mode: str = _choice("world", "face_target", default="world")
     # beyond the paper: cap the law's feedback at the speed that stops within |e| at the acceleration limit
@@ -160,6 +163,9 @@ class ControlSection:
     # beyond the paper: "both" guardians close in (the paper), or "striker": guardian 1 closes in while
     # guardian 2 keeps the r2 orbit and keeps observing
     takedown_mode: str = _choice("both", "striker", default="both")
+    # beyond the paper: a lead for the take-down: its orbit is centred this far ahead of the estimate along
+    # its velocity (the guardians wait where Target 2 will be); 0 = off (the paper: on the estimate)
+    takedown_lead_s: float = _f("s", 0.0, 10.0, default=0.0)
 
 
 @dataclass(frozen=True)
@@ -179,6 +185,11 @@ class ZonesSection:
     # beyond the paper: decide the zone on the larger of the estimate's distance and the lower bound each
     # guardian's own range gives (triangle inequality), so an unsettled estimate cannot engage a far target
     range_lower_bound: bool = True
+    # beyond the paper: zones on time to go. A Target 2 closing faster than this (its estimate's closing
+    # speed on Target 1's virtual point) has its distance beyond z1 scaled by this speed over its own, so
+    # it meets z2 and z3 as long before reaching z1 as one closing at this speed (the take-down's r3 countdown
+    # runs at this speed too); slower targets keep the paper's distances. 0 = off (the paper)
+    closing_speed_m_s: float = _f("m/s", 0.0, 100.0, default=0.0)
 
 
 @dataclass(frozen=True)
@@ -251,7 +262,10 @@ class Target2Section:
     weave_amplitude_m: float = _f("m", 0.0, 1000.0, default=0.0)
     # evasive: period of the weave
     weave_period_s: float = _f("s", 0.0, 3600.0, lo_open=True, default=6.0)
-    accel_sigma_m_s2: float = _f("m/s^2", 0.0, 100.0, default=0.0)  # random acceleration per axis
+    # evasive: the random acceleration per axis, as the diffusion sigma_a of an Ornstein-Uhlenbeck velocity
+    # perturbation du = -u / tau dt + sigma_a dW (its mean over any 1 s has this standard deviation; the
+    # perturbation's stationary sigma is sigma_a sqrt(tau / 2)); the same at every rate_hz
+    accel_sigma_m_s2: float = _f("m/s^2", 0.0, 100.0, default=0.0)
     # evasive: correlation time of the random acceleration
     accel_correlation_s: float = _f("s", 0.0, 3600.0, lo_open=True, default=3.0)
     # evasive: speed bound
@@ -489,6 +503,11 @@ def _check_consistency(m: Mission) -> None:
         c.vertical_amplitude_target2 == -1.0 or c.vertical_amplitude_target2 >= 0.0,
         f"control.vertical_amplitude_target2 = {c.vertical_amplitude_target2}: must be -1 (same as "
         "control.vertical_amplitude) or in [0, 2]",
+    )
+    need(
+        c.vertical_amplitude_takedown == -1.0 or c.vertical_amplitude_takedown >= 0.0,
+        f"control.vertical_amplitude_takedown = {c.vertical_amplitude_takedown}: must be -1 (same as "
+        "control.vertical_amplitude_target2) or in [0, 2]",
     )
     s = m.safety
     need(

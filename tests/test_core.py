@@ -175,6 +175,22 @@ def test_vertical_amplitude_around_target2_shapes_only_the_target2_orbit() -> No
             np.testing.assert_array_equal(o_base, o_wide)
 
 
+def test_vertical_amplitude_takedown_shapes_only_the_takedown_orbit() -> None:
+    base = load_mission("paper", ["estimator.kind=kf"])
+    flat = load_mission("paper", ["estimator.kind=kf", "control.vertical_amplitude_takedown=0.1"])
+    monitor, takedown = (0.0, 8.0, -12.0), (0.0, 6.0, -5.0)  # Omega2 / Omega3 of the paper's zones
+    for t2, zone in ((monitor, MONITOR), (takedown, TAKEDOWN)):
+        _, outs_base = _fly(base, 40, t2_start=t2)
+        _, outs_flat = _fly(flat, 40, t2_start=t2)
+        assert outs_base[-1].flown_zone[0] == outs_flat[-1].flown_zone[0] == zone
+        o_base, o_flat = outs_base[-1].offset_next_ned_m[0], outs_flat[-1].offset_next_ned_m[0]
+        if zone == TAKEDOWN:  # g(k) = a cos(.): the vertical offsets scale by 0.1 / 0.3
+            np.testing.assert_array_equal(o_base[:, :2], o_flat[:, :2])
+            np.testing.assert_allclose(o_flat[:, 2], o_base[:, 2] * (0.1 / 0.3), rtol=1e-9)
+        else:
+            np.testing.assert_array_equal(o_base, o_flat)
+
+
 def _closest_horizontal_approach_m(mission, t2_start, steps=600, lag_s=0.25, accel_m_s2=3.0):
     """Both guardians' smallest horizontal distance to a parked Target 2 while they only monitor it (no
     authorisation), flown by a vehicle that follows the setpoint with a first-order lag and an
@@ -374,3 +390,47 @@ def test_each_row_of_a_mixed_batch_is_bit_for_bit_the_row_flown_alone(kind: str)
                     assert whole == alone, (k, i, name)
         p = p + params.dt_s * batch_out.velocity_setpoint_ned_m_s
         t2 = t2 + params.dt_s * t2_velocity
+
+
+def test_time_to_go_zones_bring_a_fast_target_in_as_early_as_one_at_the_reference_speed() -> None:
+    from types import SimpleNamespace
+
+    mission = load_mission("realistic", ["zones.closing_speed_m_s=1.0", "estimator.v_check_m_s=6.0"])
+    params = make_core_params(mission)
+    z1 = mission.zones.z1_m  # 6 m
+    state = dataclasses.replace(
+        make_initial_state(params, 5), has_target1_prev=np.ones(5, bool), target1_prev_ned_m=np.zeros((5, 3))
+    )
+    virtual_t1 = np.zeros((5, 3))
+    distance = np.array([30.0, 30.0, 30.0, 30.0, 4.0])
+    position = distance[:, None] * np.array([[1.0, 0.0, 0.0]])
+    # closing at 3 m/s, 0.5 m/s (slower than the reference), receding, 10 m/s (beyond v_check), inside z1
+    speed = np.array([3.0, 0.5, -2.0, 10.0, 3.0])
+    est = SimpleNamespace(position_ned_m=position, velocity_ned_m_s=-speed[:, None] * np.array([[1.0, 0, 0]]))
+    out = core._time_to_go_distance_m(params, state, est, virtual_t1, np.zeros((5, 3)), distance)
+    np.testing.assert_allclose(out, [z1 + 24.0 / 3.0, 30.0, 30.0, z1 + 24.0 / 6.0, 4.0])
+    # off (the paper's distances) by default
+    assert make_core_params(load_mission("paper")).zone_closing_speed_m_s == 0.0
+
+
+def test_takedown_lead_centres_the_closing_orbit_ahead_and_fades_with_the_radius() -> None:
+    def fly(overrides):
+        mission = load_mission("paper", ["estimator.kind=kf", *overrides])
+        params = make_core_params(mission)
+        state = make_initial_state(params, 1)
+        p = np.array([mission.guardians.start_ned_m], float)
+        t1, t2 = np.zeros((1, 3)), np.array([[0.0, 6.0, -5.0]])  # Omega3 of the paper's zones
+        for k in range(30):
+            state, out = core_step(params, state, _inputs(k, p, t2, t1, True))
+            p = p + params.dt_s * out.velocity_setpoint_ned_m_s
+            t2 = t2 + params.dt_s * np.array([[0.5, 0.0, 0.2]])
+        return params, state, out
+
+    _, _, base = fly([])
+    params, state, lead = fly(["control.takedown_lead_s=2.0"])
+    assert base.flown_zone[0] == lead.flown_zone[0] == TAKEDOWN
+    np.testing.assert_array_equal(base.orbit_centre_ned_m, base.target2.position_ned_m)  # the paper: on it
+    fade = (state.r3_m[0] - params.r_bar_m) / (params.r2_m - params.r_bar_m)
+    assert 0.0 < fade < 1.0
+    expected = lead.target2.position_ned_m + 2.0 * fade * lead.target2.velocity_ned_m_s
+    np.testing.assert_allclose(lead.orbit_centre_ned_m, expected, atol=1e-12)

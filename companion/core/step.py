@@ -102,6 +102,8 @@ class CoreParams:
     striker: bool
     target2_clearance_m: float  # 0 = off
     zone_range_margin_m: float | None  # the range lower bound's margin for the zone; None = bound off
+    zone_closing_speed_m_s: float  # zones on time to go at this reference closing speed; 0 = off
+    takedown_lead_s: float  # the take-down's centre this far ahead on the estimate's velocity; 0 = off
     separation_braking_outside_takedown: bool  # guard 0 only where the flown zone is not Omega3
     shadow_height_m: float  # the orbit around Target 2 is centred at least this above the floor
     # derived once (not constructor arguments)
@@ -207,6 +209,24 @@ def _range_lower_bound_m(
     return np.maximum(bound[:, 0], bound[:, 1]) - params.constants.range_margin_m
 
 
+def _time_to_go_distance_m(
+    params: CoreParams, state: CoreState, est: Estimate, virtual_t1: Array, t1: Array, distance_m: Array
+) -> Array:
+    """Beyond the paper, zones on time to go: the distance (B,) at which a Target 2 closing at the reference
+    speed V would be as long from z1 as this one is, ``z1 + (d - z1) V / max(closing, V)``, the closing
+    speed from the estimate's velocity relative to Target 1's (capped at v_check); d at or inside z1 is
+    kept. Without a previous Target 1 position its velocity counts as 0."""
+    z1 = params.zones.z1_m
+    reference = params.zone_closing_speed_m_s
+    t1_step = np.where(state.has_target1_prev[:, None], t1 - state.target1_prev_ned_m, 0.0)
+    t1_velocity = t1_step / params.dt_s
+    rel = est.position_ned_m - virtual_t1
+    rel_velocity = est.velocity_ned_m_s - t1_velocity
+    closing = -np.sum(rel * rel_velocity, axis=-1) / np.maximum(np.sqrt(sq_norm(rel)), 1e-9)
+    closing = np.clip(closing, reference, max(reference, params.estimator.v_check_m_s))
+    return np.where(distance_m > z1, z1 + (distance_m - z1) * (reference / closing), distance_m)
+
+
 def _flown_zone(c: _CoreConstants, zone: Array, authorised: Array) -> tuple[Array, Array, Array, bool]:
     """(held, flown zone, in the take-down, any row in it) for the decided zone (B,): Omega3 decided but not
     authorised is held, flying the Omega2 orbit (flown = zone - held)."""
@@ -290,6 +310,9 @@ def make_core_params(mission: Mission) -> CoreParams:
             vertical_amplitude_target2=(
                 None if c.vertical_amplitude_target2 < 0.0 else c.vertical_amplitude_target2
             ),
+            vertical_amplitude_takedown=(
+                None if c.vertical_amplitude_takedown < 0.0 else c.vertical_amplitude_takedown
+            ),
         ),
         zones=ZoneParams(
             z1_m=z.z1_m,
@@ -323,6 +346,8 @@ def make_core_params(mission: Mission) -> CoreParams:
         striker=c.takedown_mode == "striker",
         target2_clearance_m=s.target2_clearance_m,
         zone_range_margin_m=3.0 * e.range_sigma_m if z.range_lower_bound else None,
+        zone_closing_speed_m_s=z.closing_speed_m_s,
+        takedown_lead_s=c.takedown_lead_s,
         separation_braking_outside_takedown=s.separation_braking == "outside_takedown",
         shadow_height_m=s.shadow_height_m,
     )
@@ -377,6 +402,8 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
     if params.zone_range_margin_m is not None and any_true(est.ranges_used):
         bound = _range_lower_bound_m(params, p, virtual_t1, inputs.range_m, est.ranges_used)
         zone_distance = np.maximum(distance, bound)
+    if params.zone_closing_speed_m_s > 0.0:
+        zone_distance = _time_to_go_distance_m(params, state, est, virtual_t1, t1, zone_distance)
     zone, steps_in_zone = decide_zone(params.zones, state.zone, state.steps_in_zone, zone_distance, est.valid)
     held, flown, in_takedown, takedown_rows = _flown_zone(c, zone, inputs.engagement_authorised)
     protect = flown == c.protect
@@ -390,6 +417,8 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
         entering = in_takedown & (state.flown_zone != c.takedown)
         if any_true(entering):
             entry_disp = np.sqrt(sq_norm(est.displacement_m))
+            if params.zone_closing_speed_m_s > 0.0:  # time-to-go zones: the countdown at the reference speed
+                entry_disp = np.minimum(entry_disp, params.zone_closing_speed_m_s * dt)
             z = params.zones
             decrement = np.where(
                 entering,
@@ -423,8 +452,15 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
     t1_all_known = all_true(has_t1_prev)
     if not t1_all_known:
         has_t1_prev = np.ones_like(has_t1_prev)
+    target2_centre = est.position_ned_m
+    if params.takedown_lead_s > 0.0 and takedown_rows:  # beyond the paper: close in where it will be
+        # the lead fades with the radius, from takedown_lead_s at r2 to 0 at r_bar (on the target at the end)
+        fade = np.clip((r3_state - params.r_bar_m) / (params.r2_m - params.r_bar_m), 0.0, 1.0)
+        lead_s = np.where(in_takedown, params.takedown_lead_s * fade, 0.0)
+        lead = lead_s[:, None] * est.velocity_ned_m_s
+        target2_centre = target2_centre + lead
     if no_row_protects:  # every row around Target 2 (Target 1's displacement unused)
-        centre, centre_disp = _shadowed_centre(params, est.position_ned_m, est.displacement_m, None)
+        centre, centre_disp = _shadowed_centre(params, target2_centre, est.displacement_m, None)
     else:
         t1_disp = t1 - state.target1_prev_ned_m
         if not t1_all_known:
@@ -432,7 +468,7 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
         if every_row_protects:
             centre, centre_disp = virtual_t1, t1_disp
         else:
-            centre = np.where(protect[:, None], virtual_t1, est.position_ned_m)
+            centre = np.where(protect[:, None], virtual_t1, target2_centre)
             centre_disp = np.where(protect[:, None], t1_disp, est.displacement_m)
             centre, centre_disp = _shadowed_centre(params, centre, centre_disp, protect)
     t_now = inputs.step * dt
@@ -447,6 +483,11 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
             rows = protect[:, None, None]
             unit_now = np.where(rows, unit_t1[0], unit_now)
             unit_next = np.where(rows, unit_t1[1], unit_next)
+    if params.orbit.vertical_amplitude_takedown is not None and takedown_rows:  # Omega3 rows: their own a
+        unit_takedown = guardian_unit_offsets_ned_m(params.orbit, times, takedown=True)
+        rows = in_takedown[:, None, None]
+        unit_now = np.where(rows, unit_takedown[0], unit_now)
+        unit_next = np.where(rows, unit_takedown[1], unit_next)
     braking_accel = params.safety.max_accel_xy_m_s2 if params.braking_aware else 0.0
     v_raw, relative, offset_next = as_velocity_ned_m_s(
         p, centre, centre_disp, r_now, r_next, unit_now, unit_next, params.orbit.alpha, dt, braking_accel,
