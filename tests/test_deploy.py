@@ -274,3 +274,14 @@ def test_guide_states_the_companion_link_parameters() -> None:
     for row in rows:
         assert row in guide, row
     assert "`MAV_1_RATE`" in guide
+
+
+def test_unit_and_cli_agree_on_the_control_socket_location() -> None:
+    """The unit's RuntimeDirectory is where the CLI looks first, with the mode both sides insist on."""
+    from companion.links.operator_socket import SYSTEM_RUNTIME_ROOT, system_socket_dir
+
+    assert unit_values("Service", "RuntimeDirectory") == ["guardian/%i"]
+    assert unit_values("Service", "RuntimeDirectoryMode") == ["0700"]
+    assert Path("/run") / "guardian" == SYSTEM_RUNTIME_ROOT
+    assert system_socket_dir(2) == Path("/run/guardian/2")
+    assert "/run/guardian/<N>/guardian-<N>.sock" in GUIDE.read_text()

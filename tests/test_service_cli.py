@@ -134,3 +134,56 @@ async def test_sigterm_in_flight_leaves_the_vehicle_holding(key_file, tmp_path) 
                     proc.kill()
                     await proc.wait()
                 await world.stop()
+
+
+async def test_under_the_units_environment_the_cli_finds_the_service(key_file, monkeypatch, capsys) -> None:
+    """`guardian run` as systemd starts it (deploy/guardian@.service): no XDG_RUNTIME_DIR, its
+    RuntimeDirectory (mode 0700, owned by the service user) passed in RUNTIME_DIRECTORY, no --socket-dir.
+    The CLI, given nothing either, finds the socket at the unit's location and its replies are trusted."""
+    import companion.links.operator_socket as operator_socket
+
+    ports = free_udp_ports(7)
+    mission = test_mission(ports=ports[:6])
+    links = mission.links
+    overrides = [
+        *TEST_OVERRIDES,
+        f"links.peer_ports=[{links.peer_ports[0]},{links.peer_ports[1]}]",
+        f"links.range_ports=[{links.range_ports[0]},{links.range_ports[1]}]",
+        f"links.target1_ports=[{links.target1_ports[0]},{links.target1_ports[1]}]",
+    ]
+    config = VehicleConfig(instance=0, home=home_for(mission, (0.0, 0.0)), bind_port=0, remote_port=ports[6])
+    with socket_dir() as base:
+        root = base.parent / "run-guardian"  # stands for /run/guardian
+        runtime_directory = root / "1"  # RuntimeDirectory=guardian/%i, RuntimeDirectoryMode=0700
+        runtime_directory.mkdir(parents=True)
+        runtime_directory.chmod(0o700)
+        env = {k: v for k, v in os.environ.items() if k not in ("XDG_RUNTIME_DIR", "GUARDIAN_SOCKET_DIR")}
+        env["RUNTIME_DIRECTORY"] = str(runtime_directory)
+        command = [sys.executable, "-m", "companion", "run", "--mission", "realistic", "--drone", "1"]
+        command += ["--autopilot", f"udpin://127.0.0.1:{ports[6]}", "--key", str(key_file)]
+        for o in overrides:
+            command += ["--set", o]
+        monkeypatch.delenv("XDG_RUNTIME_DIR", raising=False)
+        monkeypatch.delenv("GUARDIAN_SOCKET_DIR", raising=False)
+        monkeypatch.setattr(operator_socket, "SYSTEM_RUNTIME_ROOT", root)
+        async with MockFleet([config]):
+            proc = await asyncio.create_subprocess_exec(
+                *command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env
+            )
+            try:
+                path = runtime_directory / "guardian-1.sock"
+                await wait_for(path.exists, 30.0, "the service's socket in its RuntimeDirectory")
+                capsys.readouterr()
+                assert await asyncio.to_thread(main, ["status", "--drone", "1"]) == 0
+                assert capsys.readouterr().out.startswith("drone 1: status state IDLE")
+                assert await asyncio.to_thread(main, ["abort", "--all"]) == 0
+                assert "drone 1: abort accepted" in capsys.readouterr().out
+            finally:
+                if proc.returncode is None:
+                    proc.send_signal(signal.SIGTERM)
+                    try:
+                        await asyncio.wait_for(proc.wait(), 20.0)
+                    except TimeoutError:
+                        proc.kill()
+                        await proc.wait()
+        assert not path.exists()  # removed by the service on the way out

@@ -22,7 +22,8 @@ def register_operator_command(subparsers: Any, name: str, help_text: str) -> Non
         "--socket-dir",
         type=Path,
         metavar="DIR",
-        help="directory of the services' control sockets (default $XDG_RUNTIME_DIR/guardian)",
+        help="directory of the services' control sockets (default: $GUARDIAN_SOCKET_DIR, else "
+        "/run/guardian/<N> (the systemd unit's) and $XDG_RUNTIME_DIR/guardian or /tmp/guardian-<uid>)",
     )
     parser.add_argument("--timeout", type=float, default=3.0, metavar="S", help="reply timeout (default 3 s)")
     parser.set_defaults(handler=lambda args: run_operator_command(name, args))
@@ -58,25 +59,14 @@ def describe(drone_id: int, command: str, reply: dict[str, Any]) -> str:
 
 
 def run_operator_command(command: str, args: argparse.Namespace) -> int:
-    from companion.links.operator_socket import (
-        OperatorError,
-        default_socket_dir,
-        running_services,
-        send_command,
-        socket_path,
-    )
+    from companion.links.operator_socket import OperatorError, client_socket_dirs, find_sockets, send_command
 
-    socket_dir = args.socket_dir if args.socket_dir is not None else default_socket_dir()
-    if args.drone is not None:
-        targets = [(args.drone, socket_path(socket_dir, args.drone))]
-    else:
-        targets = running_services(socket_dir)
-        if not targets:
-            print(
-                f"guardian {command}: no Guardian service running (no control socket in {socket_dir})",
-                file=sys.stderr,
-            )
-            return 1
+    targets = find_sockets(args.socket_dir, args.drone)
+    if not targets:
+        where = ", ".join(str(d) for d in client_socket_dirs(args.socket_dir))
+        message = f"guardian {command}: no Guardian service running (no control socket in {where})"
+        print(message, file=sys.stderr)
+        return 1
     status = 0
     replies: list[dict[str, Any]] = []
     for drone_id, path in targets:

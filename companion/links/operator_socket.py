@@ -1,8 +1,17 @@
 """Operator control: one Unix socket per service, newline-delimited JSON, `start|abort|engage|status`.
 
-Socket: ``<dir>/guardian-<drone>.sock``; ``<dir>`` is given by configuration or ``--socket-dir``, else
-``$XDG_RUNTIME_DIR/guardian``, else ``/tmp/guardian-<uid>``. The directory is mode 0700 and the socket
-0600; a connecting process of another uid (``SO_PEERCRED``) is refused.
+Socket: ``<dir>/guardian-<drone>.sock``. The service's ``<dir>`` (``service_socket_dir``): ``--socket-dir``,
+else ``$GUARDIAN_SOCKET_DIR``, else ``$RUNTIME_DIRECTORY`` (set by systemd from the unit's
+``RuntimeDirectory=guardian/%i``: ``/run/guardian/<drone>``), else the user's directory
+``$XDG_RUNTIME_DIR/guardian``, else ``/tmp/guardian-<uid>``. The CLI (``find_sockets``) looks in
+``--socket-dir`` or ``$GUARDIAN_SOCKET_DIR`` when given, else in ``/run/guardian/<drone>/`` (the unit's
+location) and then in the user's directory. The directory is mode 0700 and the socket 0600; a connecting
+process of another uid (``SO_PEERCRED``) is refused.
+
+The client trusts a socket only after checking, before it sends anything: the directory is a real
+directory (not a symlink) owned by the client's uid with no group/other access, the socket file is a
+socket owned by that uid, and the process listening on it (``SO_PEERCRED``) runs as that uid. A socket
+planted by another user (e.g. a ``/tmp/guardian-<uid>`` made first by someone else) is refused.
 
 Protocol: one JSON object per line each way. Request ``{"command": "abort", "id": 7}`` (``id`` optional,
 echoed). Response ``{"ok": true, "command": "abort", "id": 7, "result": {...}}`` or
@@ -12,13 +21,17 @@ crash. ``abort`` is always delivered to the service, from any state; it is idemp
 Limits: a connection that sends no complete line within ``request_timeout_s`` (or does not read its
 replies for that long) gets an error and is closed; beyond ``max_clients`` connections at once, a new
 connection is still read for one request, served only if it is ``abort``, and otherwise told the service
-is busy — so neither a stuck script nor a pile of idle connections can keep an abort out.
+is busy. The server never holds more than ``max_connections`` connections (``connection_cap``: well below
+the process's file-descriptor limit): a connection arriving at the cap closes the oldest one that is not
+being answered, so the process always has a descriptor to accept the next one with. Neither a stuck script
+nor a pile of idle connections, however many, can keep an abort out.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import errno
 import inspect
 import json
 import math
@@ -27,6 +40,7 @@ import re
 import socket
 import stat
 import struct
+import time
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,7 +50,15 @@ COMMANDS = ("start", "abort", "engage", "status")
 MAX_REQUEST_BYTES = 4096
 REQUEST_TIMEOUT_S = 10.0
 MAX_CLIENTS = 16
+MAX_CONNECTIONS = 64  # hard cap on connections held at once (fewer under a low descriptor limit)
+FD_SHARE_FOR_CONNECTIONS = 4  # at most 1/4 of RLIMIT_NOFILE goes to operator connections
+LISTEN_BACKLOG = 64
+ACCEPT_BURST = 8  # connections accepted per readiness of the listening socket
+ACCEPT_RETRY_S = 0.1  # after an accept() failure that dropping a connection did not cure
+OUT_OF_DESCRIPTORS = frozenset({errno.EMFILE, errno.ENFILE, errno.ENOBUFS, errno.ENOMEM})
 SOCKET_NAME = re.compile(r"^guardian-(\d+)\.sock$")
+SOCKET_DIR_ENV = "GUARDIAN_SOCKET_DIR"  # overrides every default location, for the service and the CLI
+SYSTEM_RUNTIME_ROOT = Path("/run/guardian")  # the unit's RuntimeDirectory=guardian/%i is <this>/<drone>
 
 
 class OperatorError(RuntimeError):
@@ -62,10 +84,82 @@ class OperatorControl(Protocol):
 
 # --- paths -------------------------------------------------------------------------------------------
 def default_socket_dir() -> Path:
+    """The user's socket directory: ``$GUARDIAN_SOCKET_DIR``, ``$XDG_RUNTIME_DIR/guardian`` or
+    ``/tmp/guardian-<uid>``."""
+    override = os.environ.get(SOCKET_DIR_ENV)
+    if override:
+        return Path(override)
     runtime = os.environ.get("XDG_RUNTIME_DIR")
     if runtime:
         return Path(runtime) / "guardian"
     return Path(f"/tmp/guardian-{os.geteuid()}")
+
+
+def service_socket_dir(explicit: Path | None = None) -> Path:
+    """Where a service puts its socket: ``explicit``, ``$GUARDIAN_SOCKET_DIR``, systemd's
+    ``$RUNTIME_DIRECTORY`` (its first entry), else the user's directory."""
+    if explicit is not None:
+        return Path(explicit)
+    if os.environ.get(SOCKET_DIR_ENV):
+        return default_socket_dir()
+    runtime_directory = os.environ.get("RUNTIME_DIRECTORY", "").split(":")[0]
+    if runtime_directory:
+        return Path(runtime_directory)
+    return default_socket_dir()
+
+
+def system_socket_dir(drone_id: int, root: Path | None = None) -> Path:
+    """The unit's location for drone ``drone_id``: ``/run/guardian/<drone>``."""
+    return (SYSTEM_RUNTIME_ROOT if root is None else Path(root)) / str(drone_id)
+
+
+def client_socket_dirs(explicit: Path | None = None, *, system_root: Path | None = None) -> list[Path]:
+    """The directories the CLI searches, in order: ``explicit`` or ``$GUARDIAN_SOCKET_DIR`` alone when
+    given, else every ``/run/guardian/<N>`` then the user's directory."""
+    if explicit is not None:
+        return [Path(explicit)]
+    if os.environ.get(SOCKET_DIR_ENV):
+        return [default_socket_dir()]
+    root = SYSTEM_RUNTIME_ROOT if system_root is None else Path(system_root)
+    try:
+        numbered = sorted((int(p.name), p) for p in root.iterdir() if p.name.isdigit())
+    except OSError:
+        numbered = []
+    return [p for _, p in numbered] + [default_socket_dir()]
+
+
+def find_sockets(
+    explicit: Path | None = None, drone_id: int | None = None, *, system_root: Path | None = None
+) -> list[tuple[int, Path]]:
+    """(drone id, socket path) of the services the CLI can see, one per drone (the first directory in
+    ``client_socket_dirs`` order wins); with ``drone_id``, that drone only (its first candidate path
+    when none exists, so the caller can say where it looked)."""
+    dirs = client_socket_dirs(explicit, system_root=system_root)
+    found: dict[int, Path] = {}
+    for directory in dirs:
+        for number, path in running_services(directory):
+            found.setdefault(number, path)
+    if drone_id is not None:
+        if drone_id in found:
+            return [(drone_id, found[drone_id])]
+        root = SYSTEM_RUNTIME_ROOT if system_root is None else Path(system_root)
+        first = dirs[0] if explicit is not None or len(dirs) == 1 else system_socket_dir(drone_id, root)
+        return [(drone_id, socket_path(first, drone_id))]
+    return sorted(found.items())
+
+
+def connection_cap(limit: int = MAX_CONNECTIONS) -> int:
+    """Connections the server holds at once: ``limit``, or a quarter of the soft file-descriptor limit
+    if that is lower (at least 4), so accepting one more never fails for want of a descriptor."""
+    try:
+        import resource
+
+        soft, _hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    except (ImportError, OSError, ValueError):
+        return limit
+    if soft == resource.RLIM_INFINITY or soft <= 0:
+        return limit
+    return max(4, min(limit, soft // FD_SHARE_FOR_CONNECTIONS))
 
 
 def socket_path(socket_dir: Path, drone_id: int) -> Path:
@@ -74,7 +168,7 @@ def socket_path(socket_dir: Path, drone_id: int) -> Path:
 
 def ensure_socket_dir(socket_dir: Path | None) -> Path:
     """Create (0700) or check the socket directory: ours, a directory, no group/other access."""
-    path = Path(socket_dir) if socket_dir is not None else default_socket_dir()
+    path = service_socket_dir(socket_dir)
     try:
         path.mkdir(mode=0o700, parents=True, exist_ok=True)
         st = path.lstat()
@@ -140,6 +234,25 @@ def parse_request(line: bytes) -> tuple[str, object] | dict[str, Any]:
     return command, request_id
 
 
+@dataclass(eq=False)
+class _Connection:
+    """One accepted connection: its socket, the task serving it, its stream once it has one."""
+
+    sock: socket.socket
+    task: asyncio.Task[None] | None = None
+    writer: asyncio.StreamWriter | None = None
+
+    def drop(self) -> None:
+        """Release the descriptor now and stop serving."""
+        transport = self.writer.transport if self.writer is not None else None
+        if transport is not None:
+            transport.abort()
+        else:
+            self.sock.close()
+        if self.task is not None:
+            self.task.cancel()
+
+
 class OperatorServer:
     """The control endpoint of one service. ``await start()``, then ``await close()``."""
 
@@ -152,20 +265,29 @@ class OperatorServer:
         allowed_uid: int | None = None,
         request_timeout_s: float = REQUEST_TIMEOUT_S,
         max_clients: int = MAX_CLIENTS,
+        max_connections: int | None = None,
     ) -> None:
         self.control = control
         self.drone_id = drone_id
         self.socket_dir = socket_dir
         self.allowed_uid = os.geteuid() if allowed_uid is None else allowed_uid
         self.request_timeout_s = request_timeout_s
-        self.max_clients = max_clients
+        self.max_connections = connection_cap() if max_connections is None else max_connections
+        if self.max_connections < 2:
+            raise ValueError(f"max_connections must be at least 2, got {self.max_connections}")
+        self.max_clients = min(max_clients, self.max_connections - 1)
         self.path: Path | None = None
         self.refused_peers = 0
         self.bad_requests = 0
         self.timed_out = 0  # connections closed for not completing a line (or not reading) in time
         self.busy_refusals = 0  # requests refused because max_clients were connected
-        self._server: asyncio.base_events.Server | None = None
-        self._clients: set[asyncio.Task[None]] = set()
+        self.evicted = 0  # idle connections closed to make room at max_connections
+        self.most_connections = 0  # the most connections held at once
+        self.accept_errors = 0  # accept() failures other than "nothing waiting"
+        self._listener: socket.socket | None = None
+        self._loop: asyncio.AbstractEventLoop  # set by start()
+        self._clients: dict[_Connection, None] = {}  # in arrival order
+        self._answering: set[asyncio.Task[None]] = set()
 
     async def start(self) -> Path:
         directory = ensure_socket_dir(self.socket_dir)
@@ -176,30 +298,83 @@ class OperatorServer:
                     f"a Guardian service for drone {self.drone_id} is already running at {path}"
                 )
             path.unlink()  # stale socket of a service that died
-        self._server = await asyncio.start_unix_server(self._serve, path=str(path), limit=MAX_REQUEST_BYTES)
-        os.chmod(path, 0o600)
+        listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        try:
+            listener.bind(str(path))
+            os.chmod(path, 0o600)
+            listener.listen(LISTEN_BACKLOG)
+            listener.setblocking(False)
+        except OSError:
+            listener.close()
+            raise
+        self._listener = listener
+        self._loop = asyncio.get_running_loop()
+        self._loop.add_reader(listener.fileno(), self._accept)
         self.path = path
         return path
 
     async def close(self) -> None:
-        if self._server is not None:
-            self._server.close()
-            await self._server.wait_closed()
-            self._server = None
-        for task in list(self._clients):
-            task.cancel()
-        for task in list(self._clients):
-            with contextlib.suppress(asyncio.CancelledError):
-                await task
+        if self._listener is not None:
+            self._loop.remove_reader(self._listener.fileno())
+            self._listener.close()
+            self._listener = None
+        records = list(self._clients)
+        for record in records:
+            record.drop()
+        for record in records:
+            if record.task is not None:
+                with contextlib.suppress(asyncio.CancelledError):
+                    await record.task
         if self.path is not None:
             with contextlib.suppress(FileNotFoundError):
                 self.path.unlink()
             self.path = None
 
-    async def _serve(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+    def _accept(self) -> None:
+        """The listening socket is readable: accept a few connections, each counted (and room made at
+        the cap) the moment it is accepted, not when its task first runs."""
+        listener = self._listener
+        if listener is None:
+            return
+        for _ in range(ACCEPT_BURST):
+            try:
+                conn, _address = listener.accept()
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as err:
+                if err.errno in OUT_OF_DESCRIPTORS and self._drop_oldest_idle():
+                    continue  # a descriptor is free again: accept the connection still waiting
+                self.accept_errors += 1
+                self._loop.remove_reader(listener.fileno())  # retry shortly, do not spin
+                self._loop.call_later(ACCEPT_RETRY_S, self._resume_accepting, listener)
+                return
+            self._make_room()
+            record = _Connection(conn)
+            self._clients[record] = None
+            self.most_connections = max(self.most_connections, len(self._clients))
+            record.task = self._loop.create_task(self._run(record))
+
+    def _resume_accepting(self, listener: socket.socket) -> None:
+        if self._listener is listener:
+            self._loop.add_reader(listener.fileno(), self._accept)
+
+    async def _run(self, record: _Connection) -> None:
+        try:
+            record.sock.setblocking(False)
+            reader, writer = await asyncio.open_unix_connection(sock=record.sock, limit=MAX_REQUEST_BYTES)
+        except (OSError, ValueError, asyncio.CancelledError):  # dropped before it got a transport
+            record.sock.close()
+            self._clients.pop(record, None)
+            return
+        record.writer = writer
+        with contextlib.suppress(asyncio.CancelledError):  # cancelled: dropped at the cap or closing
+            await self._serve(reader, writer, record)
+
+    async def _serve(
+        self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter, record: _Connection
+    ) -> None:
         task = asyncio.current_task()
         assert task is not None
-        self._clients.add(task)
         try:
             sock = writer.get_extra_info("socket")
             try:
@@ -236,12 +411,37 @@ class OperatorServer:
         except (ConnectionError, OSError):
             pass
         finally:
-            self._clients.discard(task)
+            self._clients.pop(record, None)
+            self._answering.discard(task)
             writer.close()
             with contextlib.suppress(Exception):
                 await writer.wait_closed()
 
+    def _make_room(self) -> None:
+        """At ``max_connections``: drop the oldest connections not being answered (idle, or waiting for a
+        line) until there is room for one more."""
+        while len(self._clients) >= self.max_connections and self._drop_oldest_idle():
+            pass
+
+    def _drop_oldest_idle(self) -> bool:
+        for record in self._clients:
+            if record.task is None or record.task not in self._answering:
+                del self._clients[record]
+                self.evicted += 1
+                record.drop()
+                return True
+        return False
+
     async def _answer(self, writer: asyncio.StreamWriter, line: bytes, busy: bool = False) -> None:
+        task = asyncio.current_task()
+        if task is not None:
+            self._answering.add(task)
+        try:
+            await self._answer_line(writer, line, busy)
+        finally:
+            self._answering.discard(task)  # type: ignore[arg-type]
+
+    async def _answer_line(self, writer: asyncio.StreamWriter, line: bytes, busy: bool) -> None:
         parsed = parse_request(line)
         if isinstance(parsed, dict):
             self.bad_requests += 1
@@ -305,21 +505,81 @@ def _is_listening(path: Path) -> bool:
 
 
 # --- client ------------------------------------------------------------------------------------------
-def send_command(path: Path, command: str, drone_id: int, timeout_s: float = 3.0) -> dict[str, Any]:
-    """One request over a blocking socket; raises ``ServiceNotRunning`` or ``OperatorError``."""
+def check_socket_trust(path: Path, drone_id: int, expected_uid: int | None = None) -> None:
+    """Refuse a socket the client must not trust: its directory must be a real directory (``lstat``: not a
+    symlink) owned by ``expected_uid`` (default: ours) with no group/other access, and the socket file a
+    socket owned by that uid. Raises ``ServiceNotRunning`` (nothing there) or ``OperatorError``."""
+    uid = os.geteuid() if expected_uid is None else expected_uid
+    path = Path(path)
+    directory = path.parent
+    try:
+        dst = os.lstat(directory)
+    except FileNotFoundError:
+        raise ServiceNotRunning(drone_id, path, "no socket directory") from None
+    except OSError as err:
+        raise OperatorError(f"drone {drone_id}: socket directory {directory}: {err.strerror}") from None
+    refuse = f"drone {drone_id}: refusing the socket {path}:"
+    if not stat.S_ISDIR(dst.st_mode):
+        raise OperatorError(f"{refuse} {directory} is not a directory (a symlink?)")
+    if dst.st_uid != uid:
+        raise OperatorError(f"{refuse} its directory is owned by uid {dst.st_uid}, not uid {uid} (planted?)")
+    mode = stat.S_IMODE(dst.st_mode)
+    if mode & 0o077:
+        raise OperatorError(f"{refuse} its directory has mode {mode:04o}; it must be 0700")
+    try:
+        sst = os.lstat(path)
+    except FileNotFoundError:
+        raise ServiceNotRunning(drone_id, path, "no socket") from None
+    except OSError as err:
+        raise OperatorError(f"drone {drone_id}: {path}: {err.strerror}") from None
+    if not stat.S_ISSOCK(sst.st_mode):
+        raise OperatorError(f"{refuse} it is not a socket")
+    if sst.st_uid != uid:
+        raise OperatorError(f"{refuse} it is owned by uid {sst.st_uid}, not uid {uid} (planted?)")
+
+
+def _connect_waiting(sock: socket.socket, path: Path, timeout_s: float) -> None:
+    """``connect``, trying again while the listening backlog is full (a Unix socket with a timeout answers
+    EAGAIN at once then, rather than waiting), up to ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    delay_s = 0.005
+    while True:
+        try:
+            sock.connect(str(path))
+            return
+        except BlockingIOError:
+            if time.monotonic() + delay_s > deadline:
+                raise TimeoutError from None
+            time.sleep(delay_s)
+            delay_s = min(2 * delay_s, 0.1)
+
+
+def send_command(
+    path: Path, command: str, drone_id: int, timeout_s: float = 3.0, *, expected_uid: int | None = None
+) -> dict[str, Any]:
+    """One request over a blocking socket; raises ``ServiceNotRunning`` or ``OperatorError``.
+
+    Nothing is sent before ``check_socket_trust`` has passed and the listening process's uid
+    (``SO_PEERCRED``) is ``expected_uid`` (default: ours)."""
     if command not in COMMANDS:
         raise OperatorError(f"unknown command {command!r}; one of {list(COMMANDS)}")
-    if not path.exists():
-        raise ServiceNotRunning(drone_id, path, "no socket")
+    uid = os.geteuid() if expected_uid is None else expected_uid
+    check_socket_trust(path, drone_id, uid)
     sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     sock.settimeout(timeout_s)
     try:
         try:
-            sock.connect(str(path))
+            _connect_waiting(sock, path, timeout_s)
         except (ConnectionRefusedError, FileNotFoundError):
             raise ServiceNotRunning(drone_id, path, "nothing listening on the socket") from None
         except PermissionError:
             raise OperatorError(f"no permission to use {path} (another user's service?)") from None
+        server_uid = peer_uid(sock)
+        if server_uid != uid:
+            raise OperatorError(
+                f"drone {drone_id}: refusing the socket {path}: it is served by uid {server_uid}, "
+                f"not uid {uid} (planted?)"
+            )
         with contextlib.suppress(BrokenPipeError, ConnectionResetError):  # refused: its reply is waiting
             sock.sendall(json.dumps({"command": command}).encode() + b"\n")
         data = b""
