@@ -25,7 +25,7 @@ def test_symmetric_delay_gives_the_exact_offset() -> None:
 
 def test_min_rtt_filter_beats_the_mean_under_asymmetric_jitter() -> None:
     rng = random.Random(5)
-    true_offset = -1.7
+    true_offset = -0.17
     est = ClockOffsetEstimator(window=16)
     naive = []
     t = 1000.0
@@ -47,9 +47,9 @@ def test_error_bound_holds_for_every_sample() -> None:
     est = ClockOffsetEstimator()
     for i in range(50):
         up, down = rng.uniform(0, 0.05), rng.uniform(0, 0.05)
-        s = est.add(*exchange(3.0, float(i), up, rng.uniform(0, 0.01), down))
-        assert s is not None and abs(s.offset_s - 3.0) <= s.delay_s / 2 + 1e-12
-        assert math.isclose(s.offset_s - 3.0, (up - down) / 2, abs_tol=1e-9)
+        s = est.add(*exchange(0.3, float(i), up, rng.uniform(0, 0.01), down))
+        assert s is not None and abs(s.offset_s - 0.3) <= s.delay_s / 2 + 1e-12
+        assert math.isclose(s.offset_s - 0.3, (up - down) / 2, abs_tol=1e-9)
 
 
 def test_inconsistent_exchange_ignored_and_nothing_known_before_first() -> None:
@@ -63,8 +63,8 @@ def test_inconsistent_exchange_ignored_and_nothing_known_before_first() -> None:
 
 def test_peer_time_converted_to_ours_and_old_samples_expire() -> None:
     est = ClockOffsetEstimator(max_sample_age_s=10.0)
-    est.add(*exchange(2.0, 0.0, 0.001, 0.0, 0.001))
-    assert math.isclose(est.peer_to_local_s(52.0), 50.0)
+    est.add(*exchange(0.2, 0.0, 0.001, 0.0, 0.001))
+    assert math.isclose(est.peer_to_local_s(52.0), 51.8)
     assert est.offset_s(now_s=5.0) is not None
     assert est.offset_s(now_s=100.0) is None
 
@@ -101,3 +101,47 @@ def test_best_is_the_first_minimum_delay_recent_sample_whatever_was_asked_before
         now = rng.choice((None, i / 4.0, i / 4.0 + 3.0, i / 4.0 - 1.0))
         for _ in range(2):
             assert est.best(now) is plain(now)
+
+
+# --- what is trusted (issue 17, item 6) ---------------------------------------------------------------------
+def test_the_delayed_pong_attack_is_refused() -> None:
+    """The issue's attack: every PONG held back 0.9 s on its way (inside the 1 s age window) would move
+    the offset by 0.45 s. Those samples are refused, so nothing pairs on them."""
+    est = ClockOffsetEstimator()
+    for i in range(16):
+        assert est.add(*exchange(0.0, float(i), 0.002, 0.0005, 0.002 + 0.9)) is None
+    assert est.refused_round_trip == 16 and est.best() is None
+    assert est.peer_to_local_checked(100.0) is None and not est.usable()
+
+
+def test_a_delayed_pong_among_good_ones_changes_nothing() -> None:
+    est = ClockOffsetEstimator()
+    est.add(*exchange(0.1, 0.0, 0.003, 0.0005, 0.003))
+    assert est.add(*exchange(0.1, 1.0, 0.001, 0.0005, 0.001 + 0.9)) is None
+    assert math.isclose(est.offset_s(), 0.1, abs_tol=1e-9)
+    assert math.isclose(est.peer_to_local_checked(100.1), 100.0)
+
+
+def test_a_delay_under_the_round_trip_cap_shifts_at_most_the_uncertainty_it_reports() -> None:
+    """An attacker who holds every PONG back just under the cap: the offset moves by half of it, and its
+    uncertainty says so; above max_uncertainty_s it no longer pairs ranges or corrects times."""
+    est = ClockOffsetEstimator()
+    for i in range(16):
+        assert est.add(*exchange(0.0, float(i), 0.001, 0.0, 0.001 + 0.19)) is not None
+    assert abs(est.offset_s()) <= est.uncertainty_s() + 1e-12
+    assert est.uncertainty_s() > est.max_uncertainty_s and est.peer_to_local_checked(5.0) is None
+    small = ClockOffsetEstimator()
+    small.add(*exchange(0.0, 0.0, 0.001, 0.0, 0.001 + 0.09))
+    local = small.peer_to_local_checked(5.0)
+    assert local is not None and abs(local - 5.0) <= small.max_uncertainty_s
+
+
+def test_an_offset_beyond_the_sync_tolerance_is_refused() -> None:
+    from companion.links.clock import SYNC_TOLERANCE_S
+    from companion.links.validate import ValidatorConfig
+
+    est = ClockOffsetEstimator()
+    assert est.max_offset_s == SYNC_TOLERANCE_S == ValidatorConfig.max_future_s == 0.5
+    assert est.add(*exchange(0.7, 0.0, 0.001, 0.0, 0.001)) is None and est.refused_offset == 1
+    assert est.add(*exchange(-0.45, 0.0, 0.001, 0.0, 0.001)) is not None
+    assert not ClockOffsetEstimator().usable()  # nothing known yet: not usable

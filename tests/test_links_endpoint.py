@@ -8,6 +8,7 @@ import socket
 import time
 from collections.abc import Callable
 
+import pytest
 from links_helpers import KEY, peer_state, range_
 
 from companion.links.codec import Kind
@@ -153,3 +154,90 @@ def test_preset_configs_take_only_their_kinds_and_sender() -> None:
     peer = DatagramValidator(peer_link_config(KEYS, 2, max_age_s=0.2))
     assert peer.accept(sign(peer_state(), sender=2), NOW_S) is not None
     assert peer.accept(sign(peer_state(), sender=2, seq=2, ts=NOW_S - 0.3), NOW_S) is None
+
+
+class DelayingRelay(asyncio.DatagramProtocol):
+    """Between A and B on loopback: forwards A's datagrams to B at once and B's to A ``delay_s`` later
+    (an attacker on the path holding the PONGs back)."""
+
+    def __init__(self, a: tuple[str, int], b: tuple[str, int], delay_s: float) -> None:
+        self.a, self.b, self.delay_s = a, b, delay_s
+        self.transport: asyncio.DatagramTransport | None = None
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self.transport = transport  # type: ignore[assignment]
+
+    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        assert self.transport is not None
+        if addr == self.a:
+            self.transport.sendto(data, self.b)
+        else:
+            asyncio.get_running_loop().call_later(self.delay_s, self.transport.sendto, data, self.a)
+
+
+async def test_pongs_held_back_by_the_path_give_no_clock_offset() -> None:
+    """The issue's attack over a real link: PONGs delayed 0.9 s are accepted as datagrams (inside the
+    1 s age window) but refused as clock samples, so the service has no offset to pair ranges with."""
+    a, b = await pair()
+    loop = asyncio.get_running_loop()
+    transport, _relay = await loop.create_datagram_endpoint(
+        lambda: DelayingRelay(local_address(a), local_address(b), 0.9), local_addr=("127.0.0.1", 0)
+    )
+    try:
+        a.default_remote = transport.get_extra_info("sockname")[:2]
+        for _ in range(5):
+            assert a.send_ping()
+            await asyncio.sleep(0.01)
+        await until(lambda: a.counters()["accepted"].get("PONG") == 5)
+        est = a.clock_offset(2)
+        assert est.refused_round_trip == 5 and est.best() is None
+        assert est.peer_to_local_checked(time.time()) is None
+    finally:
+        transport.close()
+        a.close()
+        b.close()
+
+
+# --- sequence numbers across restarts, whatever the wall clock says (issue 17, item 6) -------------------
+def restarted_sender_accepted(tmp_path, store_file: bool) -> tuple[bool, list]:
+    """A sender that signed for a while, then restarts with its clock an hour behind (a companion that
+    boots before its clock is set), and signs again once the clock is right: does its peer accept it?"""
+    from links_helpers import NOW_S
+
+    from companion.links.endpoint import SequenceStore
+    from companion.links.validate import DatagramValidator
+
+    validator = DatagramValidator(config({1}))
+    store = (lambda: SequenceStore(tmp_path / "sequence-drone1")) if store_file else (lambda: None)
+    first = Signer(1, KEYS, Clocks(wall_s=lambda: NOW_S), store())
+    for _ in range(100):
+        assert validator.accept(first.sign(range_()), NOW_S) is not None
+    clock = [NOW_S + 5.0 - 3600.0]  # the restart: its clock an hour behind
+    second = Signer(1, KEYS, Clocks(wall_s=lambda: clock[0]), store())
+    clock[0] = NOW_S + 5.0  # time sync sets the clock; datagrams are now on time
+    results = [validator.accept(second.sign(range_()), NOW_S + 5.0) for _ in range(3)]
+    return all(r is not None for r in results), list(validator.rejected)
+
+
+def test_a_sender_restarted_with_an_earlier_clock_is_accepted(tmp_path) -> None:
+    accepted, rejections = restarted_sender_accepted(tmp_path, store_file=True)
+    assert accepted and rejections == []
+    # without the store (the wall-clock seed) it is locked out: what the issue found
+    accepted, rejections = restarted_sender_accepted(tmp_path / "none", store_file=False)
+    assert not accepted and rejections == [Rejection.SEQUENCE_TOO_OLD]
+
+
+def test_the_sequence_store_reserves_blocks_before_using_them(tmp_path) -> None:
+    from companion.links.endpoint import SequenceStore
+
+    store = SequenceStore(tmp_path / "seq", block=10)
+    signer = Signer(1, KEYS, Clocks(wall_s=lambda: 0.0), store)
+    used = [signer.sign(range_()) for _ in range(25)]
+    sequences = [int.from_bytes(d[6:14], "big") for d in used]
+    assert sequences == sorted(set(sequences)) and sequences[0] == 1
+    assert store.stored() > sequences[-1]  # the file is always ahead of every number used
+    again = Signer(1, KEYS, Clocks(wall_s=lambda: 0.0), SequenceStore(tmp_path / "seq", block=10))
+    assert int.from_bytes(again.sign(range_())[6:14], "big") > sequences[-1]
+    (tmp_path / "bad").write_text("not a number\n")
+    with pytest.raises(OSError, match="is not a sequence number"):
+        Signer(1, KEYS, store=SequenceStore(tmp_path / "bad"))

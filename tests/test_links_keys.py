@@ -74,3 +74,45 @@ def test_missing_file_and_directory_refused(tmp_path: Path) -> None:
 def test_short_in_memory_key_refused() -> None:
     with pytest.raises(KeyFileError, match="at least"):
         LinkKeys.single(b"short")
+
+
+# --- opened without following symlinks, checked on the handle, and its directory (issue 17, item 6) ------
+def test_a_symlink_to_a_good_key_file_is_refused(tmp_path: Path) -> None:
+    target = write_key(tmp_path, f"{HEX_A}\n")
+    link = tmp_path / "via-symlink.key"
+    link.symlink_to(target)
+    with pytest.raises(KeyFileError, match="is a symlink; give the file itself"):
+        load_keys(link)
+    assert load_keys(target).signing_key  # the file itself is fine
+
+
+@pytest.mark.parametrize("mode", [0o770, 0o757, 0o1777])
+def test_a_key_in_a_directory_others_can_write_to_is_refused(tmp_path: Path, mode: int) -> None:
+    directory = tmp_path / "keys"
+    directory.mkdir()
+    path = write_key(directory, f"{HEX_A}\n")
+    directory.chmod(mode)
+    with pytest.raises(KeyFileError, match=f"its directory {directory} has mode {mode:04o}: group/other"):
+        load_keys(path)
+    directory.chmod(0o750)  # /etc/guardian as the deployment guide installs it
+    assert load_keys(path).signing_key
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="a directory of another uid needs root to make")
+def test_a_key_in_another_users_directory_is_refused(tmp_path: Path) -> None:
+    directory = tmp_path / "keys"
+    directory.mkdir(mode=0o755)
+    path = write_key(directory, f"{HEX_A}\n")
+    os.chown(directory, 65534, 65534)
+    with pytest.raises(KeyFileError, match="owned by uid 65534, not by root or this user"):
+        load_keys(path)
+
+
+def test_a_fifo_or_an_oversized_file_is_refused_without_hanging(tmp_path: Path) -> None:
+    fifo = tmp_path / "fifo.key"
+    os.mkfifo(fifo, 0o600)
+    with pytest.raises(KeyFileError, match="not a regular file"):
+        load_keys(fifo)  # O_NONBLOCK: opening a FIFO with no writer does not block
+    big = write_key(tmp_path, f"{HEX_A}\n" + "# padding\n" * 1000)
+    with pytest.raises(KeyFileError, match="larger than 4096 bytes"):
+        load_keys(big)

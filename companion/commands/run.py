@@ -8,6 +8,7 @@ disarmed, 1 stopped by a signal, 3 autopilot/link/socket set-up failed, 4 intern
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -60,6 +61,9 @@ def run(args: argparse.Namespace) -> int:
 
     from companion.flight.service import GuardianService, ServiceConfig
 
+    # systemd's StateDirectory= (the unit: /var/lib/guardian) keeps the peer link's sequence numbers
+    state_directory = os.environ.get("STATE_DIRECTORY", "").split(":")[0]
+    sequence_file = Path(state_directory) / f"sequence-drone{args.drone}" if state_directory else None
     config = ServiceConfig(
         mission=mission,
         drone_id=args.drone,
@@ -67,6 +71,7 @@ def run(args: argparse.Namespace) -> int:
         keys=keys,
         socket_dir=args.socket_dir,
         log_path=args.log,
+        sequence_file=sequence_file,
         freeze_gc_after_start=True,
     )
 

@@ -95,7 +95,7 @@ from companion.links import (
     range_feed_config,
     target1_config,
 )
-from companion.links.endpoint import LinkEndpoint, Received
+from companion.links.endpoint import LinkEndpoint, Received, SequenceStore
 from companion.links.operator_socket import LatchedCommands, OperatorError, OperatorServer
 from companion.mission import Mission
 
@@ -136,6 +136,9 @@ class ServiceConfig:
     socket_dir: Path | None = None
     log_path: Path | None = None
     clocks: Clocks = field(default_factory=Clocks)
+    # the peer link's sequence numbers persist here across restarts (links.endpoint.SequenceStore); None:
+    # seeded from the wall clock
+    sequence_file: Path | None = None
     # the process is this service's (guardian run): once started, move every object so far (modules,
     # MAVSDK, mission) out of the collector's reach (gc.freeze), so a full collection stays short
     freeze_gc_after_start: bool = False
@@ -334,7 +337,8 @@ class GuardianService:
             )
         await self.adapter.connect(timeout_s=m.flight.autopilot_connect_timeout_s)
         row, other = cfg.row, 1 - cfg.row
-        signer = Signer(cfg.drone_id, cfg.keys, cfg.clocks)
+        store = SequenceStore(cfg.sequence_file) if cfg.sequence_file is not None else None
+        signer = Signer(cfg.drone_id, cfg.keys, cfg.clocks, store)
         self.peer_link = await open_endpoint(
             (links.bind_host, links.peer_ports[row]),
             peer_link_config(cfg.keys, cfg.peer_id),
@@ -572,11 +576,13 @@ class GuardianService:
                 self._peer_velocity_ned_m_s = np.array(peer.velocity_ned_m_s)
                 # the peer's position is where it was at its range's time (or when it sent the report)
                 position_time_s = peer.range_time_s if peer.range_valid else header.timestamp_s
-                self._peer_position_wall_s = offset.peer_to_local_s(position_time_s, now_wall)
+                # on our clock through the offset only while it is usable (clock.py), else its arrival
+                local_s = offset.peer_to_local_checked(position_time_s, now_wall)
+                self._peer_position_wall_s = peer_rec.received_wall_s if local_s is None else local_s
             if peer.mission_state in PEER_HAS_EPOCH:  # an int: MissionState hashes and compares as one
                 self.step_clock.observe_peer(header.timestamp_s, peer.orbit_step)
-            if peer.range_valid and peer_fresh:
-                peer_time_s = offset.peer_to_local_s(peer.range_time_s, now_wall)
+            if peer.range_valid and peer_fresh:  # not paired while the offset is unusable
+                peer_time_s = offset.peer_to_local_checked(peer.range_time_s, now_wall)
         # both ranges with the positions they were measured from (companion.flight.range_history)
         max_skew_s = self.mission.links.max_range_pair_skew_s
         pair = pair_ranges(self._own_ranges, own_valid, peer_time_s, now_wall, max_skew_s)

@@ -14,10 +14,12 @@ import asyncio
 import contextlib
 import itertools
 import math
+import os
 import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from companion.links import codec
 from companion.links.clock import ClockOffsetEstimator
@@ -50,21 +52,93 @@ class Received:
         return self.datagram.payload
 
 
+SEQUENCE_BLOCK = 1 << 24  # sequence numbers reserved per write of the store (days of datagrams)
+
+
+class SequenceStore:
+    """The next unreserved sequence number of one sender, kept in a file, so that a restarted sender
+    continues above every number it has used whatever its wall clock says (issue 17: a companion that
+    booted before its clock was set started below what its peer had seen and was locked out).
+
+    ``reserve(at_least)`` returns the start of a block of ``block`` numbers, no lower than ``at_least``
+    nor than anything reserved before, and writes the block's end to the file (atomically: a temporary
+    file, fsync, rename) before any of it is used. A crash loses at most the rest of a block.
+    """
+
+    def __init__(self, path: str | os.PathLike[str], block: int = SEQUENCE_BLOCK) -> None:
+        self.path = Path(path)
+        self.block = block
+        self.write_errors = 0
+        self.last_error = ""
+
+    def stored(self) -> int:
+        """The next unreserved number in the file (0 if there is no file); ``OSError`` if unreadable."""
+        try:
+            fd = os.open(self.path, os.O_RDONLY | os.O_NOFOLLOW)
+        except FileNotFoundError:
+            return 0
+        with os.fdopen(fd, "rb") as file:
+            text = file.read(64).decode("ascii", "replace").strip()
+        if not text.isdigit():
+            raise OSError(f"sequence file {self.path}: {text[:20]!r} is not a sequence number")
+        return int(text)
+
+    def reserve(self, at_least: int) -> int:
+        start = max(self.stored(), at_least)
+        self._write(start + self.block)
+        return start
+
+    def _write(self, value: int) -> None:
+        tmp = self.path.with_name(f".{self.path.name}.tmp")
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW, 0o600)
+        try:
+            os.write(fd, f"{value}\n".encode())
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        os.replace(tmp, self.path)
+        dir_fd = os.open(self.path.parent, os.O_RDONLY | os.O_DIRECTORY)
+        try:
+            os.fsync(dir_fd)
+        finally:
+            os.close(dir_fd)
+
+
 class Signer:
     """Signs outgoing payloads with our sender id and a strictly increasing sequence number.
 
-    The first sequence number is the wall clock in microseconds, so a restarted sender continues above
-    what its peers have already seen (at up to a million datagrams per second).
+    With a ``SequenceStore`` the numbers continue above every number this sender used before, across
+    restarts, whatever the wall clock says. Without one, the first number is the wall clock in
+    microseconds, so a restarted sender continues above what its peers have seen only if its clock has
+    not gone back (at up to a million datagrams per second).
     """
 
-    def __init__(self, sender_id: int, keys: LinkKeys, clocks: Clocks | None = None) -> None:
+    def __init__(
+        self, sender_id: int, keys: LinkKeys, clocks: Clocks | None = None, store: SequenceStore | None = None
+    ) -> None:
         self.sender_id = sender_id
         self.keys = keys
         self.clocks = clocks or Clocks()
+        self.store = store
         self._sequence = int(self.clocks.wall_s() * 1e6)
+        self._reserved_end = math.inf
+        if store is not None:
+            self._sequence = store.reserve(self._sequence)
+            self._reserved_end = self._sequence + store.block
+
+    def _reserve_more(self) -> None:
+        assert self.store is not None
+        try:
+            self._sequence = self.store.reserve(self._sequence)
+        except OSError as err:  # keep signing (the numbers still increase); the next block tries again
+            self.store.write_errors += 1
+            self.store.last_error = f"{type(err).__name__}: {err}"
+        self._reserved_end = self._sequence + self.store.block
 
     def sign(self, payload: codec.Payload, timestamp_s: float | None = None) -> bytes:
         self._sequence += 1
+        if self._sequence >= self._reserved_end:
+            self._reserve_more()
         return codec.encode(
             payload,
             sender_id=self.sender_id,

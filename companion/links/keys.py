@@ -8,6 +8,7 @@ receive. Rotation without downtime: deploy ``[old, new]`` everywhere, then ``[ne
 from __future__ import annotations
 
 import binascii
+import errno
 import os
 import stat
 from dataclasses import dataclass
@@ -15,6 +16,7 @@ from pathlib import Path
 
 MIN_KEY_BYTES = 32
 MAX_KEYS = 2
+MAX_KEY_FILE_BYTES = 4096  # two keys and comments fit many times over
 
 
 class KeyFileError(ValueError):
@@ -35,31 +37,68 @@ class LinkKeys:
         return f"LinkKeys(<{len(self.accepted_keys)} key(s)>)"
 
 
+def check_key_directory(path: Path) -> None:
+    """The key file's directory: a directory owned by us or root and writable by no one else (otherwise
+    another user could put their own key file in its place)."""
+    directory = path.parent
+    try:
+        st = os.stat(directory)
+    except OSError as err:
+        raise KeyFileError(f"key file {path}: its directory {directory}: {err.strerror}") from None
+    if not stat.S_ISDIR(st.st_mode):
+        raise KeyFileError(f"key file {path}: {directory} is not a directory")
+    if st.st_uid not in (0, os.geteuid()):
+        raise KeyFileError(
+            f"key file {path}: its directory {directory} is owned by uid {st.st_uid}, "
+            "not by root or this user"
+        )
+    mode = stat.S_IMODE(st.st_mode)
+    if mode & 0o022:
+        raise KeyFileError(
+            f"key file {path}: its directory {directory} has mode {mode:04o}: group/other may write to it "
+            f"(chmod go-w {directory})"
+        )
+
+
 def check_key(key: bytes, where: str) -> None:
     if len(key) < MIN_KEY_BYTES:
         raise KeyFileError(f"{where}: key is {len(key)} bytes, at least {MIN_KEY_BYTES} are required")
 
 
 def load_keys(path: str | os.PathLike[str]) -> LinkKeys:
-    """Read the keys in ``path``: a regular file owned by us, mode 0600 or stricter."""
+    """Read the keys in ``path``: a regular file owned by us, mode 0600 or stricter, in a directory owned
+    by us or root that no one else can write to.
+
+    The file is opened without following a symlink (``O_NOFOLLOW``) and checked on the open handle
+    (``fstat``), so what is checked is what is read: no swap between a check by name and the read."""
     path = Path(path)
+    check_key_directory(path)
     try:
-        st = path.stat()
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC)
     except OSError as err:
+        if err.errno == errno.ELOOP:
+            raise KeyFileError(f"key file {path}: is a symlink; give the file itself") from None
         raise KeyFileError(f"key file {path}: cannot read it ({err.strerror})") from None
+    st = os.fstat(fd)
     if not stat.S_ISREG(st.st_mode):
+        os.close(fd)
         raise KeyFileError(f"key file {path}: not a regular file")
-    mode = stat.S_IMODE(st.st_mode)
-    if mode & 0o077:
-        raise KeyFileError(
-            f"key file {path} has mode {mode:04o}: group/other must have no access (chmod 600 {path})"
-        )
-    if st.st_uid != os.geteuid():
-        raise KeyFileError(f"key file {path} is owned by uid {st.st_uid}, not by this user ({os.geteuid()})")
-    try:
-        text = path.read_text(encoding="ascii")
-    except (OSError, UnicodeDecodeError) as err:
-        raise KeyFileError(f"key file {path}: cannot read it as ASCII hex ({err})") from None
+    with os.fdopen(fd, "rb") as file:
+        mode = stat.S_IMODE(st.st_mode)
+        if mode & 0o077:
+            raise KeyFileError(
+                f"key file {path} has mode {mode:04o}: group/other must have no access (chmod 600 {path})"
+            )
+        if st.st_uid != os.geteuid():
+            raise KeyFileError(
+                f"key file {path} is owned by uid {st.st_uid}, not by this user ({os.geteuid()})"
+            )
+        try:
+            text = file.read(MAX_KEY_FILE_BYTES + 1).decode("ascii")
+        except (OSError, UnicodeDecodeError) as err:
+            raise KeyFileError(f"key file {path}: cannot read it as ASCII hex ({err})") from None
+    if len(text) > MAX_KEY_FILE_BYTES:
+        raise KeyFileError(f"key file {path}: larger than {MAX_KEY_FILE_BYTES} bytes; not a key file")
     keys: list[bytes] = []
     for number, raw in enumerate(text.splitlines(), start=1):
         line = raw.split("#", 1)[0].strip()

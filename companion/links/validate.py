@@ -15,6 +15,7 @@ from enum import Enum
 
 from companion.core.statemachine import MissionState, Zone
 from companion.links import codec
+from companion.links.clock import SYNC_TOLERANCE_S
 from companion.links.codec import Datagram, Kind, PeerState, Ping, Pong, Range, Target1
 from companion.links.keys import LinkKeys
 
@@ -53,7 +54,7 @@ class ValidatorConfig:
     allowed_senders: frozenset[int]
     allowed_kinds: frozenset[Kind]
     max_age_s: float = 1.0  # how far the header timestamp may lag our wall clock
-    max_future_s: float = 0.5  # how far it may lead it (clock disagreement)
+    max_future_s: float = SYNC_TOLERANCE_S  # how far it may lead it (clock disagreement)
     replay_window: int = 64
     limits: ValueLimits = field(default_factory=ValueLimits)
 
