@@ -79,6 +79,63 @@ def _dry_run(name: str, out: Path) -> tuple[int, dict, str]:
     return done.returncode, summary, done.stderr[-3000:]
 
 
+def test_a_dry_run_aborted_from_a_second_terminal_ends_safe(tmp_path) -> None:
+    """The rehearsal of the operator's abort: the dry run prints the command for another terminal and its
+    services listen in the operator's default socket directory (this run's own, through
+    $GUARDIAN_SOCKET_DIR); a second process runs `guardian abort --all` once both fly the protect orbit.
+    The run ends in the documented safe state (both ABORT, landed and disarmed) within 60 s of the abort,
+    exits non-zero (3) and its last line says it was aborted."""
+    import time
+
+    from sitl.dryrun.analysis import OPERATOR_ABORT_SAFE_STATE
+
+    env = {**os.environ, "GUARDIAN_SOCKET_DIR": str(tmp_path / "sockets"), RUN_MARKER: uuid.uuid4().hex}
+    dry_run = subprocess.Popen(
+        [sys.executable, "-m", "companion", "dry-run", "--out", str(tmp_path / "run")],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT,
+    )  # fmt: skip
+    terminal = [sys.executable, "-m", "companion"]
+
+    def second_terminal(*args: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run([*terminal, *args], capture_output=True, text=True, env=env, timeout=30)
+
+    try:
+        assert dry_run.stderr is not None
+        console = dry_run.stderr.readline()
+        while "operator console" not in console and console:
+            console = dry_run.stderr.readline()
+        assert console.strip().endswith("operator console: guardian status|engage|abort --all"), console
+        deadline = time.monotonic() + 120.0
+        states: list[str] = []
+        while time.monotonic() < deadline:
+            status = second_terminal("status", "--all", "--json")
+            if status.returncode == 0:
+                states = [r["result"]["state"] for r in json.loads(status.stdout)]
+                if states == ["PROTECT", "PROTECT"]:
+                    break
+            time.sleep(0.5)
+        assert states == ["PROTECT", "PROTECT"], states
+        abort = second_terminal("abort", "--all")
+        aborted_at = time.monotonic()
+        assert abort.returncode == 0, abort.stderr
+        assert abort.stdout.count("abort accepted") == 2, abort.stdout
+        _out, err = dry_run.communicate(timeout=120)
+        ended_s = time.monotonic() - aborted_at
+    finally:
+        if dry_run.poll() is None:
+            dry_run.send_signal(2)
+            dry_run.wait(60)
+    last = err.strip().splitlines()[-1]
+    print(f"abort -> dry run ended: {ended_s:.1f} s; last line: {last}")
+    assert dry_run.returncode == 3, err[-2000:]
+    assert last.startswith("guardian dry-run: aborted by the operator (`guardian abort` to guardian 1 and")
+    assert OPERATOR_ABORT_SAFE_STATE in last
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert [g["final_state"] for g in summary["guardians"]] == ["ABORT", "ABORT"]
+    assert all(g["vehicle_end"]["landed"] and not g["vehicle_end"]["armed"] for g in summary["guardians"])
+    assert ended_s <= 60.0, f"the dry run took {ended_s:.1f} s after the abort to end"
+
+
 @pytest.fixture(scope="module")
 def dry_runs(tmp_path_factory: pytest.TempPathFactory):
     root = tmp_path_factory.mktemp("dry-runs")

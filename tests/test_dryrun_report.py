@@ -206,3 +206,23 @@ def test_exit_status_needs_a_hit_outside_z1_and_the_mission_ending_in_landed() -
     assert status == 3 and fields["fault_outcome_met"] and "documented safe state" in text
     status, text, fields = decide(_facts(None, [plan], []), ["ABORT", "ABORT"], ["x", "y"])
     assert status == 1 and not fields["fault_outcome_met"] and "never injected" in text
+
+
+def test_an_abort_from_another_terminal_is_the_rehearsal_not_a_failure() -> None:
+    """`guardian abort` the dry run did not send (a second terminal): both ABORT and landed is the
+    documented safe state (exit 3, a result that says so); the dry run's own aborts do not count."""
+    from sitl.dryrun.analysis import OPERATOR_ABORT_SAFE_STATE, decide
+
+    reasons = ["operator abort -> rtl", "peer aborted -> rtl"]
+    status, text, _ = decide(_facts(None), ["ABORT", "ABORT"], reasons)
+    assert status == 3 and text.startswith("aborted by the operator (`guardian abort` to guardian 1)")
+    assert OPERATOR_ABORT_SAFE_STATE in text
+    facts = _facts(None)
+    facts.aborts_sent.extend([1, 2])  # the dry run's own (timeout) abort: a failed run, as before
+    status, text, _ = decide(facts, ["ABORT", "ABORT"], reasons)
+    assert status == 1 and text.startswith("failed: Target 2 not intercepted")
+    flying = _facts(None)
+    down = flying.final_truth[0]
+    flying.final_truth[1] = type(down)(landed=False, armed=True, failed=False, mode=down.mode)
+    status, text, _ = decide(flying, ["ABORT", "TAKEDOWN"], ["operator abort -> rtl", ""])
+    assert status == 1 and "NOT the documented safe state" in text

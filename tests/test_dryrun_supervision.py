@@ -18,7 +18,7 @@ import pytest
 from companion.mission import load_mission
 from sitl.dryrun.records import read_jsonl
 from sitl.dryrun.run import DryRunConfig, run_dry_run
-from sitl.dryrun.supervisor import ServiceProcess, live_group_members
+from sitl.dryrun.supervisor import ServiceProcess, claim_socket_dir, live_group_members
 
 FAKE = (sys.executable, str(Path(__file__).with_name("dryrun_fake_service.py")))
 
@@ -198,3 +198,33 @@ def test_sigterm_to_guardian_dry_run_stops_its_services_too(tmp_path) -> None:
 def _service_pids(out_dir: Path) -> list[int]:
     """The `guardian run` processes of the dry run writing to ``out_dir``."""
     return _processes_of_run(out_dir, lambda argv: b"run" in argv)
+
+
+async def test_the_dry_run_takes_the_default_socket_directory_only_when_free(tmp_path) -> None:
+    from companion.links.operator_socket import LatchedCommands, OperatorServer
+
+    default = tmp_path / "default"
+    first = claim_socket_dir(default)
+    try:
+        assert first.path == default and not first.private
+        assert first.operator_hint() == "guardian status|engage|abort --all"
+        second = claim_socket_dir(default)  # another dry run at the same time: its own directory
+        assert second.private and "another dry run uses" in second.why_private
+        assert second.operator_hint().endswith(f"--socket-dir {second.path}")
+        second.release()
+        assert not second.path.exists()
+    finally:
+        first.release()
+    assert default.exists()  # the operator's directory is left in place
+    server = OperatorServer(LatchedCommands(dict), 2, default)  # a service already runs there
+    await server.start()
+    try:
+        busy = claim_socket_dir(default)
+        assert busy.private and "a guardian 2 service already listens" in busy.why_private
+        busy.release()
+    finally:
+        await server.close()
+    default.chmod(0o755)
+    unsafe = claim_socket_dir(default)
+    assert unsafe.private and "mode 0755" in unsafe.why_private
+    unsafe.release()

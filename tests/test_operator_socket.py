@@ -182,8 +182,12 @@ def test_unsafe_socket_dir_is_refused(sock_dir: Path) -> None:
 
 
 def test_default_socket_dir_uses_xdg_runtime_dir(monkeypatch: pytest.MonkeyPatch, sock_dir: Path) -> None:
+    monkeypatch.delenv("GUARDIAN_SOCKET_DIR", raising=False)
+    monkeypatch.delenv("RUNTIME_DIRECTORY", raising=False)
     monkeypatch.setenv("XDG_RUNTIME_DIR", str(sock_dir.parent))
     assert ensure_socket_dir(None) == sock_dir.parent / "guardian"
+    monkeypatch.setenv("GUARDIAN_SOCKET_DIR", str(sock_dir))
+    assert ensure_socket_dir(None) == sock_dir
 
 
 async def test_cli_talks_to_one_or_all_services(sock_dir: Path, capsys: pytest.CaptureFixture[str]) -> None:

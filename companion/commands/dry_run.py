@@ -34,7 +34,8 @@ def register(subparsers: Any) -> None:
         description="Fly the whole mission on this machine: the world (Target 1, Target 2, range sensors), "
         "two mock PX4 autopilots and two `guardian run` services on 127.0.0.1, then print the report. "
         "Exit status: 0 when Target 2 was intercepted outside z1 and both guardians landed; 3 when a "
-        "--fault run ended in that fault's documented safe state instead; 1 otherwise; 2 on bad input.",
+        "--fault run ended in that fault's documented safe state instead, or `guardian abort` from another "
+        "terminal did (the console command is printed at the start); 1 otherwise; 2 on bad input.",
     )
     parser.add_argument(
         "mission", metavar="MISSION", nargs="?", default=DEFAULT_MISSION,

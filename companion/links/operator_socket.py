@@ -293,7 +293,7 @@ class OperatorServer:
         directory = ensure_socket_dir(self.socket_dir)
         path = socket_path(directory, self.drone_id)
         if path.exists() or path.is_symlink():
-            if _is_listening(path):
+            if is_listening(path):
                 raise OperatorError(
                     f"a Guardian service for drone {self.drone_id} is already running at {path}"
                 )
@@ -492,7 +492,8 @@ def _json_ready(value: Any) -> Any:
     return value
 
 
-def _is_listening(path: Path) -> bool:
+def is_listening(path: Path) -> bool:
+    """Something accepts connections on the Unix socket ``path``."""
     probe = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     probe.settimeout(0.5)
     try:

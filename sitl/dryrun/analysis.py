@@ -5,7 +5,7 @@ status, and write ``summary.json``, ``report.txt`` and ``plot.png`` to the run's
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +19,9 @@ EXIT_SUCCESS = 0
 EXIT_FAILED = 1
 EXIT_SAFE_STATE = 3  # a --fault run without interception that ended in its documented safe state
 SIM_RUNS = 100  # `guardian sim`'s default
+# The rehearsal of the operator's abort (issue 17): `guardian abort` from another terminal, not sent by the
+# dry run, ends a run (no --fault) in this state, with EXIT_SAFE_STATE.
+OPERATOR_ABORT_SAFE_STATE = "both guardians ABORT (operator abort / peer aborted), landed and disarmed"
 
 
 @dataclass
@@ -45,6 +48,7 @@ class RunFacts:
     ports: list[int]  # every port the services were given (all free again at the end)
     hits_total: int = 0  # every hit; more than one only when Target 2 re-spawns (sim.target2_respawn_s)
     hits_inside_z1: int = 0
+    aborts_sent: list[int] = field(default_factory=list)  # guardians the dry run itself sent `abort` to
 
 
 def sim_reference(mission: Mission, seed: int, runs: int = SIM_RUNS) -> dict[str, Any]:
@@ -102,6 +106,22 @@ def decide(facts: RunFacts, final_states: list[str | None], reasons: list[str]) 
     states = "; ".join(f"guardian {i + 1} {final_states[i]} ({reasons[i]})" for i in range(2))
     end = f" [{facts.end_reason}]" if facts.end_reason else ""
     text = f"{', '.join(problems)}: {states}{end}"
+    external = [  # aborted by an operator command the dry run did not send (another terminal)
+        i + 1
+        for i in range(2)
+        if final_states[i] == "ABORT"
+        and reasons[i].startswith("operator abort")
+        and i + 1 not in facts.aborts_sent
+    ]
+    if external and not facts.plans:
+        who = " and ".join(f"guardian {n}" for n in external)
+        if all(state == "ABORT" for state in final_states) and all(landed):
+            return EXIT_SAFE_STATE, (
+                f"aborted by the operator (`guardian abort` to {who}): ended in the documented safe state, "
+                f"{OPERATOR_ABORT_SAFE_STATE}: {states}"
+            ), fault_fields
+        unsafe = f"aborted by the operator (`guardian abort` to {who}): NOT the documented safe state: {text}"
+        return EXIT_FAILED, unsafe, fault_fields
     if facts.plans:
         names = ", ".join(p.name for p in facts.plans)
         if met:

@@ -10,8 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import shutil
-import tempfile
+import sys
 import time
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
@@ -32,6 +31,7 @@ from sitl.dryrun.progress import ProgressLine, format_progress
 from sitl.dryrun.supervisor import (
     DEFAULT_SERVICE_COMMAND,
     ServiceProcess,
+    claim_socket_dir,
     operator_command,
     run_argv,
     wait_for_operator,
@@ -62,6 +62,7 @@ class DryRunConfig:
     progress: bool = True
     analyse: bool = True
     battery_drain_per_s: float | None = None  # None: the mock's 20-minute pack; 0: no drain (soaks)
+    socket_dir: Path | None = None  # the operator socket directory to use if free (default: the default)
 
 
 @dataclass
@@ -94,7 +95,9 @@ class DryRun:
         if any(self.out_dir.iterdir()):
             raise FileExistsError(f"--out {self.out_dir}: not empty (each run needs a fresh directory)")
         self.key_path = write_key_file(self.out_dir / "link.key")
-        self.socket_dir = Path(tempfile.mkdtemp(prefix="guardian-dryrun-"))  # mode 0700
+        # the operator's default socket directory when free, so another terminal reaches the services
+        self.socket_claim = claim_socket_dir(cfg.socket_dir)
+        self.socket_dir = self.socket_claim.path
         self.ports, self._port_reservation = ServicePorts.reserve()
         options = WorldOptions(
             link_loss_fraction=max([p.link_loss_fraction for p in self.plans], default=0.0),
@@ -140,6 +143,7 @@ class DryRun:
             except OperatorError as err:
                 self._end_reason = f"start-up failed: {err}"
             else:
+                self._announce_console()
                 for service in self.services:
                     await self._command(service.drone, "start")
                 if self.cfg.engage:
@@ -187,7 +191,14 @@ class DryRun:
             self.final_truth = [self.world.vehicle(n).truth() for n in (1, 2)]
             self.world_links = self.world.link_counters()
         await self.world.close()
-        shutil.rmtree(self.socket_dir, ignore_errors=True)
+        self.socket_claim.release()
+
+    def _announce_console(self) -> None:
+        """Tell the user how to reach the services from another terminal (the rehearsal of the abort)."""
+        claim = self.socket_claim
+        why = f" ({claim.why_private})" if claim.private else ""
+        line = f"guardian dry-run: operator console{why}: {claim.operator_hint()}"
+        print(line, file=sys.stderr, flush=True)
 
     async def _command(self, drone: int, command: str) -> dict[str, Any] | None:
         try:
@@ -421,6 +432,7 @@ class DryRun:
                 notes=self.notes,
                 end_reason=self._end_reason,
                 injected=sorted(self._fault_done),
+                aborts_sent=sorted(self._abort_sent),
                 service_pids=result.pids,
                 ports=result.ports,
             )

@@ -10,17 +10,27 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import fcntl
 import os
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from companion.links.operator_socket import OperatorError, send_command, socket_path
+from companion.links.operator_socket import (
+    OperatorError,
+    default_socket_dir,
+    ensure_socket_dir,
+    is_listening,
+    send_command,
+    socket_path,
+)
 
 # -P: the services import the installed Guardian, never a source tree in the current directory (a dry run
 # started from the repository root of a non-editable install would otherwise import ./companion).
@@ -190,3 +200,56 @@ async def wait_for_operator(
             last = str(reply.get("error"))
         await asyncio.sleep(0.1)
     raise OperatorError(f"guardian {service.drone} did not answer `status` within {timeout_s:.0f} s ({last})")
+
+
+DRY_RUN_LOCK_NAME = "dry-run.lock"  # held in the operator socket directory while a dry run uses it
+
+
+@dataclass
+class SocketDirClaim:
+    """The operator socket directory a dry run's services use: the operator's default one when it is
+    free (so `guardian abort --all` from another terminal reaches them), else a private one."""
+
+    path: Path
+    private: bool
+    why_private: str = ""
+    lock_fd: int | None = None
+
+    def release(self) -> None:
+        if self.lock_fd is not None:
+            os.close(self.lock_fd)  # releases the flock
+            self.lock_fd = None
+        if self.private:
+            shutil.rmtree(self.path, ignore_errors=True)
+
+    def operator_hint(self) -> str:
+        """The command line to give the operator for another terminal."""
+        where = f" --socket-dir {self.path}" if self.private else ""
+        return f"guardian status|engage|abort --all{where}"
+
+
+def claim_socket_dir(preferred: Path | None = None) -> SocketDirClaim:
+    """``preferred`` (default: the operator's default socket directory, ``$GUARDIAN_SOCKET_DIR`` or
+    ``$XDG_RUNTIME_DIR/guardian`` or ``/tmp/guardian-<uid>``) if it is safe to use and free: no other dry
+    run holds its lock (``flock``, so two dry runs starting together cannot both take it) and no service
+    of drone 1 or 2 listens there. Otherwise a fresh private directory (mode 0700), and why."""
+    directory = Path(preferred) if preferred is not None else default_socket_dir()
+    why = ""
+    fd = None
+    try:
+        ensure_socket_dir(directory)
+        fd = os.open(directory / DRY_RUN_LOCK_NAME, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o600)
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        why = f"another dry run uses {directory}"
+    except (OperatorError, OSError) as err:
+        why = f"{directory} cannot be used: {err}"
+    else:
+        busy = [n for n in (1, 2) if is_listening(socket_path(directory, n))]
+        if not busy:
+            return SocketDirClaim(directory, private=False, lock_fd=fd)
+        why = f"a guardian {busy[0]} service already listens in {directory}"
+    if fd is not None:
+        os.close(fd)
+    return SocketDirClaim(Path(tempfile.mkdtemp(prefix="guardian-dryrun-")), private=True, why_private=why)
+
