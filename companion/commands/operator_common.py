@@ -25,6 +25,15 @@ def register_operator_command(subparsers: Any, name: str, help_text: str) -> Non
         help="directory of the services' control sockets (default: $GUARDIAN_SOCKET_DIR, else "
         "/run/guardian/<N> (the systemd unit's) and $XDG_RUNTIME_DIR/guardian or /tmp/guardian-<uid>)",
     )
+    parser.add_argument(
+        "--ground",
+        nargs="?",
+        type=Path,
+        const=GROUND_DEFAULT,
+        metavar="GROUND.toml",
+        help="over the ground link (UDP) to the drones in this ground config instead of the local sockets "
+        "(without a file: $GUARDIAN_GROUND, else ~/.config/guardian/ground.toml)",
+    )
     parser.add_argument("--timeout", type=float, default=3.0, metavar="S", help="reply timeout (default 3 s)")
     parser.set_defaults(handler=lambda args: run_operator_command(name, args))
 
@@ -58,7 +67,52 @@ def describe(drone_id: int, command: str, reply: dict[str, Any]) -> str:
     return " ".join(parts)
 
 
+GROUND_DEFAULT = Path("<default ground config>")  # --ground without a file
+
+
+def run_over_ground(command: str, args: argparse.Namespace) -> int:
+    """The command over the ground link (companion.links.ground), one line (or JSON object) per drone."""
+    from companion.links.ground import (
+        GroundConfigError,
+        default_ground_config_path,
+        ground_command_blocking,
+        load_ground_config,
+    )
+
+    path = default_ground_config_path() if args.ground == GROUND_DEFAULT else args.ground
+    try:
+        config = load_ground_config(path)
+        drones = [args.drone] if args.drone is not None else None
+        replies = [r.as_reply() for r in ground_command_blocking(config, command, drones)]
+    except GroundConfigError as err:
+        print(f"guardian {command}: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:
+        print(f"guardian {command}: ground link: {err.strerror or err}", file=sys.stderr)
+        return 1
+    return report_replies(command, args, replies)
+
+
+def report_replies(command: str, args: argparse.Namespace, replies: list[dict[str, Any]]) -> int:
+    """Print the replies (lines, or JSON with --json); 0 only if every one was ok and not refused."""
+    status = 0
+    for reply in replies:
+        if not reply.get("ok") or (reply.get("result") or {}).get("accepted") is False:
+            status = 1
+        if args.json:
+            continue
+        if reply.get("ok"):
+            print(describe(reply["drone"], command, reply))
+        else:
+            print(f"guardian {command}: drone {reply['drone']}: {reply.get('error')}", file=sys.stderr)
+    if args.json:
+        print(json.dumps(replies if args.drone is None else replies[0], indent=None, default=str))
+    return status
+
+
 def run_operator_command(command: str, args: argparse.Namespace) -> int:
+    if args.ground is not None:
+        return run_over_ground(command, args)
     from companion.links.operator_socket import OperatorError, client_socket_dirs, find_sockets, send_command
 
     targets = find_sockets(args.socket_dir, args.drone)

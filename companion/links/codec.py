@@ -44,6 +44,8 @@ class Kind(IntEnum):
     PONG = 3
     TARGET1 = 4
     RANGE = 5
+    OPERATOR_COMMAND = 6  # the ground link: ground station -> service (operator key)
+    OPERATOR_ACK = 7  # the ground link: service -> ground station (operator key)
 
 
 Vector3 = tuple[float, float, float]
@@ -97,7 +99,34 @@ class Range:
     quality: int  # 0..100 percent, sensor-defined confidence
 
 
-Payload = PeerState | Ping | Pong | Target1 | Range
+# OPERATOR_COMMAND.command and OPERATOR_ACK.command codes (companion.links.operator_socket.COMMANDS)
+OPERATOR_COMMAND_CODES: dict[str, int] = {"start": 1, "abort": 2, "engage": 3, "status": 4}
+OPERATOR_COMMAND_NAMES: dict[int, str] = {v: k for k, v in OPERATOR_COMMAND_CODES.items()}
+
+
+@dataclass(frozen=True)
+class OperatorCommand:
+    """An operator command for one drone over the ground link. ``command_id`` is the same in every
+    re-send of one command (the service applies it once and acknowledges each copy)."""
+
+    drone_id: int  # the drone it is for (a command for another drone is refused)
+    command: int  # OPERATOR_COMMAND_CODES
+    command_id: int
+
+
+@dataclass(frozen=True)
+class OperatorAck:
+    """A service's answer to one OperatorCommand copy: what it did and the state it is in now."""
+
+    drone_id: int
+    command: int
+    command_id: int
+    accepted: bool
+    mission_state: int  # companion.core.statemachine.MissionState value
+    zone: int  # companion.core.statemachine.Zone value
+
+
+Payload = PeerState | Ping | Pong | Target1 | Range | OperatorCommand | OperatorAck
 
 PAYLOAD_FORMATS: dict[Kind, struct.Struct] = {
     Kind.PEER_STATE: struct.Struct("!3d3d3ddddIBBBB"),
@@ -105,6 +134,8 @@ PAYLOAD_FORMATS: dict[Kind, struct.Struct] = {
     Kind.PONG: struct.Struct("!Qddd"),
     Kind.TARGET1: struct.Struct("!3d3dd"),
     Kind.RANGE: struct.Struct("!ddBB"),
+    Kind.OPERATOR_COMMAND: struct.Struct("!HBQ"),
+    Kind.OPERATOR_ACK: struct.Struct("!HBQBBB"),
 }
 KIND_OF: dict[type, Kind] = {
     PeerState: Kind.PEER_STATE,
@@ -112,6 +143,8 @@ KIND_OF: dict[type, Kind] = {
     Pong: Kind.PONG,
     Target1: Kind.TARGET1,
     Range: Kind.RANGE,
+    OperatorCommand: Kind.OPERATOR_COMMAND,
+    OperatorAck: Kind.OPERATOR_ACK,
 }
 KIND_OF_CODE: dict[int, Kind] = {k.value: k for k in Kind}  # Kind(code) without the enum call
 DATAGRAM_SIZE: dict[Kind, int] = {k: HEADER.size + f.size + MAC_SIZE for k, f in PAYLOAD_FORMATS.items()}
@@ -160,6 +193,17 @@ def _payload_fields(payload: Payload) -> tuple:
         return (*payload.position_ned_m, *payload.velocity_ned_m_s, payload.fix_time_s)
     if isinstance(payload, Range):
         return (payload.range_m, payload.measured_time_s, 1 if payload.valid else 0, payload.quality)
+    if isinstance(payload, OperatorCommand):
+        return (payload.drone_id, payload.command, payload.command_id)
+    if isinstance(payload, OperatorAck):
+        return (
+            payload.drone_id,
+            payload.command,
+            payload.command_id,
+            1 if payload.accepted else 0,
+            payload.mission_state,
+            payload.zone,
+        )
     raise TypeError(f"not a link payload: {type(payload).__name__}")
 
 
@@ -187,6 +231,12 @@ def _payload_from_fields(kind: Kind, f: tuple) -> Payload:
         return Pong(nonce=f[0], origin_time_s=f[1], receive_time_s=f[2], transmit_time_s=f[3])
     if kind is Kind.TARGET1:
         return Target1(position_ned_m=f[0:3], velocity_ned_m_s=f[3:6], fix_time_s=f[6])
+    if kind is Kind.OPERATOR_COMMAND:
+        return OperatorCommand(drone_id=f[0], command=f[1], command_id=f[2])
+    if kind is Kind.OPERATOR_ACK:
+        if f[3] not in (0, 1):
+            raise FieldError("accepted", f[3])
+        return OperatorAck(f[0], f[1], f[2], accepted=f[3] == 1, mission_state=f[4], zone=f[5])
     if f[2] not in (0, 1):
         raise FieldError("valid", f[2])
     return Range(range_m=f[0], measured_time_s=f[1], valid=f[2] == 1, quality=f[3])

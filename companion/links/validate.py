@@ -16,8 +16,21 @@ from enum import Enum
 from companion.core.statemachine import MissionState, Zone
 from companion.links import codec
 from companion.links.clock import SYNC_TOLERANCE_S
-from companion.links.codec import Datagram, Kind, PeerState, Ping, Pong, Range, Target1
+from companion.links.codec import (
+    OPERATOR_COMMAND_NAMES,
+    Datagram,
+    Kind,
+    OperatorAck,
+    OperatorCommand,
+    PeerState,
+    Ping,
+    Pong,
+    Range,
+    Target1,
+)
 from companion.links.keys import LinkKeys
+
+GROUND_SENDER_ID = 250  # the ground station's sender id on the ground link
 
 
 class Rejection(Enum):
@@ -129,6 +142,14 @@ def check_values(payload: codec.Payload, limits: ValueLimits) -> tuple[Rejection
             ("receive_time_s", (payload.receive_time_s,), math.inf),
             ("transmit_time_s", (payload.transmit_time_s,), math.inf),
         ]
+    elif isinstance(payload, OperatorCommand | OperatorAck):
+        if payload.command not in OPERATOR_COMMAND_NAMES:
+            return Rejection.OUT_OF_RANGE, "command"
+        if isinstance(payload, OperatorAck):
+            if payload.mission_state > limits.max_state_code:
+                return Rejection.OUT_OF_RANGE, "mission_state"
+            if payload.zone > limits.max_zone_code:
+                return Rejection.OUT_OF_RANGE, "zone"
     elif not isinstance(payload, Ping):
         return Rejection.UNKNOWN_KIND, type(payload).__name__
     for name, values, top in checks:  # per field: all finite, then all within the bound
@@ -249,3 +270,18 @@ def target1_config(keys: LinkKeys, sender_id: int, **options: object) -> Validat
 def range_feed_config(keys: LinkKeys, sender_id: int, **options: object) -> ValidatorConfig:
     """The range feed: RANGE from this guardian's sensor driver only."""
     return ValidatorConfig(keys, frozenset({sender_id}), frozenset({Kind.RANGE}), **options)  # type: ignore[arg-type]
+
+
+def ground_link_config(operator_keys: LinkKeys, **options: object) -> ValidatorConfig:
+    """A service's ground port: OPERATOR_COMMAND from the ground station only, checked with the operator
+    key only (the drones' link key signs nothing the ground link accepts, and the reverse)."""
+    kinds = frozenset({Kind.OPERATOR_COMMAND})
+    return ValidatorConfig(operator_keys, frozenset({GROUND_SENDER_ID}), kinds, **options)  # type: ignore[arg-type]
+
+
+def ground_ack_config(
+    operator_keys: LinkKeys, drone_ids: frozenset[int], **options: object
+) -> ValidatorConfig:
+    """The ground station: OPERATOR_ACK from the drones it commands, checked with the operator key."""
+    kinds = frozenset({Kind.OPERATOR_ACK})
+    return ValidatorConfig(operator_keys, drone_ids, kinds, **options)  # type: ignore[arg-type]

@@ -26,13 +26,26 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from companion.links import codec
-from companion.links.codec import Kind, PeerState, Ping, Pong, Range, Target1
+from companion.links.codec import (
+    OPERATOR_COMMAND_NAMES,
+    Kind,
+    OperatorAck,
+    OperatorCommand,
+    PeerState,
+    Ping,
+    Pong,
+    Range,
+    Target1,
+)
 from companion.links.endpoint import LinkEndpoint, Received, Signer, local_address, open_endpoint
 from companion.links.keys import LinkKeys
 from companion.links.validate import (
+    GROUND_SENDER_ID,
     Rejection,
     ValidatorConfig,
     ValueLimits,
+    ground_ack_config,
+    ground_link_config,
     peer_link_config,
     range_feed_config,
     target1_config,
@@ -59,6 +72,14 @@ LINKS: dict[str, LinkProfile] = {
     ),
     "target1": LinkProfile("target1", 200, 1, (Kind.TARGET1,), lambda keys: target1_config(keys, 200)),
     "range": LinkProfile("range", 101, 1, (Kind.RANGE,), lambda keys: range_feed_config(keys, 101)),
+    "ground": LinkProfile("ground", GROUND_SENDER_ID, 1, (Kind.OPERATOR_COMMAND,), ground_link_config),
+    "ground-ack": LinkProfile(
+        "ground-ack",
+        1,
+        GROUND_SENDER_ID,
+        (Kind.OPERATOR_ACK,),
+        lambda keys: ground_ack_config(keys, frozenset({1})),
+    ),
 }
 
 
@@ -102,6 +123,18 @@ def valid_payload(kind: Kind, rng: random.Random, now_s: float, limits: ValueLim
     if kind is Kind.TARGET1:
         return Target1(
             _vec(rng, limits.max_abs_position_m), _vec(rng, limits.max_speed_m_s), now_s - rng.random()
+        )
+    if kind is Kind.OPERATOR_COMMAND:
+        command = rng.choice(list(OPERATOR_COMMAND_NAMES))
+        return OperatorCommand(rng.randint(0, 2**16 - 1), command, rng.randrange(2**64))
+    if kind is Kind.OPERATOR_ACK:
+        return OperatorAck(
+            rng.randint(0, 2**16 - 1),
+            rng.choice(list(OPERATOR_COMMAND_NAMES)),
+            rng.randrange(2**64),
+            accepted=rng.random() < 0.5,
+            mission_state=rng.randint(0, limits.max_state_code),
+            zone=rng.randint(0, limits.max_zone_code),
         )
     valid = rng.random() < 0.9
     return Range(
@@ -189,6 +222,12 @@ def bad_payload(
     if isinstance(good, Pong):
         name = rng.choice(("origin_time_s", "receive_time_s", "transmit_time_s"))
         return dataclasses.replace(good, **{name: rng.choice(NON_FINITE)}), Rejection.NON_FINITE
+    if isinstance(good, OperatorCommand | OperatorAck):
+        bad_command = rng.choice([c for c in range(256) if c not in OPERATOR_COMMAND_NAMES])
+        if isinstance(good, OperatorAck) and rng.random() < 0.5:
+            name, top = rng.choice([("mission_state", limits.max_state_code), ("zone", limits.max_zone_code)])
+            return dataclasses.replace(good, **{name: rng.randint(top + 1, 255)}), Rejection.OUT_OF_RANGE
+        return dataclasses.replace(good, command=bad_command), Rejection.OUT_OF_RANGE
     raise ValueError(f"{kind.name} has no value to put out of range")
 
 
