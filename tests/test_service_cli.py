@@ -46,6 +46,11 @@ def key_file(tmp_path):
             "port 99999 is not in 1..65535",
         ),
         (["--mission", "realistic", "--autopilot", "http://x"], "--autopilot 'http://x': expected udpin://"),
+        (["--mission", "realistic", "--ground-listen", "0.0.0.0:15631"], "--ground-listen and --operator-key go"),
+        (
+            ["--mission", "realistic", "--ground-listen", "0.0.0.0:0", "--operator-key", "k"],
+            "--ground-listen '0.0.0.0:0': expected HOST:PORT, PORT in 1..65535",
+        ),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(args, message, key_file, capsys) -> None:
@@ -159,6 +164,16 @@ async def test_under_the_units_environment_the_cli_finds_the_service(key_file, m
         runtime_directory.chmod(0o700)
         env = {k: v for k, v in os.environ.items() if k not in ("XDG_RUNTIME_DIR", "GUARDIAN_SOCKET_DIR")}
         env["RUNTIME_DIRECTORY"] = str(runtime_directory)
+        # the ground link as /etc/guardian/drone<N>.env enables it (the unit's EnvironmentFile)
+        operator_key = key_file.with_name("operator.key")
+        operator_key.write_text(bytes(range(60, 92)).hex() + "\n")
+        operator_key.chmod(0o600)
+        ground_port = free_udp_ports(1)[0]
+        env["GUARDIAN_GROUND_LISTEN"] = f"127.0.0.1:{ground_port}"
+        env["GUARDIAN_OPERATOR_KEY"] = str(operator_key)
+        ground = key_file.with_name("ground.toml")
+        drone = f'[[drones]]\nid = 1\naddress = "127.0.0.1"\nport = {ground_port}\n'
+        ground.write_text(f'key_file = "operator.key"\n{drone}')
         command = [sys.executable, "-m", "companion", "run", "--mission", "realistic", "--drone", "1"]
         command += ["--autopilot", f"udpin://127.0.0.1:{ports[6]}", "--key", str(key_file)]
         for o in overrides:
@@ -176,6 +191,10 @@ async def test_under_the_units_environment_the_cli_finds_the_service(key_file, m
                 capsys.readouterr()
                 assert await asyncio.to_thread(main, ["status", "--drone", "1"]) == 0
                 assert capsys.readouterr().out.startswith("drone 1: status state IDLE")
+                assert await asyncio.to_thread(main, ["status", "--all", "--ground", str(ground)]) == 0
+                assert capsys.readouterr().out.startswith("drone 1: status state IDLE")  # the ground link
+                assert await asyncio.to_thread(main, ["engage", "--all", "--ground", str(ground)]) == 1
+                assert "drone 1: engage REFUSED state IDLE" in capsys.readouterr().out  # IDLE: refused
                 assert await asyncio.to_thread(main, ["abort", "--all"]) == 0
                 assert "drone 1: abort accepted" in capsys.readouterr().out
             finally:
@@ -187,3 +206,10 @@ async def test_under_the_units_environment_the_cli_finds_the_service(key_file, m
                         proc.kill()
                         await proc.wait()
         assert not path.exists()  # removed by the service on the way out
+
+
+def test_the_link_key_is_refused_as_the_operator_key(key_file, capsys) -> None:
+    args = ["run", "--drone", "1", "--mission", "realistic", "--key", str(key_file)]
+    assert main([*args, "--ground-listen", "127.0.0.1:15631", "--operator-key", str(key_file)]) == 2
+    err = capsys.readouterr().err
+    assert "--operator-key holds a link key: the ground link needs a key of its own" in err and err.count("\n") == 1

@@ -33,6 +33,19 @@ def register(subparsers: Any) -> None:
     add_drone_arguments(parser)
     parser.add_argument("--socket-dir", type=Path, metavar="DIR", help="operator socket directory")
     parser.add_argument("--log", type=Path, metavar="FILE.jsonl", help="JSON-lines flight log")
+    parser.add_argument(
+        "--ground-listen",
+        metavar="HOST:PORT",
+        default=os.environ.get("GUARDIAN_GROUND_LISTEN"),
+        help="open the ground link (operator commands over UDP) here (default $GUARDIAN_GROUND_LISTEN)",
+    )
+    parser.add_argument(
+        "--operator-key",
+        type=Path,
+        metavar="FILE",
+        default=os.environ.get("GUARDIAN_OPERATOR_KEY"),
+        help="the operator key of the ground link, not the link key (default $GUARDIAN_OPERATOR_KEY)",
+    )
     parser.set_defaults(handler=run)
 
 
@@ -57,6 +70,21 @@ def run(args: argparse.Namespace) -> int:
     except KeyFileError as error:
         return fail(str(error))
 
+    ground_listen, operator_keys = None, None
+    if (args.ground_listen is None) != (args.operator_key is None):
+        return fail("--ground-listen and --operator-key go together (the ground link needs both)")
+    if args.ground_listen is not None:
+        host, _, port = str(args.ground_listen).rpartition(":")
+        if not host or not port.isdigit() or not 1 <= int(port) <= 65535:
+            return fail(f"--ground-listen {args.ground_listen!r}: expected HOST:PORT, PORT in 1..65535")
+        try:
+            operator_keys = load_keys(args.operator_key)
+        except KeyFileError as error:
+            return fail(f"--operator-key: {error}")
+        if set(operator_keys.accepted_keys) & set(keys.accepted_keys):
+            return fail("--operator-key holds a link key: the ground link needs a key of its own")
+        ground_listen = (host, int(port))
+
     import asyncio
 
     from companion.flight.service import GuardianService, ServiceConfig
@@ -72,6 +100,8 @@ def run(args: argparse.Namespace) -> int:
         socket_dir=args.socket_dir,
         log_path=args.log,
         sequence_file=sequence_file,
+        ground_listen=ground_listen,
+        operator_keys=operator_keys,
         freeze_gc_after_start=True,
     )
 

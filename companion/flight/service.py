@@ -96,6 +96,7 @@ from companion.links import (
     target1_config,
 )
 from companion.links.endpoint import LinkEndpoint, Received, SequenceStore
+from companion.links.ground import GroundServer
 from companion.links.operator_socket import LatchedCommands, OperatorError, OperatorServer
 from companion.mission import Mission
 
@@ -139,6 +140,10 @@ class ServiceConfig:
     # the peer link's sequence numbers persist here across restarts (links.endpoint.SequenceStore); None:
     # seeded from the wall clock
     sequence_file: Path | None = None
+    # the ground link (companion.links.ground): listen here for operator commands signed with these keys;
+    # None: no ground link
+    ground_listen: tuple[str, int] | None = None
+    operator_keys: LinkKeys | None = None
     # the process is this service's (guardian run): once started, move every object so far (modules,
     # MAVSDK, mission) out of the collector's reach (gc.freeze), so a full collection stays short
     freeze_gc_after_start: bool = False
@@ -217,6 +222,7 @@ class GuardianService:
         self.range_link: LinkEndpoint | None = None
         self.target1_link: LinkEndpoint | None = None
         self.operator: OperatorServer | None = None
+        self.ground: GroundServer | None = None
         self.peer_sender: PeriodicSender | None = None
         self.decision: Decision | None = None
         self.ticks = 0
@@ -360,6 +366,9 @@ class GuardianService:
         )
         self.operator = OperatorServer(self.commands, cfg.drone_id, cfg.socket_dir)
         await self.operator.start()
+        if cfg.ground_listen is not None and cfg.operator_keys is not None:
+            self.ground = GroundServer(self.commands, cfg.drone_id, cfg.operator_keys, cfg.ground_listen)
+            await self.ground.start()
         self.commander = VehicleCommander(
             self.adapter,
             self.watchdog,
@@ -379,6 +388,8 @@ class GuardianService:
         if self.operator is not None:
             with contextlib.suppress(Exception):
                 await self.operator.close()
+        if self.ground is not None:
+            self.ground.close()
         for link in (self.peer_link, self.range_link, self.target1_link):
             if link is not None:
                 link.close()

@@ -269,7 +269,9 @@ class GroundReply:
         if not self.acknowledged:
             error = f"no acknowledgement over the ground link after {self.sends} sends"
             return {"ok": False, "drone": self.drone_id, "error": error}
-        result = {"state": self.state, "zone": self.zone, "accepted": self.accepted, "sends": self.sends}
+        result: dict[str, Any] = {"state": self.state, "zone": self.zone, "sends": self.sends}
+        if self.command != "status":
+            result["accepted"] = self.accepted
         return {"ok": True, "command": self.command, "drone": self.drone_id, "result": result}
 
 
