@@ -46,7 +46,7 @@ def key_file(tmp_path):
             "port 99999 is not in 1..65535",
         ),
         (["--mission", "realistic", "--autopilot", "http://x"], "--autopilot 'http://x': expected udpin://"),
-        (["--mission", "realistic", "--ground-listen", "0.0.0.0:15631"], "--ground-listen and --operator-key go"),
+        (["--mission", "realistic", "--ground-listen", "h:1"], "--ground-listen and --operator-key go"),
         (
             ["--mission", "realistic", "--ground-listen", "0.0.0.0:0", "--operator-key", "k"],
             "--ground-listen '0.0.0.0:0': expected HOST:PORT, PORT in 1..65535",
@@ -212,4 +212,5 @@ def test_the_link_key_is_refused_as_the_operator_key(key_file, capsys) -> None:
     args = ["run", "--drone", "1", "--mission", "realistic", "--key", str(key_file)]
     assert main([*args, "--ground-listen", "127.0.0.1:15631", "--operator-key", str(key_file)]) == 2
     err = capsys.readouterr().err
-    assert "--operator-key holds a link key: the ground link needs a key of its own" in err and err.count("\n") == 1
+    assert "--operator-key holds a link key: the ground link needs a key of its own" in err
+    assert err.count("\n") == 1
