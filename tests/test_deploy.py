@@ -37,10 +37,10 @@ RUN_FLAGS = {"--mission", "--drone", "--autopilot", "--key"}
 CLI_FLAGS = {
     "run": RUN_FLAGS,
     "preflight": cli_flags("preflight"),
-    "start": {"--drone", "--all", "--json"},
-    "abort": {"--drone", "--all", "--json"},
-    "engage": {"--drone", "--all", "--json"},
-    "status": {"--drone", "--all", "--json"},
+    "start": {"--drone", "--all", "--json", "--ground"},
+    "abort": {"--drone", "--all", "--json", "--ground"},
+    "engage": {"--drone", "--all", "--json", "--ground"},
+    "status": {"--drone", "--all", "--json", "--ground"},
 }
 INSTALLED_COMMAND = "/opt/guardian/venv/bin/guardian"
 

@@ -32,6 +32,7 @@ from companion.links.ground import (
 from companion.links.keys import LinkKeys
 from companion.links.operator_socket import LatchedCommands
 from companion.links.validate import GROUND_SENDER_ID, DatagramValidator, Rejection, peer_link_config
+from sitl.hardening.lossyrelay import open_lossy_relay
 
 OPERATOR_KEY = bytes(range(50, 82))
 OPERATOR_KEYS = LinkKeys.single(OPERATOR_KEY)
@@ -134,43 +135,15 @@ async def test_commands_other_than_abort_are_acknowledged_once_with_their_outcom
         server.close()
 
 
-class LossyRelay(asyncio.DatagramProtocol):
-    """Between the ground and one drone: drops ``loss`` of the datagrams each way (seeded)."""
-
-    def __init__(self, drone: tuple[str, int], loss: float, rng: random.Random) -> None:
-        self.drone, self.loss, self.rng = drone, loss, rng
-        self.ground: tuple[str, int] | None = None
-        self.transport: asyncio.DatagramTransport | None = None
-        self.dropped = self.passed = 0
-
-    def connection_made(self, transport: asyncio.BaseTransport) -> None:
-        self.transport = transport  # type: ignore[assignment]
-
-    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
-        assert self.transport is not None
-        if addr != self.drone:
-            self.ground = addr
-        if self.rng.random() < self.loss:
-            self.dropped += 1
-            return
-        self.passed += 1
-        target = self.drone if addr != self.drone else self.ground
-        if target is not None:
-            self.transport.sendto(data, target)
-
-
 async def lossy_pair(loss: float, seed: int):
-    loop = asyncio.get_running_loop()
     rng = random.Random(seed)
-    parts = []
+    parts, drones = [], []
     for n in (1, 2):
         drone, server, address = await started(n)
-        transport, relay = await loop.create_datagram_endpoint(
-            lambda address=address: LossyRelay(address, loss, rng), local_addr=("127.0.0.1", 0)
-        )
+        transport, relay, relay_address = await open_lossy_relay(address, loss, rng)
         parts.append((drone, server, transport, relay))
-    drones = tuple(GroundDrone(n + 1, p[2].get_extra_info("sockname")[:2]) for n, p in enumerate(parts))
-    return GroundConfig(OPERATOR_KEYS, drones, timeout_s=3.0, resend_s=0.05), parts
+        drones.append(GroundDrone(n, relay_address))
+    return GroundConfig(OPERATOR_KEYS, tuple(drones), timeout_s=3.0, resend_s=0.05), parts
 
 
 async def test_an_abort_over_20_percent_loss_is_acknowledged_by_both_drones() -> None:
