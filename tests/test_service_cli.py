@@ -4,6 +4,7 @@ vehicle holding and exits 1 (a real subprocess against the mock, through MAVSDK)
 from __future__ import annotations
 
 import asyncio
+import json
 import os
 import signal
 import subprocess
@@ -191,6 +192,14 @@ async def test_under_the_units_environment_the_cli_finds_the_service(key_file, m
                 capsys.readouterr()
                 assert await asyncio.to_thread(main, ["status", "--drone", "1"]) == 0
                 assert capsys.readouterr().out.startswith("drone 1: status state IDLE")
+                for _ in range(50):  # what `status --watch` shows, once the battery has been reported
+                    assert await asyncio.to_thread(main, ["status", "--drone", "1", "--json"]) == 0
+                    result = json.loads(capsys.readouterr().out)["result"]
+                    if result["battery_fraction"] is not None:
+                        break
+                    await asyncio.sleep(0.1)
+                assert result["estimate_ned_m"] is None and 0.0 < result["battery_fraction"] <= 1.0
+                assert {"position", "peer", "range", "target1"} <= set(result["input_ages_s"])
                 assert await asyncio.to_thread(main, ["status", "--all", "--ground", str(ground)]) == 0
                 assert capsys.readouterr().out.startswith("drone 1: status state IDLE")  # the ground link
                 assert await asyncio.to_thread(main, ["engage", "--all", "--ground", str(ground)]) == 1

@@ -35,7 +35,25 @@ def register_operator_command(subparsers: Any, name: str, help_text: str) -> Non
         "(without a file: $GUARDIAN_GROUND, else ~/.config/guardian/ground.toml)",
     )
     parser.add_argument("--timeout", type=float, default=3.0, metavar="S", help="reply timeout (default 3 s)")
+    if name == "status":
+        parser.add_argument(
+            "--watch", action="store_true", help="refresh the view until Ctrl-C (with --json: one line each)"
+        )
+        parser.add_argument(
+            "--interval", type=_interval, default=1.0, metavar="S", help="--watch refresh (default 1 s)"
+        )
     parser.set_defaults(handler=lambda args: run_operator_command(name, args))
+
+
+def _interval(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not 0.05 <= value <= 3600:
+        message = f"--interval must be a number of seconds in [0.05, 3600], got {text!r}"
+        raise argparse.ArgumentTypeError(message)
+    return value
 
 
 def _drone_id(text: str) -> int:
@@ -93,6 +111,44 @@ def run_over_ground(command: str, args: argparse.Namespace) -> int:
     return report_replies(command, args, replies)
 
 
+def run_watch(args: argparse.Namespace) -> int:
+    """``guardian status --watch``: the query of ``status``, repeated (companion.commands.status_watch)."""
+    from companion.commands.status_watch import watch
+
+    if args.ground is not None:
+        from companion.links.ground import (
+            GroundConfigError,
+            default_ground_config_path,
+            ground_command_blocking,
+            load_ground_config,
+        )
+
+        path = default_ground_config_path() if args.ground == GROUND_DEFAULT else args.ground
+        try:
+            config = load_ground_config(path)
+        except GroundConfigError as err:
+            print(f"guardian status: {err}", file=sys.stderr)
+            return 2
+        drones = [args.drone] if args.drone is not None else None
+
+        def fetch() -> list[dict[str, Any]]:
+            return [r.as_reply() for r in ground_command_blocking(config, "status", drones)]
+
+    else:
+        from companion.links.operator_socket import OperatorError, find_sockets, send_command
+
+        def fetch() -> list[dict[str, Any]]:
+            replies = []
+            for drone_id, path in find_sockets(args.socket_dir, args.drone):
+                try:
+                    replies.append(send_command(path, "status", drone_id, timeout_s=args.timeout))
+                except OperatorError as err:
+                    replies.append({"ok": False, "drone": drone_id, "error": str(err)})
+            return replies
+
+    return watch(fetch, interval_s=args.interval, as_json=args.json)
+
+
 def report_replies(command: str, args: argparse.Namespace, replies: list[dict[str, Any]]) -> int:
     """Print the replies (lines, or JSON with --json); 0 only if every one was ok and not refused."""
     status = 0
@@ -111,6 +167,8 @@ def report_replies(command: str, args: argparse.Namespace, replies: list[dict[st
 
 
 def run_operator_command(command: str, args: argparse.Namespace) -> int:
+    if getattr(args, "watch", False):
+        return run_watch(args)
     if args.ground is not None:
         return run_over_ground(command, args)
     from companion.links.operator_socket import OperatorError, client_socket_dirs, find_sockets, send_command

@@ -128,6 +128,14 @@ PEER_HAS_EPOCH = frozenset(
 )
 
 
+def _floats(vector: Any) -> list[float] | None:
+    return None if vector is None else [float(x) for x in vector]
+
+
+def _battery_fraction(battery: Any) -> float | None:
+    return None if battery is None else float(battery.remaining_fraction)
+
+
 @dataclass(frozen=True)
 class ServiceConfig:
     mission: Mission
@@ -279,6 +287,10 @@ class GuardianService:
             "watchdog_tripped": self.watchdog.tripped,
             "notice": self._notice,
             "input_ages_s": {k: (v if math.isfinite(v) else None) for k, v in self._ages().items()},
+            # for `guardian status --watch`: Target 2's estimate, its 1-sigma (sqrt trace P_pos), battery
+            "estimate_ned_m": _floats(self.last_tick.get("target2_estimate_ned_m")),
+            "estimate_sigma_m": self.estimator_health.position_sigma_m,
+            "battery_fraction": _battery_fraction(self.adapter.telemetry.value("battery")),
         }
 
     def stop(self, reason: str = "stopped") -> None:
