@@ -182,7 +182,7 @@ async def test_under_the_units_environment_the_cli_finds_the_service(key_file, m
         monkeypatch.delenv("XDG_RUNTIME_DIR", raising=False)
         monkeypatch.delenv("GUARDIAN_SOCKET_DIR", raising=False)
         monkeypatch.setattr(operator_socket, "SYSTEM_RUNTIME_ROOT", root)
-        async with MockFleet([config]):
+        async with MockFleet([config]) as fleet:
             proc = await asyncio.create_subprocess_exec(
                 *command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env
             )
@@ -206,6 +206,12 @@ async def test_under_the_units_environment_the_cli_finds_the_service(key_file, m
                 assert "drone 1: engage REFUSED state IDLE" in capsys.readouterr().out  # IDLE: refused
                 assert await asyncio.to_thread(main, ["abort", "--all"]) == 0
                 assert "drone 1: abort accepted" in capsys.readouterr().out
+                # the state change reaches the autopilot as a STATUSTEXT (for QGroundControl), a WARNING
+                texts = fleet.vehicle(1).status_texts_received
+                await wait_for(lambda: any(t.startswith("G1 ABORT") for _, t in texts), 5.0, "STATUSTEXT")
+                (abort,) = [(severity, t) for severity, t in texts if t.startswith("G1 ABORT")]
+                assert abort[0] == 4 and abort[1].startswith("G1 ABORT: operator abort"), texts  # WARNING
+                assert all(t for _, t in texts), texts  # one STATUSTEXT per message, no empty chunk
             finally:
                 if proc.returncode is None:
                     proc.send_signal(signal.SIGTERM)

@@ -139,6 +139,7 @@ class AutopilotAdapter:
         self._offboard: Any = None
         self._tel: Any = None
         self._param: Any = None
+        self._server_utility: Any = None
         self._offboard_setpoint: Any = None
         self._readers: list[asyncio.Task[None]] = []
 
@@ -155,6 +156,7 @@ class AutopilotAdapter:
         from mavsdk.asyncio.plugins.action import ActionAsync
         from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityNedYaw
         from mavsdk.asyncio.plugins.param import ParamAsync
+        from mavsdk.asyncio.plugins.server_utility import ServerUtilityAsync
         from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
         self._velocity_ned_yaw = VelocityNedYaw
@@ -174,6 +176,7 @@ class AutopilotAdapter:
         self._offboard = OffboardAsync(self._system)
         self._tel = TelemetryAsync(self._system)
         self._param = ParamAsync(self._system)
+        self._server_utility = ServerUtilityAsync(self._system)
         for name, (method, convert) in STREAMS.items():
             stream = getattr(self._tel, method)()
             self._readers.append(asyncio.create_task(self._read(name, stream, convert), name=f"tel-{name}"))
@@ -193,6 +196,15 @@ class AutopilotAdapter:
             mavsdk, self._mavsdk = self._mavsdk, None
             with contextlib.suppress(Exception):
                 await mavsdk.destroy()
+
+    async def send_status_text(self, severity: str, text: str) -> None:
+        """A STATUSTEXT to the autopilot (and, if PX4 forwards it, to QGroundControl) through MAVSDK's
+        server utility; ``severity`` is a ``StatusTextType`` name (INFO, WARNING, CRITICAL, ...)."""
+        from mavsdk.asyncio.plugins.server_utility import StatusTextType
+
+        if self._server_utility is None:
+            raise AutopilotError("not connected")
+        await self._server_utility.send_status_text(StatusTextType[severity], text)
 
     async def system_id(self) -> int:
         return int(await self._system.get_system_id())

@@ -81,6 +81,7 @@ from companion.flight.flightlog import FlightLog
 from companion.flight.frames import MissionFrame
 from companion.flight.input_checks import EstimatorHealth, RangePlausibility, inside_geofence
 from companion.flight.range_history import OwnRangeHistory, RangeSample, pair_ranges, position_at
+from companion.flight.statustext import status_text_for
 from companion.flight.vehicle_commander import VehicleCommander
 from companion.flight.watchdog import SetpointWatchdog
 from companion.links import (
@@ -231,6 +232,7 @@ class GuardianService:
         self.target1_link: LinkEndpoint | None = None
         self.operator: OperatorServer | None = None
         self.ground: GroundServer | None = None
+        self._status_texts: set[asyncio.Task[None]] = set()  # STATUSTEXTs on their way to the autopilot
         self.peer_sender: PeriodicSender | None = None
         self.decision: Decision | None = None
         self.ticks = 0
@@ -408,6 +410,23 @@ class GuardianService:
         await self.adapter.close()
         if self.log is not None:
             self.log.close()
+
+    def _tell_ground_control(self, decision: Decision) -> None:
+        """The state change as a STATUSTEXT for QGroundControl (companion.flight.statustext), sent off the
+        tick (a task; a failure is an event line, never the tick's)."""
+        message = status_text_for(self.config.drone_id, decision)
+        if message is None:
+            return
+
+        async def send() -> None:
+            try:
+                await self.adapter.send_status_text(message.severity, message.text)
+            except Exception as error:
+                self._event("statustext_failed", text=message.text, error=repr(error))
+
+        task = asyncio.get_running_loop().create_task(send())
+        self._status_texts.add(task)
+        task.add_done_callback(self._status_texts.discard)
 
     def _event(self, name: str, **fields: Any) -> None:
         if self.log is not None:
@@ -845,6 +864,7 @@ class GuardianService:
                 self.step_clock.fix(now_wall)
             if self.log is not None:
                 self.log.state_change(decision, t_s=now_wall, zone=zone)
+            self._tell_ground_control(decision)
         self._airborne_seen = self._airborne_seen or facts.in_air
         velocity: tuple[float, float, float] | None = None
         yaw_deg = 0.0

@@ -139,6 +139,7 @@ class MockVehicle:
         self.airframe = AirframeState()
         self.faults = config.faults
         self.schedule = MessageSchedule()
+        self.status_texts_received: list[tuple[int, str]] = []  # (MAV_SEVERITY, text) from the companion
         self.tlog = TlogWriter(config.tlog_path) if config.tlog_path else None
         remote = None if config.follow_sender else (config.remote_host, config.resolved_remote_port)
         self.endpoint = MavlinkEndpoint(
@@ -348,6 +349,8 @@ class MockVehicle:
             self._on_param_read(msg)
         elif kind == "PARAM_SET":
             self._on_param_set(msg)
+        elif kind == "STATUSTEXT":  # from the companion (MAVSDK's server utility): kept for the tests
+            self.status_texts_received.append((int(msg.severity), str(msg.text).rstrip("\x00")))
         elif kind == "TIMESYNC":
             if msg.tc1 == 0:
                 self.endpoint.send(self.endpoint.mav.timesync_encode(time.monotonic_ns(), msg.ts1))
