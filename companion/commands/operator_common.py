@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -88,20 +89,23 @@ def describe(drone_id: int, command: str, reply: dict[str, Any]) -> str:
 GROUND_DEFAULT = Path("<default ground config>")  # --ground without a file
 
 
-def run_over_ground(command: str, args: argparse.Namespace) -> int:
-    """The command over the ground link (companion.links.ground), one line (or JSON object) per drone."""
-    from companion.links.ground import (
-        GroundConfigError,
-        default_ground_config_path,
-        ground_command_blocking,
-        load_ground_config,
-    )
+def ground_fetcher(command: str, args: argparse.Namespace) -> Callable[[], list[dict[str, Any]]]:
+    """A function sending ``command`` over the ground link to the drones of the ground config ``--ground``
+    names (one reply dict per drone); ``GroundConfigError`` if the config is bad."""
+    from companion.links.ground import default_ground_config_path, ground_command_blocking, load_ground_config
 
     path = default_ground_config_path() if args.ground == GROUND_DEFAULT else args.ground
+    config = load_ground_config(path)
+    drones = [args.drone] if args.drone is not None else None
+    return lambda: [r.as_reply() for r in ground_command_blocking(config, command, drones)]
+
+
+def run_over_ground(command: str, args: argparse.Namespace) -> int:
+    """The command over the ground link (companion.links.ground), one line (or JSON object) per drone."""
+    from companion.links.ground import GroundConfigError
+
     try:
-        config = load_ground_config(path)
-        drones = [args.drone] if args.drone is not None else None
-        replies = [r.as_reply() for r in ground_command_blocking(config, command, drones)]
+        replies = ground_fetcher(command, args)()
     except GroundConfigError as err:
         print(f"guardian {command}: {err}", file=sys.stderr)
         return 2
@@ -114,26 +118,14 @@ def run_over_ground(command: str, args: argparse.Namespace) -> int:
 def run_watch(args: argparse.Namespace) -> int:
     """``guardian status --watch``: the query of ``status``, repeated (companion.commands.status_watch)."""
     from companion.commands.status_watch import watch
+    from companion.links.ground import GroundConfigError
 
     if args.ground is not None:
-        from companion.links.ground import (
-            GroundConfigError,
-            default_ground_config_path,
-            ground_command_blocking,
-            load_ground_config,
-        )
-
-        path = default_ground_config_path() if args.ground == GROUND_DEFAULT else args.ground
         try:
-            config = load_ground_config(path)
+            fetch = ground_fetcher("status", args)
         except GroundConfigError as err:
             print(f"guardian status: {err}", file=sys.stderr)
             return 2
-        drones = [args.drone] if args.drone is not None else None
-
-        def fetch() -> list[dict[str, Any]]:
-            return [r.as_reply() for r in ground_command_blocking(config, "status", drones)]
-
     else:
         from companion.links.operator_socket import OperatorError, find_sockets, send_command
 
