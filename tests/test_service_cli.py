@@ -4,6 +4,7 @@ vehicle holding and exits 1 (a real subprocess against the mock, through MAVSDK)
 from __future__ import annotations
 
 import asyncio
+import json
 import os
 import signal
 import subprocess
@@ -48,6 +49,11 @@ def key_file(tmp_path):
         (["--mission", "realistic", "--autopilot", "http://x"], "--autopilot 'http://x': expected udpin://"),
         (["--mission", "paper"], "mission.purpose = 'simulation': for guardian sim only"),
         (["--mission", "realistic", "--set", "safety.min_separation_m=0"], "safety.min_separation_m = 0"),
+        (["--mission", "realistic", "--ground-listen", "h:1"], "--ground-listen and --operator-key go"),
+        (
+            ["--mission", "realistic", "--ground-listen", "0.0.0.0:0", "--operator-key", "k"],
+            "--ground-listen '0.0.0.0:0': expected HOST:PORT, PORT in 1..65535",
+        ),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(args, message, key_file, capsys) -> None:
@@ -172,3 +178,92 @@ def test_auto_engagement_on_an_autopilot_that_is_not_the_mock_is_refused_and_log
         events = [json.loads(line) for line in path.read_text().splitlines()]
         logged = [e for e in events if e.get("event") == "engagement_auto"]
         assert len(logged) == 1 and logged[0]["allowed"] is allowed
+
+
+async def test_under_the_units_environment_the_cli_finds_the_service(key_file, monkeypatch, capsys) -> None:
+    """`guardian run` as systemd starts it (deploy/guardian@.service): no XDG_RUNTIME_DIR, its
+    RuntimeDirectory (mode 0700, owned by the service user) passed in RUNTIME_DIRECTORY, no --socket-dir.
+    The CLI, given nothing either, finds the socket at the unit's location and its replies are trusted."""
+    import companion.links.operator_socket as operator_socket
+
+    ports = free_udp_ports(7)
+    mission = test_mission(ports=ports[:6])
+    links = mission.links
+    overrides = [
+        *TEST_OVERRIDES,
+        f"links.peer_ports=[{links.peer_ports[0]},{links.peer_ports[1]}]",
+        f"links.range_ports=[{links.range_ports[0]},{links.range_ports[1]}]",
+        f"links.target1_ports=[{links.target1_ports[0]},{links.target1_ports[1]}]",
+    ]
+    config = VehicleConfig(instance=0, home=home_for(mission, (0.0, 0.0)), bind_port=0, remote_port=ports[6])
+    with socket_dir() as base:
+        root = base.parent / "run-guardian"  # stands for /run/guardian
+        runtime_directory = root / "1"  # RuntimeDirectory=guardian/%i, RuntimeDirectoryMode=0700
+        runtime_directory.mkdir(parents=True)
+        runtime_directory.chmod(0o700)
+        env = {k: v for k, v in os.environ.items() if k not in ("XDG_RUNTIME_DIR", "GUARDIAN_SOCKET_DIR")}
+        env["RUNTIME_DIRECTORY"] = str(runtime_directory)
+        # the ground link as /etc/guardian/drone<N>.env enables it (the unit's EnvironmentFile)
+        operator_key = key_file.with_name("operator.key")
+        operator_key.write_text(bytes(range(60, 92)).hex() + "\n")
+        operator_key.chmod(0o600)
+        ground_port = free_udp_ports(1)[0]
+        env["GUARDIAN_GROUND_LISTEN"] = f"127.0.0.1:{ground_port}"
+        env["GUARDIAN_OPERATOR_KEY"] = str(operator_key)
+        ground = key_file.with_name("ground.toml")
+        drone = f'[[drones]]\nid = 1\naddress = "127.0.0.1"\nport = {ground_port}\n'
+        ground.write_text(f'key_file = "operator.key"\n{drone}')
+        command = [sys.executable, "-m", "companion", "run", "--mission", "realistic", "--drone", "1"]
+        command += ["--autopilot", f"udpin://127.0.0.1:{ports[6]}", "--key", str(key_file)]
+        for o in overrides:
+            command += ["--set", o]
+        monkeypatch.delenv("XDG_RUNTIME_DIR", raising=False)
+        monkeypatch.delenv("GUARDIAN_SOCKET_DIR", raising=False)
+        monkeypatch.setattr(operator_socket, "SYSTEM_RUNTIME_ROOT", root)
+        async with MockFleet([config]) as fleet:
+            proc = await asyncio.create_subprocess_exec(
+                *command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env
+            )
+            try:
+                path = runtime_directory / "guardian-1.sock"
+                await wait_for(path.exists, 30.0, "the service's socket in its RuntimeDirectory")
+                capsys.readouterr()
+                assert await asyncio.to_thread(main, ["status", "--drone", "1"]) == 0
+                assert capsys.readouterr().out.startswith("drone 1: status state IDLE")
+                for _ in range(50):  # what `status --watch` shows, once the battery has been reported
+                    assert await asyncio.to_thread(main, ["status", "--drone", "1", "--json"]) == 0
+                    result = json.loads(capsys.readouterr().out)["result"]
+                    if result["battery_fraction"] is not None:
+                        break
+                    await asyncio.sleep(0.1)
+                assert result["estimate_ned_m"] is None and 0.0 < result["battery_fraction"] <= 1.0
+                assert {"position", "peer", "range", "target1"} <= set(result["input_ages_s"])
+                assert await asyncio.to_thread(main, ["status", "--all", "--ground", str(ground)]) == 0
+                assert capsys.readouterr().out.startswith("drone 1: status state IDLE")  # the ground link
+                assert await asyncio.to_thread(main, ["engage", "--all", "--ground", str(ground)]) == 1
+                assert "drone 1: engage REFUSED state IDLE" in capsys.readouterr().out  # IDLE: refused
+                assert await asyncio.to_thread(main, ["abort", "--all"]) == 0
+                assert "drone 1: abort accepted" in capsys.readouterr().out
+                # the state change reaches the autopilot as a STATUSTEXT (for QGroundControl), a WARNING
+                texts = fleet.vehicle(1).status_texts_received
+                await wait_for(lambda: any(t.startswith("G1 ABORT") for _, t in texts), 5.0, "STATUSTEXT")
+                (abort,) = [(severity, t) for severity, t in texts if t.startswith("G1 ABORT")]
+                assert abort[0] == 4 and abort[1].startswith("G1 ABORT: operator abort"), texts  # WARNING
+                assert all(t for _, t in texts), texts  # one STATUSTEXT per message, no empty chunk
+            finally:
+                if proc.returncode is None:
+                    proc.send_signal(signal.SIGTERM)
+                    try:
+                        await asyncio.wait_for(proc.wait(), 20.0)
+                    except TimeoutError:
+                        proc.kill()
+                        await proc.wait()
+        assert not path.exists()  # removed by the service on the way out
+
+
+def test_the_link_key_is_refused_as_the_operator_key(key_file, capsys) -> None:
+    args = ["run", "--drone", "1", "--mission", "realistic", "--key", str(key_file)]
+    assert main([*args, "--ground-listen", "127.0.0.1:15631", "--operator-key", str(key_file)]) == 2
+    err = capsys.readouterr().err
+    assert "--operator-key holds a link key: the ground link needs a key of its own" in err
+    assert err.count("\n") == 1

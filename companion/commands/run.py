@@ -8,6 +8,7 @@ disarmed, 1 stopped by a signal, 3 autopilot/link/socket set-up failed, 4 intern
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -38,6 +39,19 @@ def register(subparsers: Any) -> None:
         help='fly a mission with engagement = "auto" (take-down without `guardian engage`) on an autopilot '
         "that is not the mock, e.g. PX4 SITL; logged. Never on a real vehicle",
     )
+    parser.add_argument(
+        "--ground-listen",
+        metavar="HOST:PORT",
+        default=os.environ.get("GUARDIAN_GROUND_LISTEN"),
+        help="open the ground link (operator commands over UDP) here (default $GUARDIAN_GROUND_LISTEN)",
+    )
+    parser.add_argument(
+        "--operator-key",
+        type=Path,
+        metavar="FILE",
+        default=os.environ.get("GUARDIAN_OPERATOR_KEY"),
+        help="the operator key of the ground link, not the link key (default $GUARDIAN_OPERATOR_KEY)",
+    )
     parser.set_defaults(handler=run)
 
 
@@ -64,10 +78,28 @@ def run(args: argparse.Namespace) -> int:
     except KeyFileError as error:
         return fail(str(error))
 
+    ground_listen, operator_keys = None, None
+    if (args.ground_listen is None) != (args.operator_key is None):
+        return fail("--ground-listen and --operator-key go together (the ground link needs both)")
+    if args.ground_listen is not None:
+        host, _, port = str(args.ground_listen).rpartition(":")
+        if not host or not port.isdigit() or not 1 <= int(port) <= 65535:
+            return fail(f"--ground-listen {args.ground_listen!r}: expected HOST:PORT, PORT in 1..65535")
+        try:
+            operator_keys = load_keys(args.operator_key)
+        except KeyFileError as error:
+            return fail(f"--operator-key: {error}")
+        if set(operator_keys.accepted_keys) & set(keys.accepted_keys):
+            return fail("--operator-key holds a link key: the ground link needs a key of its own")
+        ground_listen = (host, int(port))
+
     import asyncio
 
     from companion.flight.service import GuardianService, ServiceConfig
 
+    # systemd's StateDirectory= (the unit: /var/lib/guardian) keeps the peer link's sequence numbers
+    state_directory = os.environ.get("STATE_DIRECTORY", "").split(":")[0]
+    sequence_file = Path(state_directory) / f"sequence-drone{args.drone}" if state_directory else None
     config = ServiceConfig(
         mission=mission,
         drone_id=args.drone,
@@ -75,6 +107,9 @@ def run(args: argparse.Namespace) -> int:
         keys=keys,
         socket_dir=args.socket_dir,
         log_path=args.log,
+        sequence_file=sequence_file,
+        ground_listen=ground_listen,
+        operator_keys=operator_keys,
         freeze_gc_after_start=True,
         allow_auto_engagement=args.allow_auto_engagement,
     )

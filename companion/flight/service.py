@@ -93,6 +93,7 @@ from companion.flight.input_checks import (
     known_battery_fraction,
 )
 from companion.flight.range_history import OwnRangeHistory, RangeSample, pair_ranges, position_at
+from companion.flight.statustext import status_text_for
 from companion.flight.vehicle_commander import VehicleCommander
 from companion.flight.watchdog import SetpointWatchdog
 from companion.links import (
@@ -109,7 +110,8 @@ from companion.links import (
     target1_config,
 )
 from companion.links.codec import FINGERPRINT_SLOTS
-from companion.links.endpoint import LinkEndpoint, Received
+from companion.links.endpoint import LinkEndpoint, Received, SequenceStore
+from companion.links.ground import GroundServer
 from companion.links.operator_socket import LatchedCommands, OperatorError, OperatorServer
 from companion.mission import Mission, check_flyable, differing_sections, section_fingerprints
 
@@ -144,6 +146,14 @@ PEER_HAS_EPOCH = frozenset(
 )
 
 
+def _floats(vector: Any) -> list[float] | None:
+    return None if vector is None else [float(x) for x in vector]
+
+
+def _battery_fraction(battery: Any) -> float | None:
+    return None if battery is None else float(battery.remaining_fraction)
+
+
 @dataclass(frozen=True)
 class ServiceConfig:
     mission: Mission
@@ -153,6 +163,13 @@ class ServiceConfig:
     socket_dir: Path | None = None
     log_path: Path | None = None
     clocks: Clocks = field(default_factory=Clocks)
+    # the peer link's sequence numbers persist here across restarts (links.endpoint.SequenceStore); None:
+    # seeded from the wall clock
+    sequence_file: Path | None = None
+    # the ground link (companion.links.ground): listen here for operator commands signed with these keys;
+    # None: no ground link
+    ground_listen: tuple[str, int] | None = None
+    operator_keys: LinkKeys | None = None
     # the process is this service's (guardian run): once started, move every object so far (modules,
     # MAVSDK, mission) out of the collector's reach (gc.freeze), so a full collection stays short
     freeze_gc_after_start: bool = False
@@ -239,6 +256,8 @@ class GuardianService:
         self.range_link: LinkEndpoint | None = None
         self.target1_link: LinkEndpoint | None = None
         self.operator: OperatorServer | None = None
+        self.ground: GroundServer | None = None
+        self._status_texts: set[asyncio.Task[None]] = set()  # STATUSTEXTs on their way to the autopilot
         self.peer_sender: PeriodicSender | None = None
         self.mission_sender: PeriodicSender | None = None  # our MissionDigest, at MISSION_DIGEST_RATE_HZ
         self._fingerprints = section_fingerprints(m)
@@ -311,6 +330,10 @@ class GuardianService:
             "notice": self._notice,
             "peer_mission": self._peer_mission or "agrees",
             "input_ages_s": {k: (v if math.isfinite(v) else None) for k, v in self._ages().items()},
+            # for `guardian status --watch`: Target 2's estimate, its 1-sigma (sqrt trace P_pos), battery
+            "estimate_ned_m": _floats(self.last_tick.get("target2_estimate_ned_m")),
+            "estimate_sigma_m": self.estimator_health.position_sigma_m,
+            "battery_fraction": _battery_fraction(self.adapter.telemetry.value("battery")),
         }
 
     def stop(self, reason: str = "stopped") -> None:
@@ -376,7 +399,8 @@ class GuardianService:
         await self.adapter.connect(timeout_s=m.flight.autopilot_connect_timeout_s)
         await self._check_flyable()
         row, other = cfg.row, 1 - cfg.row
-        signer = Signer(cfg.drone_id, cfg.keys, cfg.clocks)
+        store = SequenceStore(cfg.sequence_file) if cfg.sequence_file is not None else None
+        signer = Signer(cfg.drone_id, cfg.keys, cfg.clocks, store)
         self.peer_link = await open_endpoint(
             (links.bind_host, links.peer_ports[row]),
             peer_link_config(cfg.keys, cfg.peer_id),
@@ -398,6 +422,9 @@ class GuardianService:
         )
         self.operator = OperatorServer(self.commands, cfg.drone_id, cfg.socket_dir)
         await self.operator.start()
+        if cfg.ground_listen is not None and cfg.operator_keys is not None:
+            self.ground = GroundServer(self.commands, cfg.drone_id, cfg.operator_keys, cfg.ground_listen)
+            await self.ground.start()
         self.commander = VehicleCommander(
             self.adapter,
             self.watchdog,
@@ -443,12 +470,31 @@ class GuardianService:
         if self.operator is not None:
             with contextlib.suppress(Exception):
                 await self.operator.close()
+        if self.ground is not None:
+            self.ground.close()
         for link in (self.peer_link, self.range_link, self.target1_link):
             if link is not None:
                 link.close()
         await self.adapter.close()
         if self.log is not None:
             self.log.close()
+
+    def _tell_ground_control(self, decision: Decision) -> None:
+        """The state change as a STATUSTEXT for QGroundControl (companion.flight.statustext), sent off the
+        tick (a task; a failure is an event line, never the tick's)."""
+        message = status_text_for(self.config.drone_id, decision)
+        if message is None:
+            return
+
+        async def send() -> None:
+            try:
+                await self.adapter.send_status_text(message.severity, message.text)
+            except Exception as error:
+                self._event("statustext_failed", text=message.text, error=repr(error))
+
+        task = asyncio.get_running_loop().create_task(send())
+        self._status_texts.add(task)
+        task.add_done_callback(self._status_texts.discard)
 
     def _event(self, name: str, **fields: Any) -> None:
         if self.log is not None:
@@ -659,11 +705,13 @@ class GuardianService:
                 self._peer_velocity_ned_m_s = np.array(peer.velocity_ned_m_s)
                 # the peer's position is where it was at its range's time (or when it sent the report)
                 position_time_s = peer.range_time_s if peer.range_valid else header.timestamp_s
-                self._peer_position_wall_s = offset.peer_to_local_s(position_time_s, now_wall)
+                # on our clock through the offset only while it is usable (clock.py), else its arrival
+                local_s = offset.peer_to_local_checked(position_time_s, now_wall)
+                self._peer_position_wall_s = peer_rec.received_wall_s if local_s is None else local_s
             if peer.mission_state in PEER_HAS_EPOCH:  # an int: MissionState hashes and compares as one
                 self.step_clock.observe_peer(header.timestamp_s, peer.orbit_step)
-            if peer.range_valid and peer_fresh:
-                peer_time_s = offset.peer_to_local_s(peer.range_time_s, now_wall)
+            if peer.range_valid and peer_fresh:  # not paired while the offset is unusable
+                peer_time_s = offset.peer_to_local_checked(peer.range_time_s, now_wall)
         # both ranges with the positions they were measured from (companion.flight.range_history)
         max_skew_s = self.mission.links.max_range_pair_skew_s
         pair = pair_ranges(self._own_ranges, own_valid, peer_time_s, now_wall, max_skew_s)
@@ -968,6 +1016,7 @@ class GuardianService:
                 self.step_clock.fix(now_wall)
             if self.log is not None:
                 self.log.state_change(decision, t_s=now_wall, zone=zone)
+            self._tell_ground_control(decision)
         self._airborne_seen = self._airborne_seen or facts.in_air
         velocity: tuple[float, float, float] | None = None
         yaw_deg = 0.0
