@@ -24,6 +24,21 @@ PARAM_ORDER = tuple(PX4_MC_PARAMS)  # the columns of the packed parameter matrix
     THR_XY_MARG, VELD_LP, ROLL_P, YAW_P, YAWRATE_MAX_DEG,
 ) = range(len(PARAM_ORDER))
 assert PARAM_ORDER[YAWRATE_MAX_DEG] == "MC_YAWRATE_MAX" and PARAM_ORDER[XY_P] == "MPC_XY_VEL_P_ACC"
+# columns of the per-step constants (derived from the parameters and dt once, not per vehicle and step)
+COS_TILT, SIN_TILT, FOLLOW, ALPHA_D, YAWRATE_MAX_RAD = range(5)
+
+
+def step_constants(prm: np.ndarray, dt_s: float) -> np.ndarray:
+    """(n, 5): cos and sin of MPC_TILTMAX_AIR, the thrust axis' share of its way per step
+    (1 - exp(-dt MC_ROLL_P)), the D filter's coefficient (BlockLowPass: b / (1 + b), b = 2 pi f dt; 1 when
+    off) and MC_YAWRATE_MAX in rad/s."""
+    tilt = np.radians(prm[:, TILT_DEG])
+    b = 2.0 * math.pi * prm[:, VELD_LP] * dt_s
+    alpha = np.where(b > 0.0, b / (1.0 + b), 1.0)
+    follow = 1.0 - np.exp(-dt_s * prm[:, ROLL_P])
+    return np.ascontiguousarray(
+        np.stack([np.cos(tilt), np.sin(tilt), follow, alpha, np.radians(prm[:, YAWRATE_MAX_DEG])], axis=-1)
+    )
 
 _F1 = numba.float64[:]
 _F2 = numba.float64[:, :]
@@ -37,18 +52,20 @@ def _wrap_pi(angle: float) -> float:
 
 @numba.njit(
     numba.types.Tuple((_F2, _F2, _F2, _F2, _F2, _F2, _F1, _F1, _B1, _F1, _F1))(
-        _F2, _F2, _F2, _F2, _F2, _F2, _F2, _F1, _F2, _F1, _F1, _F2, *([numba.float64] * 3)
+        _F2, _F2, _F2, _F2, _F2, _F2, _F2, _F1, _F2, _F1, _F1, _F2, _F2, *([numba.float64] * 3),
+        numba.boolean,
     ),
     cache=True,
 )
 def step_vehicles(
     position, velocity, thrust_prev, integral, vel_dot_prev, vel_prev, air_offset, yaw, vel_sp, yaw_sp,
-    yaw_ff, prm, hover_true, drag_per_s, dt,
+    yaw_ff, prm, const, hover_true, drag_per_s, dt, attitude,
 ):
     """One step of ``dt`` for n vehicles (rows). ``air_offset`` = wind + gust velocity; ``yaw_sp`` NaN holds
-    the yaw; ``prm`` (n, len(PARAM_ORDER)). Returns (position, velocity, acceleration, thrust, integral,
-    velocity derivative, yaw, yaw rate, on ground, roll, pitch). Roll and pitch (ZYX Euler angles) put the
-    body z axis along the thrust at the new yaw; level with no thrust."""
+    the yaw; ``prm`` (n, len(PARAM_ORDER)); ``const`` (n, 5) from :func:`step_constants`; ``attitude``
+    False leaves roll and pitch at 0 (the simulator does not read them). Returns (position, velocity,
+    acceleration, thrust, integral, velocity derivative, yaw, yaw rate, on ground, roll, pitch). Roll and
+    pitch (ZYX Euler angles) put the body z axis along the thrust at the new yaw; level with no thrust."""
     n = position.shape[0]
     pos_o = np.empty((n, 3))
     vel_o = np.empty((n, 3))
@@ -64,6 +81,7 @@ def step_vehicles(
     g = GRAVITY_M_S2
     for i in range(n):
         p = prm[i]
+        k = const[i]
         # PositionControl::_positionControl, velocity setpoint only: constrainXY, then the vertical limits
         sx, sy, sz = vel_sp[i, 0], vel_sp[i, 1], vel_sp[i, 2]
         speed = math.sqrt(sx * sx + sy * sy)
@@ -73,8 +91,7 @@ def step_vehicles(
             sy *= scale
         sz = min(max(sz, -p[Z_VEL_UP]), p[Z_VEL_DN])
         # MulticopterPositionControl::set_vehicle_states: BlockDerivative (MPC_VELD_LP low-pass)
-        b = 2.0 * math.pi * p[VELD_LP] * dt
-        alpha = b / (1.0 + b) if b > 0.0 else 1.0
+        alpha = k[ALPHA_D]
         vx, vy, vz = velocity[i, 0], velocity[i, 1], velocity[i, 2]
         dx = alpha * (vx - vel_prev[i, 0]) / dt + (1.0 - alpha) * vel_dot_prev[i, 0]
         dy = alpha * (vy - vel_prev[i, 1]) / dt + (1.0 - alpha) * vel_dot_prev[i, 1]
@@ -88,10 +105,9 @@ def step_vehicles(
         bx, by, bz = -ax, -ay, g
         norm = math.sqrt(bx * bx + by * by + bz * bz)
         bx, by, bz = bx / norm, by / norm, bz / norm
-        tilt = math.radians(p[TILT_DEG])
-        if bz < math.cos(tilt):
+        if bz < k[COS_TILT]:
             horizontal = math.sqrt(bx * bx + by * by)
-            bx, by, bz = bx / horizontal * math.sin(tilt), by / horizontal * math.sin(tilt), math.cos(tilt)
+            bx, by, bz = bx / horizontal * k[SIN_TILT], by / horizontal * k[SIN_TILT], k[COS_TILT]
         hover = p[THR_HOVER]
         collective = min((az * hover / g - hover) / bz, -p[THR_MIN])
         tx, ty, tz = bx * collective, by * collective, bz * collective
@@ -114,7 +130,7 @@ def step_vehicles(
         iy = integral[i, 1] + p[XY_I] * ey * dt
         iz = min(max(integral[i, 2] + p[Z_I] * ez * dt, -g), g)
         # the airframe: the thrust axis follows in 1 / MC_ROLL_P, the collective at once
-        follow = 1.0 - math.exp(-dt * p[ROLL_P])
+        follow = k[FOLLOW]
         fx = thrust_prev[i, 0] + follow * (tx - thrust_prev[i, 0])
         fy = thrust_prev[i, 1] + follow * (ty - thrust_prev[i, 1])
         fz = tz
@@ -136,7 +152,7 @@ def step_vehicles(
         rate = yaw_ff[i]
         if math.isfinite(yaw_sp[i]):
             rate += p[YAW_P] * _wrap_pi(yaw_sp[i] - yaw[i])
-        limit = math.radians(p[YAWRATE_MAX_DEG])
+        limit = k[YAWRATE_MAX_RAD]
         rate = 0.0 if grounded else min(max(rate, -limit), limit)
         pos_o[i, 0], pos_o[i, 1], pos_o[i, 2] = px, py, pz
         vel_o[i, 0], vel_o[i, 1], vel_o[i, 2] = nvx, nvy, nvz
@@ -144,14 +160,14 @@ def step_vehicles(
         thr_o[i, 0], thr_o[i, 1], thr_o[i, 2] = fx, fy, fz
         int_o[i, 0], int_o[i, 1], int_o[i, 2] = ix, iy, iz
         vd_o[i, 0], vd_o[i, 1], vd_o[i, 2] = dx, dy, dz
-        new_yaw = _wrap_pi(yaw[i] + rate * dt)
+        new_yaw = yaw[i] if rate == 0.0 else _wrap_pi(yaw[i] + rate * dt)
         yaw_o[i] = new_yaw
         rate_o[i] = rate
         ground_o[i] = grounded
         # attitude: the body's -z axis along the thrust, in the yaw frame
         # body z = Rz(yaw) Ry(pitch) Rx(roll) e3 = (cos r sin p, -sin r, cos r cos p) in the yaw frame
         magnitude = math.sqrt(fx * fx + fy * fy + fz * fz)
-        if magnitude < 1e-9:
+        if magnitude < 1e-9 or not attitude:
             roll_o[i] = 0.0
             pitch_o[i] = 0.0
         else:

@@ -35,7 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sitl.multicopter.kernel import step_vehicles
+from sitl.multicopter.kernel import step_constants, step_vehicles
 from sitl.multicopter.params import MulticopterParams
 
 GRAVITY_M_S2 = 9.80665  # CONSTANTS_ONE_G
@@ -148,11 +148,12 @@ def step(
     airframe: Airframe = DEFAULT_AIRFRAME,
     wind: Wind | None = None,
     rng: np.random.Generator | None = None,
+    attitude: bool = True,
 ) -> MulticopterState:
     """Advance every vehicle ``dt_s`` (<= :data:`MAX_STEP_S`) flying ``velocity_sp_ned_m_s`` (S + (3,)) with
     motors running (the module docstring; compiled in ``sitl.multicopter.kernel.step_vehicles``).
     ``yaw_sp_rad`` NaN or None holds the current yaw (PositionControl::update); a yaw-rate setpoint is a
-    feed-forward. Gusts need ``rng``."""
+    feed-forward. Gusts need ``rng``. ``attitude=False`` skips roll and pitch (left at 0)."""
     shape = state.yaw_rad.shape
     n = math.prod(shape)
     vec = (*shape, 3)
@@ -194,9 +195,11 @@ def step(
         column(yaw_sp_rad, math.nan),
         column(yawspeed_sp_rad_s, 0.0),
         params.packed(shape),
+        params.derived(shape, float(dt_s), step_constants),
         airframe.hover_thrust,
         airframe.drag_n_per_m_s / airframe.mass_kg,
         float(dt_s),
+        attitude,
     )
     position, velocity, accel, thrust, integral, vel_dot, yaw, yaw_rate, grounded, roll, pitch = out
     return MulticopterState(

@@ -20,7 +20,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -92,7 +92,7 @@ class MulticopterParams:
     MC_ROLL_P: np.ndarray
     MC_YAW_P: np.ndarray
     MC_YAWRATE_MAX: np.ndarray
-    _packed: dict = field(default_factory=dict, init=False, repr=False, compare=False)  # shape -> matrix
+    _packed: dict = field(default_factory=dict, init=False, repr=False, compare=False)  # computed once
 
     @staticmethod
     def from_px4(overrides: Mapping[str, float] | None = None, where: str = "") -> MulticopterParams:
@@ -111,6 +111,17 @@ class MulticopterParams:
             columns = [np.broadcast_to(getattr(self, name), batch_shape) for name in PX4_MC_PARAMS]
             found = np.ascontiguousarray(np.stack(columns, axis=-1).reshape(-1, len(PX4_MC_PARAMS)))
             self._packed[batch_shape] = found
+        return found
+
+    def derived(
+        self, batch_shape: tuple[int, ...], dt_s: float, make: Callable[[np.ndarray, float], np.ndarray]
+    ) -> np.ndarray:
+        """``make(packed, dt_s)`` for this batch shape and step, computed once (per-step constants)."""
+        key = (batch_shape, dt_s, make)
+        found = self._packed.get(key)
+        if found is None:
+            found = make(self.packed(batch_shape), dt_s)
+            self._packed[key] = found
         return found
 
     def value(self, name: str) -> np.ndarray:

@@ -176,7 +176,7 @@ def simulate_batch(
         else:
             gap_sq = np.full(batch, np.inf)
             for _ in range(substeps):
-                vehicles = step(vehicles, v, px4, dt / substeps)
+                vehicles = step(vehicles, v, px4, dt / substeps, attitude=False)
                 flown = vehicles.position_ned_m
                 gap_sq = np.minimum(gap_sq, sq_norm(flown[:, 0] - flown[:, 1]))
             p = np.where(active[:, None, None], vehicles.position_ned_m, p)
