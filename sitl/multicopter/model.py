@@ -159,21 +159,22 @@ def step(
     vec = (*shape, 3)
 
     def flat(a: np.ndarray | float, full: tuple[int, ...], last: tuple[int, ...]) -> np.ndarray:
-        if not (
-            type(a) is np.ndarray and a.shape == full and a.dtype == np.float64
-            and a.flags.writeable and a.flags.c_contiguous  # what the compiled step takes
-        ):
-            a = np.array(np.broadcast_to(np.asarray(a, dtype=float), full))
+        """An input as the compiled step takes it: float64, C order, writable, one row per vehicle."""
+        a = np.asarray(a, dtype=np.float64)
+        if a.shape != full or not (a.flags.writeable and a.flags.c_contiguous):
+            a = np.array(np.broadcast_to(a, full))
         return a.reshape((n, *last))
 
-    def rows(a: np.ndarray) -> np.ndarray:
-        return flat(a, vec, (3,))
+    def rows(a: np.ndarray) -> np.ndarray:  # the state's own arrays (this module makes them C-ordered)
+        return np.ascontiguousarray(a, dtype=np.float64).reshape(n, 3)
 
     def column(a: np.ndarray | float | None, fill: float) -> np.ndarray:
-        return flat(fill if a is None else a, shape, ())
+        if a is None or isinstance(a, int | float):
+            return np.full(n, fill if a is None else float(a))
+        return flat(a, shape, ())
 
     gust = state.gust_ned_m_s
-    air_offset = np.zeros(vec)
+    air_offset = np.zeros((n, 3))
     if wind is not None:
         if wind.gust_sigma_m_s > 0.0:
             if rng is None:
@@ -181,7 +182,7 @@ def step(
             keep = math.exp(-dt_s / wind.gust_correlation_s)
             noise = rng.standard_normal(vec)
             gust = keep * gust + wind.gust_sigma_m_s * math.sqrt(1.0 - keep * keep) * noise
-        air_offset = np.asarray(wind.velocity_ned_m_s, dtype=float) + gust
+        air_offset = flat(np.asarray(wind.velocity_ned_m_s, dtype=float) + gust, vec, (3,))
     out = step_vehicles(
         rows(state.position_ned_m),
         rows(state.velocity_ned_m_s),
@@ -189,9 +190,9 @@ def step(
         rows(state.velocity_integral_m_s2),
         rows(state.velocity_derivative_m_s2),
         rows(state.previous_velocity_ned_m_s),
-        rows(air_offset),
-        column(state.yaw_rad, 0.0),
-        rows(velocity_sp_ned_m_s),
+        air_offset,
+        np.ascontiguousarray(state.yaw_rad, dtype=np.float64).reshape(n),
+        flat(velocity_sp_ned_m_s, vec, (3,)),
         column(yaw_sp_rad, math.nan),
         column(yawspeed_sp_rad_s, 0.0),
         params.packed(shape),
