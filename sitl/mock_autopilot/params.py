@@ -11,6 +11,8 @@ import math
 import struct
 from dataclasses import dataclass, field
 
+from sitl.multicopter.params import PX4_MC_PARAMS
+
 MAV_PARAM_TYPE_INT32 = 6
 MAV_PARAM_TYPE_REAL32 = 9
 
@@ -80,6 +82,12 @@ PX4_PARAMS: dict[str, ParamSpec] = {
     "MC_YAWRATE_MAX": ParamSpec(200.0, minimum=0.0, maximum=1800.0),
     # not PX4's: the mock says it is the mock (the guardian service allows engagement = "auto" on it)
     "GDN_MOCK": ParamSpec(1, is_int=True, minimum=1, maximum=1),
+    # the flight model's own (sitl.multicopter: velocity PID gains, tilt and thrust limits, MC_*), with
+    # PX4's defaults and ranges, so PARAM_SET and `--param` reach the airframe's controller too
+    **{
+        name: ParamSpec(spec.default, minimum=spec.minimum, maximum=spec.maximum)
+        for name, spec in PX4_MC_PARAMS.items()
+    },
 }
 
 
