@@ -589,13 +589,15 @@ def check_flyable(mission: Mission, *, autopilot_is_mock: bool, allow_auto_engag
 # --------------------------------------------------------------------------- fingerprints
 
 
-SECTION_NAMES: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(Mission))
+# The sections the two guardians compare: every one but [links], whose addresses and ports are each drone's
+# own (each sends to the other's address; the dry run relays the peer link through ports of its own).
+SECTION_NAMES: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(Mission) if f.name != "links")
 
 
 def section_fingerprints(mission: Mission) -> tuple[int, ...]:
-    """One 64-bit fingerprint per section, in ``SECTION_NAMES`` order: the first 8 bytes of SHA-256 over
-    the section's values as sorted JSON (floats by their shortest repr, so equal missions agree bit for
-    bit on every machine). The two guardians compare them before take-off."""
+    """One 64-bit fingerprint per compared section, in ``SECTION_NAMES`` order: the first 8 bytes of
+    SHA-256 over the section's values as sorted JSON (floats by their shortest repr, so equal missions
+    agree bit for bit on every machine). The two guardians compare them before take-off."""
     out = []
     for name in SECTION_NAMES:
         text = json.dumps(dataclasses.asdict(getattr(mission, name)), sort_keys=True, allow_nan=True)

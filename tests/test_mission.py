@@ -198,3 +198,7 @@ def test_section_fingerprints_are_stable_and_name_the_section_that_differs() -> 
     assert differing_sections(a, b) == ["safety"]
     c = section_fingerprints(load_mission("realistic", ["failsafe.peer_timeout_s=0.6", "control.r1_m=5.0"]))
     assert differing_sections(a, c) == ["control", "failsafe"]
+    # each drone's own addresses and ports are not compared
+    own_links = ["links.peer_host='10.0.0.2'", "links.peer_ports=[1, 2]"]
+    d = section_fingerprints(load_mission("realistic", own_links))
+    assert "links" not in SECTION_NAMES and d == a
