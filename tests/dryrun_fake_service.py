@@ -34,6 +34,8 @@ def main() -> int:
     parser.add_argument("--key")
     parser.add_argument("--socket-dir")
     parser.add_argument("--log")
+    parser.add_argument("--ground-listen")
+    parser.add_argument("--operator-key")
     parser.add_argument("--set", dest="overrides", action="append", default=[])
     parser.add_argument("--ignore-sigint", action="store_true")
     args = parser.parse_args()

@@ -40,7 +40,7 @@ CLI_FLAGS = {
     "start": {"--drone", "--all", "--json", "--ground"},
     "abort": {"--drone", "--all", "--json", "--ground"},
     "engage": {"--drone", "--all", "--json", "--ground"},
-    "status": {"--drone", "--all", "--json", "--ground"},
+    "status": {"--drone", "--all", "--json", "--ground", "--watch", "--interval"},
 }
 INSTALLED_COMMAND = "/opt/guardian/venv/bin/guardian"
 

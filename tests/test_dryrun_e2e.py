@@ -116,6 +116,9 @@ def test_a_dry_run_aborted_from_a_second_terminal_ends_safe(tmp_path) -> None:
         while "operator console" not in console and console:
             console = dry_run.stderr.readline()
         assert console.strip().endswith("operator console: guardian status|engage|abort --all"), console
+        ground_line = dry_run.stderr.readline().strip()  # and the same over the ground link, on loopback
+        ground_config = ground_line.rsplit("--ground ", 1)[-1]
+        assert ground_line.startswith("guardian dry-run: over the ground link: guardian status|engage|abort")
         deadline = time.monotonic() + 120.0
         states: list[str] = []
         while time.monotonic() < deadline:
@@ -126,6 +129,9 @@ def test_a_dry_run_aborted_from_a_second_terminal_ends_safe(tmp_path) -> None:
                     break
             time.sleep(0.5)
         assert states == ["PROTECT", "PROTECT"], states
+        over_ground = second_terminal("status", "--all", "--ground", ground_config, "--json")
+        assert over_ground.returncode == 0, over_ground.stderr
+        assert [r["result"]["state"] for r in json.loads(over_ground.stdout)] == ["PROTECT", "PROTECT"]
         abort = second_terminal("abort", "--all")
         aborted_at = time.monotonic()
         assert abort.returncode == 0, abort.stderr

@@ -97,3 +97,12 @@ def service_overrides(ports: ServicePorts, drone: int, relay_ports: tuple[int, i
         f"links.range_ports=[{ports.range[0]}, {ports.range[1]}]",
         f"links.target1_ports=[{ports.target1[0]}, {ports.target1[1]}]",
     ]
+
+
+def write_ground_config(path: Path, key_file: str, ports: list[int]) -> Path:
+    """The ground config (companion.links.ground) for the dry run's two services on loopback."""
+    lines = [f'key_file = "{key_file}"']
+    for drone, port in enumerate(ports, start=1):
+        lines += ["[[drones]]", f"id = {drone}", f'address = "{HOST}"', f"port = {port}"]
+    path.write_text("\n".join(lines) + "\n")
+    return path

@@ -26,7 +26,7 @@ from sitl.dryrun.analysis import RunFacts, analyse
 from sitl.dryrun.faults import FAULTS, HOLD_ABORT_AFTER_S, FaultPlan
 from sitl.dryrun.keyfile import write_key_file
 from sitl.dryrun.logfollow import LogFollower
-from sitl.dryrun.ports import ServicePorts, service_overrides
+from sitl.dryrun.ports import PortReservation, ServicePorts, service_overrides, write_ground_config
 from sitl.dryrun.progress import ProgressLine, format_progress
 from sitl.dryrun.supervisor import (
     DEFAULT_SERVICE_COMMAND,
@@ -95,6 +95,13 @@ class DryRun:
         if any(self.out_dir.iterdir()):
             raise FileExistsError(f"--out {self.out_dir}: not empty (each run needs a fresh directory)")
         self.key_path = write_key_file(self.out_dir / "link.key")
+        # the ground link on loopback too: an operator key of its own and a ground config for the operator
+        self.operator_key_path = write_key_file(self.out_dir / "operator.key")
+        self._ground_reservation = PortReservation(2)  # held with the services' other ports
+        self.ground_ports = list(self._ground_reservation.ports)
+        self.ground_config_path = write_ground_config(
+            self.out_dir / "ground.toml", self.operator_key_path.name, self.ground_ports
+        )
         # the operator's default socket directory when free, so another terminal reaches the services
         self.socket_claim = claim_socket_dir(cfg.socket_dir)
         self.socket_dir = self.socket_claim.path
@@ -153,6 +160,7 @@ class DryRun:
                 await self._supervise(world_task)
         finally:
             self._port_reservation.release()
+            self._ground_reservation.release()
             for task in (status_task, world_task):
                 if task is not None:
                     task.cancel()
@@ -170,6 +178,7 @@ class DryRun:
 
         relay_ports = self.world.relay_ports
         self._port_reservation.release()  # the services bind them next
+        self._ground_reservation.release()
         for drone in (1, 2):
             argv = run_argv(
                 self.cfg.service_command,
@@ -180,6 +189,7 @@ class DryRun:
                 socket_dir=self.socket_dir,
                 log_path=self.out_dir / f"guardian-{drone}.jsonl",
                 overrides=[*self.cfg.overrides, *service_overrides(self.ports, drone, relay_ports)],
+                ground=(self.ground_ports[drone - 1], self.operator_key_path),
             )
             service = ServiceProcess(drone, argv, self.out_dir / f"guardian-{drone}.out")
             service.start()
@@ -199,6 +209,8 @@ class DryRun:
         why = f" ({claim.why_private})" if claim.private else ""
         line = f"guardian dry-run: operator console{why}: {claim.operator_hint()}"
         print(line, file=sys.stderr, flush=True)
+        ground = f"guardian status|engage|abort --all --ground {self.ground_config_path}"
+        print(f"guardian dry-run: over the ground link: {ground}", file=sys.stderr, flush=True)
 
     async def _command(self, drone: int, command: str) -> dict[str, Any] | None:
         try:
@@ -408,7 +420,7 @@ class DryRun:
             reason=self._end_reason or "the run ended early",
             out_dir=self.out_dir,
             pids=[s.pid for s in self.services if s.pid is not None],
-            ports=self.ports.all(),
+            ports=[*self.ports.all(), *self.ground_ports],
         )
         if self.cfg.analyse and self.final_truth is not None:
             facts = RunFacts(

@@ -47,8 +47,10 @@ def run_argv(
     socket_dir: Path,
     log_path: Path,
     overrides: Sequence[str] = (),
+    ground: tuple[int, Path] | None = None,
 ) -> list[str]:
-    """The ``guardian run`` command line (companion.commands.run) for one dry-run service."""
+    """The ``guardian run`` command line (companion.commands.run) for one dry-run service; ``ground``
+    (port, operator key file) opens its ground link on loopback."""
     argv = [
         *base,
         "--mission", mission,
@@ -58,6 +60,8 @@ def run_argv(
         "--socket-dir", str(socket_dir),
         "--log", str(log_path),
     ]
+    if ground is not None:
+        argv += ["--ground-listen", f"127.0.0.1:{ground[0]}", "--operator-key", str(ground[1])]
     for override in overrides:
         argv += ["--set", override]
     return argv
