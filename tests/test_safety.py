@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -21,6 +22,7 @@ from companion.core.safety import (
 )
 from companion.core.safety_kernels import accel_and_speed_rows
 from sitl.mock_autopilot.dynamics import AirframeState, FlightLimits, VelocityCommand, step_powered
+from sitl.multicopter.model import GRAVITY_M_S2, velocity_step_lag_s
 
 LIMITS = SafetyLimits(
     max_speed_xy_m_s=10.0,
@@ -533,15 +535,19 @@ def test_guard0_brakes_a_fast_command_at_the_peer_after_slow_ones() -> None:
 # --------------------------------------------------------------------------- geofence (guard F, issue 15)
 
 FENCE_M = 40.0  # failsafe.geofence_radius_m: the core brakes GEOFENCE_MARGIN_M inside it (make_core_params)
-FENCED = dataclasses.replace(LIMITS, velocity_lag_s=0.3, geofence_radius_m=FENCE_M - safety.GEOFENCE_MARGIN_M)
+# velocity_lag_s as the shipped missions set it for the PX4 model (sitl.multicopter lags at most 0.62 s)
+FENCED = dataclasses.replace(
+    LIMITS, velocity_lag_s=0.75, geofence_radius_m=FENCE_M - safety.GEOFENCE_MARGIN_M
+)
 
 
 def _fly_fenced(limits, start_xy_m, aim_at, steps=300):
     """Guardians 1 (a batch of them) chase points that may jump each step (``aim_at(k)`` (B,2): orbits round
-    a GPS-glitching Target 1) at full command speed, through the filter, on the mock PX4's horizontal
-    airframe model (sitl.mock_autopilot.dynamics.step_powered: velocity loop lag 0.25 s, acceleration
-    3 m/s^2, 100 Hz; guardian 2 parked 35 m above the origin); returns each one's largest distance from the
-    origin (B,) and whether guard F ever acted."""
+    a GPS-glitching Target 1) at full command speed, through the filter, on a first-order horizontal
+    airframe with the PX4 model's figures (sitl.multicopter: the lag behind a velocity step,
+    ``velocity_step_lag_s``, and the tilt-bounded acceleration g tan MPC_TILTMAX_AIR; 100 Hz; guardian 2
+    parked 35 m above the origin); returns each one's largest distance from the origin (B,) and whether
+    guard F ever acted."""
     start = np.asarray(start_xy_m, float).reshape(-1, 2)
     b = start.shape[0]
     p = np.zeros((b, 2, 3))
@@ -549,6 +555,8 @@ def _fly_fenced(limits, start_xy_m, aim_at, steps=300):
     velocity, prev = np.zeros((b, 2)), np.zeros((b, 2, 3))
     farthest, acted = np.hypot(start[:, 0], start[:, 1]), False
     airframe = FlightLimits()
+    lag_s = velocity_step_lag_s(airframe.px4)  # the PX4 model's lag behind a velocity step
+    accel_max_m_s2 = GRAVITY_M_S2 * math.tan(math.radians(airframe.px4.MPC_TILTMAX_AIR))  # tilt-bounded
     for k in range(steps):
         towards = np.asarray(aim_at(k), float).reshape(-1, 2) - p[:, 0, :2]
         raw = np.zeros((b, 2, 3))
@@ -556,9 +564,9 @@ def _fly_fenced(limits, start_xy_m, aim_at, steps=300):
         prev, flags = safety_filter(limits, DT, raw, prev, p)
         acted |= bool((flags[:, 0] & safety.FLAG_GEOFENCE).any())
         for _ in range(5):
-            accel = (prev[:, 0, :2] - velocity) / airframe.velocity_time_constant_s
+            accel = (prev[:, 0, :2] - velocity) / lag_s
             norm = np.linalg.norm(accel, axis=1, keepdims=True)
-            accel *= np.minimum(1.0, airframe.xy_accel_max_m_s2 / np.maximum(norm, 1e-9))
+            accel *= np.minimum(1.0, accel_max_m_s2 / np.maximum(norm, 1e-9))
             velocity = velocity + accel * (DT / 5)
             p[:, 0, :2] += velocity * (DT / 5)
         farthest = np.maximum(farthest, np.hypot(p[:, 0, 0], p[:, 0, 1]))
@@ -617,9 +625,13 @@ def test_a_thousand_gps_glitches_leave_every_guardian_inside_the_fence() -> None
 def test_the_fence_brake_acts_where_a_command_would_leave_it_and_slides_along_it() -> None:
     braking_radius_m = FENCED.geofence_radius_m
     farthest, acted = _fly_fenced(FENCED, (0.0, 0.0), lambda k: (1000.0, 0.0))
-    assert acted and braking_radius_m - 0.5 <= farthest[0] <= braking_radius_m + 0.1  # straight at it
+    # straight at it: on the PX4 model's lag (0.62 s, first order here) the brake stops up to ~0.4 m past
+    # its braking radius (0.1 m on the old mock's 0.25 s lag), still GEOFENCE_MARGIN_M - 0.4 inside the fence
+    overshoot_m = 0.5
+    assert acted and braking_radius_m - 0.5 <= farthest[0] <= braking_radius_m + overshoot_m
+    assert farthest[0] < FENCE_M
     farthest, acted = _fly_fenced(FENCED, (0.0, 0.0), lambda k: (1000.0, 30.0 * k))
-    assert acted and braking_radius_m - 3.0 <= farthest[0] <= braking_radius_m + 0.1  # along it: slowed
+    assert acted and braking_radius_m - 3.0 <= farthest[0] <= braking_radius_m + overshoot_m  # along it
     # without the fence the same command leaves it
     farthest, acted = _fly_fenced(LIMITS, (0.0, 0.0), lambda k: (1000.0, 30.0 * k))
     assert not acted and farthest[0] > 100.0

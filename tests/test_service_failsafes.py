@@ -68,9 +68,9 @@ def _vehicle(**faults: object) -> Callable[[GuardianSlot, MockVehicle], None]:
     return inject
 
 
-def _wind(accel_ned_m_s2: tuple[float, float, float]) -> Callable[[GuardianSlot, MockVehicle], None]:
+def _wind(velocity_ned_m_s: tuple[float, float, float]) -> Callable[[GuardianSlot, MockVehicle], None]:
     def inject(slot: GuardianSlot, vehicle: MockVehicle) -> None:
-        vehicle.config.wind = Wind(accel_ned_m_s2)
+        vehicle.config.wind = Wind(velocity_ned_m_s)
 
     return inject
 
@@ -90,10 +90,11 @@ SCENARIOS = (
         "battery critical", _vehicle(battery_fraction=0.10), FailsafeReason.BATTERY_CRITICAL, FlightMode.LAND
     ),
     Scenario(
-        # a gust the vehicle cannot hold against (6 m/s^2 > MPC_ACC_HOR 3 m/s^2) pushes it out of the 12 m
-        # fence: the core's braking cannot stop that, the HOLD on the breach acts
+        # a wind the vehicle cannot hold against pushes it out of the 12 m fence (the mock airframe's drag,
+        # 0.2 /s, times 60 m/s of air is 12 m/s^2, beyond PX4's tilt authority g tan(MPC_TILTMAX_AIR 45 deg)
+        # = 9.8 m/s^2): the core's braking cannot stop that, the HOLD on the breach acts
         "geofence breach",
-        _wind((6.0, 0.0, 0.0)),
+        _wind((60.0, 0.0, 0.0)),
         FailsafeReason.GEOFENCE_BREACH,
         FlightMode.HOLD,
         ("failsafe.geofence_radius_m=12.0",),
