@@ -39,7 +39,7 @@ from companion.core.statemachine import FailsafeReason, MissionState, VehicleCom
 from companion.flight.autopilot import AutopilotError
 from companion.flight.flightlog import read_log
 from companion.flight.service import ServiceConfig
-from sitl.mock_autopilot import FlightMode, MockFleet, MockVehicle, VehicleConfig
+from sitl.mock_autopilot import Faults, FlightMode, MockFleet, MockVehicle, VehicleConfig
 from sitl.mock_autopilot.testing import free_udp_ports
 
 pytestmark = pytest.mark.slow
@@ -185,6 +185,8 @@ async def test_authority_cases(tmp_path) -> None:
             bind_port=0,
             remote_port=port,
             params={"COM_OBL_RC_ACT": 5} if i == 1 else {},
+            # the RC switch in Position at boot: PX4 applies it at the first valid RC input
+            faults=Faults(rc_present=True, rc_mode="POSCTL") if i == 0 else Faults(),
         )
         for i, (m, port) in enumerate(zip(missions, client_ports, strict=True))
     ]
@@ -192,7 +194,6 @@ async def test_authority_cases(tmp_path) -> None:
     with socket_dir() as sockets:
         async with MockFleet(configs) as fleet:
             vehicles = [fleet.vehicle(c.system_id) for c in configs]
-            vehicles[0].commander.mode = FlightMode.POSCTL  # the RC switch in Position at boot
             slots = [GuardianSlot(1, m, v, echo_peer=True) for m, v in zip(missions, vehicles, strict=True)]
             worlds = [
                 await ScriptedWorld(slots[:2] + slots[3:], KEYS).start(),
