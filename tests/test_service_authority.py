@@ -2,16 +2,19 @@
 
 Every airborne state (TAKEOFF climbing, PROTECT, MONITOR, TAKEDOWN, INTERCEPTED, RETURN, drone 1's staggered
 hold, ABORT with RTL) x every mode a pilot's RC switch, a GCS or PX4 itself switches to (POSCTL, ALTCTL,
-MANUAL, STABILIZED, HOLD, RTL, LAND): the mode is forced on the mock vehicle (as the RC switch would) and
-the service must release the vehicle: from the moment it has seen the takeover the mock receives no mode
-command and no setpoint (MAVSDK's re-send included), and the flight log has a "takeover" event naming the
+MANUAL, STABILIZED, HOLD, RTL, LAND): each mock vehicle has an RC link (``Faults(rc_present=True)``, as PX4
+needs for the manual modes) and the pilot moves its mode switch to the cell's mode (the mock's
+``Commander.rc_switch``, a user's mode request with PX4's checks); the service must release the vehicle:
+from the moment it has seen the takeover the mock receives no mode command and no setpoint (MAVSDK's
+re-send included), and the flight log has a "takeover" event naming the
 mode (read right after the cell). The cells whose mode is the very one the service commands (HOLD in
 INTERCEPTED and in the staggered hold, RTL in RETURN and in ABORT/RTL) are no takeover (see
 ``companion.core.statemachine``): the service carries on.
 
 To stay fast the eight states run at once (one mock vehicle, one service thread each) and each service flies
 its seven sorties one after another: between two cells the test puts the vehicle back on the ground,
-disarmed (the mock's airframe and commander, in process) and sends `start` again; the service is kept
+disarmed (the mock's airframe and commander, in process), the pilot puts the switch back in Hold, and sends
+`start` again; the service is kept
 running between sorties (its end-of-mission exit is switched off). The states beyond PROTECT are reached by
 steering the facts the state machine sees (the zone, the closest range), the state machine's entry rules
 being tested in tests/test_statemachine.py; what is under test here is the shell: the reported mode, the
@@ -52,7 +55,8 @@ from companion.core.statemachine import (
 from companion.flight import service as service_module
 from companion.flight.flightlog import read_log
 from companion.flight.service import ServiceConfig
-from sitl.mock_autopilot import FlightMode, MockFleet, MockVehicle, VehicleConfig
+from sitl.mock_autopilot import Faults, FlightMode, MockFleet, MockVehicle, VehicleConfig
+from sitl.mock_autopilot.commander import CommandResult
 from sitl.mock_autopilot.dynamics import AirframeState
 from sitl.mock_autopilot.testing import free_udp_ports
 
@@ -202,7 +206,7 @@ async def one_cell(column: Column, mode: str) -> None:
     before = c.service.decision
     assert before is not None
     injected_s = vehicle.now_s()
-    vehicle.commander.pilot_takeover(MOCK_MODE[mode], injected_s, vehicle.airframe)
+    assert move_the_switch(vehicle, MOCK_MODE[mode]) is CommandResult.ACCEPTED
     if not takeover:  # the very mode we command: the service carries on
         await asyncio.sleep(1.5)
         d = c.service.decision
@@ -233,6 +237,15 @@ async def one_cell(column: Column, mode: str) -> None:
     assert logged and logged[-1]["mode"] == mode, logged[-1:]
 
 
+def move_the_switch(vehicle: MockVehicle, mode: FlightMode) -> CommandResult:
+    """The pilot moves the RC mode switch to ``mode``: PX4's ManualControl requests the slot's mode."""
+    vehicle.faults.rc_mode = mode.name
+    now_s = vehicle.now_s()
+    outcome = vehicle.commander.rc_switch(now_s, vehicle.airframe, vehicle.conditions(now_s))
+    assert outcome is not None
+    return outcome[0]
+
+
 async def back_on_the_ground(column: Column) -> None:
     """The next sortie: the mock vehicle on the ground at home, disarmed; the service ready for `start`."""
     c, vehicle = column, column.vehicle
@@ -242,7 +255,7 @@ async def back_on_the_ground(column: Column) -> None:
     c.slot.faults.peer_silent = True  # type: ignore[union-attr]
     vehicle.airframe = AirframeState(position_ned_m=np.zeros(3))
     vehicle.commander.disarm(vehicle.now_s(), vehicle.airframe)
-    vehicle.commander.mode = FlightMode.HOLD
+    assert move_the_switch(vehicle, FlightMode.HOLD) is CommandResult.ACCEPTED  # armable, no manual mode
     adapter = c.service.adapter
     await until(
         c, lambda: not adapter.armed and adapter.telemetry.value("landed_state") == "ON_GROUND", "disarmed"
@@ -286,7 +299,13 @@ async def test_takeover_matrix_of_the_service(tmp_path, monkeypatch) -> None:
     ]
     client_ports = ports[6 * n :]
     configs = [
-        VehicleConfig(instance=i, home=home_for(m, (0.0, 0.0)), bind_port=0, remote_port=port)
+        VehicleConfig(
+            instance=i,
+            home=home_for(m, (0.0, 0.0)),
+            bind_port=0,
+            remote_port=port,
+            faults=Faults(rc_present=True),
+        )
         for i, (m, port) in enumerate(zip(missions, client_ports, strict=True))
     ]
     with socket_dir() as sockets:
