@@ -25,7 +25,7 @@ def test_braking_distance_is_px4s_formula() -> None:
 async def test_mode_entered_at_speed_stops_at_the_stop_point_ahead(mode: FlightMode) -> None:
     async with manual_vehicle() as pilot:
         pilot.take_off_and_hold()
-        pilot.fly_offboard((4.0, 3.0, 0.0), 6.0)  # 5 m/s towards north-east
+        pilot.fly_offboard((4.0, 3.0, 0.0), 8.0)  # 5 m/s towards north-east, settled
         v = pilot.vehicle.truth()
         entered_at = np.array(v.position_ned_m)
         speed = math.hypot(*v.velocity_ned_m_s[:2])

@@ -48,6 +48,7 @@ from sitl.mock_autopilot.navigation import (
     stop_point_ned_m,
 )
 from sitl.mock_autopilot.params import ParameterStore
+from sitl.mock_autopilot.trajectory import ACCEL_FEED_FORWARD_S, AutoTrajectory
 
 POSITION_GAIN_PER_S = 1.0  # MPC_XY_P / MPC_Z_P ~ 1
 TAKEOFF_ACCEPTANCE_M = 0.3
@@ -180,6 +181,8 @@ class Commander:
         self._hold_target_ned_m: np.ndarray | None = None
         self._takeoff_target_ned_m: np.ndarray | None = None
         self._land_xy_m: np.ndarray | None = None
+        self._trajectory: AutoTrajectory | None = None  # Hold / Land / RTL horizontal setpoint
+        self._trajectory_mode: FlightMode | None = None
         self._rtl_phase = "climb"
         self._rtl_return_height_m = 0.0
         self._setpoint: Setpoint | None = None
@@ -328,7 +331,7 @@ class Commander:
         if mode is FlightMode.LAND:
             v = np.zeros(3)
             if self._land_xy_m is not None and cond.position_valid:
-                v[:2] = _toward(p, np.array([*self._land_xy_m, p[2]]))[:2]
+                v[:2] = self._auto_xy(airframe, self._land_xy_m)
             v[2] = land_speed_m_s(-p[2], self.params)
             return VelocityCommand(tuple(v))
         if mode is FlightMode.RTL:
@@ -342,7 +345,29 @@ class Commander:
             z = self._hold_target_ned_m[2] if self._hold_target_ned_m is not None else p[2]
             return VelocityCommand((0.0, 0.0, POSITION_GAIN_PER_S * (z - p[2])))
         target = self._hold_target_ned_m if self._hold_target_ned_m is not None else p
-        return VelocityCommand(tuple(_toward(p, target)))
+        v = _toward(p, target)
+        v[:2] = self._auto_xy(airframe, target)
+        return VelocityCommand(tuple(v))
+
+    def _auto_xy(self, airframe: AirframeState, target_ned_m: np.ndarray) -> np.ndarray:
+        """The horizontal velocity of the auto modes: FlightTaskAuto's smoothed setpoint toward the target
+        (``trajectory.py``: MPC_XY_CRUISE, MPC_ACC_HOR, MPC_JERK_AUTO), flown as PositionControl does,
+        feed-forward + MPC_XY_P x position error (the acceleration fed forward through the velocity)."""
+        now = self._last_update_s if self._last_update_s is not None else 0.0
+        if self._trajectory is None or self._trajectory_mode is not self.mode:
+            self._trajectory = AutoTrajectory.start(
+                airframe.position_ned_m, airframe.velocity_ned_m_s, airframe.acceleration_ned_m_s2, now
+            )
+            self._trajectory_mode = self.mode
+        t = self._trajectory
+        t.advance(target_ned_m, now, self.params["MPC_XY_CRUISE"], self.params["MPC_ACC_HOR"],
+                  self.params["MPC_JERK_AUTO"])
+        error = t.position_m - np.asarray(airframe.position_ned_m[:2], dtype=float)
+        v = t.velocity_m_s + ACCEL_FEED_FORWARD_S * t.acceleration_m_s2 + POSITION_GAIN_PER_S * error
+        # a vehicle behind its setpoint catches up no faster than the cruise speed (or the setpoint's own)
+        limit = max(self.params["MPC_XY_CRUISE"], float(np.linalg.norm(t.velocity_m_s)))
+        speed = float(np.linalg.norm(v))
+        return v if speed <= limit else v * (limit / speed)
 
     @property
     def landed_state(self) -> LandedState:
@@ -524,6 +549,7 @@ class Commander:
         elif mode is not FlightMode.OFFBOARD or self._hold_target_ned_m is None:
             self._hold_target_ned_m = p.copy()
         self.mode = mode
+        self._trajectory = None  # FlightTaskAuto activates from the vehicle's current state
         self._log(now_s, f"mode {mode.name}" + (f" ({why})" if why else ""))
 
     def _do_disarm(self, now_s: float, why: str) -> None:
@@ -592,6 +618,7 @@ class Commander:
             else:
                 start = self._hold_target_ned_m if self._hold_target_ned_m is not None else p
                 v = _toward(p, np.array([start[0], start[1], return_z]))
+                v[:2] = self._auto_xy(airframe, start)
                 v[2] = max(v[2], -self.params["MPC_Z_V_AUTO_UP"])
                 return v
         if self._rtl_phase == "return":
@@ -599,10 +626,7 @@ class Commander:
                 self._rtl_phase = "descend"
             else:
                 v = _toward(p, np.array([0.0, 0.0, return_z]))
-                speed = math.hypot(v[0], v[1])
-                cruise = self.params["MPC_XY_CRUISE"]
-                if speed > cruise:
-                    v[:2] *= cruise / speed
+                v[:2] = self._auto_xy(airframe, np.zeros(2))  # at most MPC_XY_CRUISE
                 return v
         descend_z = -min(self.params["RTL_DESCEND_ALT"], self._rtl_return_height_m)
         if self._rtl_phase == "descend":
@@ -610,9 +634,11 @@ class Commander:
                 self._rtl_phase = "land"
             else:
                 v = _toward(p, np.array([0.0, 0.0, descend_z]))
+                v[:2] = self._auto_xy(airframe, np.zeros(2))
                 v[2] = min(v[2], self.params["MPC_Z_V_AUTO_DN"])
                 return v
         v = _toward(p, np.array([0.0, 0.0, p[2]]))
+        v[:2] = self._auto_xy(airframe, np.zeros(2))
         v[2] = land_speed_m_s(-p[2], self.params)
         return v
 
