@@ -92,7 +92,7 @@ async def test_rtl_near_home_descends_at_once_and_lands_through_the_land_detecto
 async def test_rtl_far_from_home_climbs_returns_and_lands_on_the_speed_profile() -> None:
     async with manual_vehicle(params={"RTL_RETURN_ALT": 15.0, "MPC_XY_CRUISE": 5.0}) as pilot:
         pilot.take_off_and_hold()
-        pilot.fly_offboard((5.0, 0.0, -1.0), 6.0)  # ~30 m north, ~8 m up
+        pilot.fly_offboard((5.0, 0.0, -1.0), 10.0)  # ~50 m north, ~12 m up, settled at 5 m/s
         v, commander = pilot.vehicle, pilot.vehicle.commander
         start = v.truth()
         assert math.hypot(*start.position_ned_m[:2]) > 20.0  # beyond RTL_MIN_DIST

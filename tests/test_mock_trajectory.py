@@ -34,7 +34,11 @@ def test_setpoint_brakes_from_speed_to_a_point_ahead_without_passing_it() -> Non
 
 def test_setpoint_cruises_to_a_far_target() -> None:
     t = AutoTrajectory.start(np.zeros(3), np.zeros(3), np.zeros(3), 0.0)
-    t.advance(np.array([-40.0, 30.0]), 6.0, 5.0, 3.0, 4.0)
-    assert np.linalg.norm(t.velocity_m_s) == pytest.approx(5.0)
-    t.advance(np.array([-40.0, 30.0]), 30.0, 5.0, 3.0, 4.0)
-    assert t.position_m == pytest.approx([-40.0, 30.0], abs=0.01)
+    speeds = []
+    for k in range(1, 1001):
+        t.advance(np.array([-80.0, 60.0]), k * 0.01, 5.0, 3.0, 4.0)
+        speeds.append(float(np.linalg.norm(t.velocity_m_s)))
+    assert max(speeds) <= 5.0 + 1e-9
+    assert speeds[-1] == pytest.approx(5.0, abs=0.01)  # eased into MPC_XY_CRUISE
+    t.advance(np.array([-80.0, 60.0]), 30.0, 5.0, 3.0, 4.0)
+    assert t.position_m == pytest.approx([-80.0, 60.0], abs=0.01)

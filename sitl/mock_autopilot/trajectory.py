@@ -9,10 +9,10 @@ the vehicle's current position, velocity and acceleration when the task activate
 then flies its position and velocity: velocity setpoint = feed-forward + MPC_XY_P x position error
 (``PositionControl::_positionControl``). :class:`AutoTrajectory` is that generator, simplified to one
 vector: the speed toward the target follows the jerk-limited braking curve (and, the last metres, a
-linear approach), the velocity tracks it within MPC_ACC_HOR (the acceleration itself is not jerk-limited:
-a simplification). ``PositionControl`` also takes the acceleration as a feed-forward; the mock's airframe
-takes a velocity only, so the guidance adds the acceleration times the PID's lag
-(:data:`ACCEL_FEED_FORWARD_S`) to the velocity instead.
+linear approach), the velocity tracks it within MPC_ACC_HOR, easing into a higher wanted speed (the
+acceleration itself is not jerk-limited: a simplification). ``PositionControl`` also takes the
+acceleration as a feed-forward; the mock's airframe takes a velocity only, so the guidance adds the
+acceleration times the PID's lag (:data:`ACCEL_FEED_FORWARD_S`) to the velocity instead.
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ import numpy as np
 
 FINAL_GAIN_PER_S = 2.0  # the last metres: speed = gain x distance
 ACCEL_FEED_FORWARD_S = 0.6  # ~ sitl.multicopter.model.velocity_step_lag_s with the default PID gains
+SPEED_UP_EASE_S = 1.0  # speeding up: the velocity nears the wanted one with this time constant
 SETTLED_M = 1e-3  # closer than this and slower than SETTLED_M per second: at the target
 
 
@@ -81,7 +82,12 @@ class AutoTrajectory:
             return
         speed = min(cruise, braking_speed_m_s(distance, accel, jerk), FINAL_GAIN_PER_S * distance)
         wanted_velocity = error / distance * speed if distance > 0.0 else 0 * error
-        change = _clip_norm(wanted_velocity - self.velocity_m_s, accel * dt)
+        gap = float(np.linalg.norm(wanted_velocity - self.velocity_m_s))
+        # speeding up, ease into the wanted speed (VelocitySmoothing's jerk-limited end of the ramp; the PID
+        # airframe overshoots a sharp one); braking, the full MPC_ACC_HOR (the braking curve allows for it)
+        speeding_up = speed > float(np.linalg.norm(self.velocity_m_s))
+        limit = min(accel, gap / SPEED_UP_EASE_S) if speeding_up else accel
+        change = _clip_norm(wanted_velocity - self.velocity_m_s, limit * dt)
         self.acceleration_m_s2 = change / dt
         self.velocity_m_s = self.velocity_m_s + change
         self.position_m = self.position_m + self.velocity_m_s * dt
