@@ -336,7 +336,7 @@ class FlightSection:
     # what `guardian abort` makes the vehicle do
     abort_action: str = _choice("rtl", "land", "hold", default="rtl")
     interception_radius_m: float = _f("m", 0.0, 100.0, lo_open=True, default=1.5)  # range collapse
-    # range collapse: consecutive ticks within interception_radius_m
+    # range collapse: consecutive ticks within interception_radius_m, then as many ticks with no return
     interception_ticks: int = _f("ticks", 1.0, 1e4, default=5)
     loss_radius_m: float = _f("m", 0.0, 1000.0, lo_open=True, default=5.0)  # loss after take-down
     # loss after take-down: consecutive no-return ticks

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -171,7 +172,9 @@ async def reach(column: Column) -> None:
     await until(c, lambda: c.state() is S.TAKEDOWN, "TAKEDOWN")
     if c.name == "TAKEDOWN":
         return
-    c.steer["closest_range_m"] = 0.5  # Target 2 within the capture radius
+    c.steer["closest_range_m"] = 0.5  # Target 2 within the capture radius...
+    await until(c, lambda: c.service.machine.mem.collapsed, "a range collapse")
+    c.steer["closest_range_m"] = math.nan  # ...and then gone: an interception
     await until(c, lambda: c.state() is not S.TAKEDOWN, "an interception")
     c.steer.clear()
     if c.name == "INTERCEPTED":

@@ -70,6 +70,14 @@ class Harness:
     def set(self, **changes: object) -> None:
         self.world.update(changes)
 
+    def collapse_then_lose(self, range_m: float = 0.5) -> Decision:
+        """Interception by rule (a): the range within the capture radius, then no return, to INTERCEPTED."""
+        self.set(closest_range_m=range_m)
+        for _ in range(self.m.config.capture_ticks):
+            self.tick()
+        self.set(closest_range_m=math.nan)
+        return self.until(S.INTERCEPTED)
+
     def until(self, state: MissionState, limit: int = 200, **once: object) -> Decision:
         for _ in range(limit):
             d = self.tick(**once)
@@ -116,8 +124,7 @@ def reach(state: MissionState) -> Harness:
     h.until(S.TAKEDOWN, engage=True)
     if state is S.TAKEDOWN:
         return h
-    h.set(closest_range_m=0.5)
-    h.until(S.INTERCEPTED)
+    h.collapse_then_lose()
     if state is S.INTERCEPTED:
         return h
     h.until(S.RETURN)
@@ -147,8 +154,13 @@ def test_nominal_sortie_end_to_end() -> None:
     d = h.until(S.TAKEDOWN, engage=True)
     assert d.zone is Zone.TAKEDOWN and d.engagement_authorised
     h.set(closest_range_m=1.0)
+    for k in range(3 * h.m.config.capture_ticks):  # a collapse alone is not an interception
+        d = h.tick()
+        assert d.state is S.TAKEDOWN, d.reason
+        assert k + 1 < h.m.config.capture_ticks or "waiting for the target to be lost" in d.reason, d.reason
+    h.set(closest_range_m=math.nan)
     d = h.until(S.INTERCEPTED)
-    assert d.command is VehicleCommand.HOLD and "range <=" in d.reason
+    assert d.command is VehicleCommand.HOLD and "range <=" in d.reason and "then no return" in d.reason
     d = h.until(S.RETURN)
     assert d.command is VehicleCommand.RTL
     h.set(armed=False, in_air=False, landed=True)
@@ -264,6 +276,30 @@ def test_no_interception_from_a_brief_dip_or_a_far_loss() -> None:
     h.set(closest_range_m=math.nan)  # last seen 10 m away: losing it then is not an interception
     for _ in range(3 * cfg.loss_ticks):
         assert h.tick().state is S.TAKEDOWN
+
+
+def test_a_range_collapse_that_is_never_followed_by_a_loss_is_not_an_interception() -> None:
+    """Issue 15: interception needs the target lost afterwards (a frozen sensor, a target still flying)."""
+    h = reach(S.TAKEDOWN)
+    cfg = StateMachineConfig()
+    for _ in range(10 * cfg.loss_ticks):
+        assert h.tick(closest_range_m=0.5).state is S.TAKEDOWN
+    assert "waiting for the target to be lost" in h.m.reason
+    for _ in range(cfg.capture_ticks - 1):  # a dropout shorter than the confirmation
+        assert h.tick(closest_range_m=math.nan).state is S.TAKEDOWN
+    assert h.tick(closest_range_m=0.5).state is S.TAKEDOWN
+
+
+def test_a_near_pass_clears_the_collapse() -> None:
+    """The range collapses, then grows again: the target flew on; losing it later, far away, is not a hit."""
+    h = reach(S.TAKEDOWN)
+    cfg = StateMachineConfig()
+    for _ in range(2 * cfg.capture_ticks):
+        h.tick(closest_range_m=0.5)
+    assert h.tick(closest_range_m=2.0 * cfg.loss_radius_m).state is S.TAKEDOWN
+    assert "waiting for the target" not in h.m.reason
+    for _ in range(3 * cfg.loss_ticks):
+        assert h.tick(closest_range_m=math.nan).state is S.TAKEDOWN
 
 
 def test_dead_range_feed_in_takedown_is_a_failsafe_not_an_interception() -> None:
@@ -633,10 +669,9 @@ def protecting(mode: str = "auto", duration_s: float = math.inf) -> Harness:
 
 
 def intercept(h: Harness) -> Decision:
-    """Range collapse in TAKEDOWN -> INTERCEPTED; then Target 2 has fallen (no return, no zone)."""
-    h.set(closest_range_m=0.5)
-    d = h.until(S.INTERCEPTED)
-    h.set(closest_range_m=math.nan, zone=Zone.NONE)
+    """Range collapse in TAKEDOWN, then no return -> INTERCEPTED; Target 2 has fallen (no zone)."""
+    d = h.collapse_then_lose()
+    h.set(zone=Zone.NONE)
     return d
 
 
@@ -903,9 +938,7 @@ def test_a_superseded_command_showing_late_is_not_a_takeover() -> None:
     h = reach(S.TAKEDOWN)
     h.tick()
     h._physics = lambda d: None  # type: ignore[method-assign]  # telemetry lags our commands
-    h.set(closest_range_m=0.5)
-    h.until(S.INTERCEPTED)  # HOLD commanded, the vehicle still shows OFFBOARD
-    h.set(closest_range_m=math.nan)
+    h.collapse_then_lose()  # HOLD commanded, the vehicle still shows OFFBOARD
     d = h.until(S.RETURN)  # RTL commanded before the HOLD showed
     d = h.tick(flight_mode="HOLD")  # the HOLD shows now, on its way to RTL
     assert (d.state, d.command) == (S.RETURN, VehicleCommand.RTL), d.reason

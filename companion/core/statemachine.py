@@ -27,8 +27,11 @@ Agreement between the two guardians (each shares ``state``, ``desired_state`` an
   (RETURN -> LANDED) is each vehicle's own physical event and is not compared.
 
 Interception (decided here, in MONITOR and TAKEDOWN): either of
-  (a) range collapse: the closest fresh valid range of the two guardians to Target 2 stays at or below
-      ``capture_radius_m`` for ``capture_ticks`` consecutive ticks; or
+  (a) range collapse, then loss: the closest fresh valid range of the two guardians to Target 2 stays at
+      or below ``capture_radius_m`` for ``capture_ticks`` consecutive ticks, and then neither sensor
+      reports a return for ``capture_ticks`` consecutive ticks. A collapse alone is not enough (a frozen
+      or spoofed sensor, or a target that flies on after a near pass, a return above the radius clearing
+      the collapse); the service passes only corroborated ranges (``companion.core.interception``); or
   (b) loss after take-down: the target was last seen within ``loss_radius_m`` and then neither sensor
       reports a return (the feed is alive but says "no return") for ``loss_ticks`` consecutive ticks.
       This holds in MONITOR too (a guardian may hit Target 2 while moving onto the Ω2 orbit); the
@@ -427,6 +430,7 @@ class _Memory:
     capture_count: int = 0
     loss_count: int = 0
     seen_close: bool = False
+    collapsed: bool = False  # the range collapsed (rule a); interception once the target is then lost
     failsafe: FailsafeReason | None = None
     safety_command: VehicleCommand = VehicleCommand.NONE
     entered_s: float = 0.0
@@ -453,7 +457,7 @@ class MissionStateMachine:
                 self.mem.interceptions += 1
             if state not in TRACKING_STATES:  # the interception evidence carries over MONITOR <-> TAKEDOWN
                 self.mem.capture_count = self.mem.loss_count = 0
-                self.mem.seen_close = False
+                self.mem.seen_close = self.mem.collapsed = False
         self.state = state
         self._reason = reason
 
@@ -763,6 +767,9 @@ class MissionStateMachine:
                 MissionState.MONITOR: "monitoring Target 2 (Ω2)",
                 MissionState.TAKEDOWN: "taking Target 2 down (Ω3)",
             }[agreed]
+        if mem.collapsed and agreed in TRACKING_STATES:
+            radius_m = self.config.capture_radius_m
+            why += f"; range collapsed to <= {radius_m} m: waiting for the target to be lost"
         self._enter(agreed, f, why)
 
     def _intercepted(self, f: Facts) -> bool:
@@ -775,23 +782,28 @@ class MissionStateMachine:
             mem.loss_count = 0
             mem.seen_close = r <= cfg.loss_radius_m
             mem.capture_count = mem.capture_count + 1 if r <= cfg.capture_radius_m else 0
-            if mem.capture_count >= cfg.capture_ticks:
-                self._enter(
-                    MissionState.INTERCEPTED,
-                    f,
-                    f"intercepted: range <= {cfg.capture_radius_m} m for {cfg.capture_ticks} ticks",
-                )
-                return True
-        else:
-            mem.capture_count = 0
-            mem.loss_count = mem.loss_count + 1 if mem.seen_close else 0
-            if mem.loss_count >= cfg.loss_ticks:
-                self._enter(
-                    MissionState.INTERCEPTED,
-                    f,
-                    f"intercepted: target lost within {cfg.loss_radius_m} m for {cfg.loss_ticks} ticks",
-                )
-                return True
+            if r > cfg.capture_radius_m:
+                mem.collapsed = False  # a near miss: the target flies on
+            elif mem.capture_count >= cfg.capture_ticks and not mem.collapsed:
+                mem.collapsed = True
+            return False
+        mem.capture_count = 0
+        mem.loss_count = mem.loss_count + 1 if mem.seen_close else 0
+        if mem.collapsed and mem.loss_count >= cfg.capture_ticks:
+            self._enter(
+                MissionState.INTERCEPTED,
+                f,
+                f"intercepted: range <= {cfg.capture_radius_m} m for {cfg.capture_ticks} ticks, "
+                f"then no return for {cfg.capture_ticks} ticks",
+            )
+            return True
+        if mem.loss_count >= cfg.loss_ticks:
+            self._enter(
+                MissionState.INTERCEPTED,
+                f,
+                f"intercepted: target lost within {cfg.loss_radius_m} m for {cfg.loss_ticks} ticks",
+            )
+            return True
         return False
 
     def _decide(self, f: Facts, previous: MissionState, started: bool = False) -> Decision:
