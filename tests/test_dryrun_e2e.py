@@ -32,7 +32,7 @@ import pytest
 from sitl.dryrun.faults import FAULTS
 from sitl.dryrun.supervisor import live_group_members
 
-PARALLEL_RUNS = 2
+PARALLEL_RUNS = 3
 RUN_TIMEOUT_S = 240.0
 RUNS = ("default", *FAULTS)
 
@@ -238,21 +238,26 @@ MODE_COMMANDS = frozenset({17, 20, 21, 22, 176})  # LOITER_UNLIM, RTL, LAND, TAK
 TAKEOVER_SEEN_WITHIN_S = 2.0  # PX4's HEARTBEAT comes at 1 Hz; then a tick, and what was already on its way
 
 
-def companion_messages_after_takeover(tlog: Path, system_id: int) -> tuple[float, list[str]]:
-    """From a mock's tlog: when the vehicle first reported POSCTL (the pilot's switch), and every mode
-    command or setpoint the companion sent it more than TAKEOVER_SEEN_WITHIN_S after that."""
+def companion_messages_after_takeover(tlog: Path, system_id: int, mode: str) -> tuple[float, list[str]]:
+    """From a mock's tlog: when the vehicle first reported ``mode`` (the pilot's switch or the GCS's
+    command), and every mode command or setpoint the companion sent it more than TAKEOVER_SEEN_WITHIN_S
+    after that."""
     from pymavlink import mavutil
 
+    from sitl.mock_autopilot.commander import FlightMode
     from sitl.mock_autopilot.mavlink import mavlink2  # noqa: F401  (MAVLink 2 before pymavlink)
 
+    wanted = FlightMode[mode]
     link = mavutil.mavlink_connection(str(tlog), dialect="common", robust_parsing=True)
     takeover_s, late = math.inf, []
     try:
         while (msg := link.recv_match(blocking=False)) is not None:
             kind, t = msg.get_type(), float(msg._timestamp)
             if msg.get_srcSystem() == system_id:
-                if kind == "HEARTBEAT" and (msg.custom_mode >> 16) & 0xFF == 3 and math.isinf(takeover_s):
-                    takeover_s = t
+                if kind == "HEARTBEAT" and math.isinf(takeover_s):
+                    main, sub = (msg.custom_mode >> 16) & 0xFF, (msg.custom_mode >> 24) & 0xFF
+                    if FlightMode.from_main_sub(main, sub) is wanted:
+                        takeover_s = t
                 continue
             if t <= takeover_s + TAKEOVER_SEEN_WITHIN_S:
                 continue
@@ -280,9 +285,10 @@ def test_fault_ends_in_its_documented_safe_state(dry_runs, name: str) -> None:
     for i, accepted in enumerate(plan.expect_final_states):
         assert states[i] in accepted, (i + 1, states, summary["result"])
     assert any(note.startswith(f"{name}") or f"fault {name}" in note for note in summary["notes"])
-    if plan.takeover_drone is not None:  # the tlog: released, nothing commanded after the pilot's switch
-        tlog = Path(summary["test_out_dir"]) / f"guardian-{plan.takeover_drone}.tlog"
-        takeover_s, late = companion_messages_after_takeover(tlog, plan.takeover_drone)
-        assert math.isfinite(takeover_s), "the tlog shows no POSCTL"
+    if plan.taken_over is not None:  # the tlog: released, nothing commanded after the pilot's or GCS's mode
+        drone, mode = plan.taken_over
+        tlog = Path(summary["test_out_dir"]) / f"guardian-{drone}.tlog"
+        takeover_s, late = companion_messages_after_takeover(tlog, drone, mode)
+        assert math.isfinite(takeover_s), f"the tlog shows no {mode}"
         assert not late, late[:10]
     _assert_cleaned_up(summary)

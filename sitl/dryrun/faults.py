@@ -1,25 +1,31 @@
 """Named ``--fault`` plans for the dry run, what each injects (in the mock or the world) and the safe
 state it must end in, from ``companion.core.statemachine``'s failsafe table:
 
-=================== ========================================================================================
-name                injected
-=================== ========================================================================================
-peer-loss           the peer link (through the world's relay) is cut for ``peer_cut_s``
-packet-loss         20 % of the datagrams on every link lost: range feeds, Target-1 broadcast, the peer
-                    relay, and MAVLink in both directions (the mock's drop fractions)
-range-dropout       guardian 1's range sensor sends nothing for ``range_silence_s``
-range-outliers      both sensors: 10 % gross outliers (sigma 10 m) for the whole run
-autopilot-blackout  guardian 1's MAVLink link carries nothing for ``autopilot_blackout_s`` (mock blackout)
-pilot-takeover      guardian 2's pilot switches to POSCTL; ``pilot_lands_after_s`` later the pilot lands it
-guardian-failure    guardian 1's motors stop (the mock: it falls, its link goes silent on the ground)
-operator-abort      the operator sends `abort` to guardian 1 when it enters TAKEDOWN
-rc-loss             guardian 1 flies with an RC link (present from boot) that is lost: PX4's RC-loss failsafe
-                    (Hold for COM_FAIL_ACT_T, then NAV_RCL_ACT: Return)
-gcs-mode            a GCS sends guardian 1 home, RTL (a mode change the service did not ask for)
-geofence-breach     guardian 1's PX4 geofence reports a breach (GF_ACTION: Hold)
-low-battery         guardian 1's battery drops below BAT_CRIT_THR (PX4: a warning, COM_LOW_BAT_ACT 0)
-position-loss       guardian 1's position estimate is lost (PX4: Land, no position messages)
-=================== ========================================================================================
+=========================== ==================================================================================
+name                        injected
+=========================== ==================================================================================
+peer-loss                   the peer link (through the world's relay) is cut for ``peer_cut_s``
+packet-loss                 20 % of the datagrams on every link lost: range feeds, Target-1 broadcast, the
+                            peer relay, and MAVLink in both directions (the mock's drop fractions)
+range-dropout               guardian 1's range sensor sends nothing for ``range_silence_s``
+range-outliers              both sensors: 10 % gross outliers (sigma 10 m) for the whole run
+autopilot-blackout          guardian 1's MAVLink link carries nothing for ``autopilot_blackout_s`` (mock
+                            blackout)
+pilot-takeover              guardian 2's pilot switches to POSCTL; ``pilot_lands_after_s`` later the pilot
+                            lands it
+guardian-failure            guardian 1's motors stop (the mock: it falls, its link goes silent on the ground)
+operator-abort              the operator sends `abort` to guardian 1 when it enters TAKEDOWN
+rc-loss                     guardian 1 flies with an RC link (present from boot) that is lost: PX4's RC-loss
+                            failsafe (Hold for COM_FAIL_ACT_T, then NAV_RCL_ACT: Return)
+gcs-mode                    a GCS sends guardian 1 home, RTL (a mode change the service did not ask for)
+gcs-land                    a GCS lands guardian 1 (LAND)
+pilot-takeover-in-takedown  as pilot-takeover, 0.5 s into TAKEDOWN (Ω3) instead of in Ω1
+gcs-mode-in-takedown        as gcs-mode, 0.5 s into TAKEDOWN
+gcs-land-in-takedown        as gcs-land, 0.5 s into TAKEDOWN
+geofence-breach             guardian 1's PX4 geofence reports a breach (GF_ACTION: Hold)
+low-battery                 guardian 1's battery drops below BAT_CRIT_THR (PX4: a warning, COM_LOW_BAT_ACT 0)
+position-loss               guardian 1's position estimate is lost (PX4: Land, no position messages)
+=========================== ==================================================================================
 
 Timed faults start ``trigger_delay_s`` after the first guardian is seen in ``trigger_state`` (its log):
 by default 6 s into Ω1 (PROTECT).
@@ -69,6 +75,17 @@ class FaultPlan:
     mock_setup: tuple[tuple[str, object], ...] = ()
     mock_inject: tuple[tuple[str, object], ...] = ()
 
+    @property
+    def taken_over(self) -> tuple[int, str] | None:
+        """(guardian, PX4 mode) when the plan is a takeover by the pilot or a GCS, else None: the tlog of that
+        guardian must show the mode and then nothing commanded by the companion."""
+        if self.takeover_drone is not None:
+            return self.takeover_drone, "POSCTL"
+        gcs_mode = dict(self.mock_inject).get("gcs_mode")
+        if self.mock_drone is not None and isinstance(gcs_mode, str):
+            return self.mock_drone, gcs_mode
+        return None
+
     def apply_mock_faults(self, vehicle: object, faults: tuple[tuple[str, object], ...]) -> None:
         now_s = vehicle.now_s()  # type: ignore[attr-defined]
         for name, value in faults:
@@ -81,6 +98,43 @@ def _states(*names: str) -> frozenset[str]:
 
 SAFE = _states("FAILSAFE", "ABORT")
 LANDED_OR_SAFE = _states("LANDED", "FAILSAFE", "ABORT")
+TAKEDOWN_DELAY_S = 0.5  # a fault "in TAKEDOWN" comes this long after the first guardian enters it
+_WHEN = {"PROTECT": "6 s into Ω1", "TAKEDOWN": f"{TAKEDOWN_DELAY_S} s into TAKEDOWN (Ω3)"}
+_GCS_ACTION = {"RTL": "sends guardian 1 home (RTL)", "LAND": "lands guardian 1 (LAND)"}
+
+
+def _gcs_mode_plan(name: str, mode: str, state: str) -> FaultPlan:
+    """A GCS puts guardian 1 in ``mode`` (a mode change the service did not ask for) in ``state``."""
+    return FaultPlan(
+        name,
+        f"a GCS {_GCS_ACTION[mode]} {_WHEN[state]}",
+        f"guardian 1: the service sees it leave OFFBOARD: FAILSAFE (pilot takeover) -> released, PX4's "
+        f"{mode} lands it; guardian 2: FAILSAFE (peer in failsafe) -> RTL; both landed and disarmed",
+        trigger_state=state,
+        trigger_delay_s=6.0 if state == "PROTECT" else TAKEDOWN_DELAY_S,
+        mock_drone=1,
+        mock_inject=(("gcs_mode", mode), ("gcs_mode_at_s", NOW)),
+        expect_intercepted=False,
+        expect_final_states=(SAFE, SAFE),
+        expect_reasons=(("pilot takeover",), ("peer in failsafe",)),
+    )
+
+
+def _pilot_takeover_plan(name: str, state: str) -> FaultPlan:
+    """Guardian 2's pilot switches to POSCTL in ``state`` and lands it ``pilot_lands_after_s`` later."""
+    return FaultPlan(
+        name,
+        f"guardian 2's pilot takes over (POSCTL) {_WHEN[state]} and lands it 4 s later",
+        "guardian 2: FAILSAFE (pilot takeover) -> released to the pilot (never re-enters OFFBOARD); "
+        "guardian 1: FAILSAFE (peer in failsafe) -> RTL; both landed and disarmed",
+        trigger_state=state,
+        trigger_delay_s=6.0 if state == "PROTECT" else TAKEDOWN_DELAY_S,
+        takeover_drone=2,
+        expect_intercepted=False,
+        expect_final_states=(SAFE, SAFE),
+        expect_reasons=(("peer in failsafe",), ("pilot takeover",)),
+    )
+
 
 FAULTS: dict[str, FaultPlan] = {
     plan.name: plan
@@ -143,16 +197,7 @@ FAULTS: dict[str, FaultPlan] = {
                 ("estimator diverged", "peer in failsafe", "peer aborted"),
             ),
         ),
-        FaultPlan(
-            "pilot-takeover",
-            "guardian 2's pilot takes over (POSCTL) 6 s into Ω1 and lands it 4 s later",
-            "guardian 2: FAILSAFE (pilot takeover) -> released to the pilot (never re-enters OFFBOARD); "
-            "guardian 1: FAILSAFE (peer in failsafe) -> RTL; both landed and disarmed",
-            takeover_drone=2,
-            expect_intercepted=False,
-            expect_final_states=(SAFE, SAFE),
-            expect_reasons=(("peer in failsafe",), ("pilot takeover",)),
-        ),
+        _pilot_takeover_plan("pilot-takeover", "PROTECT"),
         FaultPlan(
             "guardian-failure",
             "guardian 1's motors stop 6 s into Ω1",
@@ -192,17 +237,11 @@ FAULTS: dict[str, FaultPlan] = {
             expect_final_states=(SAFE, SAFE),
             expect_reasons=(("pilot takeover",), ("peer in failsafe",)),
         ),
-        FaultPlan(
-            "gcs-mode",
-            "a GCS sends guardian 1 home (RTL) 6 s into Ω1",
-            "guardian 1: the service sees it leave OFFBOARD: FAILSAFE (pilot takeover) -> released, PX4's "
-            "RTL lands it; guardian 2: FAILSAFE (peer in failsafe) -> RTL; both landed and disarmed",
-            mock_drone=1,
-            mock_inject=(("gcs_mode", "RTL"), ("gcs_mode_at_s", NOW)),
-            expect_intercepted=False,
-            expect_final_states=(SAFE, SAFE),
-            expect_reasons=(("pilot takeover",), ("peer in failsafe",)),
-        ),
+        _gcs_mode_plan("gcs-mode", "RTL", "PROTECT"),
+        _gcs_mode_plan("gcs-land", "LAND", "PROTECT"),
+        _pilot_takeover_plan("pilot-takeover-in-takedown", "TAKEDOWN"),
+        _gcs_mode_plan("gcs-mode-in-takedown", "RTL", "TAKEDOWN"),
+        _gcs_mode_plan("gcs-land-in-takedown", "LAND", "TAKEDOWN"),
         FaultPlan(
             "geofence-breach",
             "guardian 1's PX4 geofence reports a breach 6 s into Ω1 (GF_ACTION 2: Hold)",
