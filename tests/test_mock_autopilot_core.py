@@ -165,7 +165,7 @@ def test_takeoff_reaches_mis_takeoff_alt_then_holds_and_land_auto_disarms() -> N
     assert sim.c.takeoff(sim.t, sim.a, OK)[0] is CommandResult.DENIED  # disarmed
     assert sim.c.arm(sim.t, sim.a, OK)[0] is CommandResult.ACCEPTED
     assert sim.c.takeoff(sim.t, sim.a, OK)[0] is CommandResult.ACCEPTED
-    sim.run(6.0)
+    sim.run(9.0)  # the spool-up (1 s) and the take-off ramp (3 s: lift-off 1.9 s into it), then 5 m
     assert sim.c.mode is FlightMode.HOLD and sim.a.position_ned_m[2] == pytest.approx(-5.0, abs=0.3)
     assert sim.c.disarm(sim.t, sim.a)[0] is CommandResult.DENIED  # in the air
     assert sim.c.set_mode(FlightMode.LAND, sim.t, sim.a, OK)[0] is CommandResult.ACCEPTED

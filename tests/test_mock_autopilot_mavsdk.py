@@ -19,6 +19,7 @@ from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
 from sitl.mock_autopilot import FlightMode, GeodeticPoint, MockFleet, MockVehicle, geodetic_to_ned, mavlink2
 from sitl.mock_autopilot.dynamics import AirframeState, VelocityCommand, step_powered
+from sitl.mock_autopilot.navigation import braking_distance_m
 from sitl.mock_autopilot.testing import free_udp_ports, loopback_configs
 from sitl.multicopter.model import velocity_step_lag_s
 
@@ -325,11 +326,15 @@ async def test_mavsdk_hold_and_return_to_launch_bring_the_vehicle_home() -> None
         await fleet.wait_until(lambda: vehicle.truth().position_ned_m[0] > 7.5, 20, "reach 8 m north")
         await client.action.hold()
         await client.wait_mode(MavsdkFlightMode.HOLD)
-        held = vehicle.truth().position_ned_m
-        # entered at speed: the mock holds where the mode was entered (before MAVSDK saw it); PX4's velocity
-        # loop, slower than the old lag, overshoots on the way back before it settles
+        seen = vehicle.truth()
+        # entered at speed: PX4 brakes to a stop point pre-projected along the course and holds there
+        # (Navigator::preproject_stop_point; tests/test_mock_px4_hold_stop_point.py): ahead of where MAVSDK
+        # saw the mode, by at most the braking distance at the speed it had then, and it never flies back
         await fleet.sleep(6.0)
-        assert np.linalg.norm(np.subtract(vehicle.truth().position_ned_m, held)) < 1.5
+        ahead_m = vehicle.truth().position_ned_m[0] - seen.position_ned_m[0]
+        speed_m_s = float(np.linalg.norm(seen.velocity_ned_m_s[:2]))
+        p = vehicle.params
+        assert -0.2 < ahead_m <= braking_distance_m(speed_m_s, p["MPC_ACC_HOR"], p["MPC_JERK_AUTO"]) + 0.3
         assert np.linalg.norm(vehicle.truth().velocity_ned_m_s) < 0.1
         await client.action.return_to_launch()
         await client.wait_mode(MavsdkFlightMode.RETURN_TO_LAUNCH)

@@ -143,10 +143,21 @@ class VehicleCommander:
         a = self.adapter
 
         async def leave_offboard_then(call: Callable[[], Awaitable[None]], mode: str) -> None:
-            if a.offboard_streaming and a.flight_mode == OFFBOARD:
-                await a.set_velocity_ned((0.0, 0.0, 0.0), self._setpoint[1])
-                self._zero_sent = True
-            if a.flight_mode != mode:
+            # While we stream, the vehicle may be in OFFBOARD whatever telemetry says: the reported mode
+            # lags a mode change by up to a HEARTBEAT period (1 s on PX4), so a HOLD reported just after
+            # OFFBOARD was entered is the old HOLD. Zero and command the mode anyway (both harmless if
+            # the vehicle is already there); the mode command's acknowledgement is the confirmation. A
+            # zeroing that fails is retried only while telemetry shows OFFBOARD (the watchdog stays armed
+            # until the vehicle is out of it: ``stream_harmless``).
+            streaming = a.offboard_streaming
+            if streaming:
+                try:
+                    await a.set_velocity_ned((0.0, 0.0, 0.0), self._setpoint[1])
+                    self._zero_sent = True
+                except AutopilotError:
+                    if a.flight_mode == OFFBOARD:
+                        raise
+            if streaming or a.flight_mode != mode:
                 await call()
             await a.wait_for_mode(mode)
             self._own_modes = {mode}
@@ -224,10 +235,13 @@ class VehicleCommander:
             return "released to the pilot: nothing commanded"
         if not a.armed:
             return "on the ground, disarmed"
-        if mode in (LAND, RETURN_TO_LAUNCH, HOLD):
+        # The reported mode lags our own commands by up to a HEARTBEAT period: a HOLD reported while we
+        # stream setpoints is the HOLD before our OFFBOARD showed, not a hold the vehicle is in.
+        streaming = self.command is VehicleCommand.OFFBOARD or a.offboard_streaming
+        if mode in (LAND, RETURN_TO_LAUNCH) or (mode == HOLD and not streaming):
             return f"left in {mode}"
         try:
-            if mode == OFFBOARD:
+            if mode == OFFBOARD or streaming:
                 await a.set_velocity_ned((0.0, 0.0, 0.0), self._setpoint[1])
             await a.hold()
         except AutopilotError as error:

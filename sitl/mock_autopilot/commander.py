@@ -18,6 +18,7 @@ into a :class:`VelocityCommand` for the flight model, or ``None`` when the motor
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import math
 from dataclasses import dataclass, field
@@ -43,6 +44,8 @@ from sitl.mock_autopilot.failsafe import (
 )
 from sitl.mock_autopilot.navigation import (
     LandDetector,
+    TakeoffRamp,
+    TakeoffState,
     land_speed_m_s,
     return_altitude_m,
     stop_point_ned_m,
@@ -52,6 +55,7 @@ from sitl.mock_autopilot.trajectory import ACCEL_FEED_FORWARD_S, AutoTrajectory
 
 POSITION_GAIN_PER_S = 1.0  # MPC_XY_P / MPC_Z_P ~ 1
 TAKEOFF_ACCEPTANCE_M = 0.3
+WANT_TAKEOFF_CLIMB_M_S = 0.3  # FlightTask::_checkTakeoff: a climb faster than this is a take-off
 SETPOINT_STREAM_MAX_GAP_S = 0.5  # "more than 2 Hz"
 
 
@@ -187,6 +191,8 @@ class Commander:
         self._rtl_return_height_m = 0.0
         self._setpoint: Setpoint | None = None
         self._armed_at_s = 0.0
+        self.takeoff_ramp = TakeoffRamp()  # PX4's smooth take-off (spool-up, then the upward speed ramp)
+        self._climb_wanted = False  # the last guidance asked for a climb (want_takeoff)
         self._landed_since_s: float | None = None
         self._has_flown_since_arming = False
         self._landed_state = LandedState.ON_GROUND
@@ -299,6 +305,8 @@ class Commander:
         if cond.motors_failed:
             return
         self._update_landed(now_s, airframe)
+        armed_for_s = now_s - self._armed_at_s if self.armed else None
+        self.takeoff_ramp.update(dt, armed_for_s, self.land_detector.landed, self._climb_wanted, self.params)
         target = self._takeoff_target_ned_m
         if (
             self.armed
@@ -319,7 +327,28 @@ class Commander:
         self._apply_selection(now_s, airframe)
 
     def guidance(self, airframe: AirframeState, cond: VehicleConditions) -> VelocityCommand | None:
-        """The velocity the airframe should fly now, or None with motors off."""
+        """The velocity the airframe should fly now, or None with motors off; until the smooth take-off
+        is over (``TakeoffRamp``), no setpoint before its ramp and its upward speed limit during it, as
+        ``MulticopterPositionControl::Run`` applies them in every mode."""
+        command = self._mode_guidance(airframe, cond)
+        if command is None:
+            self._climb_wanted = False
+            return None
+        velocity = command.velocity_ned_m_s
+        # FlightTask::_checkTakeoff: a climb asked for (or a position above) while landed
+        self._climb_wanted = -velocity[2] > WANT_TAKEOFF_CLIMB_M_S
+        ramp = self.takeoff_ramp
+        if ramp.state is TakeoffState.FLIGHT:
+            return command
+        speed_up = self.params["MPC_TKO_SPEED" if self.mode is FlightMode.TAKEOFF else "MPC_Z_VEL_MAX_UP"]
+        limit_up = ramp.limit_up_m_s(speed_up, self.params)
+        if ramp.state < TakeoffState.RAMPUP:  # not taken off: the setpoint is emptied, no thrust
+            return VelocityCommand((0.0, 0.0, -limit_up))
+        capped = (velocity[0], velocity[1], max(velocity[2], -limit_up))
+        return dataclasses.replace(command, velocity_ned_m_s=capped)
+
+    def _mode_guidance(self, airframe: AirframeState, cond: VehicleConditions) -> VelocityCommand | None:
+        """The velocity the current mode asks for (before the take-off ramp), or None with motors off."""
         if not self.armed or cond.motors_failed or self.terminated:
             return None
         p = airframe.position_ned_m

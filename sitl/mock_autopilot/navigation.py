@@ -7,6 +7,8 @@
 - the landing speed profile: ``FlightTaskAuto``
   (src/modules/flight_mode_manager/tasks/Auto/FlightTaskAuto.cpp, MPC_LAND_ALT1 / MPC_LAND_ALT2 between
   MPC_Z_V_AUTO_DN and MPC_LAND_SPEED);
+- the smooth take-off: ``TakeoffHandling`` (src/modules/mc_pos_control/Takeoff/Takeoff.cpp) as
+  ``MulticopterPositionControl::Run`` uses it (spool-up, then the ramp of the upward speed limit);
 - the land detector's stages: ``MulticopterLandDetector``
   (src/modules/land_detector/MulticopterLandDetector.cpp) and the hysteresis of ``LandDetector``
   (src/modules/land_detector/LandDetector.cpp).
@@ -14,12 +16,14 @@
 
 from __future__ import annotations
 
+import enum
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from sitl.mock_autopilot.params import ParameterStore
+from sitl.multicopter.model import GRAVITY_M_S2
 
 BRAKING_DELAY_ACCEL_FRACTION = 0.6  # preproject_stop_point passes 0.6 * MPC_JERK_AUTO as accel_delay_max
 
@@ -78,6 +82,64 @@ def land_speed_m_s(height_m: float, params: ParameterStore) -> float:
     if height_m <= alt2 or alt1 <= alt2:
         return slow
     return slow + (fast - slow) * (height_m - alt2) / (alt1 - alt2)
+
+
+class TakeoffState(enum.IntEnum):
+    """TakeoffHandling's states, in their order (``TakeoffState`` in Takeoff.hpp)."""
+
+    DISARMED = 0
+    SPOOLUP = 1
+    READY_FOR_TAKEOFF = 2
+    RAMPUP = 3
+    FLIGHT = 4
+
+
+@dataclass
+class TakeoffRamp:
+    """PX4's smooth take-off (``TakeoffHandling::updateTakeoffState`` and ``updateRamp``, Takeoff.cpp).
+
+    Armed, the motors spool up for COM_SPOOLUP_TIME; then, once a climb is wanted while landed, the
+    upward speed limit ramps over MPC_TKO_RAMP_T from ``-g / MPC_Z_VEL_P_ACC`` (the setpoint whose P term
+    cancels gravity: no thrust, ``generateInitialRampValue``) to the climb speed asked for; landed again,
+    it waits for the next climb. Before the ramp ``MulticopterPositionControl::Run`` empties the setpoint
+    and commands no thrust (``not_taken_off``): :meth:`limit_up_m_s` is then the initial ramp value, which
+    keeps the vehicle on the ground. The vehicle lifts off once the limit passes zero, about
+    ``MPC_TKO_RAMP_T * g / (g + MPC_Z_VEL_P_ACC * MPC_TKO_SPEED)`` into the ramp (1.86 s with PX4's
+    defaults, after the 1 s spool-up). Not modelled: the tilt limit MPC_TILTMAX_LND until FLIGHT."""
+
+    state: TakeoffState = TakeoffState.DISARMED
+    progress: float = 0.0
+
+    def update(
+        self, dt_s: float, armed_for_s: float | None, landed: bool, want_takeoff: bool, params: ParameterStore
+    ) -> TakeoffState:
+        """One controller tick; ``armed_for_s`` is None while disarmed."""
+        if armed_for_s is None:
+            self.state, self.progress = TakeoffState.DISARMED, 0.0
+            return self.state
+        if self.state is TakeoffState.DISARMED:
+            self.state = TakeoffState.SPOOLUP
+        if self.state is TakeoffState.SPOOLUP and armed_for_s >= params["COM_SPOOLUP_TIME"]:
+            self.state = TakeoffState.READY_FOR_TAKEOFF
+        if self.state is TakeoffState.READY_FOR_TAKEOFF and want_takeoff:
+            self.state, self.progress = TakeoffState.RAMPUP, 0.0
+        elif self.state is TakeoffState.RAMPUP:
+            ramp_s = params["MPC_TKO_RAMP_T"]
+            self.progress = 1.0 if ramp_s <= dt_s else min(1.0, self.progress + dt_s / ramp_s)
+            if self.progress >= 1.0:
+                self.state = TakeoffState.FLIGHT
+        elif self.state is TakeoffState.FLIGHT and landed:
+            self.state = TakeoffState.READY_FOR_TAKEOFF
+        return self.state
+
+    def limit_up_m_s(self, desired_up_m_s: float, params: ParameterStore) -> float:
+        """The upward speed limit now (``updateRamp``): the initial value before the ramp, then the ramp."""
+        if self.state is TakeoffState.FLIGHT:
+            return desired_up_m_s
+        initial = -GRAVITY_M_S2 / max(params["MPC_Z_VEL_P_ACC"], 0.01)
+        if self.state is TakeoffState.RAMPUP:
+            return initial + self.progress * (desired_up_m_s - initial)
+        return initial
 
 
 @dataclass

@@ -37,6 +37,7 @@ PX4_PARAMS: dict[str, ParamSpec] = {
     "MPC_ACC_DOWN_MAX": ParamSpec(3.0, minimum=1.0, maximum=15.0),
     "MPC_XY_CRUISE": ParamSpec(5.0, minimum=3.0, maximum=20.0),
     "MPC_TKO_SPEED": ParamSpec(1.5, minimum=1.0, maximum=5.0),
+    "MPC_TKO_RAMP_T": ParamSpec(3.0, minimum=0.0, maximum=5.0),  # the smooth take-off's ramp
     "MPC_LAND_SPEED": ParamSpec(0.7, minimum=0.6, maximum=4.0),
     "MPC_YAWRAUTO_MAX": ParamSpec(45.0, minimum=0.0, maximum=360.0),
     "MIS_TAKEOFF_ALT": ParamSpec(2.5, minimum=0.0, maximum=80.0),
@@ -48,6 +49,7 @@ PX4_PARAMS: dict[str, ParamSpec] = {
     "COM_RCL_EXCEPT": ParamSpec(0, is_int=True, minimum=0, maximum=31),
     "COM_DISARM_LAND": ParamSpec(2.0, minimum=-1.0, maximum=20.0),
     "COM_DISARM_PRFLT": ParamSpec(10.0, minimum=-1.0, maximum=30.0),
+    "COM_SPOOLUP_TIME": ParamSpec(1.0, minimum=0.0, maximum=30.0),  # armed this long before a take-off
     # 0 Warning, 2 Land mode, 3 Return at critical level, land at emergency level
     "COM_LOW_BAT_ACT": ParamSpec(0, is_int=True, minimum=0, maximum=3),
     "BAT_LOW_THR": ParamSpec(0.15, minimum=0.12, maximum=0.5),
