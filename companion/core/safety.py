@@ -65,6 +65,7 @@ from companion.core.safety_kernels import (
     accel_and_speed_rows,
     braked_approach_rows,
     fence_brake_rows,
+    lagged_separation_rows,
     stopping_speed_m_s,
 )
 
@@ -203,9 +204,12 @@ def safety_filter(
     velocity_prev_ned_m_s: Array,
     position_ned_m: Array,
     braking_rows: Array | None = None,
+    velocity_flown_ned_m_s: Array | None = None,
 ) -> tuple[Array, Array]:
     """Filter both guardians' velocity commands; returns (velocity (B,2,3), flags (B,2) int).
     ``braking_rows`` (B,) bool: where guard 0 acts when ``limits.separation_braking`` (None: every row).
+    ``velocity_flown_ned_m_s`` (B,2,3): the vehicles' measured velocities, for step 4a (None: vehicles that
+    fly their commands, for which step 4 is exact and step 4a is skipped).
 
     Guard 0, steps 1-2 and the brake run per guardian in compiled loops (companion.core.safety_kernels); steps
     3-4 are written on (B,2) component arrays with 0-d array constants and shortcuts for the common tick
@@ -261,10 +265,16 @@ def safety_filter(
         any_altitude = any_true(altitude_acted)
         if any_altitude:
             flags |= altitude_acted * c.flag_altitude
-    # 4. separation between the two guardians (linear prediction over one step)
     separation_acted = False
+    # 4a. separation of the lag-predicted vehicles (their paths over the step, not only the commands)
+    if guarded and limits.velocity_lag_s > 0.0 and velocity_flown_ned_m_s is not None:
+        v, separation_acted = _lagged_separation(
+            limits, dt_s, c, v, position_ned_m, velocity_flown_ned_m_s, baseline_xy_sq, flags
+        )
+    # 4. separation between the two guardians (linear prediction over one step)
     if guarded:
-        v, separation_acted = _separation(limits, dt_s, c, v, baseline, baseline_xy_sq, flags)
+        v, acted_now = _separation(limits, dt_s, c, v, baseline, baseline_xy_sq, flags)
+        separation_acted = separation_acted or acted_now
     if separation_braked is not None and any_true(separation_braked):
         flags |= np.where(separation_braked, FLAG_SEPARATION, 0)
     if fence_braked is not None:
@@ -388,6 +398,40 @@ def _separation(
     v[:, 1] -= push_speed * push
     acted = brake | ~safe_now
     flags |= np.where(acted[:, None], FLAG_SEPARATION, 0)
+    return v, True
+
+
+def _lagged_separation(
+    limits: SafetyLimits,
+    dt_s: float,
+    c: _StepConstants,
+    v: Array,
+    position_ned_m: Array,
+    flown: Array,
+    baseline_xy_sq: Array,
+    flags: Array,
+) -> tuple[Array, bool]:
+    """Step 4a (module doc; the kernel :func:`companion.core.safety_kernels.lagged_separation_rows`).
+    Guardians farther apart horizontally than ``clear_sq`` plus the lag times the fastest their lag-predicted
+    positions can have left them (the flown relative speed) need nothing: the common tick."""
+    lag = limits.velocity_lag_s
+    w = flown[:, 0] - flown[:, 1]
+    reach_m = c.clear_sq ** 0.5 + lag * np.sqrt(sq_norm(w))
+    if all_true(baseline_xy_sq > reach_m * reach_m):
+        return v, False
+    v, acted = lagged_separation_rows(
+        v,
+        position_ned_m,
+        flown,
+        limits.min_separation_m,
+        lag,
+        dt_s,
+        limits.separation_recovery_m_s,
+        limits.max_speed_xy_m_s,
+    )
+    if not any_true(acted):
+        return v, False
+    flags |= np.where(acted, FLAG_SEPARATION, 0)
     return v, True
 
 

@@ -171,6 +171,9 @@ class CoreInputs:
     range_valid: Array  # (B,2) bool; a missing range -> the estimator predicts only
     target1_position_ned_m: Array  # (B,3) Target 1 (the vehicle itself; h is added here)
     engagement_authorised: Array  # (B,) bool
+    # (B,2,3) the vehicles' measured velocities, for the safety filter's lag-predicted separation (step 4a);
+    # None: vehicles that fly their commands (the simulator's ideal ones): step 4a is skipped
+    guardian_velocity_ned_m_s: Array | None = None
 
 
 @dataclass(frozen=True)
@@ -514,7 +517,10 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
     braking_rows = None  # guard 0 in every row, or (outside_takedown) in the rows not flying Omega3
     if params.separation_braking_outside_takedown and takedown_rows:
         braking_rows = flown != c.takedown
-    v_cmd, flags = safety_filter(params.safety, dt, v_raw, state.velocity_cmd_ned_m_s, p, braking_rows)
+    flown_velocity = inputs.guardian_velocity_ned_m_s
+    v_cmd, flags = safety_filter(
+        params.safety, dt, v_raw, state.velocity_cmd_ned_m_s, p, braking_rows, flown_velocity
+    )
     if clear_of_target2 is not None and any_true(clear_of_target2):
         flags |= np.where(clear_of_target2, FLAG_TARGET2_CLEARANCE, 0)
     if params.face_target:

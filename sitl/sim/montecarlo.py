@@ -154,6 +154,7 @@ def simulate_batch(
                 range_valid=valid,
                 target1_position_ned_m=s1,
                 engagement_authorised=authorised,
+                guardian_velocity_ned_m_s=None if vehicles is None else vehicles.velocity_ned_m_s,
             ),
         )
         zone = out.zone
