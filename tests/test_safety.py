@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from companion.core import safety
@@ -22,7 +22,9 @@ from companion.core.safety import (
 )
 from companion.core.safety_kernels import accel_and_speed_rows
 from sitl.mock_autopilot.dynamics import AirframeState, FlightLimits, VelocityCommand, step_powered
-from sitl.multicopter.model import GRAVITY_M_S2, velocity_step_lag_s
+from sitl.multicopter.model import GRAVITY_M_S2, make_state, velocity_step_lag_s
+from sitl.multicopter.model import step as multicopter_step
+from sitl.multicopter.params import MulticopterParams
 
 LIMITS = SafetyLimits(
     max_speed_xy_m_s=10.0,
@@ -660,3 +662,174 @@ def test_the_fence_shortcut_changes_nothing(raw, prev, xy, monkeypatch_module) -
         return v, (acted if acted.any() else None)
 
     _shortcut_changes_nothing(monkeypatch_module, "_fence_braking", always_brake, args)
+
+
+# --------------------------------------------------------------------- lagging vehicles (step 4a, issue 18)
+
+LAG_S = 0.75  # safety.velocity_lag_s of the shipped missions (the PX4 model lags at most 0.62 s)
+LAGGED = dataclasses.replace(LIMITS, velocity_lag_s=LAG_S)  # guard 0 off: steps 4a and 4 alone
+
+
+def _pair_commands(p: np.ndarray, pursuit: np.ndarray, speed_m_s: np.ndarray, aim_ned_m: np.ndarray):
+    """Raw commands (B,2,3) that bring the guardians together: guardian 1 flies at ``speed_m_s[:, 0]``
+    towards guardian 2 (where it is now, ``pursuit``, or its start ``aim_ned_m[:, 0]``), guardian 2 at
+    ``speed_m_s[:, 1]`` towards ``aim_ned_m[:, 1]``."""
+    to_peer = np.where(pursuit[:, None], p[:, 1], aim_ned_m[:, 0]) - p[:, 0]
+    to_aim = aim_ned_m[:, 1] - p[:, 1]
+    raw = np.zeros(p.shape)
+    raw[:, 0] = speed_m_s[:, :1] * to_peer / np.maximum(np.linalg.norm(to_peer, axis=-1, keepdims=True), 1e-9)
+    raw[:, 1] = speed_m_s[:, 1:] * to_aim / np.maximum(np.linalg.norm(to_aim, axis=-1, keepdims=True), 1e-9)
+    return raw
+
+
+def _closest_first_order_m(limits, start_ned_m, velocity_ned_m_s, commands, tau_s, flown=True, steps=160):
+    """Two guardians (a batch) flying ``commands(p)`` through the filter on vehicles that follow the setpoint
+    with a first-order lag ``tau_s`` (integrated exactly for the setpoint held over each step, sampled 10
+    times a step); the filter is given the vehicles' velocities (``flown``) or not. The least distance
+    between the two of each row (B,)."""
+    p = np.array(start_ned_m, float)
+    w = np.array(velocity_ned_m_s, float)
+    prev = w.copy()
+    closest = np.linalg.norm(p[:, 0] - p[:, 1], axis=-1)
+    h = DT / 10
+    decay = math.exp(-h / tau_s)
+    for _ in range(steps):
+        prev, _ = safety_filter(limits, DT, commands(p), prev, p, None, w if flown else None)
+        for _ in range(10):
+            p = p + prev * h + (w - prev) * tau_s * (1.0 - decay)
+            w = prev + (w - prev) * decay
+            closest = np.minimum(closest, np.linalg.norm(p[:, 0] - p[:, 1], axis=-1))
+    return closest
+
+
+def _segment_clear_m(d: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """The distance from the origin to the segment [d, q] (rows)."""
+    e = q - d
+    s = np.clip(-np.sum(d * e, axis=-1) / np.maximum(np.sum(e * e, axis=-1), 1e-300), 0.0, 1.0)
+    return np.linalg.norm(d + s[:, None] * e, axis=-1)
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    gap=st.tuples(st.floats(-12.0, 12.0), st.floats(-12.0, 12.0), st.floats(-2.0, 2.0)),
+    start_velocity=st.tuples(vec, vec).map(lambda v: np.clip(np.array(v) / 40.0, -6.0, 6.0)),
+    speed_m_s=st.tuples(st.floats(0.0, 10.0), st.floats(0.0, 10.0)),
+    pursuit=st.booleans(),
+    side_m=st.floats(-1.5, 1.5),
+)
+def test_first_order_lagging_guardians_never_come_closer_than_the_minimum(
+    gap, start_velocity, speed_m_s, pursuit, side_m
+) -> None:
+    # The vehicle lags its setpoint by velocity_lag_s exactly (first order): the guardians fly at each other
+    # (pursuit, head-on, crossing ``side_m`` apart) from any state from which they can still stop, i.e.
+    # where the segment from them to their lag-predicted positions clears the minimum separation.
+    start = np.array([[[0.0, 0.0, -20.0], [gap[0], gap[1], -20.0 + gap[2]]]])
+    w0 = np.array([start_velocity])
+    speed_xy = np.maximum(np.linalg.norm(w0[..., :2], axis=-1, keepdims=True), 1e-9)
+    w0[..., :2] *= np.minimum(1.0, LIMITS.max_speed_xy_m_s / speed_xy)
+    w0[..., 2] = np.clip(w0[..., 2], -LIMITS.max_speed_up_m_s, LIMITS.max_speed_down_m_s)
+    d0 = start[:, 0] - start[:, 1]
+    assume(_segment_clear_m(d0, d0 + LAG_S * (w0[:, 0] - w0[:, 1]))[0] >= LIMITS.min_separation_m + 1e-6)
+    aim = np.array([[start[0, 1] + [0.0, side_m, 0.0], start[0, 0] - [0.0, side_m, 0.0]]])
+    speeds = np.array([speed_m_s])
+
+    def commands(p):
+        return _pair_commands(p, np.array([pursuit]), speeds, aim)
+
+    closest = _closest_first_order_m(LAGGED, start, w0, commands, LAG_S)
+    assert closest[0] >= LIMITS.min_separation_m - 1e-6
+
+
+def _encounters(count: int, seed: int):
+    """``count`` random two-guardian encounters 1-17 m apart at 20 m, guardian 1 pursuing guardian 2 or
+    flying at its start, guardian 2 flying at guardian 1's start, each 0-10 m/s, passing up to 1.5 m to
+    the side: (start (B,2,3), commands(p))."""
+    rng = np.random.default_rng(seed)
+    start = np.zeros((count, 2, 3))
+    start[:, :, 2] = -20.0
+    start[:, 1, 0], start[:, 1, 1] = rng.uniform(-12, 12, count), rng.uniform(-12, 12, count)
+    start[:, 1, 2] += rng.uniform(-2, 2, count)
+    start = start[np.linalg.norm(start[:, 0] - start[:, 1], axis=-1) >= 1.0]
+    b = start.shape[0]
+    speeds, pursuit = rng.uniform(0.0, 10.0, (b, 2)), rng.random(b) < 0.5
+    side = np.zeros((b, 3))
+    side[:, 1] = rng.uniform(-1.5, 1.5, b)
+    aim = np.stack([start[:, 1] + side, start[:, 0] - side], axis=1)
+    return start, lambda p: _pair_commands(p, pursuit, speeds, aim)
+
+
+def _closest_px4_m(limits, start_ned_m, commands, flown=True, steps=160):
+    """Two guardians (a batch) flying ``commands(p)`` through the filter on the PX4 model
+    (sitl.multicopter: PX4's velocity PID with its default gains, a quadrotor airframe, 60 Hz), the filter
+    given the vehicles' velocities (``flown``) or not: the least distance between the two of each row."""
+    px4 = MulticopterParams.from_px4({}, "")
+    vehicles = make_state(start_ned_m.copy(), px4)
+    p, prev = start_ned_m.copy(), np.zeros(start_ned_m.shape)
+    closest = np.linalg.norm(p[:, 0] - p[:, 1], axis=-1)
+    for _ in range(steps):
+        measured = vehicles.velocity_ned_m_s if flown else None
+        prev, _ = safety_filter(limits, DT, commands(p), prev, p, None, measured)
+        for _ in range(3):
+            vehicles = multicopter_step(vehicles, prev, px4, DT / 3, attitude=False)
+            gap = vehicles.position_ned_m[:, 0] - vehicles.position_ned_m[:, 1]
+            closest = np.minimum(closest, np.linalg.norm(gap, axis=-1))
+        p = vehicles.position_ned_m
+    return closest
+
+
+def test_guardians_on_the_px4_model_flying_at_each_other_stay_apart() -> None:
+    # Issue 18: on PX4's velocity PID (63 % in 0.68 s, up to 0.62 s behind) the one-step guard 4 on the
+    # commands let the Monte Carlo's guardians within 0.35 m of each other. With the vehicles' velocities
+    # step 4a keeps every one of 500 random encounters (pursuit, head-on, crossing, at up to 10 m/s each)
+    # the minimum apart; without them most collide.
+    start, commands = _encounters(500, seed=18)
+    closest = _closest_px4_m(LAGGED, start, commands)
+    assert closest.min() >= LIMITS.min_separation_m, closest.min()
+    blind = _closest_px4_m(LAGGED, start, commands, flown=False)
+    assert np.mean(blind < LIMITS.min_separation_m) > 0.5
+
+
+def test_first_order_lagging_guardians_in_random_encounters_stay_exactly_apart() -> None:
+    # the same encounters on a first-order lag of velocity_lag_s: the guarantee is exact there
+    start, commands = _encounters(500, seed=43)
+    closest = _closest_first_order_m(LAGGED, start, np.zeros(start.shape), commands, LAG_S)
+    assert closest.min() >= LIMITS.min_separation_m - 1e-9, closest.min()
+
+
+def test_step_4a_needs_the_flown_velocity_and_a_lag() -> None:
+    # Without the vehicles' velocities (the simulator's ideal vehicles fly their commands) or without a lag
+    # step 4a does nothing: step 4 is exact for such vehicles, and their figures stay what they were.
+    p = np.array([[[0.0, 0.0, -20.0], [3.0, 0.0, -20.0]]])
+    raw = np.array([[[4.0, 0.0, 0.0], [-4.0, 0.0, 0.0]]])
+    flown = raw.copy()
+    alone = safety_filter(LAGGED, DT, raw, raw, p)
+    np.testing.assert_array_equal(alone[0], raw)
+    no_lag = safety_filter(LIMITS, DT, raw, raw, p, None, flown)
+    np.testing.assert_array_equal(no_lag[0], raw)
+    # 3 m apart closing at 8 m/s: the vehicles need 6 m to stop (8 x 0.75 s), so 4a brakes and pushes apart
+    v, flags = safety_filter(LAGGED, DT, raw, raw, p, None, flown)
+    assert (flags[0] & FLAG_SEPARATION).all()
+    assert v[0, 0, 0] < 0.0 < v[0, 1, 0]
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    raw=st.tuples(vec, vec),
+    flown=st.tuples(st.tuples(slow, slow, slow), st.tuples(slow, slow, slow)),
+    start=pos,
+    offset=st.tuples(st.floats(-12.0, 12.0), st.floats(-12.0, 12.0), st.floats(-3.0, 3.0)),
+)
+def test_the_lagged_separation_shortcut_changes_nothing(
+    raw, flown, start, offset, monkeypatch_module
+) -> None:
+    # guardians about the reach of their lag-predicted positions apart: the shortcut or the kernel on
+    # every row give the same command
+    p = np.array([[start, np.add(start, offset)]], float)
+    flown = np.array([flown], float) * 10.0
+    args = (LAGGED, DT, np.array([raw], float), flown, p, None, flown)
+    lagged = safety._lagged_separation
+
+    def every_row(limits, dt, c, v, position, flown, baseline_xy_sq, flags):
+        return lagged(limits, dt, c, v, position, flown, np.zeros_like(baseline_xy_sq), flags)
+
+    _shortcut_changes_nothing(monkeypatch_module, "_lagged_separation", every_row, args)

@@ -415,8 +415,9 @@ def _lagged_separation(
     Guardians farther apart horizontally than ``clear_sq`` plus the lag times the fastest their lag-predicted
     positions can have left them (the flown relative speed) need nothing: the common tick."""
     lag = limits.velocity_lag_s
+    settle_s = max(dt_s, lag)  # the barrier's time constant: the vehicle's own
     w = flown[:, 0] - flown[:, 1]
-    reach_m = c.clear_sq ** 0.5 + lag * np.sqrt(sq_norm(w))
+    reach_m = limits._separation_clear_m(settle_s) + lag * np.sqrt(sq_norm(w))
     if all_true(baseline_xy_sq > reach_m * reach_m):
         return v, False
     v, acted = lagged_separation_rows(
@@ -426,6 +427,7 @@ def _lagged_separation(
         limits.min_separation_m,
         lag,
         dt_s,
+        settle_s,
         limits.separation_recovery_m_s,
         limits.max_speed_xy_m_s,
     )

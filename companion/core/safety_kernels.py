@@ -254,36 +254,8 @@ def _norm3(x: float, y: float, z: float) -> float:
     return math.sqrt(x * x + y * y + z * z)
 
 
-@numba.njit
-def triangle_distance_m(a: Array, b: Array, c: Array) -> float:
-    """The distance from the origin to the triangle (a, b, c) (any of them may coincide): the nearest of
-    its edges, or of its face where the origin projects inside it."""
-    best = math.inf
-    for p, q in ((a, b), (b, c), (a, c)):
-        x, y, z = _segment_closest(p[0], p[1], p[2], q[0], q[1], q[2])
-        best = min(best, _norm3(x, y, z))
-    ux, uy, uz = b[0] - a[0], b[1] - a[1], b[2] - a[2]
-    wx, wy, wz = c[0] - a[0], c[1] - a[1], c[2] - a[2]
-    nx, ny, nz = uy * wz - uz * wy, uz * wx - ux * wz, ux * wy - uy * wx  # the face's normal
-    nn = nx * nx + ny * ny + nz * nz
-    if nn > 1e-24 * (ux * ux + uy * uy + uz * uz + 1e-300) * (wx * wx + wy * wy + wz * wz + 1e-300):
-        # the origin's projection on the face's plane, inside the triangle when every edge has it on the
-        # normal's side
-        offset = (a[0] * nx + a[1] * ny + a[2] * nz) / nn
-        px, py, pz = offset * nx, offset * ny, offset * nz
-        inside = True
-        for p, q in ((a, b), (b, c), (c, a)):
-            ex, ey, ez = q[0] - p[0], q[1] - p[1], q[2] - p[2]
-            rx, ry, rz = px - p[0], py - p[1], pz - p[2]
-            cx, cy, cz = ey * rz - ez * ry, ez * rx - ex * rz, ex * ry - ey * rx
-            inside = inside and cx * nx + cy * ny + cz * nz >= 0.0
-        if inside:
-            best = min(best, abs(offset) * math.sqrt(nn))
-    return best
-
-
 @numba.njit(
-    numba.types.Tuple((_F3, _B2))(_F3, _F3, _F3, *([numba.float64] * 5)),
+    numba.types.Tuple((_F3, _B2))(_F3, _F3, _F3, *([numba.float64] * 6)),
     cache=True,
     nogil=True,
     error_model="numpy",
@@ -295,48 +267,49 @@ def lagged_separation_rows(
     min_separation_m: float,
     lag_s: float,
     dt_s: float,
+    settle_s: float,
     recovery_m_s: float,
     max_speed_xy_m_s: float,
 ) -> tuple[Array, Array]:
     """(velocity (B,2,3), acted (B,2)) of step 4a (``companion.core.safety``): the two guardians' commands
-    ``velocity`` such that lagging vehicles stay ``min_separation_m`` apart.
+    ``velocity`` changed so that vehicles which lag them stay ``min_separation_m`` (R) apart.
 
     A vehicle that follows its velocity setpoint u with a first-order lag tau flies p' = w, w' = (u - w) /
-    tau, so its lag-predicted position q = p + tau w (where it ends up if the setpoint stops now) moves
-    exactly with the setpoint, q' = u, and p chases it, p' = (q - p) / tau: over a step of constant u the
-    relative position d = p1 - p2 stays in the convex hull of d(k), q(k) and q(k+1) = q(k) + dt (u1 - u2)
-    (d(t) is a weighted mean of d(k) and q on [t(k), t]). Where that triangle would reach into the ball of
-    radius d_min the commands are changed so that q(k+1) stays in the half-space {n . x >= d_min}, n the
-    direction of the point of the segment [d(k), q(k)] nearest the origin (this half-space holds the
-    segment, so then the whole triangle: the vehicles, not only the commands, stay d_min apart): first the
-    closing parts of the horizontal commands along n are taken out (each guardian's own, in proportion,
-    the motion across kept: they slide round each other), then what is left by scaling both commands by a
-    common factor in [0, 1]. Where the segment itself reaches into the ball (already too close, or closing
-    faster than the vehicles can stop) both commands stop and the guardians are pushed apart
-    horizontally at ``recovery_m_s``."""
+    tau, so its lag-predicted position q = p + tau w (where it comes to rest if the setpoint stops now)
+    moves exactly with the setpoint, q' = u, and p chases q, p' = (q - p) / tau. Over a step of constant
+    setpoints the relative position d = p1 - p2 is therefore a weighted mean of d(k) and the points q went
+    through (it stays in the triangle d(k), q(k), q(k) + dt (u1 - u2)). Let n be the direction of the point
+    of the segment [d(k), q(k)] nearest the origin: the half-space {n . x >= R} holds that segment, and
+    while q(k+1) stays in it too the whole triangle does, so the vehicles (not only their commands) stay R
+    apart. The commands keep q(k+1) there, approaching its boundary no faster than a barrier of time
+    constant ``settle_s``: n . (u1 - u2) >= -(n . q(k) - R) / settle_s (``settle_s = dt`` is the bare
+    condition; the core uses the lag itself, which also absorbs what PX4's PID, with a faster vertical loop
+    and its I and D terms, adds to a first-order lag: on sitl.multicopter, 1000 random encounters at up to
+    10 m/s kept 0.90 m with it, came within 0.71 m with ``dt``). Where the rate is short, first the
+    horizontal closing parts along n are taken out (each guardian's own, in proportion, the motion across
+    kept: they slide round each other), then what is left by scaling both commands by a common factor in
+    [0, 1]. Where the segment itself reaches into the ball (already too close, or closing faster than the
+    vehicles can stop) both commands stop and the guardians are pushed apart horizontally at
+    ``recovery_m_s``."""
     rows = velocity.shape[0]
     out = velocity.copy()
     acted = np.zeros((rows, 2), dtype=np.bool_)
     d = np.empty(3)
     q = np.empty(3)
-    q1 = np.empty(3)
     u = np.empty(3)
     for r in range(rows):
         for i in range(3):
             d[i] = position[r, 0, i] - position[r, 1, i]
             q[i] = d[i] + lag_s * (velocity_flown[r, 0, i] - velocity_flown[r, 1, i])
             u[i] = velocity[r, 0, i] - velocity[r, 1, i]
-            q1[i] = q[i] + dt_s * u[i]
-        if not triangle_distance_m(d, q, q1) < min_separation_m:  # the common case (or NaN)
-            continue
         cx, cy, cz = _segment_closest(d[0], d[1], d[2], q[0], q[1], q[2])
         closest_m = _norm3(cx, cy, cz)
         if closest_m >= min_separation_m:
             nx, ny, nz = cx / closest_m, cy / closest_m, cz / closest_m
             rate = nx * u[0] + ny * u[1] + nz * u[2]  # how fast q moves along n
-            needed = (min_separation_m - (nx * q[0] + ny * q[1] + nz * q[2])) / dt_s  # <= 0
-            if not rate < needed:
-                continue  # (rounding: the half-space holds the triangle)
+            needed = (min_separation_m - (nx * q[0] + ny * q[1] + nz * q[2])) / settle_s  # <= 0
+            if not rate < needed:  # the common case (or NaN)
+                continue
             acted[r, 0] = acted[r, 1] = True
             # the slide: each guardian's horizontal closing part along n, in proportion
             nxy = math.sqrt(nx * nx + ny * ny)

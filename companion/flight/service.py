@@ -749,6 +749,11 @@ class GuardianService:
         own_m, peer_m = inp["own_range_m"], inp["peer_range_m"]
         own_ok, peer_ok = math.isfinite(own_m), math.isfinite(peer_m)
         own_m, peer_m = (own_m if own_ok else 0.0), (peer_m if peer_ok else 0.0)
+        # the vehicles' measured velocities (ours from telemetry, the peer's from its report): the safety
+        # filter's lag-predicted separation (companion.core.safety, step 4a)
+        velocities = np.zeros((1, 2, 3))
+        velocities[0, row] = self._velocity_ned_m_s
+        velocities[0, 1 - row] = self._peer_velocity_ned_m_s
         inputs = CoreInputs(
             step=step,
             guardian_position_ned_m=positions,
@@ -756,6 +761,7 @@ class GuardianService:
             range_valid=np.array([[own_ok, peer_ok] if row == 0 else [peer_ok, own_ok]]),
             target1_position_ned_m=inp["target1"][None, :],
             engagement_authorised=np.array([engaged]),
+            guardian_velocity_ned_m_s=velocities,
         )
         self.core_state, out = core_step(self.core_params, self.core_state, inputs)
         return out
