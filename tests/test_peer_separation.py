@@ -130,18 +130,26 @@ def test_a_lagging_vehicle_keeps_clear_of_a_peer_that_ignores_it(
 def test_two_cores_on_stale_views_keep_the_vehicles_apart_with_the_guard(
     case: str, loss: float, seed: int
 ) -> None:
-    """Each core's cooperative guard holds on its own commands only: lagging vehicles (and, under packet
-    loss, two cores on different stale views) come closer than the minimum in the take-down; with the
-    service's guard they do not, and Target 2 is still hit. Target 2 parked 5 m high, or flying in at
-    1.5 m/s towards a point 2 m above Target 1."""
+    """Cores that do not know the vehicles' velocities guard their own commands only: lagging vehicles
+    (and, under packet loss, two cores on different stale views) come closer than the minimum in the
+    take-down; with the service's guard they do not, and Target 2 is still hit. With the measured
+    velocities (as the service passes them) each core's lag-predicted separation (safety step 4a) keeps
+    them apart even without the service's guard (at 30 % loss "straight" seed 2 then hits nothing in
+    35 s), and with both, as the service flies, they stay apart and hit. Target 2 parked 5 m high, or
+    flying in at 1.5 m/s towards a point 2 m above Target 1."""
     if case == "parked":
         target2 = parked([10.0, 3.0, -5.0])
     else:
         target2 = straight([-30.0, 25.0, -12.0], 1.5, [0.0, 0.0, -2.0])
     kwargs = {"steps": 700, "seed": seed, "loss_fraction": loss}
-    without = run_two_cores(MISSION, target2, peer_guard=False, **kwargs)
-    with_guard = run_two_cores(MISSION, target2, peer_guard=True, **kwargs)
+    without = run_two_cores(MISSION, target2, peer_guard=False, measured_velocities=False, **kwargs)
+    with_guard = run_two_cores(MISSION, target2, peer_guard=True, measured_velocities=False, **kwargs)
     assert without.closest_m < D_MIN  # the case is a real one
     assert with_guard.closest_m >= D_MIN
     assert with_guard.guard_ticks > 0
     assert with_guard.hit_s is not None
+    lag_predicted = run_two_cores(MISSION, target2, peer_guard=False, **kwargs)
+    assert lag_predicted.closest_m >= D_MIN
+    service = run_two_cores(MISSION, target2, peer_guard=True, **kwargs)  # what the service does: both
+    assert service.closest_m >= D_MIN
+    assert service.hit_s is not None

@@ -71,9 +71,12 @@ def run_two_cores(
     capture_radius_m: float = 0.6,
     airframe: FlightLimits | None = None,
     on_step: Callable[[CoreState, CoreOutputs], object] | None = None,
+    measured_velocities: bool = True,
 ) -> TwoCoreResult:
     """One run (see the module docstring); Target 1 parked at the origin, engagement authorised.
-    ``on_step(state, outputs)`` sees guardian 1's core after each of its steps."""
+    ``on_step(state, outputs)`` sees guardian 1's core after each of its steps. ``measured_velocities``:
+    each core is given its own vehicle's velocity and the peer's reported one, as the service does (the
+    safety filter's lag-predicted separation, companion.core.safety step 4a); False: neither (step 4a off)."""
     rng = np.random.default_rng(seed)
     params = make_core_params(mission)
     dt = params.dt_s
@@ -108,6 +111,9 @@ def run_two_cores(
                 range_m[0, i], valid[0, i] = ranges[i], True
                 if peer_range is not None and peer_k == k:  # the peer's range of this tick
                     range_m[0, j], valid[0, j] = peer_range, True
+            # the measured velocities, as the service passes them: its own, the peer's reported one
+            velocities = np.zeros((1, 2, 3))
+            velocities[0, i], velocities[0, j] = vehicles[i].velocity_ned_m_s, peer_v
             flown_before = states[i].velocity_cmd_ned_m_s[0, i].copy()
             states[i], out = core_step(
                 params,
@@ -119,6 +125,7 @@ def run_two_cores(
                     range_valid=valid,
                     target1_position_ned_m=target1,
                     engagement_authorised=np.array([True]),
+                    guardian_velocity_ned_m_s=velocities if measured_velocities else None,
                 ),
             )
             if on_step is not None and i == 0:
