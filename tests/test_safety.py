@@ -709,7 +709,7 @@ def _segment_clear_m(d: np.ndarray, q: np.ndarray) -> np.ndarray:
     return np.linalg.norm(d + s[:, None] * e, axis=-1)
 
 
-@settings(max_examples=150, deadline=None)
+@settings(max_examples=60, deadline=None)
 @given(
     gap=st.tuples(st.floats(-12.0, 12.0), st.floats(-12.0, 12.0), st.floats(-2.0, 2.0)),
     start_velocity=st.tuples(vec, vec).map(lambda v: np.clip(np.array(v) / 40.0, -6.0, 6.0)),

@@ -34,13 +34,28 @@ F. geofence braking (``geofence_radius_m``, beyond the HOLD on a breach: the cor
    command, stays inside (on the mock PX4's airframe model: tests/test_safety.py); a guardian
    outside the envelope heads back at the fastest allowed vertical speed (slower only while step 4
    brakes, never away from the envelope);
+4a. lag-predicted separation (beyond the paper, issue 18; only with the vehicles' measured velocities
+   and a ``velocity_lag_s``): guard 4 keeps the *commands* apart one step ahead, and a vehicle that lags
+   them does not fly them: on PX4's velocity loop (sitl.multicopter, up to 0.62 s behind) the Monte
+   Carlo's guardians came within 0.35 m of each other in the take-down (guard 0 is off there), guard 4
+   acting 0.94 m apart with the vehicles closing at 3.8 m/s. A vehicle following its setpoint with a
+   first-order lag tau = ``velocity_lag_s`` has a lag-predicted position q = p + tau w (w its measured
+   velocity: where it comes to rest if the setpoint stops now) that moves exactly with the setpoint, and
+   the pair's relative position stays in the convex hull of where it is and where the relative q has
+   been; so keeping that segment, and the next q, in a half-space clear of the ``min_separation_m`` ball
+   keeps the vehicles apart. The next q approaches the half-space through a barrier of time constant tau;
+   the closing is taken out as in step 4 (slide, then a common brake); a pair already unable to stop in
+   time stops and is pushed apart (:func:`companion.core.safety_kernels.lagged_separation_rows`). Exact
+   on a first-order lag; on PX4's PID the barrier absorbs the rest (tests/test_safety.py: 500 random
+   encounters at up to 10 m/s). Without measured velocities (the simulator's ideal vehicles fly their
+   commands, for which step 4 is exact) it is off;
 4. guardian separation: when the two guardians would end the step closer than ``min_separation_m`` the
    excess closing is first taken out of the horizontal components of their velocities along the baseline
    (each guardian's own closing part; the motion across the baseline is kept, so they slide round each
    other: :func:`_slide_past`), and what is left by scaling both velocities by a common factor in [0, 1] (a
    brake); both keep steps 2-3. Guardians already too close are pushed apart horizontally at
    ``separation_recovery_m_s``.
-Guards 0 and 4 hold on the commands of *one* core, which assumes both guardians fly what it computed. On
+Guards 0, 4a and 4 hold on the commands of *one* core, which assumes both guardians fly what it computed. On
 the vehicles each guardian's service runs its own core on its own view (the peer's data stale under
 packet loss) and flies only its own row, so the service adds a non-cooperative guard on its own setpoint
 (:mod:`companion.core.peer_separation`: the peer where its last report puts it now, the stopping curve and

@@ -284,13 +284,13 @@ def lagged_separation_rows(
     apart. The commands keep q(k+1) there, approaching its boundary no faster than a barrier of time
     constant ``settle_s``: n . (u1 - u2) >= -(n . q(k) - R) / settle_s (``settle_s = dt`` is the bare
     condition; the core uses the lag itself, which also absorbs what PX4's PID, with a faster vertical loop
-    and its I and D terms, adds to a first-order lag: on sitl.multicopter, 1000 random encounters at up to
-    10 m/s kept 0.90 m with it, came within 0.71 m with ``dt``). Where the rate is short, first the
-    horizontal closing parts along n are taken out (each guardian's own, in proportion, the motion across
-    kept: they slide round each other), then what is left by scaling both commands by a common factor in
-    [0, 1]. Where the segment itself reaches into the ball (already too close, or closing faster than the
-    vehicles can stop) both commands stop and the guardians are pushed apart horizontally at
-    ``recovery_m_s``."""
+    and its I and D terms, adds to a first-order lag: on sitl.multicopter 990 random encounters at up to
+    10 m/s each kept at least 0.901 m with it and came within 0.713 m with ``dt``, for R = 0.9 m). Where
+    the rate is short, first the horizontal closing parts along n are taken out (each guardian's own, in
+    proportion, the motion across kept: they slide round each other), then what is left by scaling both
+    commands by a common factor in [0, 1]. Where the segment itself reaches into the ball (already too
+    close, or closing faster than the vehicles can stop) both commands stop and the guardians are pushed
+    apart horizontally at ``recovery_m_s``."""
     rows = velocity.shape[0]
     out = velocity.copy()
     acted = np.zeros((rows, 2), dtype=np.bool_)
