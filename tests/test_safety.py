@@ -814,16 +814,13 @@ def test_step_4a_needs_the_flown_velocity_and_a_lag() -> None:
 
 @settings(max_examples=300, deadline=None)
 @given(
-    raw=st.tuples(vec, vec),
-    flown=st.tuples(st.tuples(slow, slow, slow), st.tuples(slow, slow, slow)),
-    start=pos,
-    offset=st.tuples(st.floats(-12.0, 12.0), st.floats(-12.0, 12.0), st.floats(-3.0, 3.0)),
+    command_and_flown=st.tuples(st.tuples(vec, vec), st.tuples(*[st.tuples(slow, slow, slow)] * 2)),
+    pair=st.tuples(pos, st.tuples(st.floats(-12.0, 12.0), st.floats(-12.0, 12.0), st.floats(-3.0, 3.0))),
 )
-def test_the_lagged_separation_shortcut_changes_nothing(
-    raw, flown, start, offset, monkeypatch_module
-) -> None:
+def test_the_lagged_separation_shortcut_changes_nothing(command_and_flown, pair, monkeypatch_module) -> None:
     # guardians about the reach of their lag-predicted positions apart: the shortcut or the kernel on
     # every row give the same command
+    (raw, flown), (start, offset) = command_and_flown, pair
     p = np.array([[start, np.add(start, offset)]], float)
     flown = np.array([flown], float) * 10.0
     args = (LAGGED, DT, np.array([raw], float), flown, p, None, flown)
