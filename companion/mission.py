@@ -217,7 +217,8 @@ class SafetySection:
     target2_clearance_m: float = _f("m", 0.0, 500.0, default=2.0)
     # how late the vehicle's velocity follows a setpoint (PX4's velocity loop: 0.62 s with PX4's default
     # gains, sitl.multicopter.model.velocity_step_lag_s): the Target-2 clearance, the separation braking and
-    # the braking-aware law (control.braking_aware) start braking this much earlier
+    # the braking-aware law (control.braking_aware) start braking this much earlier, and the guardian
+    # separation keeps the vehicles' lag-predicted positions (position + this x measured velocity) apart
     velocity_lag_s: float = _f("s", 0.0, 10.0, default=0.3)
     # beyond the paper: brake the guardians' approach to each other in time for velocity_lag_s, so lagging
     # vehicles stay min_separation_m apart: "outside_takedown" (where they fly fast: a guardian crossing to
