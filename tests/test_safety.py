@@ -824,9 +824,9 @@ def test_the_lagged_separation_shortcut_changes_nothing(command_and_flown, pair,
     p = np.array([[start, np.add(start, offset)]], float)
     flown = np.array([flown], float) * 10.0
     args = (LAGGED, DT, np.array([raw], float), flown, p, None, flown)
-    lagged = safety._lagged_separation
+    kernel = safety.lagged_separation_rows
 
-    def every_row(limits, dt, c, v, position, flown, baseline_xy_sq, flags):
-        return lagged(limits, dt, c, v, position, flown, np.zeros_like(baseline_xy_sq), flags)
+    def every_row(*kernel_args):
+        return kernel(*kernel_args[:-1], math.inf)  # clear_m = inf: no row is far enough to skip
 
-    _shortcut_changes_nothing(monkeypatch_module, "_lagged_separation", every_row, args)
+    _shortcut_changes_nothing(monkeypatch_module, "lagged_separation_rows", every_row, args)

@@ -128,6 +128,9 @@ class _StepConstants:
     # separation (step 4): guardians farther apart than sqrt(clear_sq) need nothing, see _separation
     clear_sq: Array
     min_separation_margin: Array  # d_min + 1e-9
+    # step 4a: the barrier's time constant (the vehicle's lag, at least dt) and its far-apart distance
+    lagged_settle_s: float
+    lagged_clear_m: float
     # guard F: guardians at most sqrt(fence_free_sq) from the origin (horizontally) need nothing
     fence_free_radius_m: float
     fence_free_sq: Array
@@ -198,6 +201,8 @@ class SafetyLimits:
                 position_free_high=f([[[math.inf, math.inf, z_free_bottom]] * 2]),
                 clear_sq=f(self._separation_clear_m(dt_s) * self._separation_clear_m(dt_s)),
                 min_separation_margin=f(self.min_separation_m + 1e-9),
+                lagged_settle_s=max(dt_s, self.velocity_lag_s),
+                lagged_clear_m=self._separation_clear_m(max(dt_s, self.velocity_lag_s)),
                 fence_free_radius_m=self.fence_free_radius_m(dt_s),
                 fence_free_sq=f(max(self.fence_free_radius_m(dt_s), 0.0) ** 2),
                 every_row=np.ones((1, 1), dtype=bool),
@@ -283,9 +288,8 @@ def safety_filter(
     separation_acted = False
     # 4a. separation of the lag-predicted vehicles (their paths over the step, not only the commands)
     if guarded and limits.velocity_lag_s > 0.0 and velocity_flown_ned_m_s is not None:
-        v, separation_acted = _lagged_separation(
-            limits, dt_s, c, v, position_ned_m, velocity_flown_ned_m_s, baseline_xy_sq, flags
-        )
+        flown = velocity_flown_ned_m_s
+        v, separation_acted = _lagged_separation(limits, dt_s, c, v, position_ned_m, flown, flags)
     # 4. separation between the two guardians (linear prediction over one step)
     if guarded:
         v, acted_now = _separation(limits, dt_s, c, v, baseline, baseline_xy_sq, flags)
@@ -423,28 +427,21 @@ def _lagged_separation(
     v: Array,
     position_ned_m: Array,
     flown: Array,
-    baseline_xy_sq: Array,
     flags: Array,
 ) -> tuple[Array, bool]:
-    """Step 4a (module doc; the kernel :func:`companion.core.safety_kernels.lagged_separation_rows`).
-    Guardians farther apart horizontally than ``clear_sq`` plus the lag times the fastest their lag-predicted
-    positions can have left them (the flown relative speed) need nothing: the common tick."""
-    lag = limits.velocity_lag_s
-    settle_s = max(dt_s, lag)  # the barrier's time constant: the vehicle's own
-    w = flown[:, 0] - flown[:, 1]
-    reach_m = limits._separation_clear_m(settle_s) + lag * np.sqrt(sq_norm(w))
-    if all_true(baseline_xy_sq > reach_m * reach_m):
-        return v, False
+    """Step 4a (module doc; the kernel :func:`companion.core.safety_kernels.lagged_separation_rows`, whose
+    first test, far apart for the lag-predicted positions, is the common tick)."""
     v, acted = lagged_separation_rows(
         v,
         position_ned_m,
         flown,
         limits.min_separation_m,
-        lag,
+        limits.velocity_lag_s,
         dt_s,
-        settle_s,
+        c.lagged_settle_s,
         limits.separation_recovery_m_s,
         limits.max_speed_xy_m_s,
+        c.lagged_clear_m,
     )
     if not any_true(acted):
         return v, False

@@ -255,7 +255,7 @@ def _norm3(x: float, y: float, z: float) -> float:
 
 
 @numba.njit(
-    numba.types.Tuple((_F3, _B2))(_F3, _F3, _F3, *([numba.float64] * 6)),
+    numba.types.Tuple((_F3, _B2))(_F3, _F3, _F3, *([numba.float64] * 7)),
     cache=True,
     nogil=True,
     error_model="numpy",
@@ -270,6 +270,7 @@ def lagged_separation_rows(
     settle_s: float,
     recovery_m_s: float,
     max_speed_xy_m_s: float,
+    clear_m: float,
 ) -> tuple[Array, Array]:
     """(velocity (B,2,3), acted (B,2)) of step 4a (``companion.core.safety``): the two guardians' commands
     ``velocity`` changed so that vehicles which lag them stay ``min_separation_m`` (R) apart.
@@ -290,10 +291,27 @@ def lagged_separation_rows(
     proportion, the motion across kept: they slide round each other), then what is left by scaling both
     commands by a common factor in [0, 1]. Where the segment itself reaches into the ball (already too
     close, or closing faster than the vehicles can stop) both commands stop and the guardians are pushed
-    apart horizontally at ``recovery_m_s``."""
+    apart horizontally at ``recovery_m_s``.
+
+    Rows farther apart horizontally than ``clear_m`` plus the lag times their flown relative speed need
+    nothing (every point of the segment and the next q is at least ``clear_m`` from the origin when
+    ``clear_m`` is ``min_separation_m + 2 |v|max settle_s``): the common tick, which returns ``velocity``
+    itself (``clear_m = inf``: every row takes the full test)."""
     rows = velocity.shape[0]
-    out = velocity.copy()
     acted = np.zeros((rows, 2), dtype=np.bool_)
+    near = False
+    for r in range(rows):
+        dx = position[r, 0, 0] - position[r, 1, 0]
+        dy = position[r, 0, 1] - position[r, 1, 1]
+        wx = velocity_flown[r, 0, 0] - velocity_flown[r, 1, 0]
+        wy = velocity_flown[r, 0, 1] - velocity_flown[r, 1, 1]
+        wz = velocity_flown[r, 0, 2] - velocity_flown[r, 1, 2]
+        if not math.sqrt(dx * dx + dy * dy) > clear_m + lag_s * _norm3(wx, wy, wz):
+            near = True
+            break
+    if not near:
+        return velocity, acted
+    out = velocity.copy()
     d = np.empty(3)
     q = np.empty(3)
     u = np.empty(3)
