@@ -1,17 +1,18 @@
 """Beyond the paper: the non-cooperative separation guard each guardian's service applies to its own setpoint.
-The core's safety filter (``companion.core.safety``, guards 0, 4a and 4) keeps the guardians apart on the
-commands *its* core computes for both of them (4a on the vehicles' lag-predicted positions, from the
-velocities the service passes: its own measured one and the peer's last reported one). On the vehicles each
-guardian's service runs its own core on its own view (its fresh position, the peer's last PEER_STATE), and
-flies only its own row: under packet loss the two views differ, so neither core's cooperative guard describes
-what the other vehicle does (10 % loss in a dry run: 0.55 m against 0.9 m). This guard assumes nothing of the
-peer's core. It takes the peer where its last report puts it now (position + velocity x age), keeps this
-guardian's horizontal approach to that point on the stopping curve of the lagging vehicle (as guard 0 does:
-``safety.braked_approach_velocity_ned_m_s``, the peer's reported velocity as the obstacle's), at the minimum
-separation plus a margin that grows with the report's age (the peer may have changed its velocity since by at
-most its acceleration limit: ``a age^2 / 2``). Each guardian takes the whole closing on itself, so it holds
-whatever the other does, as long as the other keeps its reported velocity or brakes; both running it brake
-twice as much as needed, which only shows once they are this close.
+
+The core's safety filter (``companion.core.safety``, guards 0, 4a and 4) keeps the guardians apart on
+the commands *its* core computes for both of them (4a on the vehicles' lag-predicted positions, from the
+velocities the service passes it). On the vehicles each guardian's service runs its own
+core on its own view (its fresh position, the peer's last PEER_STATE), and flies only its own row: under
+packet loss the two views differ, so neither core's cooperative guard describes what the other vehicle
+does (10 % loss in a dry run: 0.55 m against 0.9 m). This guard assumes nothing of the peer's core. It
+takes the peer where its last report puts it now (position + velocity x age), keeps this guardian's
+horizontal approach to that point on the stopping curve of the lagging vehicle (as guard 0 does:
+``safety.braked_approach_velocity_ned_m_s``, the peer's reported velocity as the obstacle's), at the
+minimum separation plus a margin that grows with the report's age (the peer may have changed its velocity
+since by at most its acceleration limit: ``a age^2 / 2``). Each guardian takes the whole closing on
+itself, so it holds whatever the other does, as long as the other keeps its reported velocity or
+brakes; both running it brake twice as much as needed, which only shows once they are this close.
 
 Pure; the service calls :func:`peer_separation_velocity_ned_m_s` on the core's setpoint for its row.
 """
