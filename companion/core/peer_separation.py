@@ -1,7 +1,8 @@
 """Beyond the paper: the non-cooperative separation guard each guardian's service applies to its own setpoint.
 
-The core's safety filter (``companion.core.safety``, guards 0 and 4) keeps the guardians apart on the
-commands *its* core computes for both of them. On the vehicles each guardian's service runs its own
+The core's safety filter (``companion.core.safety``, guards 0, 4a and 4) keeps the guardians apart on
+the commands *its* core computes for both of them (4a on the vehicles' lag-predicted positions, from the
+velocities the service passes it). On the vehicles each guardian's service runs its own
 core on its own view (its fresh position, the peer's last PEER_STATE), and flies only its own row: under
 packet loss the two views differ, so neither core's cooperative guard describes what the other vehicle
 does (10 % loss in a dry run: 0.55 m against 0.9 m). This guard assumes nothing of the peer's core. It

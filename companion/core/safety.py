@@ -34,13 +34,28 @@ F. geofence braking (``geofence_radius_m``, beyond the HOLD on a breach: the cor
    command, stays inside (on the mock PX4's airframe model: tests/test_safety.py); a guardian
    outside the envelope heads back at the fastest allowed vertical speed (slower only while step 4
    brakes, never away from the envelope);
+4a. lag-predicted separation (beyond the paper, issue 18; only with the vehicles' measured velocities
+   and a ``velocity_lag_s``): guard 4 keeps the *commands* apart one step ahead, and a vehicle that lags
+   them does not fly them: on PX4's velocity loop (sitl.multicopter, up to 0.62 s behind) the Monte
+   Carlo's guardians came within 0.35 m of each other in the take-down (guard 0 is off there), guard 4
+   acting 0.94 m apart with the vehicles closing at 3.8 m/s. A vehicle following its setpoint with a
+   first-order lag tau = ``velocity_lag_s`` has a lag-predicted position q = p + tau w (w its measured
+   velocity: where it comes to rest if the setpoint stops now) that moves exactly with the setpoint, and
+   the pair's relative position stays in the convex hull of where it is and where the relative q has
+   been; so keeping that segment, and the next q, in a half-space clear of the ``min_separation_m`` ball
+   keeps the vehicles apart. The next q approaches the half-space through a barrier of time constant tau;
+   the closing is taken out as in step 4 (slide, then a common brake); a pair already unable to stop in
+   time stops and is pushed apart (:func:`companion.core.safety_kernels.lagged_separation_rows`). Exact
+   on a first-order lag; on PX4's PID the barrier absorbs the rest (tests/test_safety.py: 500 random
+   encounters at up to 10 m/s). Without measured velocities (the simulator's ideal vehicles fly their
+   commands, for which step 4 is exact) it is off;
 4. guardian separation: when the two guardians would end the step closer than ``min_separation_m`` the
    excess closing is first taken out of the horizontal components of their velocities along the baseline
    (each guardian's own closing part; the motion across the baseline is kept, so they slide round each
    other: :func:`_slide_past`), and what is left by scaling both velocities by a common factor in [0, 1] (a
    brake); both keep steps 2-3. Guardians already too close are pushed apart horizontally at
    ``separation_recovery_m_s``.
-Guards 0 and 4 hold on the commands of *one* core, which assumes both guardians fly what it computed. On
+Guards 0, 4a and 4 hold on the commands of *one* core, which assumes both guardians fly what it computed. On
 the vehicles each guardian's service runs its own core on its own view (the peer's data stale under
 packet loss) and flies only its own row, so the service adds a non-cooperative guard on its own setpoint
 (:mod:`companion.core.peer_separation`: the peer where its last report puts it now, the stopping curve and
@@ -65,6 +80,7 @@ from companion.core.safety_kernels import (
     accel_and_speed_rows,
     braked_approach_rows,
     fence_brake_rows,
+    lagged_separation_rows,
     stopping_speed_m_s,
 )
 
@@ -112,6 +128,9 @@ class _StepConstants:
     # separation (step 4): guardians farther apart than sqrt(clear_sq) need nothing, see _separation
     clear_sq: Array
     min_separation_margin: Array  # d_min + 1e-9
+    # step 4a: the barrier's time constant (the vehicle's lag, at least dt) and its far-apart distance
+    lagged_settle_s: float
+    lagged_clear_m: float
     # guard F: guardians at most sqrt(fence_free_sq) from the origin (horizontally) need nothing
     fence_free_radius_m: float
     fence_free_sq: Array
@@ -182,6 +201,8 @@ class SafetyLimits:
                 position_free_high=f([[[math.inf, math.inf, z_free_bottom]] * 2]),
                 clear_sq=f(self._separation_clear_m(dt_s) * self._separation_clear_m(dt_s)),
                 min_separation_margin=f(self.min_separation_m + 1e-9),
+                lagged_settle_s=max(dt_s, self.velocity_lag_s),
+                lagged_clear_m=self._separation_clear_m(max(dt_s, self.velocity_lag_s)),
                 fence_free_radius_m=self.fence_free_radius_m(dt_s),
                 fence_free_sq=f(max(self.fence_free_radius_m(dt_s), 0.0) ** 2),
                 every_row=np.ones((1, 1), dtype=bool),
@@ -203,9 +224,12 @@ def safety_filter(
     velocity_prev_ned_m_s: Array,
     position_ned_m: Array,
     braking_rows: Array | None = None,
+    velocity_flown_ned_m_s: Array | None = None,
 ) -> tuple[Array, Array]:
     """Filter both guardians' velocity commands; returns (velocity (B,2,3), flags (B,2) int).
     ``braking_rows`` (B,) bool: where guard 0 acts when ``limits.separation_braking`` (None: every row).
+    ``velocity_flown_ned_m_s`` (B,2,3): the vehicles' measured velocities, for step 4a (None: vehicles that
+    fly their commands, for which step 4 is exact and step 4a is skipped).
 
     Guard 0, steps 1-2 and the brake run per guardian in compiled loops (companion.core.safety_kernels); steps
     3-4 are written on (B,2) component arrays with 0-d array constants and shortcuts for the common tick
@@ -261,10 +285,15 @@ def safety_filter(
         any_altitude = any_true(altitude_acted)
         if any_altitude:
             flags |= altitude_acted * c.flag_altitude
-    # 4. separation between the two guardians (linear prediction over one step)
     separation_acted = False
+    # 4a. separation of the lag-predicted vehicles (their paths over the step, not only the commands)
+    if guarded and limits.velocity_lag_s > 0.0 and velocity_flown_ned_m_s is not None:
+        flown = velocity_flown_ned_m_s
+        v, separation_acted = _lagged_separation(limits, dt_s, c, v, position_ned_m, flown, flags)
+    # 4. separation between the two guardians (linear prediction over one step)
     if guarded:
-        v, separation_acted = _separation(limits, dt_s, c, v, baseline, baseline_xy_sq, flags)
+        v, acted_now = _separation(limits, dt_s, c, v, baseline, baseline_xy_sq, flags)
+        separation_acted = separation_acted or acted_now
     if separation_braked is not None and any_true(separation_braked):
         flags |= np.where(separation_braked, FLAG_SEPARATION, 0)
     if fence_braked is not None:
@@ -388,6 +417,35 @@ def _separation(
     v[:, 1] -= push_speed * push
     acted = brake | ~safe_now
     flags |= np.where(acted[:, None], FLAG_SEPARATION, 0)
+    return v, True
+
+
+def _lagged_separation(
+    limits: SafetyLimits,
+    dt_s: float,
+    c: _StepConstants,
+    v: Array,
+    position_ned_m: Array,
+    flown: Array,
+    flags: Array,
+) -> tuple[Array, bool]:
+    """Step 4a (module doc; the kernel :func:`companion.core.safety_kernels.lagged_separation_rows`, whose
+    first test, far apart for the lag-predicted positions, is the common tick)."""
+    v, acted = lagged_separation_rows(
+        v,
+        position_ned_m,
+        flown,
+        limits.min_separation_m,
+        limits.velocity_lag_s,
+        dt_s,
+        c.lagged_settle_s,
+        limits.separation_recovery_m_s,
+        limits.max_speed_xy_m_s,
+        c.lagged_clear_m,
+    )
+    if not any_true(acted):
+        return v, False
+    flags |= np.where(acted, FLAG_SEPARATION, 0)
     return v, True
 
 

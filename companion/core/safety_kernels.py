@@ -234,3 +234,133 @@ def fence_brake_rows(
             scale = allowed / speed
             out[r, c, 0], out[r, c, 1] = vx * scale, vy * scale
     return out, acted
+
+
+@numba.njit(inline="always")
+def _segment_closest(
+    ax: float, ay: float, az: float, bx: float, by: float, bz: float
+) -> tuple[float, float, float]:
+    """The point of the segment [a, b] closest to the origin."""
+    ex, ey, ez = bx - ax, by - ay, bz - az
+    length_sq = ex * ex + ey * ey + ez * ez
+    s = 0.0
+    if length_sq > 1e-300:
+        s = _at_most(_at_least(-(ax * ex + ay * ey + az * ez) / length_sq, 0.0), 1.0)
+    return ax + s * ex, ay + s * ey, az + s * ez
+
+
+@numba.njit(inline="always")
+def _norm3(x: float, y: float, z: float) -> float:
+    return math.sqrt(x * x + y * y + z * z)
+
+
+@numba.njit(
+    numba.types.Tuple((_F3, _B2))(_F3, _F3, _F3, *([numba.float64] * 7)),
+    cache=True,
+    nogil=True,
+    error_model="numpy",
+)
+def lagged_separation_rows(
+    velocity: Array,
+    position: Array,
+    velocity_flown: Array,
+    min_separation_m: float,
+    lag_s: float,
+    dt_s: float,
+    settle_s: float,
+    recovery_m_s: float,
+    max_speed_xy_m_s: float,
+    clear_m: float,
+) -> tuple[Array, Array]:
+    """(velocity (B,2,3), acted (B,2)) of step 4a (``companion.core.safety``): the two guardians' commands
+    ``velocity`` changed so that vehicles which lag them stay ``min_separation_m`` (R) apart.
+
+    A vehicle that follows its velocity setpoint u with a first-order lag tau flies p' = w, w' = (u - w) /
+    tau, so its lag-predicted position q = p + tau w (where it comes to rest if the setpoint stops now)
+    moves exactly with the setpoint, q' = u, and p chases q, p' = (q - p) / tau. Over a step of constant
+    setpoints the relative position d = p1 - p2 is therefore a weighted mean of d(k) and the points q went
+    through (it stays in the triangle d(k), q(k), q(k) + dt (u1 - u2)). Let n be the direction of the point
+    of the segment [d(k), q(k)] nearest the origin: the half-space {n . x >= R} holds that segment, and
+    while q(k+1) stays in it too the whole triangle does, so the vehicles (not only their commands) stay R
+    apart. The commands keep q(k+1) there, approaching its boundary no faster than a barrier of time
+    constant ``settle_s``: n . (u1 - u2) >= -(n . q(k) - R) / settle_s (``settle_s = dt`` is the bare
+    condition; the core uses the lag itself, which also absorbs what PX4's PID, with a faster vertical loop
+    and its I and D terms, adds to a first-order lag: on sitl.multicopter 990 random encounters at up to
+    10 m/s each kept at least 0.901 m with it and came within 0.713 m with ``dt``, for R = 0.9 m). Where
+    the rate is short, first the horizontal closing parts along n are taken out (each guardian's own, in
+    proportion, the motion across kept: they slide round each other), then what is left by scaling both
+    commands by a common factor in [0, 1]. Where the segment itself reaches into the ball (already too
+    close, or closing faster than the vehicles can stop) both commands stop and the guardians are pushed
+    apart horizontally at ``recovery_m_s``.
+
+    Rows farther apart horizontally than ``clear_m`` plus the lag times their flown relative speed need
+    nothing (every point of the segment and the next q is at least ``clear_m`` from the origin when
+    ``clear_m`` is ``min_separation_m + 2 |v|max settle_s``): the common tick, which returns ``velocity``
+    itself (``clear_m = inf``: every row takes the full test)."""
+    rows = velocity.shape[0]
+    acted = np.zeros((rows, 2), dtype=np.bool_)
+    near = False
+    for r in range(rows):
+        dx = position[r, 0, 0] - position[r, 1, 0]
+        dy = position[r, 0, 1] - position[r, 1, 1]
+        wx = velocity_flown[r, 0, 0] - velocity_flown[r, 1, 0]
+        wy = velocity_flown[r, 0, 1] - velocity_flown[r, 1, 1]
+        wz = velocity_flown[r, 0, 2] - velocity_flown[r, 1, 2]
+        if not math.sqrt(dx * dx + dy * dy) > clear_m + lag_s * _norm3(wx, wy, wz):
+            near = True
+            break
+    if not near:
+        return velocity, acted
+    out = velocity.copy()
+    d = np.empty(3)
+    q = np.empty(3)
+    u = np.empty(3)
+    for r in range(rows):
+        for i in range(3):
+            d[i] = position[r, 0, i] - position[r, 1, i]
+            q[i] = d[i] + lag_s * (velocity_flown[r, 0, i] - velocity_flown[r, 1, i])
+            u[i] = velocity[r, 0, i] - velocity[r, 1, i]
+        cx, cy, cz = _segment_closest(d[0], d[1], d[2], q[0], q[1], q[2])
+        closest_m = _norm3(cx, cy, cz)
+        if closest_m >= min_separation_m:
+            nx, ny, nz = cx / closest_m, cy / closest_m, cz / closest_m
+            rate = nx * u[0] + ny * u[1] + nz * u[2]  # how fast q moves along n
+            needed = (min_separation_m - (nx * q[0] + ny * q[1] + nz * q[2])) / settle_s  # <= 0
+            if not rate < needed:  # the common case (or NaN)
+                continue
+            acted[r, 0] = acted[r, 1] = True
+            # the slide: each guardian's horizontal closing part along n, in proportion
+            nxy = math.sqrt(nx * nx + ny * ny)
+            if nxy > 1e-12:
+                hx, hy = nx / nxy, ny / nxy
+                along1 = out[r, 0, 0] * hx + out[r, 0, 1] * hy  # > 0: guardian 1 moves along n
+                along2 = out[r, 1, 0] * hx + out[r, 1, 1] * hy
+                closing1, closing2 = _at_least(-along1, 0.0), _at_least(along2, 0.0)
+                removable = nxy * (closing1 + closing2)
+                if removable > 0.0:
+                    share = min((needed - rate) / removable, 1.0)
+                    out[r, 0, 0] += share * closing1 * hx
+                    out[r, 0, 1] += share * closing1 * hy
+                    out[r, 1, 0] -= share * closing2 * hx
+                    out[r, 1, 1] -= share * closing2 * hy
+                    rate += share * removable
+            if rate < needed - 1e-12:  # what the slide could not take out: a common brake
+                mu = _at_most(_at_least(needed / rate, 0.0), 1.0)
+                for g in range(2):
+                    for i in range(3):
+                        out[r, g, i] *= mu
+            continue
+        # too close already, or closing faster than the vehicles can stop: stop and push apart
+        acted[r, 0] = acted[r, 1] = True
+        px, py = cx, cy
+        if not px * px + py * py > 1e-6:
+            px, py = d[0], d[1]
+        push_norm = math.sqrt(px * px + py * py)
+        push = min(recovery_m_s, max_speed_xy_m_s)
+        for i in range(3):
+            out[r, 0, i] = 0.0
+            out[r, 1, i] = 0.0
+        if push_norm > 1e-9:
+            out[r, 0, 0], out[r, 0, 1] = push * px / push_norm, push * py / push_norm
+            out[r, 1, 0], out[r, 1, 1] = -push * px / push_norm, -push * py / push_norm
+    return out, acted
