@@ -15,7 +15,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.core.peer_separation import PeerReport, peer_margin_m, peer_separation_velocity_ned_m_s
+from companion.core.peer_separation import (
+    FLAG_PEER_SEPARATION,
+    PeerReport,
+    peer_margin_m,
+    peer_separation_velocity_ned_m_s,
+)
 from companion.core.step import make_core_params
 from companion.mission import load_mission
 from sitl.mock_autopilot.dynamics import AirframeState, FlightLimits, VelocityCommand, step_powered
@@ -153,3 +158,11 @@ def test_two_cores_on_stale_views_keep_the_vehicles_apart_with_the_guard(
     service = run_two_cores(MISSION, target2, peer_guard=True, **kwargs)  # what the service does: both
     assert service.closest_m >= D_MIN
     assert service.hit_s is not None
+
+
+def test_the_guards_flag_bit_is_its_own() -> None:
+    """The flight log's safety flags name each guard by its bit: the peer guard's is none of the filter's."""
+    from companion.core import safety
+
+    filter_bits = [getattr(safety, n) for n in dir(safety) if n.startswith("FLAG_")]
+    assert filter_bits and all(FLAG_PEER_SEPARATION & bit == 0 for bit in filter_bits)

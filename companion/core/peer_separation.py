@@ -28,7 +28,8 @@ from companion.core.safety import SafetyLimits, braked_approach_velocity_ned_m_s
 
 Array = np.ndarray
 
-FLAG_PEER_SEPARATION = 64  # the guard changed this guardian's setpoint (the safety-flag bit in the log)
+# the guard changed this guardian's setpoint: its own safety-flag bit in the log (safety.FLAG_GEOFENCE is 64)
+FLAG_PEER_SEPARATION = 128
 
 
 @dataclass(frozen=True)
