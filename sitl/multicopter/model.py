@@ -31,11 +31,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from sitl.multicopter.kernel import step_constants, step_vehicles
+from sitl.multicopter.kernel import fly_vehicles, step_constants, step_vehicles
 from sitl.multicopter.params import MulticopterParams
 
 GRAVITY_M_S2 = 9.80665  # CONSTANTS_ONE_G
@@ -137,6 +137,35 @@ def make_state(
     )
 
 
+def _as_rows(a: np.ndarray | float, full: tuple[int, ...], last: tuple[int, ...]) -> np.ndarray:
+    """An input as the compiled step takes it: float64, C order, writable, one row per vehicle (a view of
+    ``a`` when it is one already)."""
+    a = np.asarray(a, dtype=np.float64)
+    if a.shape != full or not (a.flags.writeable and a.flags.c_contiguous):
+        a = np.array(np.broadcast_to(a, full))
+    return a.reshape((-1, *last))
+
+
+def _column(a: np.ndarray | float | None, shape: tuple[int, ...], fill: float) -> np.ndarray:
+    """A per-vehicle scalar input (yaw, yaw rate) as one float64 value per vehicle; None: ``fill``."""
+    if a is None or isinstance(a, int | float):
+        return np.full(math.prod(shape), fill if a is None else float(a))
+    return _as_rows(a, shape, ())
+
+
+def _next_gust(
+    gust_ned_m_s: np.ndarray, wind: Wind, dt_s: float, rng: np.random.Generator | None
+) -> np.ndarray:
+    """The gust velocity ``dt_s`` later (first-order Gauss-Markov; unchanged without gusts)."""
+    if wind.gust_sigma_m_s <= 0.0:
+        return gust_ned_m_s
+    if rng is None:
+        raise ValueError("gusts need a random generator (rng)")
+    keep = math.exp(-dt_s / wind.gust_correlation_s)
+    noise = rng.standard_normal(gust_ned_m_s.shape)
+    return keep * gust_ned_m_s + wind.gust_sigma_m_s * math.sqrt(1.0 - keep * keep) * noise
+
+
 def step(
     state: MulticopterState,
     velocity_sp_ned_m_s: np.ndarray,
@@ -158,31 +187,14 @@ def step(
     n = math.prod(shape)
     vec = (*shape, 3)
 
-    def flat(a: np.ndarray | float, full: tuple[int, ...], last: tuple[int, ...]) -> np.ndarray:
-        """An input as the compiled step takes it: float64, C order, writable, one row per vehicle."""
-        a = np.asarray(a, dtype=np.float64)
-        if a.shape != full or not (a.flags.writeable and a.flags.c_contiguous):
-            a = np.array(np.broadcast_to(a, full))
-        return a.reshape((n, *last))
-
     def rows(a: np.ndarray) -> np.ndarray:  # the state's own arrays (this module makes them C-ordered)
         return np.ascontiguousarray(a, dtype=np.float64).reshape(n, 3)
-
-    def column(a: np.ndarray | float | None, fill: float) -> np.ndarray:
-        if a is None or isinstance(a, int | float):
-            return np.full(n, fill if a is None else float(a))
-        return flat(a, shape, ())
 
     gust = state.gust_ned_m_s
     air_offset = np.zeros((n, 3))
     if wind is not None:
-        if wind.gust_sigma_m_s > 0.0:
-            if rng is None:
-                raise ValueError("gusts need a random generator (rng)")
-            keep = math.exp(-dt_s / wind.gust_correlation_s)
-            noise = rng.standard_normal(vec)
-            gust = keep * gust + wind.gust_sigma_m_s * math.sqrt(1.0 - keep * keep) * noise
-        air_offset = flat(np.asarray(wind.velocity_ned_m_s, dtype=float) + gust, vec, (3,))
+        gust = _next_gust(gust, wind, dt_s, rng)
+        air_offset = _as_rows(np.asarray(wind.velocity_ned_m_s, dtype=float) + gust, vec, (3,))
     out = step_vehicles(
         rows(state.position_ned_m),
         rows(state.velocity_ned_m_s),
@@ -192,9 +204,9 @@ def step(
         rows(state.previous_velocity_ned_m_s),
         air_offset,
         np.ascontiguousarray(state.yaw_rad, dtype=np.float64).reshape(n),
-        flat(velocity_sp_ned_m_s, vec, (3,)),
-        column(yaw_sp_rad, math.nan),
-        column(yawspeed_sp_rad_s, 0.0),
+        _as_rows(velocity_sp_ned_m_s, vec, (3,)),
+        _column(yaw_sp_rad, shape, math.nan),
+        _column(yawspeed_sp_rad_s, shape, 0.0),
         params.packed(shape),
         params.derived(shape, float(dt_s), step_constants),
         airframe.hover_thrust,
@@ -218,6 +230,101 @@ def step(
         roll_rad=roll.reshape(shape),
         pitch_rad=pitch.reshape(shape),
     )
+
+
+@dataclass
+class MulticopterFleet:
+    """A batch of vehicles flown in place, for a loop that steps thousands of them (``guardian sim``).
+
+    ``state`` holds this fleet's own C-ordered float64 copies of a :class:`MulticopterState`'s arrays;
+    :meth:`fly` updates them without allocating (the scratch inputs are made once), so the arrays of
+    ``state`` are the fleet's current state: copy what must outlive the next :meth:`fly`. The maths is
+    :func:`step`'s (the same compiled row step, ``sitl.multicopter.kernel``): ``fly(v, params, dt, k)``
+    leaves exactly the state ``k`` calls of ``step(state, v, params, dt)`` return."""
+
+    state: MulticopterState
+    _scratch: dict = field(default_factory=dict, init=False, repr=False)
+
+    @staticmethod
+    def of(state: MulticopterState) -> MulticopterFleet:
+        """A fleet starting at ``state`` (copied: the fleet never writes into the caller's arrays)."""
+        own = {
+            f.name: np.array(
+                getattr(state, f.name), dtype=bool if f.name == "on_ground" else np.float64, order="C"
+            )
+            for f in dataclasses.fields(state)
+        }
+        return MulticopterFleet(MulticopterState(**own))
+
+    def _scratch_array(self, key: str, shape: tuple[int, ...], fill: float) -> np.ndarray:
+        found = self._scratch.get(key)
+        if found is None:
+            found = self._scratch[key] = np.full(shape, fill)
+        return found
+
+    def fly(
+        self,
+        velocity_sp_ned_m_s: np.ndarray,
+        params: MulticopterParams,
+        dt_s: float,
+        substeps: int = 1,
+        *,
+        yaw_sp_rad: np.ndarray | float | None = None,
+        yawspeed_sp_rad_s: np.ndarray | float | None = None,
+        airframe: Airframe = DEFAULT_AIRFRAME,
+        wind: Wind | None = None,
+        rng: np.random.Generator | None = None,
+        attitude: bool = True,
+        pair_gap: bool = False,
+    ) -> np.ndarray | None:
+        """``substeps`` calls of :func:`step` with these arguments (the setpoints held), in place. With
+        ``pair_gap`` (batch shape ``(B, 2)``: two vehicles a run) returns the least squared distance
+        between the two vehicles of each run after each substep, shape ``(B,)``; else None. Gusts draw
+        from ``rng`` once a substep, as :func:`step` does."""
+        st = self.state
+        shape = st.yaw_rad.shape
+        n = math.prod(shape)
+        vec = (*shape, 3)
+        if pair_gap and (len(shape) != 2 or shape[1] != 2):
+            raise ValueError(f"pair_gap needs a batch shape (B, 2), not {shape}")
+        gap_sq = self._scratch_array(f"gap {pair_gap}", (shape[0] if pair_gap else 0,), math.inf)
+        yaw_sp = (
+            self._scratch_array("nan", (n,), math.nan) if yaw_sp_rad is None
+            else _column(yaw_sp_rad, shape, math.nan)
+        )
+        yaw_ff = (
+            self._scratch_array("zero", (n,), 0.0) if yawspeed_sp_rad_s is None
+            else _column(yawspeed_sp_rad_s, shape, 0.0)
+        )
+        gusty = wind is not None and wind.gust_sigma_m_s > 0.0
+        air_offset = self._scratch_array("still air", (n, 3), 0.0)
+        if wind is not None and not gusty:
+            air_offset = _as_rows(np.asarray(wind.velocity_ned_m_s, dtype=float) + st.gust_ned_m_s, vec, (3,))
+        arrays = (
+            *(a.reshape(n, 3) for a in (
+                st.position_ned_m, st.velocity_ned_m_s, st.acceleration_ned_m_s2, st.thrust_ned,
+                st.velocity_integral_m_s2, st.velocity_derivative_m_s2, st.previous_velocity_ned_m_s,
+            )),
+            *(a.reshape(n) for a in (st.yaw_rad, st.yaw_rate_rad_s, st.on_ground, st.roll_rad, st.pitch_rad)),
+        )
+        setpoints = (_as_rows(velocity_sp_ned_m_s, vec, (3,)), yaw_sp, yaw_ff)
+        constants = (
+            params.packed(shape),
+            params.derived(shape, float(dt_s), step_constants),
+            airframe.hover_thrust,
+            airframe.drag_n_per_m_s / airframe.mass_kg,
+            float(dt_s),
+        )
+        if not gusty:  # every substep in one compiled call
+            fly_vehicles(*arrays, air_offset, *setpoints, *constants, int(substeps), attitude, gap_sq)
+            return gap_sq.copy() if pair_gap else None
+        least = np.full(shape[0] if pair_gap else 0, math.inf)
+        for _ in range(substeps):  # the gust moves between substeps (drawn in Python, as step() does)
+            st.gust_ned_m_s[...] = _next_gust(st.gust_ned_m_s, wind, dt_s, rng)
+            air_offset = _as_rows(np.asarray(wind.velocity_ned_m_s, dtype=float) + st.gust_ned_m_s, vec, (3,))
+            fly_vehicles(*arrays, air_offset, *setpoints, *constants, 1, attitude, gap_sq)
+            least = np.minimum(least, gap_sq)
+        return least if pair_gap else None
 
 
 def step_unpowered(
@@ -274,6 +381,7 @@ __all__ = [
     "GRAVITY_M_S2",
     "MAX_STEP_S",
     "Airframe",
+    "MulticopterFleet",
     "MulticopterState",
     "Wind",
     "make_state",

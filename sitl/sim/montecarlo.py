@@ -34,7 +34,7 @@ from companion.core.geometry import sq_norm
 from companion.core.step import CoreInputs, core_step, make_core_params, make_initial_state
 from companion.core.zones import ZONE_NAMES
 from companion.mission import Mission
-from sitl.multicopter.model import MAX_STEP_S, make_state, step
+from sitl.multicopter.model import MAX_STEP_S, MulticopterFleet, make_state
 from sitl.multicopter.params import MulticopterParams
 from sitl.world.model import make_target2, measure_ranges, step_target2, target1_position_ned_m
 
@@ -111,7 +111,7 @@ def simulate_batch(
     state = make_initial_state(params, batch)
     p = np.broadcast_to(np.asarray(mission.guardians.start_ned_m, dtype=float), (batch, 2, 3)).copy()
     px4 = vehicle_params(mission)
-    vehicles = None if px4 is None else make_state(p, px4)
+    vehicles = None if px4 is None else MulticopterFleet.of(make_state(p, px4))
     substeps = max(1, math.ceil(dt / MAX_STEP_S - 1e-9))
     t2 = make_target2(mission.target2, batch, rng)
     auto = mission.mission.engagement == "auto"
@@ -174,12 +174,9 @@ def simulate_batch(
             p = np.where(active[:, None, None], p + dt * v, p)
             gap_sq = sq_norm(p[:, 0] - p[:, 1])
         else:
-            gap_sq = np.full(batch, np.inf)
-            for _ in range(substeps):
-                vehicles = step(vehicles, v, px4, dt / substeps, attitude=False)
-                flown = vehicles.position_ned_m
-                gap_sq = np.minimum(gap_sq, sq_norm(flown[:, 0] - flown[:, 1]))
-            p = np.where(active[:, None, None], vehicles.position_ned_m, p)
+            # every substep in one compiled call; the least guardian gap over the substeps
+            gap_sq = vehicles.fly(v, px4, dt / substeps, substeps, attitude=False, pair_gap=True)
+            p = np.where(active[:, None, None], vehicles.state.position_ned_m, p)
         closest = np.minimum(m.min_separation_m, np.sqrt(gap_sq))
         m.min_separation_m = np.where(active, closest, m.min_separation_m)
         t2 = step_target2(mission.target2, t2, s1, t, dt, rng)
