@@ -35,7 +35,30 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sitl.multicopter.kernel import fly_vehicles, step_constants, step_vehicles
+from sitl.multicopter.kernel import (
+    S_ACC,
+    S_GROUND,
+    S_INT,
+    S_PITCH,
+    S_POS,
+    S_PREV,
+    S_RATE,
+    S_ROLL,
+    S_THR,
+    S_VD,
+    S_VEL,
+    S_YAW,
+    SETPOINT_ROWS,
+    STATE_ROWS,
+    U_AIR,
+    U_SP,
+    U_YAW_FF,
+    U_YAW_SP,
+    WORK_ROWS,
+    advance_blocks,
+    constant_rows,
+    fly_blocks,
+)
 from sitl.multicopter.params import MulticopterParams
 
 GRAVITY_M_S2 = 9.80665  # CONSTANTS_ONE_G
@@ -137,20 +160,60 @@ def make_state(
     )
 
 
-def _as_rows(a: np.ndarray | float, full: tuple[int, ...], last: tuple[int, ...]) -> np.ndarray:
-    """An input as the compiled step takes it: float64, C order, writable, one row per vehicle (a view of
-    ``a`` when it is one already)."""
-    a = np.asarray(a, dtype=np.float64)
-    if a.shape != full or not (a.flags.writeable and a.flags.c_contiguous):
-        a = np.array(np.broadcast_to(a, full))
-    return a.reshape((-1, *last))
+# the fields of MulticopterState in the kernel's state block (one column per vehicle; the gust stays out)
+_VECTOR_ROWS = (
+    ("position_ned_m", S_POS),
+    ("velocity_ned_m_s", S_VEL),
+    ("acceleration_ned_m_s2", S_ACC),
+    ("thrust_ned", S_THR),
+    ("velocity_integral_m_s2", S_INT),
+    ("velocity_derivative_m_s2", S_VD),
+    ("previous_velocity_ned_m_s", S_PREV),
+)
+_SCALAR_ROWS = (
+    ("yaw_rad", S_YAW), ("yaw_rate_rad_s", S_RATE), ("on_ground", S_GROUND), ("roll_rad", S_ROLL),
+    ("pitch_rad", S_PITCH),
+)
 
 
-def _column(a: np.ndarray | float | None, shape: tuple[int, ...], fill: float) -> np.ndarray:
-    """A per-vehicle scalar input (yaw, yaw rate) as one float64 value per vehicle; None: ``fill``."""
-    if a is None or isinstance(a, int | float):
-        return np.full(math.prod(shape), fill if a is None else float(a))
-    return _as_rows(a, shape, ())
+def _state_block(state: MulticopterState) -> np.ndarray:
+    """The state as the kernel's block (STATE_ROWS, n), one column per vehicle (a copy)."""
+    n = math.prod(state.batch_shape)
+    block = np.empty((STATE_ROWS, n))
+    for name, row in _VECTOR_ROWS:
+        block[row : row + 3] = np.asarray(getattr(state, name), dtype=np.float64).reshape(n, 3).T
+    for name, row in _SCALAR_ROWS:
+        block[row] = np.asarray(getattr(state, name), dtype=np.float64).reshape(n)
+    return block
+
+
+def _block_state(block: np.ndarray, shape: tuple[int, ...], gust_ned_m_s: np.ndarray) -> MulticopterState:
+    """The state in a kernel block as a :class:`MulticopterState` of batch shape ``shape``: views of the
+    block (but ``on_ground``, a bool copy) and ``gust_ned_m_s``."""
+    vec = (*shape, 3)
+    fields = {name: block[row : row + 3].T.reshape(vec) for name, row in _VECTOR_ROWS}
+    fields.update({name: block[row].reshape(shape) for name, row in _SCALAR_ROWS})
+    fields["on_ground"] = block[S_GROUND].reshape(shape) != 0.0
+    return MulticopterState(**fields, gust_ned_m_s=gust_ned_m_s)
+
+
+def _fill_setpoints(
+    block: np.ndarray,
+    shape: tuple[int, ...],
+    velocity_sp_ned_m_s: np.ndarray,
+    yaw_sp_rad: np.ndarray | float | None,
+    yawspeed_sp_rad_s: np.ndarray | float | None,
+) -> None:
+    """The kernel's setpoint rows of ``block`` (SETPOINT_ROWS, n), broadcast to the batch; a yaw setpoint
+    None or NaN holds the yaw, a yaw-rate None is 0 (the air rows are the caller's)."""
+    n = math.prod(shape)
+    velocity = np.broadcast_to(np.asarray(velocity_sp_ned_m_s, dtype=np.float64), (*shape, 3))
+    block[U_SP : U_SP + 3] = velocity.reshape(n, 3).T
+    for row, value, fill in ((U_YAW_SP, yaw_sp_rad, math.nan), (U_YAW_FF, yawspeed_sp_rad_s, 0.0)):
+        if value is None:
+            block[row] = fill
+        else:
+            block[row] = np.broadcast_to(np.asarray(value, dtype=np.float64), shape).reshape(n)
 
 
 def _next_gust(
@@ -164,6 +227,15 @@ def _next_gust(
     keep = math.exp(-dt_s / wind.gust_correlation_s)
     noise = rng.standard_normal(gust_ned_m_s.shape)
     return keep * gust_ned_m_s + wind.gust_sigma_m_s * math.sqrt(1.0 - keep * keep) * noise
+
+
+def _air_rows(block: np.ndarray, n: int, wind: Wind | None, gust_ned_m_s: np.ndarray) -> None:
+    """The air velocity offset (wind + gust) into the setpoint block's air rows."""
+    if wind is None:
+        block[U_AIR : U_AIR + 3] = 0.0
+    else:
+        air = np.asarray(wind.velocity_ned_m_s, dtype=np.float64) + gust_ned_m_s
+        block[U_AIR : U_AIR + 3] = np.broadcast_to(air, gust_ned_m_s.shape).reshape(n, 3).T
 
 
 def step(
@@ -180,86 +252,68 @@ def step(
     attitude: bool = True,
 ) -> MulticopterState:
     """Advance every vehicle ``dt_s`` (<= :data:`MAX_STEP_S`) flying ``velocity_sp_ned_m_s`` (S + (3,)) with
-    motors running (the module docstring; compiled in ``sitl.multicopter.kernel.step_vehicles``).
+    motors running (the module docstring; compiled in ``sitl.multicopter.kernel.advance_blocks``).
     ``yaw_sp_rad`` NaN or None holds the current yaw (PositionControl::update); a yaw-rate setpoint is a
-    feed-forward. Gusts need ``rng``. ``attitude=False`` skips roll and pitch (left at 0)."""
+    feed-forward. Gusts need ``rng``. ``attitude=False`` skips roll and pitch (left at 0). The arrays of
+    the state returned are views of one new block."""
     shape = state.yaw_rad.shape
     n = math.prod(shape)
-    vec = (*shape, 3)
-
-    def rows(a: np.ndarray) -> np.ndarray:  # the state's own arrays (this module makes them C-ordered)
-        return np.ascontiguousarray(a, dtype=np.float64).reshape(n, 3)
-
-    gust = state.gust_ned_m_s
-    air_offset = np.zeros((n, 3))
-    if wind is not None:
-        gust = _next_gust(gust, wind, dt_s, rng)
-        air_offset = _as_rows(np.asarray(wind.velocity_ned_m_s, dtype=float) + gust, vec, (3,))
-    out = step_vehicles(
-        rows(state.position_ned_m),
-        rows(state.velocity_ned_m_s),
-        rows(state.thrust_ned),
-        rows(state.velocity_integral_m_s2),
-        rows(state.velocity_derivative_m_s2),
-        rows(state.previous_velocity_ned_m_s),
-        air_offset,
-        np.ascontiguousarray(state.yaw_rad, dtype=np.float64).reshape(n),
-        _as_rows(velocity_sp_ned_m_s, vec, (3,)),
-        _column(yaw_sp_rad, shape, math.nan),
-        _column(yawspeed_sp_rad_s, shape, 0.0),
-        params.packed(shape),
-        params.derived(shape, float(dt_s), step_constants),
+    gust = state.gust_ned_m_s if wind is None else _next_gust(state.gust_ned_m_s, wind, dt_s, rng)
+    setpoint = np.empty((SETPOINT_ROWS, n))
+    _fill_setpoints(setpoint, shape, velocity_sp_ned_m_s, yaw_sp_rad, yawspeed_sp_rad_s)
+    _air_rows(setpoint, n, wind, gust)
+    out = np.empty((STATE_ROWS, n))
+    advance_blocks(
+        _state_block(state),
+        setpoint,
+        params.derived(shape, float(dt_s), constant_rows),
         airframe.hover_thrust,
         airframe.drag_n_per_m_s / airframe.mass_kg,
         float(dt_s),
         attitude,
+        out,
+        np.empty((WORK_ROWS, n)),
     )
-    position, velocity, accel, thrust, integral, vel_dot, yaw, yaw_rate, grounded, roll, pitch = out
-    return MulticopterState(
-        position_ned_m=position.reshape(vec),
-        velocity_ned_m_s=velocity.reshape(vec),
-        acceleration_ned_m_s2=accel.reshape(vec),
-        thrust_ned=thrust.reshape(vec),
-        velocity_integral_m_s2=integral.reshape(vec),
-        velocity_derivative_m_s2=vel_dot.reshape(vec),
-        previous_velocity_ned_m_s=state.velocity_ned_m_s,
-        gust_ned_m_s=gust,
-        yaw_rad=yaw.reshape(shape),
-        yaw_rate_rad_s=yaw_rate.reshape(shape),
-        on_ground=grounded.reshape(shape),
-        roll_rad=roll.reshape(shape),
-        pitch_rad=pitch.reshape(shape),
-    )
+    return _block_state(out, shape, gust)
 
 
 @dataclass
 class MulticopterFleet:
     """A batch of vehicles flown in place, for a loop that steps thousands of them (``guardian sim``).
 
-    ``state`` holds this fleet's own C-ordered float64 copies of a :class:`MulticopterState`'s arrays;
-    :meth:`fly` updates them without allocating (the scratch inputs are made once), so the arrays of
-    ``state`` are the fleet's current state: copy what must outlive the next :meth:`fly`. The maths is
-    :func:`step`'s (the same compiled row step, ``sitl.multicopter.kernel``): ``fly(v, params, dt, k)``
-    leaves exactly the state ``k`` calls of ``step(state, v, params, dt)`` return."""
+    The fleet keeps its state in two preallocated kernel blocks (``sitl.multicopter.kernel``) and steps
+    from one into the other, so :meth:`fly` allocates nothing per substep. The maths is :func:`step`'s (the
+    same compiled ``advance_blocks``): ``fly(v, params, dt, k)`` leaves exactly the state ``k`` calls of
+    ``step(state, v, params, dt)`` return, bit for bit."""
 
-    state: MulticopterState
+    blocks: tuple[np.ndarray, np.ndarray]  # the state block and a spare, (STATE_ROWS, n) each
+    batch_shape: tuple[int, ...]
+    gust_ned_m_s: np.ndarray  # S + (3,), owned
+    current: int = 0  # which of ``blocks`` holds the state now
     _scratch: dict = field(default_factory=dict, init=False, repr=False)
 
     @staticmethod
     def of(state: MulticopterState) -> MulticopterFleet:
         """A fleet starting at ``state`` (copied: the fleet never writes into the caller's arrays)."""
-        own = {
-            f.name: np.array(
-                getattr(state, f.name), dtype=bool if f.name == "on_ground" else np.float64, order="C"
-            )
-            for f in dataclasses.fields(state)
-        }
-        return MulticopterFleet(MulticopterState(**own))
+        block = _state_block(state)
+        gust = np.array(np.broadcast_to(state.gust_ned_m_s, (*state.batch_shape, 3)), dtype=np.float64)
+        return MulticopterFleet((block, np.empty_like(block)), state.batch_shape, gust)
 
-    def _scratch_array(self, key: str, shape: tuple[int, ...], fill: float) -> np.ndarray:
+    @property
+    def state(self) -> MulticopterState:
+        """The state now: views of the fleet's block, valid until the next :meth:`fly` (copy to keep)."""
+        return _block_state(self.blocks[self.current], self.batch_shape, self.gust_ned_m_s)
+
+    @property
+    def position_ned_m(self) -> np.ndarray:
+        """S + (3,): a view, valid until the next :meth:`fly`."""
+        block = self.blocks[self.current]
+        return block[S_POS : S_POS + 3].T.reshape((*self.batch_shape, 3))
+
+    def _scratch_array(self, key: str, shape: tuple[int, ...]) -> np.ndarray:
         found = self._scratch.get(key)
         if found is None:
-            found = self._scratch[key] = np.full(shape, fill)
+            found = self._scratch[key] = np.empty(shape)
         return found
 
     def fly(
@@ -281,48 +335,30 @@ class MulticopterFleet:
         ``pair_gap`` (batch shape ``(B, 2)``: two vehicles a run) returns the least squared distance
         between the two vehicles of each run after each substep, shape ``(B,)``; else None. Gusts draw
         from ``rng`` once a substep, as :func:`step` does."""
-        st = self.state
-        shape = st.yaw_rad.shape
+        shape = self.batch_shape
         n = math.prod(shape)
-        vec = (*shape, 3)
         if pair_gap and (len(shape) != 2 or shape[1] != 2):
             raise ValueError(f"pair_gap needs a batch shape (B, 2), not {shape}")
-        gap_sq = self._scratch_array(f"gap {pair_gap}", (shape[0] if pair_gap else 0,), math.inf)
-        yaw_sp = (
-            self._scratch_array("nan", (n,), math.nan) if yaw_sp_rad is None
-            else _column(yaw_sp_rad, shape, math.nan)
-        )
-        yaw_ff = (
-            self._scratch_array("zero", (n,), 0.0) if yawspeed_sp_rad_s is None
-            else _column(yawspeed_sp_rad_s, shape, 0.0)
-        )
-        gusty = wind is not None and wind.gust_sigma_m_s > 0.0
-        air_offset = self._scratch_array("still air", (n, 3), 0.0)
-        if wind is not None and not gusty:
-            air_offset = _as_rows(np.asarray(wind.velocity_ned_m_s, dtype=float) + st.gust_ned_m_s, vec, (3,))
-        arrays = (
-            *(a.reshape(n, 3) for a in (
-                st.position_ned_m, st.velocity_ned_m_s, st.acceleration_ned_m_s2, st.thrust_ned,
-                st.velocity_integral_m_s2, st.velocity_derivative_m_s2, st.previous_velocity_ned_m_s,
-            )),
-            *(a.reshape(n) for a in (st.yaw_rad, st.yaw_rate_rad_s, st.on_ground, st.roll_rad, st.pitch_rad)),
-        )
-        setpoints = (_as_rows(velocity_sp_ned_m_s, vec, (3,)), yaw_sp, yaw_ff)
+        gap_sq = self._scratch_array(f"gap {pair_gap}", (shape[0] if pair_gap else 0,))
+        setpoint = self._scratch_array("setpoint", (SETPOINT_ROWS, n))
+        work = self._scratch_array("work", (WORK_ROWS, n))
+        _fill_setpoints(setpoint, shape, velocity_sp_ned_m_s, yaw_sp_rad, yawspeed_sp_rad_s)
         constants = (
-            params.packed(shape),
-            params.derived(shape, float(dt_s), step_constants),
+            params.derived(shape, float(dt_s), constant_rows),
             airframe.hover_thrust,
             airframe.drag_n_per_m_s / airframe.mass_kg,
             float(dt_s),
         )
-        if not gusty:  # every substep in one compiled call
-            fly_vehicles(*arrays, air_offset, *setpoints, *constants, int(substeps), attitude, gap_sq)
-            return gap_sq.copy() if pair_gap else None
-        least = np.full(shape[0] if pair_gap else 0, math.inf)
-        for _ in range(substeps):  # the gust moves between substeps (drawn in Python, as step() does)
-            st.gust_ned_m_s[...] = _next_gust(st.gust_ned_m_s, wind, dt_s, rng)
-            air_offset = _as_rows(np.asarray(wind.velocity_ned_m_s, dtype=float) + st.gust_ned_m_s, vec, (3,))
-            fly_vehicles(*arrays, air_offset, *setpoints, *constants, 1, attitude, gap_sq)
+        gusty = wind is not None and wind.gust_sigma_m_s > 0.0
+        runs = 1 if gusty else int(substeps)
+        least = np.full(gap_sq.shape, math.inf)
+        for _ in range(int(substeps) if gusty else 1):
+            if gusty:  # the gust moves between substeps (drawn in Python, as step() does)
+                self.gust_ned_m_s[...] = _next_gust(self.gust_ned_m_s, wind, dt_s, rng)
+            _air_rows(setpoint, n, wind, self.gust_ned_m_s)
+            state, spare = self.blocks[self.current], self.blocks[1 - self.current]
+            if fly_blocks(state, spare, setpoint, *constants, runs, attitude, work, gap_sq) == 1:
+                self.current = 1 - self.current
             least = np.minimum(least, gap_sq)
         return least if pair_gap else None
 

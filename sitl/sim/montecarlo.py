@@ -176,7 +176,7 @@ def simulate_batch(
         else:
             # every substep in one compiled call; the least guardian gap over the substeps
             gap_sq = vehicles.fly(v, px4, dt / substeps, substeps, attitude=False, pair_gap=True)
-            p = np.where(active[:, None, None], vehicles.state.position_ned_m, p)
+            p = np.where(active[:, None, None], vehicles.position_ned_m, p)
         closest = np.minimum(m.min_separation_m, np.sqrt(gap_sq))
         m.min_separation_m = np.where(active, closest, m.min_separation_m)
         t2 = step_target2(mission.target2, t2, s1, t, dt, rng)
