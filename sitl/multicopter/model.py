@@ -178,22 +178,32 @@ _SCALAR_ROWS = (
 
 def _state_block(state: MulticopterState) -> np.ndarray:
     """The state as the kernel's block (STATE_ROWS, n), one column per vehicle (a copy)."""
-    n = math.prod(state.batch_shape)
+    shape = state.batch_shape
+    n = math.prod(shape)
     block = np.empty((STATE_ROWS, n))
+    by_vehicle = block.T  # (n, STATE_ROWS), a view
+    flat = len(shape) == 1  # (per-call cost matters: the mock steps one vehicle at a time)
     for name, row in _VECTOR_ROWS:
-        block[row : row + 3] = np.asarray(getattr(state, name), dtype=np.float64).reshape(n, 3).T
+        values = getattr(state, name)
+        by_vehicle[:, row : row + 3] = values if flat else values.reshape(n, 3)
     for name, row in _SCALAR_ROWS:
-        block[row] = np.asarray(getattr(state, name), dtype=np.float64).reshape(n)
+        values = getattr(state, name)
+        block[row] = values if flat else values.reshape(n)
     return block
 
 
 def _block_state(block: np.ndarray, shape: tuple[int, ...], gust_ned_m_s: np.ndarray) -> MulticopterState:
     """The state in a kernel block as a :class:`MulticopterState` of batch shape ``shape``: views of the
     block (but ``on_ground``, a bool copy) and ``gust_ned_m_s``."""
-    vec = (*shape, 3)
-    fields = {name: block[row : row + 3].T.reshape(vec) for name, row in _VECTOR_ROWS}
-    fields.update({name: block[row].reshape(shape) for name, row in _SCALAR_ROWS})
-    fields["on_ground"] = block[S_GROUND].reshape(shape) != 0.0
+    by_vehicle = block.T
+    if len(shape) == 1:
+        fields = {name: by_vehicle[:, row : row + 3] for name, row in _VECTOR_ROWS}
+        fields.update({name: block[row] for name, row in _SCALAR_ROWS})
+    else:
+        vec = (*shape, 3)
+        fields = {name: by_vehicle[:, row : row + 3].reshape(vec) for name, row in _VECTOR_ROWS}
+        fields.update({name: block[row].reshape(shape) for name, row in _SCALAR_ROWS})
+    fields["on_ground"] = fields["on_ground"] != 0.0
     return MulticopterState(**fields, gust_ned_m_s=gust_ned_m_s)
 
 
@@ -207,11 +217,15 @@ def _fill_setpoints(
     """The kernel's setpoint rows of ``block`` (SETPOINT_ROWS, n), broadcast to the batch; a yaw setpoint
     None or NaN holds the yaw, a yaw-rate None is 0 (the air rows are the caller's)."""
     n = math.prod(shape)
-    velocity = np.broadcast_to(np.asarray(velocity_sp_ned_m_s, dtype=np.float64), (*shape, 3))
-    block[U_SP : U_SP + 3] = velocity.reshape(n, 3).T
+    velocity = np.asarray(velocity_sp_ned_m_s, dtype=np.float64)
+    if velocity.shape != (*shape, 3):
+        velocity = np.broadcast_to(velocity, (*shape, 3))
+    block.T[:, U_SP : U_SP + 3] = velocity.reshape(n, 3)
     for row, value, fill in ((U_YAW_SP, yaw_sp_rad, math.nan), (U_YAW_FF, yawspeed_sp_rad_s, 0.0)):
         if value is None:
             block[row] = fill
+        elif isinstance(value, int | float):
+            block[row] = value
         else:
             block[row] = np.broadcast_to(np.asarray(value, dtype=np.float64), shape).reshape(n)
 
