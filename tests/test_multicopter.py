@@ -194,7 +194,7 @@ def test_ground_contact_take_off_and_fall() -> None:
 
 
 def test_batch_of_n_equals_n_batches_of_one() -> None:
-    """Per-vehicle parameters and commands: one batch gives what each vehicle alone gives."""
+    """Per-vehicle parameters and commands: one batch gives what each vehicle alone gives, bit for bit."""
     overrides = [{}, {"MPC_XY_VEL_P_ACC": 3.0}, {"MPC_TILTMAX_AIR": 25.0, "MC_YAWRATE_MAX": 50.0}]
     singles = [MulticopterParams.from_px4(o) for o in overrides]
     batch_params = stack_params(singles)
@@ -207,7 +207,7 @@ def test_batch_of_n_equals_n_batches_of_one() -> None:
         one, _ = fly(alone, commands[i : i + 1], 3.0, MAX_STEP_S, params, yaw_sp_rad=yaw[i : i + 1])
         row = batch.row(i)
         for field in dataclasses.fields(one):
-            np.testing.assert_allclose(getattr(row, field.name), getattr(one, field.name), atol=1e-12)
+            np.testing.assert_array_equal(getattr(row, field.name), getattr(one, field.name))
 
 
 def test_unknown_parameter_is_refused_with_the_nearest_names() -> None:

@@ -36,12 +36,11 @@ from companion.core.zones import ZONE_NAMES
 from companion.mission import Mission
 from sitl.multicopter.model import MAX_STEP_S, MulticopterFleet, make_state
 from sitl.multicopter.params import MulticopterParams
+from sitl.sim.run_metrics import account_estimate, account_flight
 from sitl.world.model import make_target2, measure_ranges, step_target2, target1_position_ned_m
 
 CHUNK_RUNS = 1000
 PHASES = ("protect", "monitor", "takedown")
-_ZONE_COLUMNS = np.array([1, 2, 3])
-_AROUND_T1_T2 = np.array([True, False])  # tracking-error columns: around Target 1, around Target 2
 
 
 @dataclass
@@ -156,19 +155,13 @@ def simulate_batch(
                 engagement_authorised=authorised,
             ),
         )
-        zone = out.zone
-        first_takedown = np.where((first_takedown < 0) & (zone == 3), k, first_takedown)
-        err = out.target2.position_ned_m - t2.position_ned_m
-        err_sq = sq_norm(err)
-        in_phase = (zone[:, None] == _ZONE_COLUMNS) & active[:, None]  # (B,3) one-hot, active runs only
-        m.est_sq_sum += in_phase * err_sq[:, None]
-        m.est_count += in_phase
-        m.zone_switches += active & (zone != prev_zone)
-        prev_zone = zone
+        account_estimate(
+            k, out.zone, prev_zone, first_takedown, active, out.target2.position_ned_m, t2.position_ned_m,
+            m.est_sq_sum, m.est_count, m.zone_switches, out.velocity_setpoint_ned_m_s, m.max_speed_m_s,
+        )
+        if trace is not None:
+            err_sq = sq_norm(out.target2.position_ned_m[0] - t2.position_ned_m[0])
         v = out.velocity_setpoint_ned_m_s
-        speed_sq = sq_norm(v)
-        speed = np.sqrt(np.maximum(speed_sq[:, 0], speed_sq[:, 1]))  # the faster guardian
-        m.max_speed_m_s = np.where(active, np.maximum(m.max_speed_m_s, speed), m.max_speed_m_s)
         # The world moves one step.
         if vehicles is None:
             p = np.where(active[:, None, None], p + dt * v, p)
@@ -177,41 +170,23 @@ def simulate_batch(
             # every substep in one compiled call; the least guardian gap over the substeps
             gap_sq = vehicles.fly(v, px4, dt / substeps, substeps, attitude=False, pair_gap=True)
             p = np.where(active[:, None, None], vehicles.position_ned_m, p)
-        closest = np.minimum(m.min_separation_m, np.sqrt(gap_sq))
-        m.min_separation_m = np.where(active, closest, m.min_separation_m)
         t2 = step_target2(mission.target2, t2, s1, t, dt, rng)
         s1 = target1_position_ned_m(mission.target1, t + dt, batch)
-        flown = out.flown_zone
-        since_flown_change = np.where(flown == prev_flown, since_flown_change + 1, 0)
-        prev_flown = flown
-        virtual_t1 = s1.copy()
-        virtual_t1[:, 2] -= h
-        true_centre = np.where((flown == 1)[:, None], virtual_t1, t2.position_ned_m)
-        trk = p - true_centre[:, None, :] - out.offset_next_ned_m
-        trk_sq = sq_norm(trk)
-        trk_sq = (trk_sq[:, 0] + trk_sq[:, 1]) / 2.0  # mean over the guardians (as np.mean adds and divides)
-        counted = active & (since_flown_change >= settle_steps)
-        around = ((flown == 1)[:, None] == _AROUND_T1_T2) & counted[:, None]  # (B,2) one-hot: t1, t2
-        m.trk_sq_sum += around * trk_sq[:, None]
-        m.trk_count += around
-        # Capture: a guardian within the capture radius of Target 2.
-        rel = p - t2.position_ned_m[:, None, :]
-        miss_sq = sq_norm(rel)
-        miss = np.sqrt(np.minimum(miss_sq[:, 0], miss_sq[:, 1]))
-        caught = active & (miss <= mission.sim.capture_radius_m)
-        if np.any(caught):
-            gap = t2.position_ned_m - virtual_t1
-            d12 = np.sqrt(sq_norm(gap))
-            m.captured |= caught
-            m.success |= caught & (d12 >= z1)
-            m.capture_time_s = np.where(caught, (k + 1) * dt, m.capture_time_s)
-            m.t2_to_t1_at_capture_m = np.where(caught, d12, m.t2_to_t1_at_capture_m)
-            active = active & ~caught
+        account_flight(
+            k, dt, settle_steps, h, z1, mission.sim.capture_radius_m, out.flown_zone, prev_flown,
+            since_flown_change, active, p, gap_sq, s1, t2.position_ned_m, out.offset_next_ned_m,
+            m.min_separation_m, m.trk_sq_sum, m.trk_count, m.captured, m.success, m.capture_time_s,
+            m.t2_to_t1_at_capture_m,
+        )
         if trace is not None:
+            virtual_t1 = s1[0].copy()
+            virtual_t1[2] -= h
+            centre = virtual_t1 if out.flown_zone[0] == 1 else t2.position_ned_m[0]
+            trk_sq = sq_norm(p[0] - centre - out.offset_next_ned_m[0])
             trace.time_s.append(t)
-            trace.zone.append(int(zone[0]))
-            trace.est_error_m.append(float(math.sqrt(err_sq[0])))
-            trace.tracking_error_m.append(float(math.sqrt(trk_sq[0])))
+            trace.zone.append(int(out.zone[0]))
+            trace.est_error_m.append(float(math.sqrt(err_sq)))
+            trace.tracking_error_m.append(float(math.sqrt((trk_sq[0] + trk_sq[1]) / 2.0)))
             trace.guardians_ned_m.append(p[0].copy())
             trace.target1_ned_m.append(s1[0].copy())
             trace.target2_ned_m.append(t2.position_ned_m[0].copy())
