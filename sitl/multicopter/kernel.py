@@ -8,13 +8,14 @@ parameters in ``PARAM_ORDER``, then ``COS_TILT`` ..). :func:`advance_blocks` is 
 vehicle (``model.step``) and ``guardian sim``'s thousands (``model.MulticopterFleet``, through
 :func:`fly_blocks`) both run it.
 
-Why so: the step runs in five passes over the vehicles, each reading blocks and writing other rows, so that
-the compiler turns the first four into SIMD loops over contiguous rows (the square roots and divisions of
-four vehicles at once) and the core overlaps consecutive vehicles. One pass per vehicle over (n, 3) arrays,
-profiled on this 2-core machine, was bound by the latency of its chain of square roots and divisions (and
-every row slice was a reference-counted array); benchmarks/bench_multicopter.py prints what this costs.
-Every operation is the one of the scalar step, in the same order (no fast-math): the results are the same
-bit for bit whatever the batch and the layout.
+Why so: the step runs in ten short passes over the vehicles, each reading some rows and writing others,
+few enough per pass that the compiler turns most of them into SIMD loops over contiguous rows (the square
+roots and divisions of several vehicles at once). One pass per vehicle over (n, 3) arrays, profiled on this
+2-core machine, was bound by the latency of its chain of square roots and divisions, and every row slice was
+a reference-counted array; this layout steps 2000 vehicles about three times faster (CPU time, same
+process: 0.37 ms against 1.1 ms for 5 substeps). benchmarks/bench_multicopter.py prints what it costs.
+Every operation is the one of the scalar step, in the same order (no fast-math, no fused multiply-add): the
+results are the same bit for bit whatever the batch and the layout.
 
 Compiled when the module is imported, for its signatures, and cached on disk (``NUMBA_CACHE_DIR`` or beside
 this file), like ``companion.core.cv_filter``.
