@@ -363,15 +363,18 @@ class MulticopterFleet:
             airframe.drag_n_per_m_s / airframe.mass_kg,
             float(dt_s),
         )
-        gusty = wind is not None and wind.gust_sigma_m_s > 0.0
-        runs = 1 if gusty else int(substeps)
+        state, spare = self.blocks[self.current], self.blocks[1 - self.current]
+        if wind is None or wind.gust_sigma_m_s <= 0.0:  # every substep in one compiled call
+            _air_rows(setpoint, n, wind, self.gust_ned_m_s)
+            if fly_blocks(state, spare, setpoint, *constants, int(substeps), attitude, work, gap_sq) == 1:
+                self.current = 1 - self.current
+            return gap_sq.copy() if pair_gap else None
         least = np.full(gap_sq.shape, math.inf)
-        for _ in range(int(substeps) if gusty else 1):
-            if gusty:  # the gust moves between substeps (drawn in Python, as step() does)
-                self.gust_ned_m_s[...] = _next_gust(self.gust_ned_m_s, wind, dt_s, rng)
+        for _ in range(int(substeps)):  # the gust moves between substeps (drawn in Python, as step() does)
+            self.gust_ned_m_s[...] = _next_gust(self.gust_ned_m_s, wind, dt_s, rng)
             _air_rows(setpoint, n, wind, self.gust_ned_m_s)
             state, spare = self.blocks[self.current], self.blocks[1 - self.current]
-            if fly_blocks(state, spare, setpoint, *constants, runs, attitude, work, gap_sq) == 1:
+            if fly_blocks(state, spare, setpoint, *constants, 1, attitude, work, gap_sq) == 1:
                 self.current = 1 - self.current
             least = np.minimum(least, gap_sq)
         return least if pair_gap else None
