@@ -13,7 +13,8 @@ few enough per pass that the compiler turns most of them into SIMD loops over co
 roots and divisions of several vehicles at once). One pass per vehicle over (n, 3) arrays, profiled on this
 2-core machine, was bound by the latency of its chain of square roots and divisions (and a row slice is a
 new, reference-counted array: rows are indexed, never sliced); this layout steps 2000 vehicles about three
-times faster (CPU time, same process: 0.37 ms against 1.1 ms for 5 substeps). benchmarks/bench_multicopter.py prints what it costs.
+times faster (CPU time, same process: 0.37 ms against 1.1 ms for 5 substeps).
+benchmarks/bench_multicopter.py prints what it costs.
 Every operation is the one of the scalar step, in the same order (no fast-math, no fused multiply-add): the
 results are the same bit for bit whatever the batch and the layout.
 
