@@ -324,6 +324,13 @@ class MulticopterFleet:
         block = self.blocks[self.current]
         return block[S_POS : S_POS + 3].T.reshape((*self.batch_shape, 3))
 
+    @property
+    def velocity_ned_m_s(self) -> np.ndarray:
+        """S + (3,): the flown velocity (what the safety filter's step 4a is given); a view, valid until
+        the next :meth:`fly`."""
+        block = self.blocks[self.current]
+        return block[S_VEL : S_VEL + 3].T.reshape((*self.batch_shape, 3))
+
     def _scratch_array(self, key: str, shape: tuple[int, ...]) -> np.ndarray:
         found = self._scratch.get(key)
         if found is None:
