@@ -70,6 +70,40 @@ async def test_no_rc_failsafe_when_armed_without_rc() -> None:
         assert pilot.vehicle.commander.mode is FlightMode.OFFBOARD
 
 
+def gcs_heartbeat() -> mavlink2.MAVLink_message:
+    gcs = mavlink2.MAVLink(None, srcSystem=255)
+    heartbeat = gcs.heartbeat_encode(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+    heartbeat.pack(gcs)
+    return heartbeat
+
+
+@pytest.mark.parametrize(("dll_act", "action"), [(0, None), (1, FlightMode.HOLD), (2, FlightMode.RTL),
+                                                 (3, FlightMode.LAND)])  # fmt: skip
+async def test_gcs_connection_loss_in_offboard_takes_nav_dll_act(
+    dll_act: int, action: FlightMode | None
+) -> None:
+    """Failsafe::checkStateAndMode: a GCS once heard and then silent for COM_DL_LOSS_T (10 s) is the GCS
+    connection lost; NAV_DLL_ACT 0 (PX4's default) ignores it, 1-3 Hold, Return, Land (the framework's
+    COM_FAIL_ACT_T Hold first for Return and Land)."""
+    async with manual_vehicle(params={"NAV_DLL_ACT": dll_act}) as pilot:
+        vehicle, commander = pilot.vehicle, pilot.vehicle.commander
+        vehicle._on_message(gcs_heartbeat(), ("127.0.0.1", 0))  # a GCS from boot (NAV_DLL_ACT > 0 needs one)
+        pilot.take_off_and_hold()
+        pilot.fly_offboard((0.5, 0.0, 0.0), 1.0)
+        vehicle._on_message(gcs_heartbeat(), ("127.0.0.1", 0))
+        heard_at = pilot.now_s
+        vehicle.faults.gcs_lost_at_s = pilot.now_s  # its later heartbeats are not heard
+        vehicle._on_message(gcs_heartbeat(), ("127.0.0.1", 0))
+        if action is None:
+            pilot.step(20.0)
+            assert commander.mode is FlightMode.OFFBOARD and not commander.in_failsafe
+            return
+        pilot.step_until(lambda: commander.mode is not FlightMode.OFFBOARD, 11.0, "the GCS-loss failsafe")
+        assert pilot.now_s - heard_at == pytest.approx(vehicle.params["COM_DL_LOSS_T"], abs=2 * TICK_S)
+        pilot.step_until(lambda: commander.mode is action, 6.0, f"NAV_DLL_ACT {dll_act}")
+        assert commander.in_failsafe
+
+
 async def test_arming_needs_rc_in_a_manual_mode_and_a_gcs_when_nav_dll_act_is_set() -> None:
     async with manual_vehicle(faults=Faults(rc_present=True, rc_mode="POSCTL")) as pilot:
         pilot.vehicle.faults.rc_lost_at_s = 0.0
@@ -81,8 +115,5 @@ async def test_arming_needs_rc_in_a_manual_mode_and_a_gcs_when_nav_dll_act_is_se
     async with manual_vehicle(params={"NAV_DLL_ACT": 2}) as pilot:
         result, text = pilot.arm()
         assert result.name == "DENIED" and "ground control station" in text
-        gcs = mavlink2.MAVLink(None, srcSystem=255)
-        heartbeat = gcs.heartbeat_encode(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-        heartbeat.pack(gcs)
-        pilot.vehicle._on_message(heartbeat, ("127.0.0.1", 0))
+        pilot.vehicle._on_message(gcs_heartbeat(), ("127.0.0.1", 0))
         assert pilot.arm()[0].name == "ACCEPTED"

@@ -52,6 +52,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--gcs-mode-at", type=float, metavar="S", help="fault: a GCS asks for --gcs-mode at S s")
     p.add_argument("--gcs-mode", default="HOLD", metavar="MODE",
                    help=f"the GCS's mode (default HOLD; {modes})")
+    p.add_argument("--gcs-lost-at", type=float, metavar="S",
+                   help="fault: the GCS's heartbeats stop reaching the vehicle at S s (NAV_DLL_ACT acts)")
     p.add_argument("--geofence-breach-at", type=float, metavar="S", help="fault: a geofence breach at S s")
     p.add_argument("--battery-low-at", type=float, metavar="S",
                    help="fault: the battery drops to --battery-low-level at S s")
@@ -124,6 +126,7 @@ def build_configs(args: argparse.Namespace) -> tuple[list, float]:
             rc_lost_at_s=args.rc_lost_at,
             rc_regained_at_s=args.rc_regained_at,
             gcs_mode_at_s=args.gcs_mode_at,
+            gcs_lost_at_s=args.gcs_lost_at,
             gcs_mode=args.gcs_mode,
             geofence_breach_at_s=args.geofence_breach_at,
             battery_low_at_s=args.battery_low_at,

@@ -130,6 +130,7 @@ class VehicleConditions:
     rc_signal: bool = False  # RC (manual control) input valid now
     rc_mode: FlightMode | None = None  # the mode the RC mode switch's slot selects (None: unassigned)
     gcs_connected: bool = True  # a GCS heartbeat within COM_DL_LOSS_T
+    gcs_lost: bool = False  # a GCS was connected and has sent no heartbeat for COM_DL_LOSS_T
     geofence_breached: bool = False  # injected breach (the distance limits are checked here too)
     home_set: bool = True
 
@@ -156,6 +157,7 @@ _FAILSAFE_MODES = {
     "HOLD": FlightMode.HOLD, "RTL": FlightMode.RTL, "LAND": FlightMode.LAND, "DESCEND": FlightMode.LAND,
 }  # fmt: skip
 RC_LOSS_CAUSE = "manual control lost"
+GCS_LOSS_CAUSE = "GCS connection lost"
 OFFBOARD_LOSS_CAUSE = "offboard setpoints lost"
 POSITION_LOSS_CAUSE = "no position estimate"
 
@@ -475,7 +477,8 @@ class Commander:
     def _failing_conditions(
         self, now_s: float, airframe: AirframeState, cond: VehicleConditions
     ) -> dict[str, Rule]:
-        """Failsafe::checkStateAndMode for the conditions the mock models: name -> rule of each failing."""
+        """Failsafe::checkStateAndMode (src/modules/commander/failsafe/failsafe.cpp) for the conditions the
+        mock models: RC loss, GCS connection loss, geofence, battery, the mode fallback; name -> rule."""
         failing: dict[str, Rule] = {}
         intended = _failsafe_name(self.intended_mode)
         rc_lost = not cond.rc_signal
@@ -483,6 +486,11 @@ class Commander:
         rc_loss_ignored = exempt or self._rc_lost_at_arming
         if int(self.params["COM_RC_IN_MODE"]) != 4 and not rc_loss_ignored and rc_lost:
             failing["rc"] = rc_or_dll_loss_rule(int(self.params["NAV_RCL_ACT"]), RC_LOSS_CAUSE)
+        # GCS connection loss (Commander::dataLinkCheck: a GCS once heard, then silent for COM_DL_LOSS_T)
+        # takes NAV_DLL_ACT, except while the user's mode is Land
+        dll_act = int(self.params["NAV_DLL_ACT"])
+        if dll_act != 0 and cond.gcs_lost and self.intended_mode is not FlightMode.LAND:
+            failing["gcs"] = rc_or_dll_loss_rule(dll_act, GCS_LOSS_CAUSE)
         if self.geofence_breached(airframe, cond):
             failing["geofence"] = geofence_rule(int(self.params["GF_ACTION"]))
         warning = self.battery_warning(cond)

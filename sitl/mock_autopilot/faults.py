@@ -43,6 +43,7 @@ class Faults:
     rc_regained_at_s: float | None = None  # ... until this time (None: for good)
     gcs_mode_at_s: float | None = None  # a GCS asks for gcs_mode at this time
     gcs_mode: str = "HOLD"
+    gcs_lost_at_s: float | None = None  # the GCS's heartbeats stop reaching the vehicle from this time on
     geofence_breach_at_s: float | None = None  # the geofence reports a breach from this time on
     battery_low_at_s: float | None = None  # the battery drops to battery_low_fraction at this time
     battery_low_fraction: float = 0.06  # below BAT_CRIT_THR (0.07) by default
@@ -87,6 +88,11 @@ class Faults:
 
     def delay_s(self, rng: random.Random) -> float:
         return self.latency_s + (rng.uniform(0.0, self.jitter_s) if self.jitter_s > 0.0 else 0.0)
+
+    def gcs_link_lost(self, now_s: float) -> bool:
+        """The GCS link is cut: its heartbeats are not heard (PX4 sees the GCS connection lost after
+        COM_DL_LOSS_T)."""
+        return self.gcs_lost_at_s is not None and now_s >= self.gcs_lost_at_s
 
     def position_lost(self, now_s: float) -> bool:
         return self.position_lost_at_s is not None and now_s >= self.position_lost_at_s

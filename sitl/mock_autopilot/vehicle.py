@@ -206,6 +206,7 @@ class MockVehicle:
             rc_signal=faults.rc_signal(now_s, self.params["COM_RC_LOSS_T"]),
             rc_mode=rc_mode,
             gcs_connected=gcs_seen is not None and now_s - gcs_seen <= self.params["COM_DL_LOSS_T"],
+            gcs_lost=gcs_seen is not None and now_s - gcs_seen > self.params["COM_DL_LOSS_T"],
             geofence_breached=faults.geofence_breached(now_s),
             home_set=self.home_set(now_s),
         )
@@ -377,7 +378,9 @@ class MockVehicle:
     def _on_message(self, msg: m.MAVLink_message, addr: tuple[str, int]) -> None:
         kind = msg.get_type()
         if kind == "HEARTBEAT" and msg.type == m.MAV_TYPE_GCS:
-            self._gcs_heartbeat_s = self.now_s()  # telemetry_status: a GCS on this link
+            now_s = self.now_s()
+            if not self.faults.gcs_link_lost(now_s):
+                self._gcs_heartbeat_s = now_s  # telemetry_status: a GCS on this link
         elif kind == "SET_POSITION_TARGET_LOCAL_NED":
             self._on_setpoint(msg)
         elif kind in ("COMMAND_LONG", "COMMAND_INT"):
