@@ -107,8 +107,9 @@ class GuardiansSection:
 
 @dataclass(frozen=True)
 class EstimatorSection:
-    # Target 2 estimator: the paper's `tpe`, `kf` on varpi, or `ekf` on the raw ranges
-    kind: str = _choice("tpe", "kf", "ekf")
+    # Target 2 estimator: the paper's `tpe`, `kf` on varpi, `ekf` on the raw ranges, or `imm` (beyond the
+    # paper): two kf models on varpi, quiet and manoeuvring, mixed by how well each predicts the ranges
+    kind: str = _choice("tpe", "kf", "ekf", "imm")
     range_sigma_m: float = _f("m", 0.0, 10.0, lo_open=True)  # the filter's assumed range noise
     v_check_m_s: float = _f("m/s", 0.0, 100.0, lo_open=True)  # bound on T2 speed (paper v_check / t)
     forgetting_factor: float = _f("", 0.0, 1.0, lo_open=True, default=0.45)  # TPE gamma_1
@@ -123,6 +124,15 @@ class EstimatorSection:
     # two previous readings (at v_check_m_s plus the guardians' speed limit), against gross outliers
     gate_sigma: float = _f("sigma", 0.0, 1e3, default=0.0)
     ekf_switch_sigma_m: float = _f("m", 0.0, 1e4, lo_open=True, default=0.3)  # ekf: varpi until this sigma
+    # imm: the manoeuvring model's white acceleration (the quiet model's is process_accel_m_s2)
+    manoeuvre_accel_m_s2: float = _f("m/s^2", 0.0, 100.0, lo_open=True, default=2.0)
+    # imm: mean time the target keeps to one model (quiet or manoeuvring) before switching
+    manoeuvre_switch_s: float = _f("s", 0.0, 1e4, lo_open=True, default=5.0)
+    # imm: the manoeuvring model's probability when the estimate starts
+    manoeuvre_prior: float = _f("", 0.0, 1.0, default=0.5)
+    # imm: each model also updates on the radius of the ranges' intersection circle (Target 2's distance
+    # from the guardians' baseline, which varpi does not observe; companion.core.imm_filter)
+    imm_ring_update: bool = True
     # kf/ekf with the gate on: start again from the current range pair once the gate has refused this many
     # updates in a row (a lock-out: the estimate drifted off and good ranges look like outliers), unless a
     # range jumped and stayed (a fault: failsafe.max_rejected_ticks ends it); 0 = never

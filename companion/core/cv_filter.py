@@ -67,7 +67,8 @@ def _varpi_update_row(
     b, position, velocity, cov, guardians, range_m, update, sigma_sq, sigma_fourth_half, gate_sq,
     position_new, velocity_new, cov_new, refused, ph,
 ):
-    """Row b of :func:`varpi_update_rows`; ``ph`` is a (6,) scratch array."""
+    """Row b of :func:`varpi_update_rows`; ``ph`` is a (6,) scratch array. Returns the innovation and its
+    variance S (the IMM's model likelihood, companion.core.imm_filter)."""
     # q21 = p2 - p1 = -q12, so H^T = [q21, 0] and "- q12 . x" is "+ q21 . x" (negation is exact)
     q0 = guardians[b, 1, 0] - guardians[b, 0, 0]
     q1 = guardians[b, 1, 1] - guardians[b, 0, 1]
@@ -90,13 +91,14 @@ def _varpi_update_row(
         position_new[b] = position[b]
         velocity_new[b] = velocity[b]
         cov_new[b] = cov[b]
-        return
+        return innovation, s
     for i in range(3):  # x + K e, K = P H^T / S
         position_new[b, i] = position[b, i] + (ph[i] / s) * innovation
         velocity_new[b, i] = velocity[b, i] + (ph[i + 3] / s) * innovation
     for i in range(6):  # P - K S K^T = P - (P H^T)(P H^T)^T / S: exactly symmetric
         for j in range(6):
             cov_new[b, i, j] = cov[b, i, j] - (ph[i] * ph[j]) / s
+    return innovation, s
 
 
 @_row

@@ -15,6 +15,9 @@ Three estimators share one state layout and one step signature:
   variance ``sigma^2 (d1^2 + d2^2) + sigma^4 / 2`` (paper-notes), white-acceleration process noise.
 - ``ekf``: constant-velocity extended Kalman filter on the two raw ranges ``d_i = |p_i - s|``, started by the
   ``kf`` update until its position sigma falls below ``ekf_switch_sigma_m``.
+- ``imm`` (beyond the paper, issue 16): an interacting-multiple-model filter of two ``kf`` models on varpi,
+  a quiet one (``process_accel_m_s2``) and a manoeuvring one (``manoeuvre_accel_m_s2``), for a Target 2
+  that weaves (:mod:`companion.core.imm_filter`). Its models live in ``EstimatorState.model_*``.
 
 Every estimator starts at the intersection-circle centre of its first valid range pair, predicts only
 when a range is missing, and returns :class:`Estimate` (position, velocity, 6x6 covariance and the
@@ -41,11 +44,12 @@ from companion.core.geometry import (
     varpi,
     varpi_variance,
 )
+from companion.core.imm_filter import MODELS, imm_rows
 from companion.core.records import build, rebuild
 
 Array = np.ndarray
 
-ESTIMATOR_KINDS: tuple[str, ...] = ("tpe", "kf", "ekf")
+ESTIMATOR_KINDS: tuple[str, ...] = ("tpe", "kf", "ekf", "imm")
 FROZEN_READINGS = 3  # this many bit-identical range readings in a row: a frozen sensor (the range screen)
 _RLS_INFO_FLOOR = 1e-9 * np.eye(3)
 
@@ -85,16 +89,24 @@ class EstimatorParams:
     range_rate_bound_m_s: float = 0.0  # kf/ekf gate on: the range screen's |d range / dt| bound (0 = off)
     gate_lockout_steps: int = 0  # kf/ekf: restart after this many gate refusals in a row (0 = never)
     ekf_switch_sigma_m: float = 0.3  # ekf: range updates once the position sigma is below this
+    manoeuvre_accel_m_s2: float = 2.0  # imm: the manoeuvring model's white acceleration
+    manoeuvre_switch_s: float = 5.0  # imm: mean time in a model before switching (Markov chain)
+    manoeuvre_prior: float = 0.5  # imm: the manoeuvring model's probability at the start
+    imm_ring_update: bool = True  # imm: also update on the intersection circle's radius (imm_filter)
     cv_process_noise: Array = field(init=False, repr=False, compare=False)  # Q (1,6,6), derived once
+    imm_process_noise: Array = field(init=False, repr=False, compare=False)  # Q of each model (2,6,6)
     tpe_velocity_covariance: Array = field(init=False, repr=False, compare=False)  # v_check^2 / 3 I
     constants: _FilterConstants = field(init=False, repr=False, compare=False)  # 0-d arrays, derived once
 
     def __post_init__(self) -> None:
         """Q of a piecewise-constant white acceleration (per axis): q [[dt^4/4, dt^3/2], [dt^3/2, dt^2]]."""
         dt, q = self.dt_s, self.process_accel_m_s2**2
-        block = q * np.array([[dt**4 / 4.0, dt**3 / 2.0], [dt**3 / 2.0, dt * dt]])
+        unit = np.array([[dt**4 / 4.0, dt**3 / 2.0], [dt**3 / 2.0, dt * dt]])
+        block = q * unit
         # (1,6,6): the shape of P at B = 1 (an add of operands of one shape, ~0.3 us against ~0.7 us)
         object.__setattr__(self, "cv_process_noise", np.kron(block, np.eye(3))[None])
+        manoeuvring = np.kron(self.manoeuvre_accel_m_s2**2 * unit, np.eye(3))
+        object.__setattr__(self, "imm_process_noise", np.stack([self.cv_process_noise[0], manoeuvring]))
         s2 = self.range_sigma_m * self.range_sigma_m
         object.__setattr__(
             self,
@@ -142,6 +154,12 @@ class EstimatorState:
     rejected_count: Array  # (B,) innovations refused by the gate so far
     ranges_seen: RangeHistory  # each sensor's last two readings (the range screen, kf/ekf with the gate)
     refused_in_row: Array  # (B,) gate refusals since the last accepted update (steps without one: kept)
+    # imm: each model's state (tpe/kf/ekf: unused): position (B,2,3), velocity (B,2,3), P (B,2,6,6),
+    # probability (B,2); model 0 quiet, 1 manoeuvring
+    model_position_ned_m: Array
+    model_velocity_ned_m_s: Array
+    model_covariance: Array
+    model_probability: Array
 
 
 @dataclass(frozen=True)
@@ -188,6 +206,10 @@ def make_estimator_state(params: EstimatorParams, batch: int) -> EstimatorState:
             np.zeros(batch, dtype=bool),
         ),
         refused_in_row=np.zeros(batch, dtype=np.int64),
+        model_position_ned_m=np.zeros((batch, MODELS, 3)),
+        model_velocity_ned_m_s=np.zeros((batch, MODELS, 3)),
+        model_covariance=np.zeros((batch, MODELS, 6, 6)),
+        model_probability=np.full((batch, MODELS), 1.0 / MODELS),
     )
 
 
@@ -290,6 +312,10 @@ def _tpe_step(
         rejected_count=state.rejected_count,
         ranges_seen=state.ranges_seen,
         refused_in_row=state.refused_in_row,
+        model_position_ned_m=state.model_position_ned_m,
+        model_velocity_ned_m_s=state.model_velocity_ned_m_s,
+        model_covariance=state.model_covariance,
+        model_probability=state.model_probability,
     )
     var_w = varpi_variance(np.maximum(d1, 1.0), np.maximum(d2, 1.0), params.range_sigma_m)
     eta = np.linalg.inv(rls_info)
@@ -378,6 +404,10 @@ def _cv_step(
         refused_in_row=state.refused_in_row,
         displacement_m=displacement,
         rejected_count=rejected_count,
+        model_position_ned_m=state.model_position_ned_m,
+        model_velocity_ned_m_s=state.model_velocity_ned_m_s,
+        model_covariance=state.model_covariance,
+        model_probability=state.model_probability,
     )
     return state, build(
         Estimate,
@@ -390,7 +420,58 @@ def _cv_step(
     )
 
 
-_STEPS = {"tpe": _tpe_step, "kf": _cv_step, "ekf": _cv_step}
+def _imm_step(
+    params: EstimatorParams, state: EstimatorState, obs: Observation
+) -> tuple[EstimatorState, Estimate]:
+    """An imm step: the kf's start-up, then the two models' mixing, prediction, varpi update and mixture in
+    one compiled kernel (:func:`companion.core.imm_filter.imm_rows`). The switching probability per step is
+    ``1 - exp(-dt / manoeuvre_switch_s)``: the chain's mean sojourn time stays the same at any rate."""
+    rng, state, live, updating = _start_cv_step(params, state, obs)
+    c = params.constants
+    gate = params.gate_sigma > 0.0
+    position, velocity, cov, mpos, mvel, mcov, prob, rejected, displacement = imm_rows(
+        state.position_ned_m,
+        state.velocity_ned_m_s,
+        state.covariance,
+        state.model_position_ned_m,
+        state.model_velocity_ned_m_s,
+        state.model_covariance,
+        state.model_probability,
+        params.imm_process_noise,
+        live,
+        updating,
+        obs.guardian_position_ned_m,
+        rng,
+        state.initialised,
+        params.imm_ring_update,
+        params.dt_s,
+        c.sigma_sq_m2,
+        c.sigma_fourth_half_m4,
+        c.gate_sq_m2 if gate else 0.0,
+        -math.expm1(-params.dt_s / params.manoeuvre_switch_s),
+        1.0 - params.manoeuvre_prior,
+        c.step_limit_m,
+        c.step_limit_sq_inside_m2,
+    )
+    rejected_count = state.rejected_count
+    if gate and any_true(rejected):
+        rejected_count = rejected_count + rejected
+    state = rebuild(
+        state,
+        position_ned_m=position,
+        velocity_ned_m_s=velocity,
+        covariance=cov,
+        displacement_m=displacement,
+        rejected_count=rejected_count,
+        model_position_ned_m=mpos,
+        model_velocity_ned_m_s=mvel,
+        model_covariance=mcov,
+        model_probability=prob,
+    )
+    return state, _estimate(params, state, cov, obs.range_valid)
+
+
+_STEPS = {"tpe": _tpe_step, "kf": _cv_step, "ekf": _cv_step, "imm": _imm_step}
 
 
 # --------------------------------------------------------------------------- gross outliers (kf/ekf)

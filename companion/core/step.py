@@ -296,6 +296,10 @@ def make_core_params(mission: Mission) -> CoreParams:
             initial_velocity_sigma_m_s=e.initial_velocity_sigma_m_s,
             gate_sigma=e.gate_sigma,
             ekf_switch_sigma_m=e.ekf_switch_sigma_m,
+            manoeuvre_accel_m_s2=e.manoeuvre_accel_m_s2,
+            manoeuvre_switch_s=e.manoeuvre_switch_s,
+            manoeuvre_prior=e.manoeuvre_prior,
+            imm_ring_update=e.imm_ring_update,
             # the range screen's rate bound: Target 2's speed bound plus the guardian's speed limit
             range_rate_bound_m_s=e.v_check_m_s
             + math.hypot(s.max_speed_xy_m_s, max(s.max_speed_up_m_s, s.max_speed_down_m_s)),
