@@ -176,6 +176,16 @@ class ControlSection:
     # beyond the paper: a lead for the take-down: its orbit is centred this far ahead of the estimate along
     # its velocity (the guardians wait where Target 2 will be); 0 = off (the paper: on the estimate)
     takedown_lead_s: float = _f("s", 0.0, 10.0, default=0.0)
+    # beyond the paper: the formation phase around Target 2. "fixed": formation_phase_deg (the paper's
+    # law). "uncertainty": from formation_phase_deg towards formation_phase_min_deg as the estimate's sigma
+    # across the guardians' baseline grows to formation_phase_sigma_m (two ranges from opposite sides see
+    # Target 2 across their baseline only to second order; at 90 deg their lines of sight are square),
+    # turning at most formation_phase_rate_deg_s, and never so narrow in a take-down with both guardians
+    # closing in that they come within 1.5 safety.min_separation_m of each other
+    formation_phase_law: str = _choice("fixed", "uncertainty", default="fixed")
+    formation_phase_min_deg: float = _f("deg", 0.0, 360.0, default=90.0)
+    formation_phase_sigma_m: float = _f("m", 0.0, 1e3, lo_open=True, default=1.0)
+    formation_phase_rate_deg_s: float = _f("deg/s", 0.0, 3600.0, lo_open=True, default=20.0)
 
 
 @dataclass(frozen=True)

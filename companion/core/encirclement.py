@@ -66,6 +66,50 @@ def guardian_unit_offsets_ned_m(
     return np.array(values).reshape(len(times_s), 1, 2, 3)
 
 
+def guardian1_unit_offsets_ned_m(
+    params: OrbitParams, time_s: float, phase_rad: Array, amplitude: Array
+) -> Array:
+    """Guardian 1's shape vector for a unit radius at ``time_s`` with a phase and vertical amplitude per
+    row (B,) each (the formation-phase law, beyond the paper): zeta = [sin(theta + phi), cos(theta + phi),
+    -a cos(psi + phi)] (eq. (1)) as in :func:`guardian_unit_offsets_ned_m`, shape (B,3)."""
+    theta = params.orbit_rate_rad_s * time_s + phase_rad
+    psi = params.vertical_rate_rad_s * time_s + phase_rad
+    return np.stack([np.sin(theta), np.cos(theta), -amplitude * np.cos(psi)], axis=-1)
+
+
+def uncertainty_phase_rad(
+    position_covariance: Array,
+    guardian_position_ned_m: Array,
+    fixed_rad: float,
+    min_rad: float,
+    sigma_m: float,
+) -> Array:
+    """The formation phase (B,) from the estimate's uncertainty (beyond the paper): ``fixed`` at no
+    uncertainty, moving linearly to ``min`` as the position sigma across the guardians' baseline (the
+    horizontal direction square to p1 - p2) grows to ``sigma_m``. ``position_covariance`` (B,3,3),
+    ``guardian_position_ned_m`` (B,2,3). Two ranges from opposite sides of Target 2 (180 deg) observe it
+    across their baseline only to second order; two square lines of sight (90 deg at the target) observe
+    the horizontal plane to first order (the geometric dilution of precision of two ranges is least there).
+    """
+    baseline = guardian_position_ned_m[:, 0] - guardian_position_ned_m[:, 1]
+    norm = np.maximum(np.hypot(baseline[:, 0], baseline[:, 1]), 1e-9)
+    ax, ay = -baseline[:, 1] / norm, baseline[:, 0] / norm  # horizontal, square to the baseline
+    var = (
+        ax * ax * position_covariance[:, 0, 0]
+        + 2.0 * ax * ay * position_covariance[:, 0, 1]
+        + ay * ay * position_covariance[:, 1, 1]
+    )
+    weight = np.clip(np.sqrt(np.maximum(var, 0.0)) / sigma_m, 0.0, 1.0)
+    return fixed_rad + (min_rad - fixed_rad) * weight
+
+
+def separation_phase_floor_rad(radius_m: Array, separation_m: float) -> Array:
+    """The least phase (B,) between two guardians on one orbit of radius ``radius_m`` (B,) that keeps their
+    chord ``2 r sin(phi / 2)`` at ``separation_m`` or more (pi when the orbit is too small for it)."""
+    ratio = separation_m / (2.0 * np.maximum(radius_m, 1e-9))
+    return 2.0 * np.arcsin(np.minimum(ratio, 1.0))
+
+
 def guardian_offsets_ned_m(params: OrbitParams, radius_m: Array, time_s: float) -> Array:
     """Both guardians' places on the orbit relative to its centre at ``time_s``, (B,2,3): row 0 = guardian 1.
 

@@ -31,9 +31,12 @@ import numpy as np
 from companion.core.encirclement import (
     OrbitParams,
     as_velocity_ned_m_s,
+    guardian1_unit_offsets_ned_m,
     guardian_unit_offsets_ned_m,
     r3_decrement_m,
     r3_next_m,
+    separation_phase_floor_rad,
+    uncertainty_phase_rad,
 )
 from companion.core.estimators import (
     Estimate,
@@ -106,6 +109,9 @@ class CoreParams:
     takedown_lead_s: float  # the take-down's centre this far ahead on the estimate's velocity; 0 = off
     separation_braking_outside_takedown: bool  # guard 0 only where the flown zone is not Omega3
     shadow_height_m: float  # the orbit around Target 2 is centred at least this above the floor
+    # the formation-phase law around Target 2 (beyond the paper): None = fixed (the paper's), else
+    # (min phase rad, across-baseline sigma m at which it is reached, turn rate rad/s)
+    phase_law: tuple[float, float, float] | None = None
     # derived once (not constructor arguments)
     # The derived arrays have the shapes of the per-step arrays they meet at B = 1 (a leading 1), which
     # broadcast over any batch and at B = 1 take numpy's loop for operands of one shape (~0.3 us, against
@@ -161,6 +167,7 @@ class CoreState:
     target1_prev_ned_m: Array  # (B,3)
     has_target1_prev: Array  # (B,) bool
     velocity_cmd_ned_m_s: Array  # (B,2,3) previous filtered command
+    formation_phase_rad: Array  # (B,) guardian 1's phase relative to guardian 2 (the phase law's state)
 
 
 @dataclass(frozen=True)
@@ -278,6 +285,49 @@ def _shadowed_centre(
     return centre, centre_disp
 
 
+def _phase_law_units(
+    params: CoreParams,
+    state: CoreState,
+    est: Estimate,
+    p: Array,
+    protect: Array,
+    in_takedown: Array | None,
+    r_next: Array,
+    times: tuple[float, float],
+    unit_now: Array,
+    unit_next: Array,
+) -> tuple[Array, Array, Array]:
+    """Beyond the paper, the formation phase from the estimate's uncertainty (``control.formation_phase_law
+    = "uncertainty"``): each row's phase turns at most the rate towards
+    :func:`companion.core.encirclement.uncertainty_phase_rad` around Target 2 (towards the fixed phase
+    around Target 1), floored in a take-down with both guardians closing in by the phase that keeps them
+    1.5 d_min apart on r3; guardian 1's shape vectors of both times are replaced with the phases now and
+    next (the law feeds the turn forward). Returns (unit_now, unit_next (B,2,3), the next phase (B,))."""
+    fixed = params.orbit.formation_phase_rad
+    min_rad, sigma_m, rate = params.phase_law
+    wanted = uncertainty_phase_rad(est.covariance[:, :3, :3], p, fixed, min_rad, sigma_m)
+    wanted = np.where(protect | ~est.valid, fixed, wanted)
+    if in_takedown is not None and not params.striker:
+        floor = separation_phase_floor_rad(r_next[:, 0, 0], 1.5 * params.safety.min_separation_m)
+        wanted = np.where(in_takedown, np.maximum(wanted, np.minimum(floor, fixed)), wanted)
+    phase_now = state.formation_phase_rad
+    step = rate * params.dt_s
+    phase_next = phase_now + np.clip(wanted - phase_now, -step, step)
+    o = params.orbit
+    base = o.vertical_amplitude
+    amplitude_t2 = base if o.vertical_amplitude_target2 is None else o.vertical_amplitude_target2
+    amplitude_td = amplitude_t2 if o.vertical_amplitude_takedown is None else o.vertical_amplitude_takedown
+    amplitude = np.where(protect, base, amplitude_t2)
+    if in_takedown is not None:
+        amplitude = np.where(in_takedown, amplitude_td, amplitude)
+    batch = p.shape[0]
+    unit_now = np.broadcast_to(unit_now, (batch, 2, 3)).copy()
+    unit_next = np.broadcast_to(unit_next, (batch, 2, 3)).copy()
+    unit_now[:, 0] = guardian1_unit_offsets_ned_m(o, times[0], phase_now, amplitude)
+    unit_next[:, 0] = guardian1_unit_offsets_ned_m(o, times[1], phase_next, amplitude)
+    return unit_now, unit_next, phase_next
+
+
 def make_core_params(mission: Mission) -> CoreParams:
     dt = 1.0 / mission.mission.rate_hz
     e, c, z, s = mission.estimator, mission.control, mission.zones, mission.safety
@@ -354,6 +404,15 @@ def make_core_params(mission: Mission) -> CoreParams:
         takedown_lead_s=c.takedown_lead_s,
         separation_braking_outside_takedown=s.separation_braking == "outside_takedown",
         shadow_height_m=s.shadow_height_m,
+        phase_law=(
+            None
+            if c.formation_phase_law == "fixed"
+            else (
+                math.radians(c.formation_phase_min_deg),
+                c.formation_phase_sigma_m,
+                math.radians(c.formation_phase_rate_deg_s),
+            )
+        ),
     )
 
 
@@ -371,6 +430,7 @@ def make_initial_state(params: CoreParams, batch: int) -> CoreState:
         target1_prev_ned_m=np.zeros((batch, 3)),
         has_target1_prev=np.zeros(batch, dtype=bool),
         velocity_cmd_ned_m_s=np.zeros((batch, 2, 3)),
+        formation_phase_rad=np.full(batch, params.orbit.formation_phase_rad),
     )
 
 
@@ -492,6 +552,12 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
         rows = in_takedown[:, None, None]
         unit_now = np.where(rows, unit_takedown[0], unit_now)
         unit_next = np.where(rows, unit_takedown[1], unit_next)
+    phase_next = state.formation_phase_rad
+    if params.phase_law is not None:
+        unit_now, unit_next, phase_next = _phase_law_units(
+            params, state, est, p, protect, in_takedown if takedown_rows else None, r_next, times,
+            unit_now, unit_next,
+        )  # fmt: skip
     braking_accel = params.safety.max_accel_xy_m_s2 if params.braking_aware else 0.0
     v_raw, relative, offset_next = as_velocity_ned_m_s(
         p, centre, centre_disp, r_now, r_next, unit_now, unit_next, params.orbit.alpha, dt, braking_accel,
@@ -545,6 +611,7 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
         target1_prev_ned_m=t1.copy(),
         has_target1_prev=has_t1_prev,
         velocity_cmd_ned_m_s=v_cmd,
+        formation_phase_rad=phase_next,
     )
     theta = (params.orbit.orbit_rate_rad_s * t_now) % (2.0 * math.pi)
     return new_state, build(
