@@ -146,3 +146,17 @@ def test_the_unit_offsets_from_floats_are_numpys_shape_vectors_bit_for_bit(
     assert got.shape == (2, 1, 2, 3) and got.dtype == np.float64
     np.testing.assert_array_equal(got[:, 0], expected)
     assert np.array_equal(np.signbit(got[:, 0]), np.signbit(expected))
+
+
+def test_the_uncertainty_phase_goes_from_the_fixed_phase_to_the_minimum_with_the_across_sigma() -> None:
+    from companion.core.encirclement import separation_phase_floor_rad, uncertainty_phase_rad
+
+    guardians = np.array([[[0.0, -4.0, 0.0], [0.0, 4.0, 0.0]]] * 3)  # baseline along east: across = north
+    cov = np.zeros((3, 3, 3))
+    cov[:, 1, 1] = 25.0  # along the baseline: does not count
+    cov[:, 0, 0] = [0.0, 0.25, 9.0]  # across: sigma 0, 0.5, 3 m
+    phase = uncertainty_phase_rad(cov, guardians, np.pi, np.pi / 2, 1.0)
+    np.testing.assert_allclose(phase, [np.pi, 0.75 * np.pi, np.pi / 2])
+    floor = separation_phase_floor_rad(np.array([4.0, 1.0, 0.5]), 1.35)
+    np.testing.assert_allclose(2 * np.array([4.0, 1.0]) * np.sin(floor[:2] / 2), 1.35)
+    assert floor[2] == np.pi  # too small an orbit: opposite
