@@ -77,7 +77,7 @@ from companion.core.step import CoreInputs, core_step, make_core_params, make_in
 from companion.mission import load_mission  # noqa: E402
 from sitl.sim.montecarlo import run_montecarlo, simulate_batch  # noqa: E402
 
-KINDS = ("kf", "tpe", "ekf")
+KINDS = ("kf", "tpe", "ekf", "imm")
 SECTIONS = ("step", "montecarlo", "calls", "stalls")
 
 

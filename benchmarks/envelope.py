@@ -8,8 +8,11 @@ Markdown into ``OUT/envelope.md`` with its heat map ``OUT/envelope_<name>.png``:
   acceleration, capped at 3 m/s; as in issue 16's table) for ``realistic`` (the default), the same mission
   with the issue-16 keys put back (the configuration before it: the paper's law under PX4 limits), and
   the paper's mission with its own estimator and with the constant-velocity Kalman filter;
-- the ablation: the issue's columns with each issue-16 change added in turn, and each left out.
-Ideal vehicles (the guardians fly their filtered setpoints exactly); the PX4 vehicle model is pending.
+- the ablation: the issue's columns with each issue-16 change added in turn, and each left out; and the
+  pieces built for issue 16 that the default does not use (the ``imm`` estimator, the formation-phase law
+  from the estimate's uncertainty), each added to the default.
+Each mission flies its own ``sim.vehicle_model``: ``realistic`` the PX4 vehicle model (sitl.multicopter),
+the paper's mission ideal vehicles; the default's envelope is also given with ideal vehicles (the same grid).
 """
 
 from __future__ import annotations
@@ -52,6 +55,12 @@ CHANGES: list[tuple[str, list[str], list[str]]] = [
 BEFORE = [o for _, _, before in CHANGES for o in before]
 ENVELOPES: list[tuple[str, str, str, list[str]]] = [
     ("realistic", "realistic", "the default: `realistic`", []),
+    (
+        "realistic_ideal",
+        "realistic",
+        "the default with ideal vehicles (`sim.vehicle_model=ideal`)",
+        ["sim.vehicle_model=ideal"],
+    ),
     ("realistic_before", "realistic", "`realistic` before issue 16 (the issue-16 keys off)", BEFORE),
     ("paper_tpe", "paper", "`paper` as shipped (the paper's TPE)", ["estimator.v_check_m_s=10"]),
     (
@@ -62,6 +71,23 @@ ENVELOPES: list[tuple[str, str, str, list[str]]] = [
     ),
 ]
 ABLATION_SWEEPS = ["target2.mode=straight,evasive", "target2.speed_m_s=1,2,3"]
+# Built for issue 16 and not in the default (each measured added to it; see the report in docs/envelope.md).
+NOT_IN_THE_DEFAULT: list[tuple[str, list[str]]] = [
+    ("imm estimator (quiet 0.6, manoeuvring 2.0 m/s^2, ring update)", ["estimator.kind=imm"]),
+    (
+        "imm estimator without the ring update, manoeuvring 1.5 m/s^2",
+        ["estimator.kind=imm", "estimator.imm_ring_update=false", "estimator.manoeuvre_accel_m_s2=1.5"],
+    ),
+    (
+        "formation phase from the uncertainty (180 -> 90 deg at 1 m)",
+        ["control.formation_phase_law=uncertainty"],
+    ),
+    (
+        "imm + formation phase from the uncertainty",
+        ["estimator.kind=imm", "control.formation_phase_law=uncertainty"],
+    ),
+    ("fixed 90 deg formation", ["control.formation_phase_deg=90"]),
+]
 
 
 def _grid(mission: str, overrides: list[str], sweeps: list[str], runs: int, seed: int, workers: int | None):
@@ -98,8 +124,9 @@ def main() -> int:
         "Ornstein-Uhlenbeck random acceleration (`target2.accel_sigma_m_s2` 0.112 m/s^2 diffusion, 3 s "
         "correlation: 0.137 m/s stationary per axis), capped at 3 m/s (`--set target2.mode=evasive --set "
         "target2.weave_amplitude_m=1.0` on `realistic`; the envelope lifts the cap to 6 m/s for the 5 m/s "
-        "column). **Ideal vehicles** (the guardians fly their "
-        "filtered setpoints exactly); the figures with the PX4 vehicle model (issue 18) are pending.",
+        "column). Each table says its vehicle model: `px4` is PX4's velocity controller and a quadrotor "
+        "airframe with PX4's default parameters (sitl.multicopter, `realistic`'s `sim.vehicle_model`), "
+        "`ideal` guardians fly their filtered setpoints exactly (the paper's mission).",
         "",
     ]
     for name, mission, title, envelope_overrides in ENVELOPES:
@@ -114,6 +141,8 @@ def main() -> int:
             f"`guardian sim {mission} --runs {args.runs} --seed {args.seed} {sets} --sweep {MODES} "
             f"--sweep {SPEEDS} --markdown` (heat map: `{png.name}`)",
             "",
+            f"Vehicle model: `{result['cells'][0]['vehicle_model']}`.",
+            "",
             format_sweep_markdown(result),
             "",
         ]
@@ -127,8 +156,9 @@ def main() -> int:
     lines += [
         "## Ablation: which change earned what",
         "",
-        f"`realistic`, {args.ablation_runs} runs per cell, seed {args.seed}. Added in turn to `realistic` "
-        "before issue 16, then each left out of the default.",
+        f"`realistic` (PX4 vehicle model), {args.ablation_runs} runs per cell, seed {args.seed}. Added in "
+        "turn to `realistic` before issue 16, then each left out of the default, then the pieces built for "
+        "issue 16 that the default does not use, each added to it.",
         "",
         header,
         rule,
@@ -140,6 +170,8 @@ def main() -> int:
         rows.append((f"+ {change}", list(applied)))
     for change, _, before in CHANGES:
         rows.append((f"default - {change}", list(before)))
+    for change, overrides in NOT_IN_THE_DEFAULT:
+        rows.append((f"default + {change}", list(overrides)))
     for name, overrides in rows:
         result = _grid("realistic", overrides, ABLATION_SWEEPS, args.ablation_runs, args.seed, args.workers)
         lines.append(_ablation_row(name, result))

@@ -434,3 +434,29 @@ def test_takedown_lead_centres_the_closing_orbit_ahead_and_fades_with_the_radius
     assert 0.0 < fade < 1.0
     expected = lead.target2.position_ned_m + 2.0 * fade * lead.target2.velocity_ned_m_s
     np.testing.assert_allclose(lead.orbit_centre_ned_m, expected, atol=1e-12)
+
+
+def test_the_uncertainty_phase_law_turns_at_its_rate_around_target2_and_stays_fixed_around_target1() -> None:
+    paper = ["estimator.kind=kf"]
+    law = [*paper, "control.formation_phase_law=uncertainty", "control.formation_phase_sigma_m=0.01"]
+    fixed_state, _ = _fly(load_mission("paper", paper), 40)
+    state, outs = _fly(load_mission("paper", law), 40)
+    assert outs[-1].flown_zone[0] != PROTECT
+    np.testing.assert_array_equal(fixed_state.formation_phase_rad, [np.pi])  # the paper's law: fixed
+    mission = load_mission("paper", law)
+    params = make_core_params(mission)
+    turned = np.pi - state.formation_phase_rad[0]
+    # sigma across well above 0.01 m: the phase heads for 90 deg, at most the rate per step
+    rate_step = np.radians(mission.control.formation_phase_rate_deg_s) * params.dt_s
+    assert 0.0 < turned <= 40 * rate_step + 1e-12
+    # guardian 1's offset is the shape vector at the flown phase (guardian 2 keeps phase 0)
+    o = outs[-1].offset_next_ned_m[0]
+    bearing = np.arctan2(o[:, 0], o[:, 1])  # zeta = [sin, cos, .]
+    between = (bearing[0] - bearing[1]) % (2 * np.pi)
+    np.testing.assert_allclose(between, state.formation_phase_rad[0], atol=1e-9)
+    np.testing.assert_allclose(np.hypot(o[0, 0], o[0, 1]), np.hypot(o[1, 0], o[1, 1]), rtol=1e-12)
+    far = (60.0, 60.0, -3.0)  # beyond z3: around Target 1 the law flies the fixed phase
+    _, far_law = _fly(load_mission("paper", law), 40, t2_start=far)
+    _, far_fixed = _fly(load_mission("paper", paper), 40, t2_start=far)
+    assert far_law[-1].flown_zone[0] == PROTECT
+    np.testing.assert_array_equal(far_law[-1].offset_next_ned_m, far_fixed[-1].offset_next_ned_m)
