@@ -31,8 +31,15 @@ from companion.core.cv_filter import _displacement_row, _predict_row, _varpi_upd
 
 Array = np.ndarray
 MODELS = 2  # 0 quiet, 1 manoeuvring
-RING_MIN_RANGE_M = 2.0  # ... and both ranges this long (a short pair in the take-down mislead it)
-RING_MAX_ANGLE_RAD = 0.3  # the ring update needs the estimate's bearing off the baseline this well known
+# The ring update (see _ring_update_row) needs the estimate's bearing off the baseline known this well ...
+RING_MAX_ANGLE_RAD = 0.3
+# ... and both ranges at least this long: in a take-down's short pairs it raised the Omega3 error (realistic,
+# evasive 1 m/s: median 2.33 -> 1.86 m with this floor, 200 runs) ...
+RING_MIN_RANGE_M = 2.0
+# ... and neither longer than this: far off (Target 2 tens of metres out, around Target 1) the circle is large
+# and the estimate's bearing on it poor, and the ring update held it on a mirror point of the circle
+# (`realistic` straight 3 m/s: Omega1 error 43 -> 56 m, success 80.5 -> 57 %, 200 runs)
+RING_MAX_RANGE_M = 12.0
 
 _F1 = numba.float64[:]
 _F2 = numba.float64[:, :]
@@ -54,7 +61,9 @@ def _ring_update_row(j, position, velocity, cov, pair, pair_range, sigma_sq, gat
     from 180 deg), and a negative ``rho^2`` (noise, Target 2 on the baseline) is a measurement as well.
 
     Var(rho^2) = 4 sigma^2 (d2^2 (1 - a/L)^2 + d1^2 (a/L)^2) (first order in the ranges). Skipped (returns
-    False) for a degenerate baseline or when the gate refuses it. Returns (taken, innovation, S).
+    False) for a degenerate baseline, ranges outside [RING_MIN_RANGE_M, RING_MAX_RANGE_M], a tangential
+    sigma beyond RING_MAX_ANGLE_RAD of the estimate's distance from the baseline, or when the gate refuses.
+    Returns (taken, innovation, S).
     ``ph`` (6,) and ``proj`` (3,3) are scratch arrays."""
     q0 = pair[j, 0, 0] - pair[j, 1, 0]  # q12 = p1 - p2
     q1 = pair[j, 0, 1] - pair[j, 1, 1]
@@ -65,7 +74,7 @@ def _ring_update_row(j, position, velocity, cov, pair, pair_range, sigma_sq, gat
     length = math.sqrt(length_sq)
     u0, u1, u2 = q0 / length, q1 / length, q2 / length
     d1, d2 = pair_range[j, 0], pair_range[j, 1]
-    if d1 < RING_MIN_RANGE_M or d2 < RING_MIN_RANGE_M:
+    if min(d1, d2) < RING_MIN_RANGE_M or max(d1, d2) > RING_MAX_RANGE_M:
         return False, 0.0, 1.0
     along = (d2 * d2 - d1 * d1 + length_sq) / (2.0 * length)
     rho_sq = d2 * d2 - along * along
