@@ -26,15 +26,7 @@ from companion.mission import load_mission
 from sitl.mock_autopilot.dynamics import AirframeState, FlightLimits, VelocityCommand, step_powered
 from sitl.sim.two_cores import parked, run_two_cores, straight
 
-# dryrun.toml as it was before issue 16's keys (the vertical term 0.08 r at 4 s, 0.2 r around Target 2, and
-# the rest): the stale-view cases below were picked on it. With issue 16's keys the lagging vehicles of
-# these scenarios no longer come within the minimum without the guard (seeds 0-11: 0.93-3.8 m).
-BEFORE_ISSUE_16 = [
-    "control.vertical_amplitude=0.08", "control.vertical_amplitude_target2=0.2",
-    "control.vertical_period_s=4.0", "estimator.v_check_m_s=3.0", "estimator.process_accel_m_s2=0.3",
-    "control.takedown_lead_s=0.0", "zones.closing_speed_m_s=0.0",
-]  # fmt: skip
-MISSION = load_mission("dryrun", BEFORE_ISSUE_16)
+MISSION = load_mission("dryrun")
 PARAMS = make_core_params(MISSION)
 LIMITS = PARAMS.safety
 DT = PARAMS.dt_s

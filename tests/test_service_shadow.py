@@ -77,12 +77,11 @@ def test_a_target2_under_the_floor_is_shadowed_from_above() -> None:
     shadowed = run_two_cores(mission, parked([10.0, 3.0, -2.0]), steps=700, seed=0, loss_fraction=0.0,
                              peer_guard=True)
     pressed = run_two_cores(load_mission("dryrun", ["safety.shadow_height_m=0"]), parked([10.0, 3.0, -2.0]),
-                            steps=700, seed=0, loss_fraction=0.0, peer_guard=True)
+                            steps=400, seed=0, loss_fraction=0.0, peer_guard=True)
     assert shadowed.hit_s is None  # out of reach
     assert shadowed.lowest_m >= floor_m + 0.5 * mission.safety.shadow_height_m
     # without the hold they sink to where the shadowed ones never go (with velocity_lag_s 0.75 s, PX4's loop,
-    # the last stretch to the floor closes at room / (4 lag + dt): 0.10 m above it after 700 steps; with the
-    # vertical term of 0.2 r at 4 s before issue 16, 0.12 m after 400)
+    # the last stretch to the floor closes at room / (4 lag + dt): 0.12 m above it after 400 steps)
     assert pressed.lowest_m < floor_m + 0.5 * mission.safety.shadow_height_m <= shadowed.lowest_m
     wide_m = 2.0 * mission.control.r_bar_m + mission.safety.min_separation_m
     assert shadowed.final_m > 0.9 * wide_m
