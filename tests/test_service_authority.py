@@ -295,8 +295,13 @@ async def test_takeover_matrix_of_the_service(tmp_path, monkeypatch) -> None:
     n = len(COLUMNS)
     ports = free_udp_ports(7 * n)
     columns = [dataclasses.replace(c, steer={}, mode_commands=[]) for c in COLUMNS]
-    # link timeouts of 1 s: eight services and their world share two cores; the links are not under test
-    timeouts = ("failsafe.peer_timeout_s=1.0", "failsafe.range_timeout_s=1.0")
+    # link timeouts and the setpoint watchdog's deadline at 1 s: eight services, their MAVSDK clients and
+    # their world share one interpreter and two cores, and a loop stalled past 0.25 s there (it happened on
+    # a quiet machine) trips the watchdog into FAILSAFE before a cell's state is reached; neither the links
+    # nor the watchdog are under test here (tests/test_watchdog.py, tests/test_service_authority_cases.py)
+    timeouts = (
+        "failsafe.peer_timeout_s=1.0", "failsafe.range_timeout_s=1.0", "flight.watchdog_deadline_s=1.0",
+    )  # fmt: skip
     missions = [
         test_mission(*timeouts, *c.overrides, ports=ports[6 * i : 6 * i + 6]) for i, c in enumerate(columns)
     ]
