@@ -107,9 +107,11 @@ class GuardiansSection:
 
 @dataclass(frozen=True)
 class EstimatorSection:
-    # Target 2 estimator: the paper's `tpe`, `kf` on varpi, `ekf` on the raw ranges, or `imm` (beyond the
-    # paper): two kf models on varpi, quiet and manoeuvring, mixed by how well each predicts the ranges
-    kind: str = _choice("tpe", "kf", "ekf", "imm")
+    # Target 2 estimator: the paper's `tpe`, `kf` on varpi, `ekf` on the raw ranges, `imm` (beyond the
+    # paper): two kf models on varpi, quiet and manoeuvring, mixed by how well each predicts the ranges, or
+    # `gsf` (beyond the paper): 16 kf components spread round the ranges' intersection circle within 12 m,
+    # weighted by how well each predicts varpi and the circle's radius (companion.core.gsf_filter)
+    kind: str = _choice("tpe", "kf", "ekf", "imm", "gsf")
     range_sigma_m: float = _f("m", 0.0, 10.0, lo_open=True)  # the filter's assumed range noise
     v_check_m_s: float = _f("m/s", 0.0, 100.0, lo_open=True)  # bound on T2 speed (paper v_check / t)
     forgetting_factor: float = _f("", 0.0, 1.0, lo_open=True, default=0.45)  # TPE gamma_1

@@ -44,12 +44,13 @@ from companion.core.geometry import (
     varpi,
     varpi_variance,
 )
+from companion.core.gsf_filter import COMPONENTS, gsf_rows
 from companion.core.imm_filter import MODELS, imm_rows
 from companion.core.records import build, rebuild
 
 Array = np.ndarray
 
-ESTIMATOR_KINDS: tuple[str, ...] = ("tpe", "kf", "ekf", "imm")
+ESTIMATOR_KINDS: tuple[str, ...] = ("tpe", "kf", "ekf", "imm", "gsf")
 FROZEN_READINGS = 3  # this many bit-identical range readings in a row: a frozen sensor (the range screen)
 _RLS_INFO_FLOOR = 1e-9 * np.eye(3)
 
@@ -186,6 +187,7 @@ def make_estimator_state(params: EstimatorParams, batch: int) -> EstimatorState:
     if params.kind not in ESTIMATOR_KINDS:
         raise ValueError(f"unknown estimator kind {params.kind!r}")
     z3 = np.zeros((batch, 3))
+    models = COMPONENTS if params.kind == "gsf" else MODELS
     return EstimatorState(
         initialised=np.zeros(batch, dtype=bool),
         position_ned_m=z3.copy(),
@@ -206,10 +208,10 @@ def make_estimator_state(params: EstimatorParams, batch: int) -> EstimatorState:
             np.zeros(batch, dtype=bool),
         ),
         refused_in_row=np.zeros(batch, dtype=np.int64),
-        model_position_ned_m=np.zeros((batch, MODELS, 3)),
-        model_velocity_ned_m_s=np.zeros((batch, MODELS, 3)),
-        model_covariance=np.zeros((batch, MODELS, 6, 6)),
-        model_probability=np.full((batch, MODELS), 1.0 / MODELS),
+        model_position_ned_m=np.zeros((batch, models, 3)),
+        model_velocity_ned_m_s=np.zeros((batch, models, 3)),
+        model_covariance=np.zeros((batch, models, 6, 6)),
+        model_probability=np.full((batch, models), 1.0 / models),
     )
 
 
@@ -471,7 +473,55 @@ def _imm_step(
     return state, _estimate(params, state, cov, obs.range_valid)
 
 
-_STEPS = {"tpe": _tpe_step, "kf": _cv_step, "ekf": _cv_step, "imm": _imm_step}
+def _gsf_step(
+    params: EstimatorParams, state: EstimatorState, obs: Observation
+) -> tuple[EstimatorState, Estimate]:
+    """A gsf step: the kf's start-up, then the components' prediction, varpi and ring updates, weights,
+    spread and respawn, and the mixture in one compiled kernel
+    (:func:`companion.core.gsf_filter.gsf_rows`)."""
+    rng, state, live, updating = _start_cv_step(params, state, obs)
+    c = params.constants
+    gate = params.gate_sigma > 0.0
+    position, velocity, cov, mpos, mvel, mcov, weight, rejected, displacement = gsf_rows(
+        state.position_ned_m,
+        state.velocity_ned_m_s,
+        state.covariance,
+        state.model_position_ned_m,
+        state.model_velocity_ned_m_s,
+        state.model_covariance,
+        state.model_probability,
+        params.cv_process_noise[0],
+        live,
+        updating,
+        obs.guardian_position_ned_m,
+        rng,
+        state.initialised,
+        params.dt_s,
+        c.sigma_sq_m2,
+        c.sigma_fourth_half_m4,
+        c.gate_sq_m2 if gate else 0.0,
+        c.step_limit_m,
+        c.step_limit_sq_inside_m2,
+    )
+    rejected_count = state.rejected_count
+    if gate and any_true(rejected):
+        rejected_count = rejected_count + rejected
+    state = rebuild(
+        state,
+        position_ned_m=position,
+        velocity_ned_m_s=velocity,
+        covariance=cov,
+        displacement_m=displacement,
+        rejected_count=rejected_count,
+        model_position_ned_m=mpos,
+        model_velocity_ned_m_s=mvel,
+        model_covariance=mcov,
+        model_probability=weight,
+    )
+    return state, _estimate(params, state, cov, obs.range_valid)
+
+
+_STEPS = {"tpe": _tpe_step, "kf": _cv_step, "ekf": _cv_step, "imm": _imm_step, "gsf": _gsf_step}
 
 
 # --------------------------------------------------------------------------- gross outliers (kf/ekf)

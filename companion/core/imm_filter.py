@@ -49,7 +49,10 @@ _B1 = numba.boolean[:]
 
 
 @numba.njit(inline="always")
-def _ring_update_row(j, position, velocity, cov, pair, pair_range, sigma_sq, gate_sq, ph, proj):
+def _ring_update_row(
+    j, position, velocity, cov, pair, pair_range, sigma_sq, gate_sq, ph, proj,
+    min_range_m, max_range_m, max_angle_rad,
+):  # fmt: skip
     """Beyond varpi: the range pair also says how far Target 2 is from the guardians' baseline, the radius
     rho of their intersection circle, ``rho^2 = d2^2 - a^2`` with ``a = (d2^2 - d1^2 + L^2) / (2 L)``
     (companion.core.geometry.intersection_circle). Row ``j``'s state (updated in place) takes ``rho^2`` as
@@ -61,8 +64,9 @@ def _ring_update_row(j, position, velocity, cov, pair, pair_range, sigma_sq, gat
     from 180 deg), and a negative ``rho^2`` (noise, Target 2 on the baseline) is a measurement as well.
 
     Var(rho^2) = 4 sigma^2 (d2^2 (1 - a/L)^2 + d1^2 (a/L)^2) (first order in the ranges). Skipped (returns
-    False) for a degenerate baseline, ranges outside [RING_MIN_RANGE_M, RING_MAX_RANGE_M], a tangential
-    sigma beyond RING_MAX_ANGLE_RAD of the estimate's distance from the baseline, or when the gate refuses.
+    False) for a degenerate baseline, ranges outside [min_range_m, max_range_m], a tangential sigma beyond
+    max_angle_rad of the estimate's distance from the baseline, or when the gate refuses (the imm passes
+    RING_MIN_RANGE_M, RING_MAX_RANGE_M and RING_MAX_ANGLE_RAD; companion.core.gsf_filter its own).
     Returns (taken, innovation, S).
     ``ph`` (6,) and ``proj`` (3,3) are scratch arrays."""
     q0 = pair[j, 0, 0] - pair[j, 1, 0]  # q12 = p1 - p2
@@ -74,7 +78,7 @@ def _ring_update_row(j, position, velocity, cov, pair, pair_range, sigma_sq, gat
     length = math.sqrt(length_sq)
     u0, u1, u2 = q0 / length, q1 / length, q2 / length
     d1, d2 = pair_range[j, 0], pair_range[j, 1]
-    if min(d1, d2) < RING_MIN_RANGE_M or max(d1, d2) > RING_MAX_RANGE_M:
+    if min(d1, d2) < min_range_m or max(d1, d2) > max_range_m:
         return False, 0.0, 1.0
     along = (d2 * d2 - d1 * d1 + length_sq) / (2.0 * length)
     rho_sq = d2 * d2 - along * along
@@ -110,7 +114,7 @@ def _ring_update_row(j, position, velocity, cov, pair, pair_range, sigma_sq, gat
             + w1 * (proj[1, 0] * w0 + proj[1, 1] * w1 + proj[1, 2] * w2)
             + w2 * (proj[2, 0] * w0 + proj[2, 1] * w1 + proj[2, 2] * w2)
         ) / radial_sq
-    if trace_perp - p_nn > RING_MAX_ANGLE_RAD * RING_MAX_ANGLE_RAD * radial_sq:
+    if trace_perp - p_nn > max_angle_rad * max_angle_rad * radial_sq:
         return False, 0.0, 1.0
     f = along / length
     noise = 4.0 * sigma_sq * (d2 * d2 * (1.0 - f) * (1.0 - f) + d1 * d1 * f * f)
@@ -250,7 +254,8 @@ def imm_rows(
             log_like[j] = -0.5 * (innovation * innovation / s + math.log(s)) if taken else 0.0
             if taken and ring_update:
                 ring, innovation, s = _ring_update_row(
-                    j, new_pos, new_vel, new_cov, pair, pair_range, sigma_sq, gate_sq, ph, proj
+                    j, new_pos, new_vel, new_cov, pair, pair_range, sigma_sq, gate_sq, ph, proj,
+                    RING_MIN_RANGE_M, RING_MAX_RANGE_M, RING_MAX_ANGLE_RAD,
                 )
                 if ring:
                     log_like[j] += -0.5 * (innovation * innovation / s + math.log(s))
