@@ -51,6 +51,7 @@ CHANGES: list[tuple[str, list[str], list[str]]] = [
     ),
     ("time-to-go zones (1 m/s)", ["zones.closing_speed_m_s=1.0"], ["zones.closing_speed_m_s=0.0"]),
     ("take-down lead 0.5 s", ["control.takedown_lead_s=0.5"], ["control.takedown_lead_s=0.0"]),
+    ("gsf estimator (16 components round the circle)", ["estimator.kind=gsf"], ["estimator.kind=kf"]),
 ]
 BEFORE = [o for _, _, before in CHANGES for o in before]
 ENVELOPES: list[tuple[str, str, str, list[str]]] = [

@@ -422,6 +422,30 @@ def _cv_step(
     )
 
 
+def _components_result(
+    params: EstimatorParams, state: EstimatorState, obs: Observation, gate: bool, kernel_out: tuple
+) -> tuple[EstimatorState, Estimate]:
+    """The state and estimate from an imm or gsf kernel's (position, velocity, P, the components' position,
+    velocity, P and weight, refused, displacement), the gate's refusals counted."""
+    position, velocity, cov, mpos, mvel, mcov, weight, rejected, displacement = kernel_out
+    rejected_count = state.rejected_count
+    if gate and any_true(rejected):
+        rejected_count = rejected_count + rejected
+    state = rebuild(
+        state,
+        position_ned_m=position,
+        velocity_ned_m_s=velocity,
+        covariance=cov,
+        displacement_m=displacement,
+        rejected_count=rejected_count,
+        model_position_ned_m=mpos,
+        model_velocity_ned_m_s=mvel,
+        model_covariance=mcov,
+        model_probability=weight,
+    )
+    return state, _estimate(params, state, cov, obs.range_valid)
+
+
 def _imm_step(
     params: EstimatorParams, state: EstimatorState, obs: Observation
 ) -> tuple[EstimatorState, Estimate]:
@@ -431,7 +455,7 @@ def _imm_step(
     rng, state, live, updating = _start_cv_step(params, state, obs)
     c = params.constants
     gate = params.gate_sigma > 0.0
-    position, velocity, cov, mpos, mvel, mcov, prob, rejected, displacement = imm_rows(
+    kernel_out = imm_rows(
         state.position_ned_m,
         state.velocity_ned_m_s,
         state.covariance,
@@ -455,22 +479,7 @@ def _imm_step(
         c.step_limit_m,
         c.step_limit_sq_inside_m2,
     )
-    rejected_count = state.rejected_count
-    if gate and any_true(rejected):
-        rejected_count = rejected_count + rejected
-    state = rebuild(
-        state,
-        position_ned_m=position,
-        velocity_ned_m_s=velocity,
-        covariance=cov,
-        displacement_m=displacement,
-        rejected_count=rejected_count,
-        model_position_ned_m=mpos,
-        model_velocity_ned_m_s=mvel,
-        model_covariance=mcov,
-        model_probability=prob,
-    )
-    return state, _estimate(params, state, cov, obs.range_valid)
+    return _components_result(params, state, obs, gate, kernel_out)
 
 
 def _gsf_step(
@@ -482,7 +491,7 @@ def _gsf_step(
     rng, state, live, updating = _start_cv_step(params, state, obs)
     c = params.constants
     gate = params.gate_sigma > 0.0
-    position, velocity, cov, mpos, mvel, mcov, weight, rejected, displacement = gsf_rows(
+    kernel_out = gsf_rows(
         state.position_ned_m,
         state.velocity_ned_m_s,
         state.covariance,
@@ -503,22 +512,7 @@ def _gsf_step(
         c.step_limit_m,
         c.step_limit_sq_inside_m2,
     )
-    rejected_count = state.rejected_count
-    if gate and any_true(rejected):
-        rejected_count = rejected_count + rejected
-    state = rebuild(
-        state,
-        position_ned_m=position,
-        velocity_ned_m_s=velocity,
-        covariance=cov,
-        displacement_m=displacement,
-        rejected_count=rejected_count,
-        model_position_ned_m=mpos,
-        model_velocity_ned_m_s=mvel,
-        model_covariance=mcov,
-        model_probability=weight,
-    )
-    return state, _estimate(params, state, cov, obs.range_valid)
+    return _components_result(params, state, obs, gate, kernel_out)
 
 
 _STEPS = {"tpe": _tpe_step, "kf": _cv_step, "ekf": _cv_step, "imm": _imm_step, "gsf": _gsf_step}

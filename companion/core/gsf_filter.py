@@ -48,7 +48,7 @@ import numba
 import numpy as np
 
 from companion.core.cv_filter import _displacement_row, _predict_row, _varpi_update_row
-from companion.core.imm_filter import _ring_update_row
+from companion.core.imm_filter import _mixture_row, _ring_update_row
 
 Array = np.ndarray
 COMPONENTS = 16
@@ -353,26 +353,8 @@ def gsf_rows(
                 for j in range(k_all):
                     out_w[b, j] = out_w[b, j] / total
         # 6. the mixture (moment matched)
-        for a in range(3):
-            out_position[b, a] = 0.0
-            out_velocity[b, a] = 0.0
-            for j in range(k_all):
-                out_position[b, a] += out_w[b, j] * new_pos[j, a]
-                out_velocity[b, a] += out_w[b, j] * new_vel[j, a]
-        for a in range(6):
-            for c in range(6):
-                out_cov[b, a, c] = 0.0
+        _mixture_row(b, out_w[b], new_pos, new_vel, new_cov, out_position, out_velocity, out_cov)
         for j in range(k_all):
-            w = out_w[b, j]
-            for a in range(6):
-                da = (new_pos[j, a] - out_position[b, a]) if a < 3 else (
-                    new_vel[j, a - 3] - out_velocity[b, a - 3]
-                )
-                for c in range(6):
-                    dc = (new_pos[j, c] - out_position[b, c]) if c < 3 else (
-                        new_vel[j, c - 3] - out_velocity[b, c - 3]
-                    )
-                    out_cov[b, a, c] += w * (new_cov[j, a, c] + da * dc)
             out_mpos[b, j] = new_pos[j]
             out_mvel[b, j] = new_vel[j]
             out_mcov[b, j] = new_cov[j]

@@ -133,6 +133,30 @@ def _ring_update_row(
     return True, innovation, s
 
 
+@numba.njit(inline="always")
+def _mixture_row(b, weight, pos, vel, cov, out_position, out_velocity, out_cov):
+    """Row b of a mixture of components ``pos`` (K,3), ``vel`` (K,3), ``cov`` (K,6,6) with ``weight`` (K,):
+    its mean into ``out_position[b]``, ``out_velocity[b]`` and its covariance, the components' spread
+    included, into ``out_cov[b]`` (moment matching; the IMM's and the Gaussian sum's output)."""
+    models = pos.shape[0]
+    for k in range(3):
+        out_position[b, k] = 0.0
+        out_velocity[b, k] = 0.0
+        for j in range(models):
+            out_position[b, k] += weight[j] * pos[j, k]
+            out_velocity[b, k] += weight[j] * vel[j, k]
+    for k in range(6):
+        for m in range(6):
+            out_cov[b, k, m] = 0.0
+    for j in range(models):
+        w = weight[j]
+        for k in range(6):
+            dk = (pos[j, k] - out_position[b, k]) if k < 3 else (vel[j, k - 3] - out_velocity[b, k - 3])
+            for m in range(6):
+                dm = (pos[j, m] - out_position[b, m]) if m < 3 else (vel[j, m - 3] - out_velocity[b, m - 3])
+                out_cov[b, k, m] += w * (cov[j, k, m] + dk * dm)
+
+
 @numba.njit(
     numba.types.Tuple((_F2, _F2, _F3, _F3, _F3, _F4, _F2, numba.int64[:], _F2))(
         _F2, _F2, _F3, _F3, _F3, _F4, _F2, _F3, _B1, _B1, _F3, _F2, _B1, numba.boolean, *([numba.float64] * 8)
@@ -271,23 +295,8 @@ def imm_rows(
         for j in range(MODELS):
             out_prob[b, j] = out_prob[b, j] / total
         # 4. the mixture
-        for k in range(3):
-            out_position[b, k] = out_prob[b, 0] * new_pos[0, k] + out_prob[b, 1] * new_pos[1, k]
-            out_velocity[b, k] = out_prob[b, 0] * new_vel[0, k] + out_prob[b, 1] * new_vel[1, k]
-        for k in range(6):
-            for m in range(6):
-                out_cov[b, k, m] = 0.0
+        _mixture_row(b, out_prob[b], new_pos, new_vel, new_cov, out_position, out_velocity, out_cov)
         for j in range(MODELS):
-            w = out_prob[b, j]
-            for k in range(6):
-                dk = (new_pos[j, k] - out_position[b, k]) if k < 3 else (
-                    new_vel[j, k - 3] - out_velocity[b, k - 3]
-                )
-                for m in range(6):
-                    dm = (new_pos[j, m] - out_position[b, m]) if m < 3 else (
-                        new_vel[j, m - 3] - out_velocity[b, m - 3]
-                    )
-                    out_cov[b, k, m] += w * (new_cov[j, k, m] + dk * dm)
             out_mpos[b, j] = new_pos[j]
             out_mvel[b, j] = new_vel[j]
             out_mcov[b, j] = new_cov[j]
