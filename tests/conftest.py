@@ -1,9 +1,6 @@
 """Every test run gets its own operator socket directory (``$GUARDIAN_SOCKET_DIR``, inherited by the
 services and dry runs the tests start), so concurrent test runs on one machine never share the operator's
-default directory (``$XDG_RUNTIME_DIR/guardian`` or ``/tmp/guardian-<uid>``) or each other's.
-
-The whole dry runs (tests/test_dryrun_e2e.py) run last: .ci/run flies the Quick start's dry run beside the
-first tests, and the tests' dry runs (three at a time) should not fly beside it."""
+default directory (``$XDG_RUNTIME_DIR/guardian`` or ``/tmp/guardian-<uid>``) or each other's."""
 
 from __future__ import annotations
 
@@ -13,12 +10,6 @@ import tempfile
 from collections.abc import Iterator
 
 import pytest
-
-LAST_MODULES = ("test_dryrun_e2e.py",)
-
-
-def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    items.sort(key=lambda item: item.path.name in LAST_MODULES)  # stable: the order within is kept
 
 
 @pytest.fixture(autouse=True, scope="session")

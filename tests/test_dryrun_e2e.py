@@ -40,10 +40,6 @@ from sitl.dryrun.supervisor import live_group_members
 
 PARALLEL_RUNS = 3
 RUN_TIMEOUT_S = 240.0
-# the default run (installed non-editable) compiles the kernels of its installed package from nothing: ~50 s
-# on a quiet machine before the mission's ~75 s and the report's Monte Carlo; on a loaded one (load 3-4) it
-# ran past 240 s once. A guard against a hung run, not a measure of its speed.
-DEFAULT_RUN_TIMEOUT_S = 360.0
 # The plans flown end to end here: one link fault through the world's relay, the two that need the whole world
 # (loss on every link; range outliers with Target 2 flying in and the interception), one takeover in the
 # take-down with its tlog check. Every other plan: tests/test_service_fault_plans.py (in process).
@@ -96,9 +92,8 @@ def _dry_run(name: str, out: Path) -> tuple[int, dict, str]:
     argv += ["--json", "--out", str(out)]
     marker = f"{name}-{uuid.uuid4().hex}"
     env = {**os.environ, RUN_MARKER: marker}
-    timeout_s = DEFAULT_RUN_TIMEOUT_S if name == "default" else RUN_TIMEOUT_S
     done = subprocess.run(
-        argv, capture_output=True, text=True, timeout=timeout_s, check=False, env=env, cwd=ROOT
+        argv, capture_output=True, text=True, timeout=RUN_TIMEOUT_S, check=False, env=env, cwd=ROOT
     )
     summary_path = out / "summary.json"
     summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
@@ -186,11 +181,11 @@ def test_a_dry_run_aborted_from_a_second_terminal_ends_safe(dry_runs) -> None:
     $GUARDIAN_SOCKET_DIR); a second process runs `guardian abort --all` once both fly the protect orbit.
     The run ends in the documented safe state (both ABORT, landed and disarmed) within 60 s of the abort,
     exits non-zero (3) and its last line says it was aborted."""
-    dry_runs[ABORT_RUN].result(timeout=DEFAULT_RUN_TIMEOUT_S * (len(RUNS) + 1))
+    dry_runs[ABORT_RUN].result(timeout=RUN_TIMEOUT_S * (len(RUNS) + 1))
 
 
 def _result(dry_runs: dict[str, Future], name: str) -> tuple[int, dict, str]:
-    status, summary, stderr = dry_runs[name].result(timeout=DEFAULT_RUN_TIMEOUT_S * (len(RUNS) + 1))
+    status, summary, stderr = dry_runs[name].result(timeout=RUN_TIMEOUT_S * (len(RUNS) + 1))
     assert summary, f"{name}: no summary.json (exit {status}): {stderr}"
     return status, summary, stderr
 

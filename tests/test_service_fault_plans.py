@@ -284,23 +284,18 @@ async def test_fault_plans_end_in_their_documented_safe_state(names: tuple[str, 
                     config = ServiceConfig(pair.mission, k + 1, url, KEYS, directory, pair.logs[k])
                     pair.guardians.append(ServiceThread(config))
                     steer_facts(pair.guardians[k].service, pair.steer)
-            t0 = time.monotonic()
             try:
                 for pair in pairs:
                     for g in pair.guardians:
                         g.start()
                 services = [g for p in pairs for g in p.guardians]
                 await wait_for(lambda: all(g.service.ticks > 0 for g in services), 30.0, "services ticking")
-                ticking_s = time.monotonic() - t0
                 flown = await asyncio.gather(*(fly(p) for p in pairs), return_exceptions=True)
-                flown_s = time.monotonic() - t0
             finally:
                 for pair in pairs:
                     for g in pair.guardians:
                         await asyncio.to_thread(g.stop)
                 await world.stop()
-            stopped_s = time.monotonic() - t0
-            print(f"services ticking {ticking_s:.1f} s, flown {flown_s:.1f} s, stopped {stopped_s:.1f} s")
     problems = []
     for pair, outcome in zip(pairs, flown, strict=True):
         print(pair.plan.name, ", ".join(f"{what} {t:.1f} s" for what, t in pair.timeline), pair.notes)
