@@ -8,8 +8,8 @@ Every plan still runs end to end on demand: ``python benchmarks/fault_matrix.py`
 severities and three moments, every cell a whole dry run) or ``guardian dry-run --fault NAME``.
 
 The runs are whole `guardian dry-run` processes (as a user runs them). They start together at the first
-of these tests and run ``PARALLEL_RUNS`` at a time (each needs ~0.3 of a core), the rehearsal of the
-operator's abort from a second terminal among them; each test waits for its own run.
+of these tests and run ``PARALLEL_RUNS`` at a time (each needs ~0.3 of a core); each test waits for its
+own run.
 
 The default run is the deployment's case: Guardian installed NON-editable (as a wheel would be) into an
 environment of its own, and ``guardian dry-run`` started from the repository root. The services it starts
@@ -43,9 +43,8 @@ RUN_TIMEOUT_S = 240.0
 # The plans flown end to end here: one link fault through the world's relay, the two that need the whole world
 # (loss on every link; range outliers with Target 2 flying in and the interception), one takeover in the
 # take-down with its tlog check. Every other plan: tests/test_service_fault_plans.py (in process).
-E2E_FAULTS = ("packet-loss", "range-outliers", "peer-loss", "pilot-takeover-in-takedown")
-RUNS = ("default", *E2E_FAULTS)  # the longest first: they run PARALLEL_RUNS at a time, then the abort
-ABORT_RUN = "second-terminal-abort"
+E2E_FAULTS = ("peer-loss", "packet-loss", "range-outliers", "pilot-takeover-in-takedown")
+RUNS = ("default", *E2E_FAULTS)
 
 pytestmark = pytest.mark.slow
 
@@ -103,12 +102,13 @@ def _dry_run(name: str, out: Path) -> tuple[int, dict, str]:
     return done.returncode, summary, done.stderr[-3000:]
 
 
-def _aborted_from_a_second_terminal(tmp_path: Path) -> None:
-    """The rehearsal of the operator's abort (run in the pool with the other dry runs; asserts as it goes,
-    test_a_dry_run_aborted_from_a_second_terminal_ends_safe gets what it raised)."""
+def test_a_dry_run_aborted_from_a_second_terminal_ends_safe(tmp_path) -> None:
+    """The rehearsal of the operator's abort: the dry run prints the command for another terminal and its
+    services listen in the operator's default socket directory (this run's own, through
+    $GUARDIAN_SOCKET_DIR); a second process runs `guardian abort --all` once both fly the protect orbit.
+    The run ends in the documented safe state (both ABORT, landed and disarmed) within 60 s of the abort,
+    exits non-zero (3) and its last line says it was aborted."""
     import time
-
-    tmp_path.mkdir(parents=True)
 
     from sitl.dryrun.analysis import OPERATOR_ABORT_SAFE_STATE
 
@@ -170,22 +170,12 @@ def dry_runs(tmp_path_factory: pytest.TempPathFactory):
     root = tmp_path_factory.mktemp("dry-runs")
     pool = ThreadPoolExecutor(max_workers=PARALLEL_RUNS)
     futures: dict[str, Future] = {name: pool.submit(_dry_run, name, root / name) for name in RUNS}
-    futures[ABORT_RUN] = pool.submit(_aborted_from_a_second_terminal, root / ABORT_RUN)
     yield futures
     pool.shutdown(wait=True, cancel_futures=True)
 
 
-def test_a_dry_run_aborted_from_a_second_terminal_ends_safe(dry_runs) -> None:
-    """The rehearsal of the operator's abort: the dry run prints the command for another terminal and its
-    services listen in the operator's default socket directory (this run's own, through
-    $GUARDIAN_SOCKET_DIR); a second process runs `guardian abort --all` once both fly the protect orbit.
-    The run ends in the documented safe state (both ABORT, landed and disarmed) within 60 s of the abort,
-    exits non-zero (3) and its last line says it was aborted."""
-    dry_runs[ABORT_RUN].result(timeout=RUN_TIMEOUT_S * (len(RUNS) + 1))
-
-
 def _result(dry_runs: dict[str, Future], name: str) -> tuple[int, dict, str]:
-    status, summary, stderr = dry_runs[name].result(timeout=RUN_TIMEOUT_S * (len(RUNS) + 1))
+    status, summary, stderr = dry_runs[name].result(timeout=RUN_TIMEOUT_S * len(RUNS))
     assert summary, f"{name}: no summary.json (exit {status}): {stderr}"
     return status, summary, stderr
 

@@ -167,7 +167,7 @@ async def test_each_failsafe_of_a_flying_service() -> None:
                     )
 
                 await wait_for(
-                    flying, 45.0, "all in PROTECT, OFFBOARD", lambda: [g.service.status() for g in guardians]
+                    flying, 45.0, "all in PROTECT, OFFBOARD", lambda: [g.status for g in guardians]
                 )
                 await asyncio.sleep(1.0)  # a second of the orbit (estimator settled, OFFBOARD seen)
                 battery = guardians[0].service.adapter.telemetry.value("battery")
