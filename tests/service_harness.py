@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import dataclasses
 import math
 import shutil
 import tempfile
@@ -144,18 +143,6 @@ async def wait_for(
             detail = f": {describe()}" if describe is not None else ""
             raise AssertionError(f"timed out after {timeout_s} s waiting for {what}{detail}")
         await asyncio.sleep(0.05)
-
-
-def steer_facts(service: GuardianService, steer: dict[str, Any]) -> None:
-    """The service's state machine sees the facts in ``steer`` (the zone, the closest range) instead of the
-    world's, for as long as the dict holds them (the caller changes it as the test goes on)."""
-    step = service.machine.step
-
-    def steered(facts):  # type: ignore[no-untyped-def]
-        changes = dict(steer)
-        return step(dataclasses.replace(facts, **changes) if changes else facts)
-
-    service.machine.step = steered  # type: ignore[method-assign]
 
 
 def distance_to_orbit_m(world: ScriptedWorld, slot: GuardianSlot) -> float:

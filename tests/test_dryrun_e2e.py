@@ -1,11 +1,6 @@
-"""CI dry runs: the default mission end to end, and a few named faults (``E2E_FAULTS``), each asserting the
-outcome its report states (exit status, interception, each guardian's final state, the fault's documented
-safe state) and that nothing is left running or bound afterwards.
-
-The other named faults are checked in process (tests/test_service_fault_plans.py: two services per plan
-against the in-process mock, the same plan and the dry run's own outcome rule), to keep CI under 15 minutes.
-Every plan still runs end to end on demand: ``python benchmarks/fault_matrix.py`` (each fault at two
-severities and three moments, every cell a whole dry run) or ``guardian dry-run --fault NAME``.
+"""CI dry runs: the default mission end to end, and one run per named fault, each asserting the outcome
+its report states (exit status, interception, each guardian's final state, the fault's documented safe
+state) and that nothing is left running or bound afterwards.
 
 The runs are whole `guardian dry-run` processes (as a user runs them). They start together at the first
 of these tests and run ``PARALLEL_RUNS`` at a time (each needs ~0.3 of a core); each test waits for its
@@ -33,18 +28,13 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
-from takeover_tlog import companion_messages_after_takeover
 
 from sitl.dryrun.faults import FAULTS
 from sitl.dryrun.supervisor import live_group_members
 
 PARALLEL_RUNS = 3
 RUN_TIMEOUT_S = 240.0
-# The plans flown end to end here: one link fault through the world's relay, the two that need the whole world
-# (loss on every link; range outliers with Target 2 flying in and the interception), one takeover in the
-# take-down with its tlog check. Every other plan: tests/test_service_fault_plans.py (in process).
-E2E_FAULTS = ("peer-loss", "packet-loss", "range-outliers", "pilot-takeover-in-takedown")
-RUNS = ("default", *E2E_FAULTS)
+RUNS = ("default", *FAULTS)
 
 pytestmark = pytest.mark.slow
 
@@ -244,7 +234,43 @@ def test_default_dry_run_intercepts_outside_z1_and_lands_both(dry_runs) -> None:
     assert os.path.exists(summary["plot"])
 
 
-@pytest.mark.parametrize("name", E2E_FAULTS)
+MODE_COMMANDS = frozenset({17, 20, 21, 22, 176})  # LOITER_UNLIM, RTL, LAND, TAKEOFF, DO_SET_MODE
+TAKEOVER_SEEN_WITHIN_S = 2.0  # PX4's HEARTBEAT comes at 1 Hz; then a tick, and what was already on its way
+
+
+def companion_messages_after_takeover(tlog: Path, system_id: int, mode: str) -> tuple[float, list[str]]:
+    """From a mock's tlog: when the vehicle first reported ``mode`` (the pilot's switch or the GCS's
+    command), and every mode command or setpoint the companion sent it more than TAKEOVER_SEEN_WITHIN_S
+    after that."""
+    from pymavlink import mavutil
+
+    from sitl.mock_autopilot.commander import FlightMode
+    from sitl.mock_autopilot.mavlink import mavlink2  # noqa: F401  (MAVLink 2 before pymavlink)
+
+    wanted = FlightMode[mode]
+    link = mavutil.mavlink_connection(str(tlog), dialect="common", robust_parsing=True)
+    takeover_s, late = math.inf, []
+    try:
+        while (msg := link.recv_match(blocking=False)) is not None:
+            kind, t = msg.get_type(), float(msg._timestamp)
+            if msg.get_srcSystem() == system_id:
+                if kind == "HEARTBEAT" and math.isinf(takeover_s):
+                    main, sub = (msg.custom_mode >> 16) & 0xFF, (msg.custom_mode >> 24) & 0xFF
+                    if FlightMode.from_main_sub(main, sub) is wanted:
+                        takeover_s = t
+                continue
+            if t <= takeover_s + TAKEOVER_SEEN_WITHIN_S:
+                continue
+            if kind == "SET_POSITION_TARGET_LOCAL_NED" or kind == "SET_MODE" or (
+                kind in ("COMMAND_LONG", "COMMAND_INT") and msg.command in MODE_COMMANDS
+            ):
+                late.append(f"{t - takeover_s:.2f} s: {kind} {getattr(msg, 'command', '')}")
+    finally:
+        link.close()
+    return takeover_s, late
+
+
+@pytest.mark.parametrize("name", list(FAULTS))
 def test_fault_ends_in_its_documented_safe_state(dry_runs, name: str) -> None:
     status, summary, _stderr = _result(dry_runs, name)
     print(summary.get("report", ""))

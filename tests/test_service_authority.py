@@ -41,7 +41,6 @@ from service_harness import (
     echoes,
     home_for,
     socket_dir,
-    steer_facts,
     test_mission,
     wait_for,
 )
@@ -117,7 +116,13 @@ COLUMNS = (
 def steer(column: Column) -> None:
     """The state machine sees the column's steered facts (zone, closest range) instead of the world's."""
     service = column.service
-    steer_facts(service, column.steer)
+    step = service.machine.step
+
+    def steered(facts):  # type: ignore[no-untyped-def]
+        changes = dict(column.steer)
+        return step(dataclasses.replace(facts, **changes) if changes else facts)
+
+    service.machine.step = steered  # type: ignore[method-assign]
     service._mission_ended = lambda: ""  # type: ignore[method-assign]  # keep flying sorties
 
 
