@@ -48,7 +48,7 @@ import numba
 import numpy as np
 
 from companion.core.cv_filter import _displacement_row, _predict_row, _varpi_update_row
-from companion.core.imm_filter import _mixture_row, _ring_update_row
+from companion.core.imm_filter import _B1, _F2, _F3, _F4, _mixture_row, _ring_update_row
 
 Array = np.ndarray
 COMPONENTS = 16
@@ -66,11 +66,6 @@ RESPAWN_WEIGHT = 1e-4
 # the estimate is the heaviest component once its weight is above this, the mixture's mean before
 LEADING_WEIGHT = 0.5
 
-_F1 = numba.float64[:]
-_F2 = numba.float64[:, :]
-_F3 = numba.float64[:, :, :]
-_F4 = numba.float64[:, :, :, :]
-_B1 = numba.boolean[:]
 
 
 @numba.njit(inline="always")
