@@ -167,6 +167,10 @@ class ControlSection:
     # beyond the paper: a in g(k) in the take-down (Omega3); -1 = vertical_amplitude_target2. A tall orbit
     # observes Target 2's height in Omega2; a flat one keeps the climb and descent limits for the chase
     vertical_amplitude_takedown: float = _f("fraction of r", -1.0, 2.0, default=-1.0)
+    # beyond the paper: both guardians' height above Target 2's estimate while encircling it (Omega2 and
+    # Omega3), a fraction of r, negative below. Level opposite guardians see Target 2 along their baseline
+    # only; leaning lines of sight also observe its height to first order (and no mirror image)
+    elevation_target2: float = _f("fraction of r", -2.0, 2.0, default=0.0)
     # yaw setpoint: the attitude law's `world` (north), or `face_target` (face the orbit centre)
     yaw_mode: str = _choice("world", "face_target", default="world")
     # beyond the paper: cap the law's feedback at the speed that stops within |e| at the acceleration limit

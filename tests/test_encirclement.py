@@ -160,3 +160,40 @@ def test_the_uncertainty_phase_goes_from_the_fixed_phase_to_the_minimum_with_the
     floor = separation_phase_floor_rad(np.array([4.0, 1.0, 0.5]), 1.35)
     np.testing.assert_allclose(2 * np.array([4.0, 1.0]) * np.sin(floor[:2] / 2), 1.35)
     assert floor[2] == np.pi  # too small an orbit: opposite
+
+
+def test_the_elevation_moves_both_guardians_around_target2_only() -> None:
+    """``elevation_target2`` lowers (negative) both guardians by lambda r around Target 2 and in the
+    take-down, and leaves the orbit round Target 1 and every horizontal component as they are."""
+    level = OrbitParams(0.9, 0.3, 2.5, 0.15, math.pi)
+    lowered = OrbitParams(0.9, 0.3, 2.5, 0.15, math.pi, elevation_target2=-0.8)
+    times = (1.3, 1.35)
+    for around_target2, takedown in ((True, False), (False, True)):
+        units = guardian_unit_offsets_ned_m(lowered, times, around_target2, takedown)
+        flat = guardian_unit_offsets_ned_m(level, times, around_target2, takedown)
+        np.testing.assert_array_equal(units[..., :2], flat[..., :2])
+        np.testing.assert_allclose(units[..., 2] - flat[..., 2], 0.8, atol=1e-15)  # NED: +0.8 r is lower
+    np.testing.assert_array_equal(
+        guardian_unit_offsets_ned_m(lowered, times), guardian_unit_offsets_ned_m(level, times)
+    )
+
+
+def _range_jacobian(orbit: OrbitParams, time_s: float, radius_m: float) -> np.ndarray:
+    """d(d1, d2)/d(target position) (2,3) for a target at the orbit's centre."""
+    offsets = radius_m * guardian_unit_offsets_ned_m(orbit, (time_s,), around_target2=True)[0, 0]
+    return -offsets / np.linalg.norm(offsets, axis=-1, keepdims=True)  # rows: -(line of sight)
+
+
+def test_lowered_guardians_observe_target2s_height_that_level_ones_cannot() -> None:
+    """The reason for the elevation (its docstring): two level, opposite guardians' ranges change only
+    along their baseline (rank 1, the mirror through their plane unseen); lowered by 0.8 r the pair also
+    sees the height to first order (rank 2, height sensitivity 2 sin(atan 0.8) of the range sum)."""
+    level = OrbitParams(0.9, 0.3, 2.5, 0.0, math.pi)
+    lowered = OrbitParams(0.9, 0.3, 2.5, 0.0, math.pi, elevation_target2=-0.8)
+    up = np.array([0.0, 0.0, -1.0])
+    for time_s in (0.0, 1.1, 4.7):
+        flat, low = _range_jacobian(level, time_s, 4.0), _range_jacobian(lowered, time_s, 4.0)
+        assert np.linalg.matrix_rank(flat, tol=1e-9) == 1
+        assert abs(float((flat @ up).sum())) < 1e-12  # the range sum does not see the height
+        assert np.linalg.matrix_rank(low, tol=1e-9) == 2
+        np.testing.assert_allclose((low @ up).sum(), 2.0 * math.sin(math.atan(0.8)), rtol=1e-12)

@@ -30,6 +30,7 @@ class OrbitParams:
     formation_phase_rad: float  # phase of guardian 1 relative to guardian 2 (pi = AS)
     vertical_amplitude_target2: float | None = None  # a around Target 2 (Omega2/3); None = vertical_amplitude
     vertical_amplitude_takedown: float | None = None  # a in the take-down (Omega3); None = the one around T2
+    elevation_target2: float = 0.0  # both guardians' height above Target 2 (Omega2/3), a fraction of r
 
 
 def guardian_unit_offsets_ned_m(
@@ -54,6 +55,7 @@ def guardian_unit_offsets_ned_m(
         amplitude = params.vertical_amplitude_target2
     if takedown and params.vertical_amplitude_takedown is not None:
         amplitude = params.vertical_amplitude_takedown
+    lift = orbit_elevation(params, around_target2, takedown)
     down = -amplitude  # NED down = -up: the paper's g(k) = a cos(psi) enters negated
     phase = params.formation_phase_rad
     sin, cos = math.sin, math.cos
@@ -62,19 +64,34 @@ def guardian_unit_offsets_ned_m(
         theta, psi = params.orbit_rate_rad_s * t, params.vertical_rate_rad_s * t
         theta1, psi1 = theta + phase, psi + phase  # guardian 1: the formation phase
         theta2, psi2 = theta + 0.0, psi + 0.0  # guardian 2: phase 0 (as an add: -0.0 + 0.0 is +0.0)
-        values += (sin(theta1), cos(theta1), cos(psi1) * down, sin(theta2), cos(theta2), cos(psi2) * down)
+        values += (sin(theta1), cos(theta1), cos(psi1) * down - lift)
+        values += (sin(theta2), cos(theta2), cos(psi2) * down - lift)
     return np.array(values).reshape(len(times_s), 1, 2, 3)
 
 
+def orbit_elevation(params: OrbitParams, around_target2: bool, takedown: bool) -> float:
+    """Both guardians' common height above the orbit centre, a fraction of r (beyond the paper):
+    ``elevation_target2`` around Target 2 and in the take-down, 0 around Target 1; negative is below.
+
+    Two guardians opposite each other on a level orbit see Target 2 along one line, their baseline: their
+    lines of sight are antiparallel, so d1^2 - d2^2 = -4 o_1 . e (o_1 guardian 1's offset, e the
+    estimate's error) observes e along the baseline only, and d1^2 + d2^2 = 2 |o|^2 + 2 |e|^2 sees the rest
+    to second order, the mirror image through the guardians' plane giving the same ranges. Lifted (or
+    lowered) by h = lambda r, both lines of sight lean by atan(lambda): their sum observes the height to
+    first order, and the level baseline still observes the horizontal as it turns."""
+    return params.elevation_target2 if (around_target2 or takedown) else 0.0
+
+
 def guardian1_unit_offsets_ned_m(
-    params: OrbitParams, time_s: float, phase_rad: Array, amplitude: Array
+    params: OrbitParams, time_s: float, phase_rad: Array, amplitude: Array, elevation: Array | float = 0.0
 ) -> Array:
-    """Guardian 1's shape vector for a unit radius at ``time_s`` with a phase and vertical amplitude per
-    row (B,) each (the formation-phase law, beyond the paper): zeta = [sin(theta + phi), cos(theta + phi),
-    -a cos(psi + phi)] (eq. (1)) as in :func:`guardian_unit_offsets_ned_m`, shape (B,3)."""
+    """Guardian 1's shape vector for a unit radius at ``time_s`` with a phase, vertical amplitude and
+    elevation (:func:`orbit_elevation`) per row (B,) each (the formation-phase law, beyond the paper):
+    zeta = [sin(theta + phi), cos(theta + phi), -a cos(psi + phi) - lambda] (eq. (1)) as in
+    :func:`guardian_unit_offsets_ned_m`, shape (B,3)."""
     theta = params.orbit_rate_rad_s * time_s + phase_rad
     psi = params.vertical_rate_rad_s * time_s + phase_rad
-    return np.stack([np.sin(theta), np.cos(theta), -amplitude * np.cos(psi)], axis=-1)
+    return np.stack([np.sin(theta), np.cos(theta), -amplitude * np.cos(psi) - elevation], axis=-1)
 
 
 def uncertainty_phase_rad(

@@ -321,13 +321,14 @@ def _phase_law_units(
     amplitude_t2 = base if o.vertical_amplitude_target2 is None else o.vertical_amplitude_target2
     amplitude_td = amplitude_t2 if o.vertical_amplitude_takedown is None else o.vertical_amplitude_takedown
     amplitude = np.where(protect, base, amplitude_t2)
+    elevation = np.where(protect, 0.0, o.elevation_target2)
     if in_takedown is not None:
         amplitude = np.where(in_takedown, amplitude_td, amplitude)
     batch = p.shape[0]
     unit_now = np.broadcast_to(unit_now, (batch, 2, 3)).copy()
     unit_next = np.broadcast_to(unit_next, (batch, 2, 3)).copy()
-    unit_now[:, 0] = guardian1_unit_offsets_ned_m(o, times[0], phase_now, amplitude)
-    unit_next[:, 0] = guardian1_unit_offsets_ned_m(o, times[1], phase_next, amplitude)
+    unit_now[:, 0] = guardian1_unit_offsets_ned_m(o, times[0], phase_now, amplitude, elevation)
+    unit_next[:, 0] = guardian1_unit_offsets_ned_m(o, times[1], phase_next, amplitude, elevation)
     return unit_now, unit_next, phase_next
 
 
@@ -370,6 +371,7 @@ def make_core_params(mission: Mission) -> CoreParams:
             vertical_amplitude_takedown=(
                 None if c.vertical_amplitude_takedown < 0.0 else c.vertical_amplitude_takedown
             ),
+            elevation_target2=c.elevation_target2,
         ),
         zones=ZoneParams(
             z1_m=z.z1_m,
@@ -541,9 +543,12 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
     t_now = inputs.step * dt
     # o_i(k) and o_i(k+1): the unit shape vectors of both times (1,2,3) each are shared by the batch.
     times = (t_now, t_now + dt)
-    if params.orbit.vertical_amplitude_target2 is None or every_row_protects:
+    own_target2_shape = (
+        params.orbit.vertical_amplitude_target2 is not None or params.orbit.elevation_target2 != 0.0
+    )
+    if not own_target2_shape or every_row_protects:
         unit_now, unit_next = guardian_unit_offsets_ned_m(params.orbit, times)
-    else:  # Omega2/Omega3 rows fly their own vertical amplitude
+    else:  # Omega2/Omega3 rows fly their own vertical amplitude and elevation
         unit_now, unit_next = guardian_unit_offsets_ned_m(params.orbit, times, around_target2=True)
         if not no_row_protects:
             unit_t1 = guardian_unit_offsets_ned_m(params.orbit, times)
