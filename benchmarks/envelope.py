@@ -52,6 +52,7 @@ CHANGES: list[tuple[str, list[str], list[str]]] = [
     ("time-to-go zones (1 m/s)", ["zones.closing_speed_m_s=1.0"], ["zones.closing_speed_m_s=0.0"]),
     ("take-down lead 0.5 s", ["control.takedown_lead_s=0.5"], ["control.takedown_lead_s=0.0"]),
     ("gsf estimator (16 components round the circle)", ["estimator.kind=gsf"], ["estimator.kind=kf"]),
+    ("orbit 0.8 r below Target 2", ["control.elevation_target2=-0.8"], ["control.elevation_target2=0.0"]),
 ]
 BEFORE = [o for _, _, before in CHANGES for o in before]
 ENVELOPES: list[tuple[str, str, str, list[str]]] = [
@@ -88,6 +89,7 @@ NOT_IN_THE_DEFAULT: list[tuple[str, list[str]]] = [
         ["estimator.kind=imm", "control.formation_phase_law=uncertainty"],
     ),
     ("fixed 90 deg formation", ["control.formation_phase_deg=90"]),
+    ("orbit 0.5 r above Target 2 instead of below", ["control.elevation_target2=0.5"]),
 ]
 
 
