@@ -53,6 +53,11 @@ CHANGES: list[tuple[str, list[str], list[str]]] = [
     ("take-down lead 0.5 s", ["control.takedown_lead_s=0.5"], ["control.takedown_lead_s=0.0"]),
     ("gsf estimator (16 components round the circle)", ["estimator.kind=gsf"], ["estimator.kind=kf"]),
     ("orbit 0.8 r below Target 2", ["control.elevation_target2=-0.8"], ["control.elevation_target2=0.0"]),
+    (
+        "take-down from z2 20 m on an r2 5 m orbit",
+        ["zones.z2_m=20.0", "control.r2_m=5.0"],
+        ["zones.z2_m=15.0", "control.r2_m=4.0"],
+    ),
 ]
 BEFORE = [o for _, _, before in CHANGES for o in before]
 ENVELOPES: list[tuple[str, str, str, list[str]]] = [

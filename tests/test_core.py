@@ -265,7 +265,7 @@ def test_a_gross_outlier_does_not_throw_the_zone_out_through_the_range_bound() -
     a settled Omega2 orbit, whose raw bound alone would put Target 2 beyond z3 (Omega1), leaves the zone."""
     m = load_mission("realistic", ["estimator.kind=kf"])
     params = make_core_params(m)
-    t2_start = (20.0, 10.0, -8.0)  # about 22 m from Target 1's virtual point: Omega2, dwell long over
+    t2_start = (23.0, 11.0, -8.0)  # about 26 m from Target 1's virtual point: Omega2, dwell long over
     state, outs = _fly(m, 400, authorised=True, t2_start=t2_start)
     assert outs[-1].zone[0] == MONITOR
     p = outs[-1].orbit_centre_ned_m[:, None, :] + outs[-1].offset_next_ned_m  # on the orbit

@@ -149,7 +149,8 @@ def test_vertical_amplitude_around_target2_defaults_to_the_orbit_amplitude() -> 
         ("failsafe.range_timeout_s=0.05", "failsafe.range_timeout_s = 0.05"),
         ("failsafe.peer_timeout_s=0.1", "failsafe.peer_timeout_s = 0.1"),  # < 2 periods at 10 Hz
         ("flight.interception_radius_m=31", "flight.interception_radius_m = 31"),  # > z3 (30 m)
-        ("flight.interception_radius_m=4.5", "flight.interception_radius_m = 4.5"),  # > r2, < z3
+        # = r2 (5 m), < z3
+        ("flight.interception_radius_m=5.0", "flight.interception_radius_m = 5.0: must be less than c"),
         ("safety.altitude_ceiling_m=200", "safety.altitude_ceiling_m = 200"),  # above the fence
         ("target1.speed_m_s=40", "target1.speed_m_s = 40"),  # above target1_max_speed_m_s
     ],
