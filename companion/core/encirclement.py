@@ -55,7 +55,7 @@ def guardian_unit_offsets_ned_m(
         amplitude = params.vertical_amplitude_target2
     if takedown and params.vertical_amplitude_takedown is not None:
         amplitude = params.vertical_amplitude_takedown
-    lift = orbit_elevation(params, around_target2, takedown)
+    lift = orbit_elevation(params, around_target2 or takedown)
     down = -amplitude  # NED down = -up: the paper's g(k) = a cos(psi) enters negated
     phase = params.formation_phase_rad
     sin, cos = math.sin, math.cos
@@ -69,9 +69,9 @@ def guardian_unit_offsets_ned_m(
     return np.array(values).reshape(len(times_s), 1, 2, 3)
 
 
-def orbit_elevation(params: OrbitParams, around_target2: bool, takedown: bool) -> float:
+def orbit_elevation(params: OrbitParams, around_target2: bool) -> float:
     """Both guardians' common height above the orbit centre, a fraction of r (beyond the paper):
-    ``elevation_target2`` around Target 2 and in the take-down, 0 around Target 1; negative is below.
+    ``elevation_target2`` around Target 2 (Omega2 and the take-down), 0 around Target 1; negative is below.
 
     Two guardians opposite each other on a level orbit see Target 2 along one line, their baseline: their
     lines of sight are antiparallel, so d1^2 - d2^2 = -4 o_1 . e (o_1 guardian 1's offset, e the
@@ -79,7 +79,7 @@ def orbit_elevation(params: OrbitParams, around_target2: bool, takedown: bool) -
     to second order, the mirror image through the guardians' plane giving the same ranges. Lifted (or
     lowered) by h = lambda r, both lines of sight lean by atan(lambda): their sum observes the height to
     first order, and the level baseline still observes the horizontal as it turns."""
-    return params.elevation_target2 if (around_target2 or takedown) else 0.0
+    return params.elevation_target2 if around_target2 else 0.0
 
 
 def guardian1_unit_offsets_ned_m(
