@@ -182,6 +182,11 @@ class ControlSection:
     # beyond the paper: a lead for the take-down: its orbit is centred this far ahead of the estimate along
     # its velocity (the guardians wait where Target 2 will be); 0 = off (the paper: on the estimate)
     takedown_lead_s: float = _f("s", 0.0, 10.0, default=0.0)
+    # beyond the paper: the last takedown_level_m of the r3 countdown (r3 from r_bar + this down to r_bar)
+    # flies level: the closing guardians' height offset (elevation_target2 and the vertical term) fades to
+    # 0. Lowered by 0.8 r, the r_bar orbit is r_bar sqrt(1 + 0.8^2) = 0.64 m from the estimate at r_bar
+    # 0.5 m: outside a 0.6 m capture radius even on a perfect estimate. 0 = off
+    takedown_level_m: float = _f("m", 0.0, 100.0, default=0.0)
     # beyond the paper: the formation phase around Target 2. "fixed": formation_phase_deg (the paper's
     # law). "uncertainty": from formation_phase_deg towards formation_phase_min_deg as the estimate's sigma
     # across the guardians' baseline grows to formation_phase_sigma_m (two ranges from opposite sides see

@@ -239,6 +239,32 @@ def test_a_takedown_tick_without_returns_flies_r2_and_holds_the_countdown() -> N
     assert after.r3_m[0] == state.r3_m[0]  # the countdown waits for the next return
 
 
+def test_takedown_level_fades_the_height_offset_over_the_countdowns_last_metres() -> None:
+    """``control.takedown_level_m``: 0.8 r below the estimate (evasive.toml), the r_bar orbit is 0.6-0.7 m
+    from it, outside the 0.6 m capture radius; with the level the closing guardians' height offset fades
+    to 0 over the last metre of the countdown and the r_bar orbit is level with the estimate."""
+    base = load_mission("evasive", ["estimator.kind=kf", "control.takedown_level_m=0.0"])
+    level = load_mission("evasive", ["estimator.kind=kf", "control.takedown_level_m=1.0"])
+    t2 = (0.0, 10.0, -10.0)  # parked 10 m from Target 1's virtual point: inside z2, authorised
+    state_b, outs_b = _fly(base, 500, t2_start=t2)
+    state_l, outs_l = _fly(level, 500, t2_start=t2)
+    r_bar = base.control.r_bar_m
+    assert outs_b[-1].flown_zone[0] == outs_l[-1].flown_zone[0] == TAKEDOWN
+    assert state_b.r3_m[0] == state_l.r3_m[0] == r_bar  # the countdown is over
+    o_b, o_l = outs_b[-1].offset_next_ned_m[0], outs_l[-1].offset_next_ned_m[0]
+    np.testing.assert_allclose(np.linalg.norm(o_b[:, :2], axis=-1), r_bar, rtol=1e-12)
+    assert np.all(o_b[:, 2] >= r_bar * (0.8 - 0.15) - 1e-12)  # lambda r below, less the vertical term
+    np.testing.assert_array_equal(o_l[:, :2], o_b[:, :2])
+    np.testing.assert_array_equal(np.abs(o_l[:, 2]), 0.0)  # level at r_bar
+    # on the way: scaled by (r3 - r_bar) / 1 m inside the last metre, unchanged above it
+    for out_b, out_l in zip(outs_b, outs_l, strict=True):
+        r = out_b.orbit_radius_m[0]
+        if out_b.flown_zone[0] == TAKEDOWN and out_l.orbit_radius_m[0] == r and r > r_bar:
+            ratio = min(1.0, (r - r_bar) / 1.0)
+            expected = ratio * out_b.offset_next_ned_m[0, :, 2]
+            np.testing.assert_allclose(out_l.offset_next_ned_m[0, :, 2], expected, rtol=1e-6, atol=1e-9)
+
+
 def _first_zone_for_a_far_target(overrides):
     """The zone of the first step of a mission whose Target 2 is 75 m out while the guardians sit on either
     side of Target 1 with the line between them across the target's bearing: the first estimate (the centre

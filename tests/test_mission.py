@@ -52,6 +52,38 @@ def test_realistic_mission_stays_inside_px4_default_limits_and_above_the_floor()
     assert 60 <= m.mission.duration_s <= 80
 
 
+# missions/evasive.toml's header: "Changes from dryrun.toml, nothing else"
+EVASIVE_CHANGES_FROM_DRYRUN = (
+    "mission.name=evasive",
+    "target2.mode=evasive",
+    "target2.weave_amplitude_m=1.0",
+    "estimator.kind=gsf",
+    "estimator.v_check_m_s=6.0",
+    "estimator.process_accel_m_s2=0.6",
+    "control.vertical_amplitude=0.15",
+    "control.vertical_period_s=2.5",
+    "control.vertical_amplitude_target2=-1.0",
+    "control.elevation_target2=-0.8",
+    "control.takedown_lead_s=0.5",
+    "control.takedown_level_m=1.0",
+    "control.r2_m=5.0",
+    "zones.closing_speed_m_s=1.0",
+    "zones.z2_m=24.0",
+    "zones.z3_m=36.0",
+)
+
+
+def test_evasive_mission_is_dryrun_with_the_changes_its_header_lists() -> None:
+    evasive = load_mission("evasive")
+    assert evasive == load_mission("dryrun", EVASIVE_CHANGES_FROM_DRYRUN)
+    assert evasive.target2.mode == "evasive" and evasive.estimator.kind == "gsf"
+    # realistic's issue-16 estimator and orbit, as the header says
+    realistic = load_mission("realistic")
+    assert evasive.estimator == realistic.estimator
+    shared = ("vertical_amplitude", "vertical_period_s", "elevation_target2", "takedown_lead_s", "r2_m")
+    assert all(getattr(evasive.control, k) == getattr(realistic.control, k) for k in shared)
+
+
 @pytest.mark.parametrize(
     ("section", "key", "value", "expected"),
     [

@@ -65,3 +65,14 @@ def test_realistic_mission_tells_the_whole_story_inside_px4_limits() -> None:
     assert (
         s["max_speed_command_m_s"] <= (limits.max_speed_xy_m_s**2 + limits.max_speed_up_m_s**2) ** 0.5 + 1e-9
     )
+
+
+def test_evasive_mission_intercepts_its_evasive_target2_outside_z1() -> None:
+    """missions/evasive.toml (issue 16): the dry run's story against the weaving, randomly accelerating
+    Target 2, on the PX4 vehicle model."""
+    mission = load_mission("evasive")
+    assert (mission.target2.mode, mission.sim.vehicle_model) == ("evasive", "px4")
+    metrics, _, elapsed = run_montecarlo(mission, 40, seed=5, workers=1)
+    s = summarise(metrics, mission, 5, elapsed)
+    assert s["success_rate"] >= 0.9
+    assert s["time_to_capture_s"] < mission.mission.duration_s

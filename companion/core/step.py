@@ -107,6 +107,7 @@ class CoreParams:
     zone_range_margin_m: float | None  # the range lower bound's margin for the zone; None = bound off
     zone_closing_speed_m_s: float  # zones on time to go at this reference closing speed; 0 = off
     takedown_lead_s: float  # the take-down's centre this far ahead on the estimate's velocity; 0 = off
+    takedown_level_m: float  # the last metres of the r3 countdown fly level (no height offset); 0 = off
     separation_braking_outside_takedown: bool  # guard 0 only where the flown zone is not Omega3
     shadow_height_m: float  # the orbit around Target 2 is centred at least this above the floor
     # the formation-phase law around Target 2 (beyond the paper): None = fixed (the paper's), else
@@ -119,6 +120,7 @@ class CoreParams:
     height_offset_ned_m: Array = field(init=False, repr=False, compare=False)  # (1,3) h as NED [0, 0, h]
     zone_radius_m: Array = field(init=False, repr=False, compare=False)  # (4,2,3) [flown zone, guardian, xyz]
     takedown_columns: Array = field(init=False, repr=False, compare=False)  # (2,3) guardians closing in on r3
+    down_axis: Array = field(init=False, repr=False, compare=False)  # (1,1,3) [False, False, True]
     constants: _CoreConstants = field(init=False, repr=False, compare=False)  # 0-d arrays of the step
 
     def __post_init__(self) -> None:
@@ -130,6 +132,7 @@ class CoreParams:
         set_(self, "zone_radius_m", np.repeat(np.array(radii)[..., None], 3, axis=-1))
         # striker: guardian 2 keeps the r2 orbit in Omega3
         set_(self, "takedown_columns", np.array([[True] * 3, [not self.striker] * 3]))
+        set_(self, "down_axis", np.array([[[False, False, True]]]))
         def zone(value: int) -> Array:
             return np.array(value, dtype=np.int64)
 
@@ -235,6 +238,24 @@ def _time_to_go_distance_m(
     closing = -np.sum(rel * rel_velocity, axis=-1) / np.maximum(np.sqrt(sq_norm(rel)), 1e-9)
     closing = np.clip(closing, reference, max(reference, params.estimator.v_check_m_s))
     return np.where(distance_m > z1, z1 + (distance_m - z1) * (reference / closing), distance_m)
+
+
+def _levelled_radii_m(
+    params: CoreParams, closing: Array, r3_now: Array, r3_next: Array, r_now: Array, r_next: Array
+) -> tuple[Array, Array]:
+    """Beyond the paper, the take-down's last metres level (``control.takedown_level_m``): the per-axis
+    radii (B,2,3) of the closing guardians with their down axis scaled by
+    ``clip((r3 - r_bar) / takedown_level_m, 0, 1)``, so the height offset of the shape (the elevation
+    and the vertical term, o_z = r zeta_z) fades to 0 as r3 reaches r_bar, and the r_bar orbit is level
+    with the estimate, r_bar from it (``closing`` (B,2,3) as the radii, ``r3_*`` (B,))."""
+    scale = 1.0 / params.takedown_level_m
+    down_now = r3_now * np.clip((r3_now - params.r_bar_m) * scale, 0.0, 1.0)
+    down_next = r3_next * np.clip((r3_next - params.r_bar_m) * scale, 0.0, 1.0)
+    down = closing & params.down_axis
+    return (
+        np.where(down, down_now[:, None, None], r_now),
+        np.where(down, down_next[:, None, None], r_next),
+    )
 
 
 def _flown_zone(c: _CoreConstants, zone: Array, authorised: Array) -> tuple[Array, Array, Array, bool]:
@@ -407,6 +428,7 @@ def make_core_params(mission: Mission) -> CoreParams:
         zone_range_margin_m=3.0 * e.range_sigma_m if z.range_lower_bound else None,
         zone_closing_speed_m_s=z.closing_speed_m_s,
         takedown_lead_s=c.takedown_lead_s,
+        takedown_level_m=c.takedown_level_m,
         separation_braking_outside_takedown=s.separation_braking == "outside_takedown",
         shadow_height_m=s.shadow_height_m,
         phase_law=(
@@ -512,6 +534,8 @@ def core_step(params: CoreParams, state: CoreState, inputs: CoreInputs) -> tuple
         closing = (in_takedown & ~blind)[:, None, None] & params.takedown_columns
         r_next = np.where(closing, r3_next[:, None, None], r_now)
         r_now = np.where(closing, r3_now[:, None, None], r_now)
+        if params.takedown_level_m > 0.0:
+            r_now, r_next = _levelled_radii_m(params, closing, r3_now, r3_next, r_now, r_next)
         r3_state = np.where(in_takedown, r3_next, c.r2_m)
     else:
         decrement, r_next = state.r3_decrement_m, r_now
