@@ -69,6 +69,23 @@ LEADING_WEIGHT = 0.5
 
 
 @numba.njit(inline="always")
+def _still_one(position, velocity, cov, weight):
+    """Whether a row's components (position (K,3), velocity (K,3), P (K,6,6), weight (K,)) are all the
+    first one, bit for bit."""
+    for j in range(1, position.shape[0]):
+        if weight[j] != weight[0]:
+            return False
+        for a in range(3):
+            if position[j, a] != position[0, a] or velocity[j, a] != velocity[0, a]:
+                return False
+        for r in range(6):
+            for c in range(6):
+                if cov[j, r, c] != cov[0, r, c]:
+                    return False
+    return True
+
+
+@numba.njit(inline="always")
 def _circle_row(pair, pair_range):
     """The intersection circle of row 0 of ``pair`` (1,2,3) with ``pair_range`` (1,2): (ok, centre (3,),
     radius, axis u (3,) from guardian 2 to guardian 1, e1, e2 (3,) an orthonormal basis square to u)."""
@@ -254,12 +271,21 @@ def gsf_rows(
                 b, out_velocity, initialised, dt, step_limit, step_limit_sq_inside, displacement
             )
             continue
-        # 1. each component: prediction and the varpi update
+        # 1. each component: prediction and the varpi update; while the components are still one (the kf's
+        # start, before a spread: far from Target 2 for most of a run) the first one's result is theirs
         all_refused = update[b]
+        one = _still_one(model_position[b], model_velocity[b], model_cov[b], model_weight[b])
         for j in range(k_all):
             pair[j] = guardians[b]
             pair_range[j] = range_m[b]
             updating[j] = update[b]
+            if one and j > 0:  # the same arithmetic on the same numbers: copied, bit for bit
+                new_pos[j, :] = new_pos[0, :]
+                new_vel[j, :] = new_vel[0, :]
+                new_cov[j, :, :] = new_cov[0, :, :]
+                comp_refused[j] = comp_refused[0]
+                log_like[j] = log_like[0]
+                continue
             _predict_row(j, every, model_position[b], model_velocity[b], model_cov[b], process_noise, dt,
                          pred_pos, pred_cov)  # fmt: skip
             innovation, s = _varpi_update_row(
