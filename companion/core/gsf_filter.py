@@ -308,11 +308,8 @@ def gsf_rows(
             ok, centre, radius, u, e1, e2 = _circle_row(guardians[b : b + 1], range_m[b : b + 1])
             near = ok
         if near:
-            # 2. spread: the components are still one (the kf's start) and the circle is wide enough
-            one = True
-            for j in range(1, k_all):
-                for a in range(3):
-                    one = one and new_pos[j, a] == new_pos[0, a] and new_vel[j, a] == new_vel[0, a]
+            # 2. spread: the components are still one (the kf's start: `one` above, and so after step 1 as
+            # well) and the circle is wide enough
             if one and radius >= SPREAD_MIN_RADIUS_M:
                 mean_pos, mean_vel = new_pos[0].copy(), new_vel[0].copy()
                 prior_cov = new_cov[0].copy()
