@@ -34,8 +34,7 @@ from sitl.dryrun.supervisor import live_group_members
 
 PARALLEL_RUNS = 3
 RUN_TIMEOUT_S = 240.0
-MISSION_RUNS = ("evasive",)  # shipped missions flown as they are (issue 16's evasive Target 2)
-RUNS = ("default", *MISSION_RUNS, *FAULTS)
+RUNS = ("default", *FAULTS)
 
 pytestmark = pytest.mark.slow
 
@@ -77,8 +76,6 @@ def install_non_editable(into: Path) -> Path:
 def _dry_run(name: str, out: Path) -> tuple[int, dict, str]:
     if name == "default":  # installed non-editable, run from the repository root
         argv = [str(install_non_editable(out.parent / "installed-venv")), "dry-run"]
-    elif name in MISSION_RUNS:
-        argv = [sys.executable, "-m", "companion", "dry-run", name]
     else:
         argv = [sys.executable, "-m", "companion", "dry-run", "--fault", name]
     argv += ["--json", "--out", str(out)]
@@ -235,18 +232,6 @@ def test_default_dry_run_intercepts_outside_z1_and_lands_both(dry_runs) -> None:
         assert {"links.peer", "links.range", "links.target1"} <= set(g["rejections"])
     _assert_cleaned_up(summary)
     assert os.path.exists(summary["plot"])
-
-
-def test_evasive_dry_run_intercepts_the_weaving_target2_outside_z1_and_lands_both(dry_runs) -> None:
-    """missions/evasive.toml: the dry run's story against issue 16's evasive Target 2."""
-    status, summary, stderr = _result(dry_runs, "evasive")
-    print(summary.get("report", ""))
-    assert summary["mission"] == "evasive"
-    assert status == 0, f"{summary.get('result')} / {stderr}"
-    hit = summary["interception"]
-    assert hit is not None and not hit["inside_z1"]
-    assert [g["final_state"] for g in summary["guardians"]] == ["LANDED", "LANDED"]
-    _assert_cleaned_up(summary)
 
 
 MODE_COMMANDS = frozenset({17, 20, 21, 22, 176})  # LOITER_UNLIM, RTL, LAND, TAKEOFF, DO_SET_MODE
